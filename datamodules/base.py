@@ -1,0 +1,104 @@
+"""The LightningDataModule every dataset shares: line triplets for training, whole pairs for evaluation."""
+
+from __future__ import annotations
+
+import logging
+
+import lightning as L
+from torch.utils.data import DataLoader
+
+from .lines import LineTripletDataset, PairDataset
+from .pairs import StereoPair
+
+__all__ = ["StereoDataModule"]
+
+log = logging.getLogger(__name__)
+
+
+def _first(batch: list) -> dict:
+    """Collate for whole pairs: batch size 1, tensors get a batch dimension, names stay a list."""
+    (sample,) = batch
+    return {k: ([v] if isinstance(v, str) else v[None]) for k, v in sample.items()}
+
+
+class StereoDataModule(L.LightningDataModule):
+    """Base class. Subclasses implement :meth:`load_pairs` (reading files in ``setup``, never in ``__init__``).
+
+    Args:
+        strip_height: rows per training strip; must equal the metric's receptive field (9 for mccnn_fst
+            KITTI, 11 for Middlebury).
+        lines_per_batch: line triplets per training batch, all from one pair.
+        batches_per_epoch: training batches per epoch.
+        max_disparity: overrides the dataset's disparity range where set.
+        num_workers: data-loading worker processes.
+        seed: seeds the line sampler (batches are a function of seed, epoch and index).
+    """
+
+    def __init__(
+        self,
+        strip_height: int = 9,
+        lines_per_batch: int = 32,
+        batches_per_epoch: int = 100,
+        max_disparity: int | None = None,
+        num_workers: int = 0,
+        seed: int = 0,
+    ) -> None:
+        super().__init__()
+        self.strip_height = strip_height
+        self.lines_per_batch = lines_per_batch
+        self.batches_per_epoch = batches_per_epoch
+        self.max_disparity = max_disparity
+        self.num_workers = num_workers
+        self.seed = seed
+        self._pairs: dict[str, list[StereoPair]] = {}
+
+    # -- to implement -------------------------------------------------------------------------------
+    def load_pairs(self, split: str) -> list[StereoPair]:
+        """The pairs of ``split`` in ``{"train", "val", "test", "predict"}``; raise when files are missing."""
+        raise NotImplementedError
+
+    # -- shared -------------------------------------------------------------------------------------
+    def pairs(self, split: str) -> list[StereoPair]:
+        if split not in self._pairs:
+            pairs = self.load_pairs(split)
+            if self.max_disparity is not None:
+                for pair in pairs:
+                    width = pair.left.shape[1]
+                    if not 0 <= self.max_disparity < width:
+                        raise ValueError(
+                            f"max_disparity {self.max_disparity} must be in [0, width) for {pair.name} "
+                            f"(width {width})"
+                        )
+                    pair.max_disparity = self.max_disparity
+            self._pairs[split] = pairs
+            log.info("%s %s: %d pair(s): %s", type(self).__name__, split, len(pairs), ", ".join(p.name for p in pairs))
+        return self._pairs[split]
+
+    def setup(self, stage: str | None = None) -> None:
+        splits = {"fit": ("train", "val"), "validate": ("val",), "test": ("test",), "predict": ("predict",)}
+        for split in splits.get(stage or "fit", ("train", "val")):
+            self.pairs(split)
+
+    def train_dataset(self) -> LineTripletDataset:
+        return LineTripletDataset(
+            self.pairs("train"), self.strip_height, self.lines_per_batch, self.batches_per_epoch, self.seed
+        )
+
+    def train_dataloader(self) -> DataLoader:
+        dataset = self.train_dataset()
+        if self.trainer is not None:
+            dataset.set_epoch(self.trainer.current_epoch)
+        # batch_size=None: each item already is a batch of lines from one pair
+        return DataLoader(dataset, batch_size=None, shuffle=False, num_workers=self.num_workers)
+
+    def _pair_loader(self, split: str) -> DataLoader:
+        return DataLoader(PairDataset(self.pairs(split)), batch_size=1, collate_fn=_first, num_workers=self.num_workers)
+
+    def val_dataloader(self) -> DataLoader:
+        return self._pair_loader("val")
+
+    def test_dataloader(self) -> DataLoader:
+        return self._pair_loader("test")
+
+    def predict_dataloader(self) -> DataLoader:
+        return self._pair_loader("predict")

@@ -1,0 +1,27 @@
+"""Learning strategies: each a loss object over banded similarity matrices, selected by name."""
+
+from __future__ import annotations
+
+import inspect
+from typing import Any
+
+from .base import Strategy, StrategyOutput
+
+__all__ = ["Strategy", "StrategyOutput", "STRATEGIES", "get_strategy", "list_strategies"]
+
+STRATEGIES: dict[str, type[Strategy]] = {}
+
+
+def list_strategies() -> list[str]:
+    """Names accepted by :func:`get_strategy`."""
+    return sorted(STRATEGIES)
+
+
+def get_strategy(name: str, **kwargs: Any) -> Strategy:
+    """Build a strategy by name. Keyword arguments its constructor does not take are ignored, so one set
+    of hyper-parameters (margin, suppression_radius, occlusion_length, ...) serves every strategy."""
+    if name not in STRATEGIES:
+        raise ValueError(f"unknown strategy {name!r}; valid: {', '.join(list_strategies())}")
+    cls = STRATEGIES[name]
+    accepted = inspect.signature(cls.__init__).parameters
+    return cls(**{k: v for k, v in kwargs.items() if k in accepted})

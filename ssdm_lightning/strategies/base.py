@@ -1,0 +1,49 @@
+"""What every learning strategy (a loss object) takes and returns."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import torch
+from torch import nn
+
+__all__ = ["Strategy", "StrategyOutput"]
+
+
+@dataclass
+class StrategyOutput:
+    """A strategy's scalar loss and its diagnostics.
+
+    Attributes:
+        loss: scalar tensor to minimise.
+        diagnostics: named tensors; 0-dim ones are logged as ``train/<name>``; others (masks, paths of shape
+            ``(B, W, D+1)``) are for callbacks and plots.
+    """
+
+    loss: torch.Tensor
+    diagnostics: dict[str, torch.Tensor] = field(default_factory=dict)
+
+
+class Strategy(nn.Module):
+    """Base class of the learning strategies.
+
+    Inputs are banded similarities ``(B, W, D+1)`` (see ``zoo.similarity``), ``-inf`` at invalid cells:
+    ``sim_ref_pos`` = S(r, +), ``sim_ref_neg`` = S(r, -), ``sim_neg_pos`` = S(-, +).
+
+    Class attributes tell the caller what to compute:
+        needs_negatives: whether S(r, -) and S(-, +) are used (MIL family).
+        needs_ground_truth: whether ``disparity`` ``(B, W)`` and ``valid`` ``(B, W)`` are used (supervised).
+    """
+
+    needs_negatives: bool = False
+    needs_ground_truth: bool = False
+
+    def forward(
+        self,
+        sim_ref_pos: torch.Tensor,
+        sim_ref_neg: torch.Tensor | None = None,
+        sim_neg_pos: torch.Tensor | None = None,
+        disparity: torch.Tensor | None = None,
+        valid: torch.Tensor | None = None,
+    ) -> StrategyOutput:
+        raise NotImplementedError

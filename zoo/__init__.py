@@ -1,0 +1,36 @@
+"""ssdm's zoo of patch-similarity metrics behind one banded-similarity interface (imports torch only)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from .base import StereoMetric
+from .mccnn import MCCNNFst
+from .similarity import band_similarity, band_to_dense, dense_to_band
+
+__all__ = [
+    "StereoMetric",
+    "MCCNNFst",
+    "band_similarity",
+    "band_to_dense",
+    "dense_to_band",
+    "get_model",
+    "list_models",
+    "MODELS",
+]
+
+MODELS: dict[str, type[StereoMetric]] = {
+    "mccnn_fst": MCCNNFst,
+}
+
+
+def list_models() -> list[str]:
+    """Names accepted by :func:`get_model`."""
+    return sorted(MODELS)
+
+
+def get_model(name: str, **kwargs: Any) -> StereoMetric:
+    """Build a metric by name, e.g. ``get_model("mccnn_fst", preset="middlebury")``."""
+    if name not in MODELS:
+        raise ValueError(f"unknown model {name!r}; valid: {', '.join(list_models())}")
+    return MODELS[name](**kwargs)

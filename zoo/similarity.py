@@ -1,0 +1,139 @@
+"""Banded similarity between epipolar lines, the one interface every metric of the zoo shares.
+
+Convention (x_right = x_left - d): for a reference line ``ref`` (left image) and a positive line ``pos``
+(right image), the banded similarity is ``band[b, i, d] = S(ref_i, pos_{i-d})`` for d = 0..D, and
+``-inf`` where ``i - d < 0``. Memory is ``W * (D + 1)``, never ``W * W``.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+
+__all__ = [
+    "band_similarity",
+    "band_to_dense",
+    "dense_to_band",
+    "check_max_disparity",
+    "BAND_METRICS",
+]
+
+
+def check_max_disparity(max_disparity: int, width: int) -> None:
+    """Raise ``ValueError`` unless ``0 <= max_disparity < width``."""
+    if not isinstance(max_disparity, int) or isinstance(max_disparity, bool):
+        raise TypeError(f"max_disparity must be an int, got {type(max_disparity).__name__}")
+    if max_disparity < 0:
+        raise ValueError(f"max_disparity must be >= 0, got {max_disparity}")
+    if max_disparity >= width:
+        raise ValueError(f"max_disparity must be < the line width {width}, got {max_disparity}")
+
+
+def _pairwise(ref: torch.Tensor, pos: torch.Tensor, metric: str) -> torch.Tensor:
+    """Similarity of aligned descriptors ``(..., F, n)`` x ``(..., F, n)`` -> ``(..., n)``."""
+    if metric == "dot":
+        return (ref * pos).sum(dim=-2)
+    if metric == "l1":
+        return -(ref - pos).abs().sum(dim=-2)
+    if metric == "l2":
+        # eps keeps the gradient finite where two descriptors coincide
+        return -((ref - pos).pow(2).sum(dim=-2) + 1e-12).sqrt()
+    raise ValueError(f"unknown band metric {metric!r}; valid: {sorted(BAND_METRICS)}")
+
+
+BAND_METRICS = ("dot", "l1", "l2")
+
+
+def band_similarity(
+    ref: torch.Tensor, pos: torch.Tensor, max_disparity: int, metric: str = "dot", block: int = 32
+) -> torch.Tensor:
+    """Banded similarity of descriptor lines.
+
+    Args:
+        ref: reference descriptors ``(B, F, W)`` (left image).
+        pos: positive descriptors ``(B, F, W)`` (right image).
+        max_disparity: D, with ``0 <= D < W``.
+        metric: ``"dot"`` (dot product), ``"l1"`` (minus L1 distance) or ``"l2"`` (minus L2 distance).
+        block: disparities handled per matrix product (``"dot"`` only).
+
+    Returns:
+        ``(B, W, D + 1)`` with ``[b, i, d] = S(ref[b, :, i], pos[b, :, i - d])`` and ``-inf`` where ``i < d``.
+
+    Example:
+        >>> r = torch.randn(2, 8, 16); band_similarity(r, r, 3).shape
+        torch.Size([2, 16, 4])
+    """
+    if ref.dim() != 3 or pos.dim() != 3:
+        raise ValueError(f"expected (B, F, W) descriptors, got {tuple(ref.shape)} and {tuple(pos.shape)}")
+    if ref.shape != pos.shape:
+        raise ValueError(f"reference and positive shapes differ: {tuple(ref.shape)} vs {tuple(pos.shape)}")
+    if metric not in BAND_METRICS:
+        raise ValueError(f"unknown band metric {metric!r}; valid: {list(BAND_METRICS)}")
+    batch, _, width = ref.shape
+    check_max_disparity(max_disparity, width)
+    if metric == "dot":
+        return _band_dot(ref, pos, max_disparity, block)
+    columns = []
+    for d in range(max_disparity + 1):
+        sim = _pairwise(ref[..., d:], pos[..., : width - d], metric)
+        columns.append(F.pad(sim, (d, 0), value=float("-inf")))
+    return torch.stack(columns, dim=-1)
+
+
+def _band_dot(ref: torch.Tensor, pos: torch.Tensor, max_disparity: int, block: int) -> torch.Tensor:
+    """Dot-product band by blocked matrix products.
+
+    The line is cut into tiles of ``block`` reference pixels; each tile meets the ``block + D`` positive
+    pixels it can match in one batched matrix product, and the band is read off the product's diagonals.
+    That costs ``(1 + D / block)`` times the FLOPs of the band, at matrix-product speed.
+    """
+    batch, feats, width = ref.shape
+    n_disp = max_disparity + 1
+    n_tiles = -(-width // block)
+    padded = n_tiles * block
+    # ref tiles: (B, T, block, F)
+    ref_t = F.pad(ref, (0, padded - width)).transpose(1, 2).reshape(batch, n_tiles, block, feats)
+    # positive window for tile t covers pixels [t*block - D, t*block + block): pad D on the left
+    pos_p = F.pad(pos, (max_disparity, padded - width)).transpose(1, 2)  # (B, D + padded, F)
+    win = block + max_disparity
+    pos_t = pos_p.unfold(1, win, block)  # (B, T, F, win)
+    prod = torch.matmul(ref_t, pos_t)  # (B, T, block, win); [k, m] = ref(t*block+k) . pos(t*block+m-D)
+    # band[k, d] = prod[k, k + D - d]: gather the diagonal band of each tile
+    k = torch.arange(block, device=ref.device)
+    d = torch.arange(n_disp, device=ref.device)
+    cols = (k[:, None] + max_disparity - d[None, :]).expand(block, n_disp)
+    band = torch.gather(prod, 3, cols.expand(batch, n_tiles, block, n_disp).contiguous())
+    band = band.reshape(batch, padded, n_disp)[:, :width]
+    i = torch.arange(width, device=ref.device)
+    invalid = i[:, None] < d[None, :]
+    return band.masked_fill(invalid, float("-inf"))
+
+
+def band_to_dense(band: torch.Tensor) -> torch.Tensor:
+    """Expand a banded ``(B, W, D+1)`` similarity to the paper's dense ``(B, W, W)`` matrix.
+
+    ``dense[b, i, j] = band[b, i, i - j]`` for ``0 <= i - j <= D`` and ``-inf`` elsewhere. For tests and
+    plots only: memory grows as ``W * W``.
+    """
+    if band.dim() != 3:
+        raise ValueError(f"expected a (B, W, D+1) band, got {tuple(band.shape)}")
+    batch, width, n_disp = band.shape
+    i = torch.arange(width, device=band.device)[:, None]
+    j = torch.arange(width, device=band.device)[None, :]
+    d = i - j
+    inside = (d >= 0) & (d < n_disp)
+    dense = torch.gather(band, 2, d.clamp(0, n_disp - 1).expand(batch, width, width))
+    return dense.masked_fill(~inside, float("-inf"))
+
+
+def dense_to_band(dense: torch.Tensor, max_disparity: int) -> torch.Tensor:
+    """Inverse of :func:`band_to_dense`: ``(B, W, W)`` -> ``(B, W, D+1)``."""
+    if dense.dim() != 3 or dense.shape[1] != dense.shape[2]:
+        raise ValueError(f"expected a square (B, W, W) matrix, got {tuple(dense.shape)}")
+    batch, width, _ = dense.shape
+    check_max_disparity(max_disparity, width)
+    i = torch.arange(width, device=dense.device)[:, None]
+    d = torch.arange(max_disparity + 1, device=dense.device)[None, :]
+    j = i - d
+    band = torch.gather(dense, 2, j.clamp(min=0).expand(batch, width, max_disparity + 1))
+    return band.masked_fill(j < 0, float("-inf"))
