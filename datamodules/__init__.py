@@ -5,7 +5,27 @@ from .lines import LineTripletDataset, PairDataset, pair_to_sample
 from .motorcycle import MotorcycleDataModule, load_motorcycle
 from .pairs import DatasetNotFoundError, StereoPair, normalize_image, to_gray
 
+DATAMODULES: dict[str, type[StereoDataModule]] = {
+    "motorcycle": MotorcycleDataModule,
+}
+
+
+def list_datamodules() -> list[str]:
+    """Names accepted by :func:`get_datamodule`."""
+    return sorted(DATAMODULES)
+
+
+def get_datamodule(name: str, **kwargs) -> StereoDataModule:
+    """Build a datamodule by name, e.g. ``get_datamodule("motorcycle", lines_per_batch=16)``."""
+    if name not in DATAMODULES:
+        raise ValueError(f"unknown dataset {name!r}; valid: {', '.join(list_datamodules())}")
+    return DATAMODULES[name](**kwargs)
+
+
 __all__ = [
+    "DATAMODULES",
+    "get_datamodule",
+    "list_datamodules",
     "StereoDataModule",
     "LineTripletDataset",
     "PairDataset",

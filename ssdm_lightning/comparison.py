@@ -1,0 +1,86 @@
+"""Before/after comparison printed at the end of ``ssdm fit``: untrained, trained, hand-crafted baselines."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import lightning as L
+import torch
+from lightning.pytorch.utilities import rank_zero_info
+
+import zoo
+
+from .module import bad_pixel_counts, wta_disparity
+
+__all__ = ["WTAComparison", "evaluate_wta"]
+
+
+@torch.no_grad()
+def evaluate_wta(metric: zoo.StereoMetric, loader, threshold: float = 3.0, device: torch.device | None = None) -> float:
+    """WTA error in percent of ``metric`` over every pair of ``loader`` with GT (pixels pooled)."""
+    was_training = metric.training
+    metric.eval()
+    bad_total = count_total = 0
+    for batch in loader:
+        left, right = batch["left"], batch["right"]
+        if left.dim() == 3:
+            left, right = left[:, None], right[:, None]
+        if device is not None:
+            left, right = left.to(device), right.to(device)
+        if "disparity" not in batch:
+            continue
+        volume = metric.cost_volume(left, right, int(batch["max_disparity"].reshape(-1)[0]))
+        bad, count = bad_pixel_counts(
+            wta_disparity(volume).cpu(), batch["disparity"], batch["nonocc"], threshold
+        )
+        bad_total += int(bad)
+        count_total += int(count)
+    metric.train(was_training)
+    return float("nan") if count_total == 0 else 100.0 * bad_total / count_total
+
+
+class WTAComparison(L.Callback):
+    """Measures the WTA error of the untrained network and of parameter-free baselines when ``fit`` starts,
+    and of the trained network when it ends, on the same validation pixels; prints a table and writes
+    ``comparison.json`` into the run folder.
+
+    Args:
+        baselines: zoo names of parameter-free costs to compare with (``ad``, ``census``).
+    """
+
+    def __init__(self, baselines: list[str] | None = None) -> None:
+        self.baselines = ["ad"] if baselines is None else list(baselines)
+        self.results: dict[str, float] = {}
+
+    def _loader(self, trainer: L.Trainer):
+        datamodule = trainer.datamodule
+        return None if datamodule is None else datamodule.val_dataloader()
+
+    def on_fit_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
+        if trainer.global_rank != 0 or self._loader(trainer) is None:
+            return
+        hp = pl_module.hparams
+        self.results = {f"{hp.net} untrained" if trainer.global_step == 0 else f"{hp.net} at resume": evaluate_wta(
+            pl_module.metric, self._loader(trainer), hp.wta_threshold, pl_module.device)}
+        for name in self.baselines:
+            baseline = zoo.get_model(name, preset=hp.preset).to(pl_module.device)
+            label = f"{name} {baseline.receptive_field}x{baseline.receptive_field}"
+            self.results[label] = evaluate_wta(baseline, self._loader(trainer), hp.wta_threshold, pl_module.device)
+
+    def on_fit_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
+        if trainer.global_rank != 0 or self._loader(trainer) is None:
+            return
+        hp = pl_module.hparams
+        self.results[f"{hp.net} trained ({hp.strategy}, {trainer.global_step} steps)"] = evaluate_wta(
+            pl_module.metric, self._loader(trainer), hp.wta_threshold, pl_module.device
+        )
+        width = max(len(k) for k in self.results)
+        lines = [f"{'metric':<{width}}  WTA error (% of valid GT pixels off by > {hp.wta_threshold:g} px)"]
+        lines += [f"{k:<{width}}  {v:6.2f}" for k, v in self.results.items()]
+        rank_zero_info("[ssdm] " + "\n[ssdm] ".join(lines))
+        if trainer.log_dir is not None:
+            path = Path(trainer.log_dir) / "comparison.json"
+            if not path.exists():
+                path.parent.mkdir(parents=True, exist_ok=True)
+                path.write_text(json.dumps(self.results, indent=2))
