@@ -4,9 +4,11 @@ from .base import StereoDataModule
 from .lines import LineTripletDataset, PairDataset, pair_to_sample
 from .motorcycle import MotorcycleDataModule, load_motorcycle
 from .pairs import DatasetNotFoundError, StereoPair, normalize_image, to_gray
+from .synthetic import SyntheticDataModule, make_synthetic_pair
 
 DATAMODULES: dict[str, type[StereoDataModule]] = {
     "motorcycle": MotorcycleDataModule,
+    "synthetic": SyntheticDataModule,
 }
 
 
@@ -31,6 +33,8 @@ __all__ = [
     "PairDataset",
     "pair_to_sample",
     "MotorcycleDataModule",
+    "SyntheticDataModule",
+    "make_synthetic_pair",
     "load_motorcycle",
     "DatasetNotFoundError",
     "StereoPair",

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import os
 import sys
+from pathlib import Path
 from typing import Sequence
 
 from lightning.pytorch.callbacks import ModelCheckpoint
@@ -20,14 +21,14 @@ from lightning.pytorch.cli import LightningArgumentParser, LightningCLI
 
 import datamodules
 import zoo
-from datamodules import DATAMODULES, StereoDataModule
+from datamodules import DATAMODULES, DatasetNotFoundError, StereoDataModule
 
 from .comparison import WTAComparison
-from .module import SSDMModule
+from .module import CheckpointMismatchError, SSDMModule
 from .progress import LinesPerSecond, RunInfo
 from .strategies import list_strategies
 
-__all__ = ["main", "expand_short_forms", "SSDMCLI", "ShortFormError"]
+__all__ = ["main", "build_cli", "find_last_checkpoint", "expand_short_forms", "SSDMCLI", "ShortFormError"]
 
 SUBCOMMANDS = ("fit", "validate", "test", "predict")
 CHECKPOINT_KEYWORDS = ("last", "best", "hpc", "registry")
@@ -102,15 +103,15 @@ def _check_paths(argv: Sequence[str]) -> None:
     """Fail fast, in one line, on a config file or checkpoint that does not exist."""
     for k, arg in enumerate(argv):
         option, eq, value = arg.partition("=")
-        if option in ("--config", "-c", "--ckpt_path"):
-            if not eq:
-                value = argv[k + 1] if k + 1 < len(argv) else ""
-            if option == "--ckpt_path" and value in CHECKPOINT_KEYWORDS:
-                continue
-            if value and not _is_config_value(value) or option == "--ckpt_path":
-                if not os.path.isfile(value):
-                    what = "checkpoint" if option == "--ckpt_path" else "config file"
-                    raise ShortFormError(f"{what} {value!r} given to {option} does not exist")
+        if option not in ("--config", "-c", "--ckpt_path"):
+            continue
+        if not eq:
+            value = argv[k + 1] if k + 1 < len(argv) else ""
+        if option == "--ckpt_path":
+            if value not in CHECKPOINT_KEYWORDS and not os.path.isfile(value):
+                raise ShortFormError(f"checkpoint {value!r} given to --ckpt_path does not exist")
+        elif not value.lstrip().startswith(("{", "[")) and not os.path.isfile(value):
+            raise ShortFormError(f"config file {value!r} given to {option} does not exist")
 
 
 def _strip_height(net: str, preset: str) -> int:
@@ -124,13 +125,62 @@ NAMES_HELP = (
 )
 
 
+class LastCheckpointNotFoundError(FileNotFoundError):
+    """``--ckpt_path last`` with no earlier run to resume."""
+
+
+def find_last_checkpoint(runs_root: str | Path) -> Path:
+    """The newest ``<runs_root>/version_*/checkpoints/last.ckpt``.
+
+    Raises:
+        FileNotFoundError: naming the folder searched, when no run there has a ``last.ckpt``.
+    """
+    candidates = list(Path(runs_root).glob("version_*/checkpoints/last.ckpt"))
+    if not candidates:
+        raise LastCheckpointNotFoundError(f"--ckpt_path last: no run under {runs_root} has checkpoints/last.ckpt")
+    return max(candidates, key=lambda p: p.stat().st_mtime)
+
+
 class SSDMCLI(LightningCLI):
-    """LightningCLI with ssdm's run folders, checkpoints and short forms."""
+    """LightningCLI with ssdm's run folders, checkpoints and short forms.
+
+    ``--ckpt_path last`` means the ``last.ckpt`` of the newest earlier run (each run has its own folder, so
+    Lightning's own "last" would look in the new, empty one); the resumed run logs into a new folder.
+    """
+
+    def _resolve_last(self) -> None:
+        config = self.config_init[self.subcommand]
+        if config.get("ckpt_path") != "last":
+            return
+        logger = self.trainer.logger
+        root = Path(logger.root_dir) if logger is not None and getattr(logger, "root_dir", None) else Path(
+            self.trainer.default_root_dir
+        )
+        config["ckpt_path"] = str(find_last_checkpoint(root))
+        print(f"[ssdm] resuming from {config['ckpt_path']}")
+
+    def before_fit(self) -> None:
+        self._resolve_last()
+
+    def before_validate(self) -> None:
+        self._resolve_last()
+
+    def before_test(self) -> None:
+        self._resolve_last()
+
+    def before_predict(self) -> None:
+        self._resolve_last()
 
     def add_arguments_to_parser(self, parser: LightningArgumentParser) -> None:
         parser.add_lightning_class_args(ModelCheckpoint, "checkpoint")
-        parser.set_defaults({"checkpoint.save_last": True, "checkpoint.filename": "step{step:06d}",
-                             "checkpoint.auto_insert_metric_name": False})
+        parser.set_defaults(
+            {
+                "checkpoint.save_last": True,
+                "checkpoint.filename": "step{step:06d}",
+                "checkpoint.auto_insert_metric_name": False,
+                "checkpoint.every_n_train_steps": 100,
+            }
+        )
         parser.link_arguments(("model.net", "model.preset"), "data.init_args.strip_height", compute_fn=_strip_height)
         parser.description = NAMES_HELP.format(
             models=", ".join(zoo.list_models()),
@@ -139,15 +189,12 @@ class SSDMCLI(LightningCLI):
         )
 
 
-def main(args: Sequence[str] | None = None) -> None:
-    argv = list(sys.argv[1:] if args is None else args)
-    try:
-        _check_paths(argv)
-        argv = expand_short_forms(argv)
-    except ShortFormError as err:
-        print(f"ssdm: error: {err}", file=sys.stderr)
-        raise SystemExit(2) from None
-    SSDMCLI(
+USER_ERRORS = (CheckpointMismatchError, DatasetNotFoundError, LastCheckpointNotFoundError)
+
+
+def build_cli(argv: Sequence[str], run: bool = True) -> SSDMCLI:
+    """The CLI on already translated arguments (``run=False`` instantiates without running a subcommand)."""
+    return SSDMCLI(
         SSDMModule,
         StereoDataModule,
         subclass_mode_data=True,
@@ -160,9 +207,28 @@ def main(args: Sequence[str] | None = None) -> None:
             },
             "callbacks": [RunInfo(), LinesPerSecond(), WTAComparison()],
         },
-        args=argv,
-        parser_kwargs={"parser_mode": "omegaconf"} if False else None,
+        args=list(argv),
+        run=run,
     )
+
+
+def main(args: Sequence[str] | None = None) -> SSDMCLI:
+    """Run the ``ssdm`` command on ``args`` (default: ``sys.argv[1:]``); returns the finished CLI."""
+    argv = list(sys.argv[1:] if args is None else args)
+    try:
+        _check_paths(argv)
+        argv = expand_short_forms(argv)
+    except ShortFormError as err:
+        print(f"ssdm: error: {err}", file=sys.stderr)
+        raise SystemExit(2) from None
+    try:
+        return build_cli(argv)
+    except USER_ERRORS as err:
+        # the user's input is at fault: one line naming it, no traceback wall (SSDM_DEBUG=1 shows it)
+        if os.environ.get("SSDM_DEBUG"):
+            raise
+        print(f"ssdm: error: {err}", file=sys.stderr)
+        raise SystemExit(1) from None
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -13,9 +13,13 @@ import zoo
 
 from .strategies import get_strategy, list_strategies
 
-__all__ = ["SSDMModule", "wta_disparity", "bad_pixel_counts"]
+__all__ = ["SSDMModule", "CheckpointMismatchError", "wta_disparity", "bad_pixel_counts"]
 
 log = logging.getLogger(__name__)
+
+
+class CheckpointMismatchError(ValueError):
+    """A checkpoint whose architecture differs from the configured one."""
 
 
 def wta_disparity(cost_volume: torch.Tensor) -> torch.Tensor:
@@ -105,6 +109,16 @@ class SSDMModule(L.LightningModule):
                 f"data.strip_height {strip} is shorter than the receptive field {self.metric.receptive_field} of "
                 f"{self.hparams.net} (preset {self.hparams.preset})"
             )
+
+    def on_load_checkpoint(self, checkpoint: dict) -> None:
+        # a checkpoint of another architecture fails here, in one sentence, before any weight is loaded
+        saved = checkpoint.get("hyper_parameters", {})
+        for key in ("net", "preset"):
+            if key in saved and saved[key] != self.hparams[key]:
+                raise CheckpointMismatchError(
+                    f"checkpoint was trained with {key}={saved[key]!r}, but this run has {key}={self.hparams[key]!r}; "
+                    f"pass --model.{key} {saved[key]}"
+                )
 
     def configure_optimizers(self) -> torch.optim.Optimizer:
         return torch.optim.Adam(self.metric.parameters(), lr=self.hparams.lr)

@@ -1,0 +1,43 @@
+"""A few `fit` steps through the real CLI on generated data; `test` reproduces the trained number."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+from ssdm_lightning.cli import main
+
+SYNTHETIC = [
+    "--data", "synthetic",
+    "--data.lines_per_batch", "4",
+    "--data.batches_per_epoch", "3",
+    "--trainer.max_steps", "3",
+    "--trainer.accelerator", "cpu",
+    "--trainer.enable_progress_bar", "false",
+    "--model.lr", "0.001",
+]
+
+
+def _run_dirs(root: Path) -> list[Path]:
+    return sorted((root / "runs" / "ssdm").glob("version_*"))
+
+
+def test_fit_then_test_reproduces_number(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    main(["fit", "--model", "mccnn_fst", "--strategy", "contrastive_dp", *SYNTHETIC])
+    (run,) = _run_dirs(tmp_path)
+    last = run / "checkpoints" / "last.ckpt"
+    assert last.is_file()
+    assert (run / "config.yaml").is_file()
+    comparison = json.loads((run / "comparison.json").read_text())
+    assert any("untrained" in k for k in comparison) and any(k.startswith("ad ") for k in comparison)
+    trained = [v for k, v in comparison.items() if "trained (" in k][0]
+    out = capsys.readouterr().out
+    assert "logs:" in out and "checkpoints:" in out
+
+    # a second run never overwrites the first, and `test` reproduces the number measured after training
+    cli = main(["test", "--model", "mccnn_fst", *SYNTHETIC, "--ckpt_path", str(last)])
+    runs = _run_dirs(tmp_path)
+    assert len(runs) == 2 and last.is_file()
+    assert cli.trainer.callback_metrics["test/wta_error"].item() == pytest.approx(trained, abs=1e-4)

@@ -1,0 +1,120 @@
+"""The ssdm command: short forms, their errors, help, and every YAML in configs/."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+import zoo
+from ssdm_lightning.cli import ShortFormError, build_cli, expand_short_forms, main
+from ssdm_lightning.strategies import list_strategies
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def test_short_forms_translate_to_config_keys():
+    argv = ["fit", "--model", "mccnn_fst", "--strategy=contrastive_dp", "--data", "motorcycle", "--trainer.max_steps", "3"]
+    assert expand_short_forms(argv) == [
+        "fit",
+        "--model.net",
+        "mccnn_fst",
+        "--model.strategy",
+        "contrastive_dp",
+        "--data",
+        "datamodules.motorcycle.MotorcycleDataModule",
+        "--trainer.max_steps",
+        "3",
+    ]
+
+
+def test_yaml_values_keep_lightning_meaning():
+    argv = ["fit", "--model", "configs/model/x.yaml", "--data=d.yml"]
+    assert expand_short_forms(argv) == ["fit", "--model", "configs/model/x.yaml", "--data", "d.yml"]
+
+
+def test_trainer_strategy_is_untouched():
+    argv = ["fit", "--trainer.strategy", "ddp"]
+    assert expand_short_forms(argv) == argv
+
+
+@pytest.mark.parametrize(
+    "option, valid",
+    [("--model", zoo.list_models), ("--strategy", list_strategies), ("--data", lambda: ["motorcycle"])],
+)
+def test_unknown_name_lists_valid_ones(option, valid):
+    with pytest.raises(ShortFormError) as err:
+        expand_short_forms(["fit", option, "no_such_name"])
+    message = str(err.value)
+    assert "no_such_name" in message
+    for name in valid():
+        assert name in message
+
+
+@pytest.mark.parametrize(
+    "argv, needle",
+    [
+        (["fit", "--model", "no_such_net"], "unknown model 'no_such_net'"),
+        (["fit", "--strategy", "nope"], "unknown strategy 'nope'"),
+        (["fit", "--data", "nope"], "unknown dataset 'nope'"),
+        (["fit", "--config", "no/such/config.yaml"], "config file 'no/such/config.yaml'"),
+        (["test", "--config", "configs/demo.yaml", "--ckpt_path", "missing.ckpt"], "checkpoint 'missing.ckpt'"),
+    ],
+)
+def test_bad_input_is_one_line_and_exit_2(argv, needle, capsys, monkeypatch):
+    monkeypatch.chdir(REPO)
+    with pytest.raises(SystemExit) as exit_info:
+        main(argv)
+    assert exit_info.value.code == 2
+    err = capsys.readouterr().err.strip()
+    assert needle in err
+    assert len(err.splitlines()) == 1
+    assert "Traceback" not in err
+
+
+def test_fit_help_lists_valid_names(capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        main(["fit", "--help"])
+    assert exit_info.value.code == 0
+    out = " ".join(capsys.readouterr().out.split())
+    for name in zoo.list_models() + list_strategies() + ["motorcycle"]:
+        assert name in out
+    assert "--trainer.strategy" in out
+
+
+def _configs(folder: str) -> list[Path]:
+    return sorted((REPO / "configs" / folder).glob("*.yaml"))
+
+
+@pytest.mark.parametrize("path", sorted((REPO / "configs").glob("*.yaml")) + _configs("experiments"), ids=lambda p: p.name)
+def test_full_configs_parse(path, capsys, monkeypatch):
+    monkeypatch.chdir(REPO)
+    with pytest.raises(SystemExit) as exit_info:
+        main(["fit", "--config", str(path), "--print_config"])
+    assert exit_info.value.code == 0
+    assert "model:" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("path", _configs("model") + _configs("strategy"), ids=lambda p: p.name)
+def test_model_and_strategy_fragments_parse(path, capsys, monkeypatch):
+    monkeypatch.chdir(REPO)
+    with pytest.raises(SystemExit) as exit_info:
+        main(["fit", "--config", "configs/demo.yaml", "--model", str(path), "--print_config"])
+    assert exit_info.value.code == 0
+
+
+@pytest.mark.parametrize("path", _configs("data"), ids=lambda p: p.name)
+def test_data_fragments_parse(path, capsys, monkeypatch):
+    monkeypatch.chdir(REPO)
+    with pytest.raises(SystemExit) as exit_info:
+        main(["fit", "--config", "configs/demo.yaml", "--data", str(path), "--print_config"])
+    assert exit_info.value.code == 0
+
+
+@pytest.mark.parametrize("preset, height", [("kitti", 9), ("middlebury", 11)])
+def test_strip_height_follows_receptive_field(preset, height, monkeypatch):
+    monkeypatch.chdir(REPO)
+    cli = build_cli(
+        ["--config", "configs/demo.yaml", "--model.preset", preset, "--trainer.logger", "false"], run=False
+    )
+    assert cli.datamodule.strip_height == height == cli.model.metric.receptive_field
