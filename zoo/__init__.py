@@ -5,12 +5,19 @@ from __future__ import annotations
 from typing import Any
 
 from .base import StereoMetric
-from .mccnn import MCCNNFst
+from .embedding import L2Embedding, SiameseUnshared
+from .handcrafted import AbsoluteDifference, Census
+from .mccnn import MCCNNAcrt, MCCNNFst
 from .similarity import band_similarity, band_to_dense, dense_to_band
 
 __all__ = [
     "StereoMetric",
     "MCCNNFst",
+    "MCCNNAcrt",
+    "L2Embedding",
+    "SiameseUnshared",
+    "AbsoluteDifference",
+    "Census",
     "band_similarity",
     "band_to_dense",
     "dense_to_band",
@@ -21,6 +28,11 @@ __all__ = [
 
 MODELS: dict[str, type[StereoMetric]] = {
     "mccnn_fst": MCCNNFst,
+    "mccnn_acrt": MCCNNAcrt,
+    "l2_embedding": L2Embedding,
+    "siamese_unshared": SiameseUnshared,
+    "ad": AbsoluteDifference,
+    "census": Census,
 }
 
 

@@ -29,7 +29,8 @@ class StereoMetric(nn.Module):
     Attributes:
         in_channels: channels of the input images (1 for gray).
         receptive_field: the side of the square patch one descriptor sees (odd).
-        band_metric: how descriptors compare: ``"dot"``, ``"l1"`` or ``"l2"`` (see ``band_similarity``).
+        band_metric: how descriptors compare: ``"dot"``, ``"l1"`` or ``"l2"`` (see ``band_similarity``), or
+            ``"head"`` for a learned head that overrides ``similarity`` (``mccnn_acrt``).
         trainable: False for the parameter-free baselines.
     """
 
@@ -37,6 +38,9 @@ class StereoMetric(nn.Module):
     receptive_field: int = 1
     band_metric: str = "dot"
     trainable: bool = True
+    #: rows embedded and compared at a time when gradients are off (0: whole images). Valid because every
+    #: metric of the zoo is row-local: a row's descriptor depends only on rows within receptive_field // 2.
+    row_chunk: int = 32
 
     def _embed(self, image: torch.Tensor, side: str, pad_height: bool) -> torch.Tensor:
         raise NotImplementedError
@@ -69,7 +73,30 @@ class StereoMetric(nn.Module):
         if side not in SIDES:
             raise ValueError(f"side must be one of {SIDES}, got {side!r}")
         self._check_image(image, "image", 1 if pad_height else self.receptive_field)
-        return self._embed(image, side, pad_height)
+        height = image.shape[2]
+        rows = self._rows_per_chunk(height)
+        if not pad_height or rows >= height:
+            return self._embed(image, side, pad_height)
+        return torch.cat(
+            [self._embed_rows(image, side, r0, min(height, r0 + rows)) for r0 in range(0, height, rows)], dim=2
+        )
+
+    def _rows_per_chunk(self, height: int) -> int:
+        """Row chunk for whole images: chunks keep activations in cache; with gradients on, no chunking
+        (the halo rows would be recomputed and the graph kept anyway)."""
+        if self.row_chunk <= 0 or torch.is_grad_enabled():
+            return height
+        return self.row_chunk
+
+    def _embed_rows(self, image: torch.Tensor, side: str, r0: int, r1: int) -> torch.Tensor:
+        """Rows ``r0..r1-1`` of the whole-image embedding ``(B, F, r1 - r0, W)``.
+
+        Embeds the rows with a halo of ``receptive_field // 2`` rows each side: the per-layer zero padding
+        of the halo's edge reaches at most that many rows in, so the kept rows equal the full embedding's.
+        """
+        half = self.receptive_field // 2
+        lo, hi = max(0, r0 - half), min(image.shape[2], r1 + half)
+        return self._embed(image[:, :, lo:hi], side, True)[:, :, r0 - lo : r1 - lo]
 
     def similarity(self, ref: torch.Tensor, pos: torch.Tensor, max_disparity: int) -> torch.Tensor:
         """Banded similarity of descriptor lines ``(B, F, W)`` x ``(B, F, W)`` -> ``(B, W, D+1)``."""
@@ -124,10 +151,25 @@ class StereoMetric(nn.Module):
             raise ValueError(f"left and right images differ: {tuple(left.shape)} vs {tuple(right.shape)}")
         batch, _, height, width = left.shape
         check_max_disparity(max_disparity, width)
-        fl = self.embed(left, "left")
-        fr = self.embed(right, "right")
-        feats = fl.shape[1]
-        lines_l = fl.permute(0, 2, 1, 3).reshape(batch * height, feats, width)
-        lines_r = fr.permute(0, 2, 1, 3).reshape(batch * height, feats, width)
-        band = self.similarity(lines_l, lines_r, max_disparity)  # (B*H, W, D+1)
-        return band.reshape(batch, height, width, max_disparity + 1).permute(0, 3, 1, 2)
+        rows = self._rows_per_chunk(height)
+        if rows >= height:
+            band = self._rows_band(self._embed(left, "left", True), self._embed(right, "right", True), max_disparity)
+            return band.permute(0, 3, 1, 2)
+        # chunks of rows: embed, compare and write into one preallocated volume, so only the volume itself
+        # (B * H * W * (D+1) floats) grows with the image
+        out = left.new_empty(batch, height, width, max_disparity + 1)
+        for r0 in range(0, height, rows):
+            r1 = min(height, r0 + rows)
+            fl = self._embed_rows(left, "left", r0, r1)
+            fr = self._embed_rows(right, "right", r0, r1)
+            out[:, r0:r1] = self._rows_band(fl, fr, max_disparity)
+        return out.permute(0, 3, 1, 2)
+
+    def _rows_band(self, fl: torch.Tensor, fr: torch.Tensor, max_disparity: int) -> torch.Tensor:
+        """Band of every row of descriptor maps ``(B, F, h, W)`` x2 -> ``(B, h, W, D+1)``."""
+        batch, feats, rows, width = fl.shape
+        # (B, F, h, W) -> (B*h, F, W): a view when the maps are channels-last
+        lines_l = fl.permute(0, 2, 1, 3).reshape(batch * rows, feats, width)
+        lines_r = fr.permute(0, 2, 1, 3).reshape(batch * rows, feats, width)
+        band = self.similarity(lines_l, lines_r, max_disparity)  # (B*h, W, D+1)
+        return band.reshape(batch, rows, width, max_disparity + 1)

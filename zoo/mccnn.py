@@ -1,38 +1,57 @@
-"""MC-CNN networks (Zbontar & LeCun 2016): the fast (cosine) architecture."""
+"""MC-CNN networks (Zbontar & LeCun 2016): the fast (cosine) and the accurate (fully connected head) ones."""
 
 from __future__ import annotations
 
 import torch
 import torch.nn.functional as F
 from torch import nn
+from torch.utils.checkpoint import checkpoint
 
 from .base import StereoMetric
+from .similarity import check_max_disparity
 
-__all__ = ["ConvTower", "MCCNNFst", "PRESETS"]
+__all__ = ["ConvTower", "MCCNNFst", "MCCNNAcrt", "PRESETS", "ACRT_PRESETS", "check_preset"]
 
-# Layers per preset, from the MC-CNN paper (fst: KITTI 4 conv layers -> 9x9, Middlebury 5 -> 11x11).
+# Conv layers per preset, from the MC-CNN paper (fst: KITTI 4 conv layers -> 9x9, Middlebury 5 -> 11x11).
 PRESETS = {"kitti": 4, "middlebury": 5}
+# acrt: (conv layers, hidden fully connected layers of 384 units); KITTI 4 / 4, Middlebury 5 / 3.
+ACRT_PRESETS = {"kitti": (4, 4), "middlebury": (5, 3)}
 
 
 def check_preset(preset: str) -> int:
+    """Conv layers of a preset; ``ValueError`` listing the valid presets otherwise."""
     if preset not in PRESETS:
         raise ValueError(f"unknown preset {preset!r}; valid: {sorted(PRESETS)}")
     return PRESETS[preset]
 
 
 class ConvTower(nn.Module):
-    """3x3 convolutions with ReLU between them and none after the last.
+    """3x3 convolutions with ReLU between them (and after the last one only if ``final_relu``).
 
-    Width is always zero-padded per layer; height only for whole images (see :mod:`zoo.base`).
+    Width is always zero-padded per layer; height only for whole images (see :mod:`zoo.base`). Activations
+    are kept channels-last, which is what the CPU convolution kernels (oneDNN) run fastest on; the values
+    are the same as with the default layout.
+
+    Args:
+        in_channels: input channels.
+        num_layers: conv layers (>= 1).
+        features: feature maps per layer.
+        kernel_size: odd kernel side.
+        final_relu: ReLU after the last conv too (MC-CNN acrt); fst leaves it out so descriptors can be
+            negative before normalisation.
     """
 
-    def __init__(self, in_channels: int, num_layers: int, features: int, kernel_size: int = 3) -> None:
+    def __init__(
+        self, in_channels: int, num_layers: int, features: int, kernel_size: int = 3, final_relu: bool = False
+    ) -> None:
         super().__init__()
         if num_layers < 1:
             raise ValueError(f"num_layers must be >= 1, got {num_layers}")
         if kernel_size % 2 != 1:
             raise ValueError(f"kernel_size must be odd, got {kernel_size}")
         self.kernel_size = kernel_size
+        self.final_relu = final_relu
+        self.features = features
         self.convs = nn.ModuleList(
             nn.Conv2d(in_channels if k == 0 else features, features, kernel_size) for k in range(num_layers)
         )
@@ -44,11 +63,13 @@ class ConvTower(nn.Module):
     def forward(self, image: torch.Tensor, pad_height: bool = True) -> torch.Tensor:
         """``(B, C, H, W)`` -> ``(B, F, H, W)`` (or ``H - receptive_field + 1`` rows without height padding)."""
         half = self.kernel_size // 2
-        pad = (half, half, half, half) if pad_height else (half, half, 0, 0)
-        x = image
+        # conv2d's own zero padding is the same as F.pad with zeros, without the extra copy per layer
+        padding = (half, half) if pad_height else (0, half)
+        x = image.contiguous(memory_format=torch.channels_last)
+        last = len(self.convs) - 1
         for k, conv in enumerate(self.convs):
-            x = conv(F.pad(x, pad))
-            if k + 1 < len(self.convs):
+            x = F.conv2d(x, conv.weight, conv.bias, padding=padding)
+            if k < last or self.final_relu:
                 x = F.relu(x)
         return x
 
@@ -80,4 +101,118 @@ class MCCNNFst(StereoMetric):
         return F.normalize(self.tower(image, pad_height), dim=1, eps=1e-8)
 
     def similarity(self, ref: torch.Tensor, pos: torch.Tensor, max_disparity: int) -> torch.Tensor:
-        return (super().similarity(ref, pos, max_disparity) + 1.0) / 2.0
+        band = super().similarity(ref, pos, max_disparity)
+        # in place: the band is a fresh tensor and neither op needs it saved for backward
+        return band.add_(1.0).mul_(0.5)
+
+
+class MCCNNAcrt(StereoMetric):
+    """MC-CNN acrt: a conv tower and a fully connected head on the two concatenated descriptors.
+
+    ``S(a, b) = sigmoid(fc_out(relu(... relu(fc_1([a; b])))))`` in (0, 1). Following MC-CNN's code (and
+    Pandora's port), the tower has a ReLU after its last conv too: the head, not a normalisation, reads the
+    descriptors. ``fc_layers`` counts the hidden layers of ``fc_units``; a last linear layer maps to one
+    logit (KITTI: 224-384-384-384-384-1, Middlebury: 224-384-384-384-1).
+
+    The head runs only on the ``W * (D + 1)`` pairs of the band, in chunks of ``pairs_per_chunk`` pairs so
+    memory stays bounded (``pairs_per_chunk * fc_units`` floats per activation). The first layer is split:
+    ``fc_1([a; b]) = W_a a + W_b b + c``, so each descriptor is projected once and each pair costs one add.
+    With gradients on, each chunk is checkpointed (recomputed in backward) so training memory is bounded too.
+
+    Args:
+        preset: ``"kitti"`` (4 conv, 4 FC) or ``"middlebury"`` (5 conv, 3 FC).
+        features: conv feature maps (112).
+        fc_units: hidden units of the head (384).
+        num_layers: overrides the preset's conv layer count.
+        fc_layers: overrides the preset's hidden FC layer count.
+        in_channels: 1 for gray input.
+        pairs_per_chunk: pairs the head evaluates at once.
+    """
+
+    band_metric = "head"  # a learned head, not one of band_similarity's metrics
+
+    def __init__(
+        self,
+        preset: str = "kitti",
+        features: int = 112,
+        fc_units: int = 384,
+        num_layers: int | None = None,
+        fc_layers: int | None = None,
+        in_channels: int = 1,
+        pairs_per_chunk: int = 32768,
+    ) -> None:
+        super().__init__()
+        check_preset(preset)
+        conv_default, fc_default = ACRT_PRESETS[preset]
+        layers = conv_default if num_layers is None else num_layers
+        hidden = fc_default if fc_layers is None else fc_layers
+        if hidden < 1:
+            raise ValueError(f"fc_layers must be >= 1, got {hidden}")
+        if pairs_per_chunk < 1:
+            raise ValueError(f"pairs_per_chunk must be >= 1, got {pairs_per_chunk}")
+        self.in_channels = in_channels
+        self.pairs_per_chunk = pairs_per_chunk
+        self.tower = ConvTower(in_channels, layers, features, final_relu=True)
+        self.receptive_field = self.tower.receptive_field
+        self.fc = nn.ModuleList(
+            nn.Linear(2 * features if k == 0 else fc_units, fc_units) for k in range(hidden)
+        )
+        self.out = nn.Linear(fc_units, 1)
+
+    def _embed(self, image: torch.Tensor, side: str, pad_height: bool) -> torch.Tensor:
+        return self.tower(image, pad_height)
+
+    def head(self, ref: torch.Tensor, pos: torch.Tensor) -> torch.Tensor:
+        """Similarity of aligned descriptor pairs ``(..., F)`` x ``(..., F)`` -> ``(...)`` (plain, unsplit)."""
+        x = torch.cat([ref, pos], dim=-1)
+        for layer in self.fc:
+            x = F.relu(layer(x))
+        return torch.sigmoid(self.out(x)).squeeze(-1)
+
+    def _head_chunk(self, ref_proj: torch.Tensor, pos_proj: torch.Tensor, d0: int, d1: int) -> torch.Tensor:
+        """Head on disparities ``d0..d1-1`` of lines: projections ``(N, W, U)``, ``(N, D + W, U)`` -> ``(N, W, d1 - d0)``.
+
+        ``pos_proj`` is padded with ``D`` zero rows on the left, so ``pos_{i-d}`` sits at row ``i + D - d``.
+        """
+        width = ref_proj.shape[1]
+        shift = pos_proj.shape[1] - width  # = D
+        shifted = torch.stack([pos_proj[:, shift - d : shift - d + width] for d in range(d0, d1)], dim=2)
+        x = F.relu(ref_proj.unsqueeze(2) + shifted)  # (N, W, d1 - d0, U)
+        for layer in self.fc[1:]:
+            x = F.relu(layer(x))
+        return torch.sigmoid(self.out(x)).squeeze(-1)
+
+    def similarity(self, ref: torch.Tensor, pos: torch.Tensor, max_disparity: int) -> torch.Tensor:
+        """Banded head similarity of descriptor lines ``(B, F, W)`` x ``(B, F, W)`` -> ``(B, W, D+1)``."""
+        if ref.dim() != 3 or pos.dim() != 3:
+            raise ValueError(f"expected (B, F, W) descriptors, got {tuple(ref.shape)} and {tuple(pos.shape)}")
+        if ref.shape != pos.shape:
+            raise ValueError(f"reference and positive shapes differ: {tuple(ref.shape)} vs {tuple(pos.shape)}")
+        feats = self.fc[0].in_features // 2
+        if ref.shape[1] != feats:
+            raise ValueError(f"expected {feats} descriptor channels, got {ref.shape[1]}")
+        lines, _, width = ref.shape
+        check_max_disparity(max_disparity, width)
+        w_first, b_first = self.fc[0].weight, self.fc[0].bias
+        ref_proj = F.linear(ref.transpose(1, 2), w_first[:, :feats], b_first)  # (B, W, U)
+        pos_proj = F.linear(pos.transpose(1, 2), w_first[:, feats:])  # (B, W, U)
+        pos_proj = F.pad(pos_proj, (0, 0, max_disparity, 0))  # (B, D + W, U)
+        n_disp = max_disparity + 1
+        lines_per_chunk = max(1, min(lines, self.pairs_per_chunk // width))
+        disp_per_chunk = max(1, min(n_disp, self.pairs_per_chunk // (lines_per_chunk * width)))
+        grad = torch.is_grad_enabled() and (ref_proj.requires_grad or pos_proj.requires_grad)
+        rows = []
+        for l0 in range(0, lines, lines_per_chunk):
+            rp, pp = ref_proj[l0 : l0 + lines_per_chunk], pos_proj[l0 : l0 + lines_per_chunk]
+            cols = []
+            for d0 in range(0, n_disp, disp_per_chunk):
+                d1 = min(n_disp, d0 + disp_per_chunk)
+                if grad:
+                    cols.append(checkpoint(self._head_chunk, rp, pp, d0, d1, use_reentrant=False))
+                else:
+                    cols.append(self._head_chunk(rp, pp, d0, d1))
+            rows.append(torch.cat(cols, dim=2))
+        band = torch.cat(rows, dim=0)
+        i = torch.arange(width, device=ref.device)[:, None]
+        d = torch.arange(n_disp, device=ref.device)[None, :]
+        return band.masked_fill(i < d, float("-inf"))

@@ -1,0 +1,72 @@
+"""Conv-tower metrics beside MC-CNN fst: an L2-distance embedding and a Siamese net with unshared towers."""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+
+from .base import SIDES, StereoMetric
+from .mccnn import ConvTower, check_preset
+
+__all__ = ["L2Embedding", "SiameseUnshared"]
+
+
+class L2Embedding(StereoMetric):
+    """A conv tower like fst's without normalisation; similarity = minus the L2 distance of descriptors.
+
+    Args:
+        preset: ``"kitti"`` (4 layers, 9x9) or ``"middlebury"`` (5 layers, 11x11).
+        features: feature maps per layer (64).
+        num_layers: overrides the preset's layer count.
+        in_channels: 1 for gray input.
+    """
+
+    band_metric = "l2"
+
+    def __init__(
+        self, preset: str = "kitti", features: int = 64, num_layers: int | None = None, in_channels: int = 1
+    ) -> None:
+        super().__init__()
+        layers = check_preset(preset) if num_layers is None else num_layers
+        self.in_channels = in_channels
+        self.tower = ConvTower(in_channels, layers, features)
+        self.receptive_field = self.tower.receptive_field
+
+    def _embed(self, image: torch.Tensor, side: str, pad_height: bool) -> torch.Tensor:
+        return self.tower(image, pad_height)
+
+
+class SiameseUnshared(StereoMetric):
+    """Two fst-like towers with separate weights: ``side="left"`` uses the left one, ``"right"`` the right.
+
+    Descriptors are L2-normalised and compared by ``(cos + 1) / 2`` like fst. The side is the image a line
+    comes from, not its role: MIL's ``S(-, +)`` compares two right-image lines, so both go through the right
+    tower (``line_similarity(neg, pos, D, ref_side="right", pos_side="right")``).
+
+    Args:
+        preset: ``"kitti"`` (4 layers, 9x9) or ``"middlebury"`` (5 layers, 11x11).
+        features: feature maps per layer (64).
+        num_layers: overrides the preset's layer count.
+        in_channels: 1 for gray input.
+    """
+
+    band_metric = "dot"
+
+    def __init__(
+        self, preset: str = "kitti", features: int = 64, num_layers: int | None = None, in_channels: int = 1
+    ) -> None:
+        super().__init__()
+        layers = check_preset(preset) if num_layers is None else num_layers
+        self.in_channels = in_channels
+        self.tower_left = ConvTower(in_channels, layers, features)
+        self.tower_right = ConvTower(in_channels, layers, features)
+        self.receptive_field = self.tower_left.receptive_field
+
+    def _embed(self, image: torch.Tensor, side: str, pad_height: bool) -> torch.Tensor:
+        if side not in SIDES:
+            raise ValueError(f"side must be one of {SIDES}, got {side!r}")
+        tower = self.tower_left if side == "left" else self.tower_right
+        return F.normalize(tower(image, pad_height), dim=1, eps=1e-8)
+
+    def similarity(self, ref: torch.Tensor, pos: torch.Tensor, max_disparity: int) -> torch.Tensor:
+        return super().similarity(ref, pos, max_disparity).add_(1.0).mul_(0.5)

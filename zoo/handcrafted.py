@@ -1,0 +1,147 @@
+"""Parameter-free matching costs: absolute differences (AD) and census, as minus-cost similarities.
+
+Both embed each pixel into the values (AD) or comparison bits (census) of its window, zero outside the
+image, so they follow the zoo's padding convention and compare through the shared band interface: AD is
+exactly band metric ``"l1"`` on the window values, census the Hamming distance of the bit vectors.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+
+from .base import StereoMetric
+from .similarity import band_similarity, check_max_disparity
+
+__all__ = ["AbsoluteDifference", "Census", "WINDOWS", "window_values"]
+
+# Window side per preset, the MC-CNN patch sizes (KITTI 9x9, Middlebury 11x11).
+WINDOWS = {"kitti": 9, "middlebury": 11}
+
+
+def _check_window(preset: str, window: int | None) -> int:
+    if preset not in WINDOWS:
+        raise ValueError(f"unknown preset {preset!r}; valid: {sorted(WINDOWS)}")
+    size = WINDOWS[preset] if window is None else window
+    if size < 1 or size % 2 != 1:
+        raise ValueError(f"window must be odd and >= 1, got {size}")
+    return size
+
+
+def window_values(image: torch.Tensor, window: int, pad_height: bool) -> torch.Tensor:
+    """Values of each pixel's ``window x window`` neighbourhood, zeros outside the image.
+
+    Args:
+        image: ``(B, C, H, W)``.
+        window: odd side ``k``.
+        pad_height: pad the height too (whole images) or not (strips: ``H - k + 1`` rows).
+
+    Returns:
+        ``(B, C * k * k, H', W)``, channels-last in memory; channel ``c * k * k + u * k + v`` holds
+        ``image[c, y + u - k // 2, x + v - k // 2]``.
+
+    Example:
+        >>> window_values(torch.ones(1, 1, 4, 5), 3, True).shape
+        torch.Size([1, 9, 4, 5])
+    """
+    half = window // 2
+    padded = F.pad(image, (half, half, half, half) if pad_height else (half, half, 0, 0))
+    patches = padded.unfold(2, window, 1).unfold(3, window, 1)  # (B, C, H', W, k, k)
+    batch, channels, rows, width = patches.shape[:4]
+    flat = patches.permute(0, 2, 3, 1, 4, 5).reshape(batch, rows, width, channels * window * window)
+    return flat.permute(0, 3, 1, 2)
+
+
+class AbsoluteDifference(StereoMetric):
+    """AD: ``S(p, q) = -sum |I_L(p + o) - I_R(q + o)|`` over a window's offsets ``o`` (zeros outside).
+
+    Args:
+        preset: ``"kitti"`` (9x9 window) or ``"middlebury"`` (11x11).
+        window: overrides the preset's window side (odd).
+        in_channels: 1 for gray input.
+    """
+
+    band_metric = "l1"
+    trainable = False
+
+    def __init__(self, preset: str = "kitti", window: int | None = None, in_channels: int = 1) -> None:
+        super().__init__()
+        self.window = _check_window(preset, window)
+        self.receptive_field = self.window
+        self.in_channels = in_channels
+
+    def _embed(self, image: torch.Tensor, side: str, pad_height: bool) -> torch.Tensor:
+        return window_values(image, self.window, pad_height)
+
+    def cost_volume(self, left: torch.Tensor, right: torch.Tensor, max_disparity: int) -> torch.Tensor:
+        """As :meth:`StereoMetric.cost_volume`, by box-filtering per-disparity absolute differences.
+
+        ``sum_o |L(p + o) - R(p + o - d)|`` is the window sum of ``|L(y, x) - R(y, x - d)|`` over the
+        zero-padded images, so each disparity costs one difference image and one box filter instead of
+        ``k * k`` channels per pixel; equal to the band ``"l1"`` of :meth:`embed` up to float rounding.
+        """
+        self._check_image(left, "left", 1)
+        self._check_image(right, "right", 1)
+        if left.shape != right.shape:
+            raise ValueError(f"left and right images differ: {tuple(left.shape)} vs {tuple(right.shape)}")
+        batch, _, height, width = left.shape
+        check_max_disparity(max_disparity, width)
+        half = self.window // 2
+        lp = F.pad(left, (half, half, half, half))  # L(y, x) for x in [-h, W + h)
+        rp = F.pad(right, (half + max_disparity, half, half, half))  # R(y, x - d) at column D - d + x + h
+        padded_width = width + 2 * half
+        out = left.new_empty(batch, max_disparity + 1, height, width)
+        step = 16  # disparities per box filter call: bounds the (B, step, H + 2h, W + 2h) difference stack
+        for d0 in range(0, max_disparity + 1, step):
+            ds = range(d0, min(max_disparity + 1, d0 + step))
+            shifted = torch.stack([rp[..., max_disparity - d : max_disparity - d + padded_width] for d in ds], 1)
+            diff = (lp.unsqueeze(1) - shifted).abs().sum(dim=2)  # (B, n, H + 2h, W + 2h)
+            box = F.avg_pool2d(diff, self.window, stride=1) * float(self.window * self.window)
+            out[:, d0 : d0 + len(ds)] = -box
+        x = torch.arange(width, device=left.device)
+        d = torch.arange(max_disparity + 1, device=left.device)
+        invalid = (x[None, :] < d[:, None])[None, :, None, :]  # (1, D+1, 1, W)
+        return out.masked_fill_(invalid, float("-inf"))
+
+
+class Census(StereoMetric):
+    """Census: ``S(p, q) = -Hamming(c(p), c(q))`` with ``c(p)`` the bits ``[I(p + o) < I(p)]``, ``o != 0``.
+
+    Neighbours outside the image count as 0 (the zoo's zero padding). Bits are 0/1 floats, so the
+    Hamming distance equals ``|a| + |b| - 2 a . b`` exactly (integers), which the blocked dot product of
+    the band computes fast.
+
+    Args:
+        preset: ``"kitti"`` (9x9 window) or ``"middlebury"`` (11x11).
+        window: overrides the preset's window side (odd, >= 3).
+        in_channels: 1 for gray input.
+    """
+
+    band_metric = "l1"
+    trainable = False
+
+    def __init__(self, preset: str = "kitti", window: int | None = None, in_channels: int = 1) -> None:
+        super().__init__()
+        self.window = _check_window(preset, window)
+        if self.window < 3:
+            raise ValueError(f"census needs a window of at least 3, got {self.window}")
+        self.receptive_field = self.window
+        self.in_channels = in_channels
+
+    def _embed(self, image: torch.Tensor, side: str, pad_height: bool) -> torch.Tensor:
+        values = window_values(image, self.window, pad_height)  # (B, C*k*k, H', W)
+        batch, _, rows, width = values.shape
+        k2 = self.window * self.window
+        per_channel = values.reshape(batch, self.in_channels, k2, rows, width)
+        centre = per_channel[:, :, k2 // 2 : k2 // 2 + 1]
+        bits = (torch.cat([per_channel[:, :, : k2 // 2], per_channel[:, :, k2 // 2 + 1 :]], 2) < centre)
+        return bits.to(image.dtype).reshape(batch, self.in_channels * (k2 - 1), rows, width)
+
+    def similarity(self, ref: torch.Tensor, pos: torch.Tensor, max_disparity: int) -> torch.Tensor:
+        """Minus the Hamming distance of census bit vectors ``(B, F, W)`` x2 -> ``(B, W, D+1)``."""
+        dot = band_similarity(ref, pos, max_disparity, metric="dot")
+        ones_ref = ref.sum(dim=1)  # (B, W)
+        ones_pos = F.pad(pos.sum(dim=1), (max_disparity, 0))  # pos_{i-d} at i + D - d
+        shifted = ones_pos.unfold(1, max_disparity + 1, 1).flip(-1)  # (B, W, D+1): [i, d] = |pos_{i-d}|
+        # -inf entries of dot stay -inf: -(finite - 2 * -inf) = -inf
+        return -(ones_ref.unsqueeze(-1) + shifted - 2.0 * dot)
