@@ -1,19 +1,82 @@
-"""Stereo datasets and LightningDataModules for ssdm (never imports ssdm_lightning)."""
+"""Stereo datasets and LightningDataModules for ssdm (never imports ssdm_lightning).
 
-from .base import StereoDataModule
+Datasets are read exactly as downloaded (see each module for its layout); ``setup`` checks every file first.
+"""
+
+from __future__ import annotations
+
+from .base import StereoDataModule, summarize_pairs
+from .files import FileStereoDataModule
+from .folder import StereoFolderDataModule
+from .formats import (
+    UnreadableFileError,
+    image_size,
+    read_gray,
+    read_image,
+    read_kitti_disparity,
+    read_pfm,
+    write_kitti_disparity,
+    write_pfm,
+)
+from .kitti import Kitti2012DataModule, Kitti2012ExtDataModule, Kitti2015DataModule, Kitti2015ExtDataModule
 from .lines import LineTripletDataset, PairDataset, pair_to_sample
+from .middlebury import MiddleburyDataModule
 from .motorcycle import MotorcycleDataModule, load_motorcycle
-from .pairs import DatasetNotFoundError, StereoPair, normalize_image, to_gray
+from .pairs import DatasetNotFoundError, LazyStereoPair, StereoPair, normalize_image, to_gray
+
+# the names the CLI and the configs use (the paper's code's set names, plus ours)
+DATAMODULES: dict[str, type[StereoDataModule]] = {
+    "motorcycle": MotorcycleDataModule,
+    "kitti2012": Kitti2012DataModule,
+    "kitti2015": Kitti2015DataModule,
+    "kitti2012_ext": Kitti2012ExtDataModule,
+    "kitti2015_ext": Kitti2015ExtDataModule,
+    "middlebury": MiddleburyDataModule,
+    "stereo_folder": StereoFolderDataModule,
+}
+
+
+def list_datamodules() -> list[str]:
+    """The registered datamodule names, sorted."""
+    return sorted(DATAMODULES)
+
+
+def get_datamodule(name: str, **kwargs) -> StereoDataModule:
+    """Build the datamodule registered as ``name`` with ``kwargs`` (no file is read until ``setup``)."""
+    if name not in DATAMODULES:
+        raise ValueError(f"unknown datamodule {name!r}; valid: {list_datamodules()}")
+    return DATAMODULES[name](**kwargs)
+
 
 __all__ = [
+    "DATAMODULES",
+    "get_datamodule",
+    "list_datamodules",
     "StereoDataModule",
+    "FileStereoDataModule",
+    "summarize_pairs",
+    "Kitti2012DataModule",
+    "Kitti2015DataModule",
+    "Kitti2012ExtDataModule",
+    "Kitti2015ExtDataModule",
+    "MiddleburyDataModule",
+    "StereoFolderDataModule",
+    "MotorcycleDataModule",
+    "load_motorcycle",
     "LineTripletDataset",
     "PairDataset",
     "pair_to_sample",
-    "MotorcycleDataModule",
-    "load_motorcycle",
     "DatasetNotFoundError",
+    "UnreadableFileError",
     "StereoPair",
+    "LazyStereoPair",
     "normalize_image",
     "to_gray",
+    "read_pfm",
+    "write_pfm",
+    "read_kitti_disparity",
+    "write_kitti_disparity",
+    "read_image",
+    "read_gray",
+    "image_size",
 ]

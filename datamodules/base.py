@@ -10,9 +10,22 @@ from torch.utils.data import DataLoader
 from .lines import LineTripletDataset, PairDataset
 from .pairs import StereoPair
 
-__all__ = ["StereoDataModule"]
+__all__ = ["StereoDataModule", "summarize_pairs"]
 
 log = logging.getLogger(__name__)
+
+
+def summarize_pairs(pairs: list, shown: int = 8) -> str:
+    """``"3 pair(s): kitti2015/training x2 (000000_10, 000001_10); kitti2015/testing x1 (000000_10)"``."""
+    groups: dict[str, list[str]] = {}
+    for pair in pairs:
+        group, _, leaf = pair.name.rpartition("/")
+        groups.setdefault(group, []).append(leaf)
+    parts = []
+    for group, leaves in groups.items():
+        listed = ", ".join(leaves[:shown]) + (f", ... ({len(leaves) - shown} more)" if len(leaves) > shown else "")
+        parts.append(f"{group or '.'} x{len(leaves)} ({listed})")
+    return f"{len(pairs)} pair(s): " + "; ".join(parts)
 
 
 def _first(batch: list) -> dict:
@@ -63,7 +76,7 @@ class StereoDataModule(L.LightningDataModule):
             pairs = self.load_pairs(split)
             if self.max_disparity is not None:
                 for pair in pairs:
-                    width = pair.left.shape[1]
+                    width = pair.shape[1]
                     if not 0 <= self.max_disparity < width:
                         raise ValueError(
                             f"max_disparity {self.max_disparity} must be in [0, width) for {pair.name} "
@@ -71,7 +84,8 @@ class StereoDataModule(L.LightningDataModule):
                         )
                     pair.max_disparity = self.max_disparity
             self._pairs[split] = pairs
-            log.info("%s %s: %d pair(s): %s", type(self).__name__, split, len(pairs), ", ".join(p.name for p in pairs))
+            log.info("%s %s: %s", type(self).__name__, split, summarize_pairs(pairs))
+            log.debug("%s %s pairs: %s", type(self).__name__, split, ", ".join(p.name for p in pairs))
         return self._pairs[split]
 
     def setup(self, stage: str | None = None) -> None:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections import OrderedDict
 from typing import Sequence
 
 import numpy as np
@@ -15,6 +16,17 @@ __all__ = ["LineTripletDataset", "PairDataset", "pair_to_sample"]
 
 def _normalised(pair: StereoPair) -> tuple[np.ndarray, np.ndarray]:
     return normalize_image(pair.left), normalize_image(pair.right)
+
+
+class _Decoded:
+    """What a worker keeps of one pair: normalised images and the GT rows' sources."""
+
+    __slots__ = ("left", "right", "disparity", "valid")
+
+    def __init__(self, pair: StereoPair) -> None:
+        self.left, self.right = _normalised(pair)
+        self.disparity = None if pair.disparity is None else pair.disparity.astype(np.float32, copy=False)
+        self.valid = pair.valid
 
 
 class LineTripletDataset(Dataset):
@@ -36,6 +48,8 @@ class LineTripletDataset(Dataset):
         lines_per_batch: N.
         batches_per_epoch: items per epoch.
         seed: base seed.
+        cache_size: decoded pairs kept per worker process (least recently used dropped); None keeps all.
+            Pairs may be :class:`~datamodules.pairs.LazyStereoPair`, decoded on first use.
     """
 
     def __init__(
@@ -45,6 +59,7 @@ class LineTripletDataset(Dataset):
         lines_per_batch: int,
         batches_per_epoch: int,
         seed: int = 0,
+        cache_size: int | None = 256,
     ) -> None:
         if not pairs:
             raise ValueError("LineTripletDataset needs at least one pair")
@@ -56,9 +71,9 @@ class LineTripletDataset(Dataset):
             )
         for pair in pairs:
             # a negative row needs room: more than h // 2 rows from the reference, inside the image
-            if pair.left.shape[0] < 2 * strip_height:
+            if pair.shape[0] < 2 * strip_height:
                 raise ValueError(
-                    f"{pair.name}: height {pair.left.shape[0]} is too small for strips of {strip_height} rows "
+                    f"{pair.name}: height {pair.shape[0]} is too small for strips of {strip_height} rows "
                     f"(need at least {2 * strip_height})"
                 )
         self.pairs = list(pairs)
@@ -67,7 +82,10 @@ class LineTripletDataset(Dataset):
         self.batches_per_epoch = batches_per_epoch
         self.seed = seed
         self.epoch = 0
-        self._cache: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        if cache_size is not None and cache_size < 1:
+            raise ValueError(f"cache_size must be >= 1 or None, got {cache_size}")
+        self.cache_size = cache_size
+        self._cache: OrderedDict[int, _Decoded] = OrderedDict()
 
     def set_epoch(self, epoch: int) -> None:
         self.epoch = epoch
@@ -75,11 +93,19 @@ class LineTripletDataset(Dataset):
     def __len__(self) -> int:
         return self.batches_per_epoch
 
-    def _images(self, index: int) -> tuple[np.ndarray, np.ndarray]:
-        # decoded, normalised images are cached per worker process
-        if index not in self._cache:
-            self._cache[index] = _normalised(self.pairs[index])
+    def _decoded(self, index: int) -> _Decoded:
+        # decoded, normalised images are cached per worker process (each worker holds its own copy)
+        if index in self._cache:
+            self._cache.move_to_end(index)
+        else:
+            self._cache[index] = _Decoded(self.pairs[index].load())
+            if self.cache_size is not None and len(self._cache) > self.cache_size:
+                self._cache.popitem(last=False)
         return self._cache[index]
+
+    def _images(self, index: int) -> tuple[np.ndarray, np.ndarray]:
+        decoded = self._decoded(index)
+        return decoded.left, decoded.right
 
     def __getitem__(self, k: int) -> dict[str, torch.Tensor]:
         if not 0 <= k < self.batches_per_epoch:
@@ -87,7 +113,8 @@ class LineTripletDataset(Dataset):
         rng = np.random.default_rng([self.seed, self.epoch, k])
         index = int(rng.integers(len(self.pairs)))
         pair = self.pairs[index]
-        left, right = self._images(index)
+        decoded = self._decoded(index)
+        left, right = decoded.left, decoded.right
         height = left.shape[0]
         half = self.strip_height // 2
         rows = rng.integers(half, height - half, size=self.lines_per_batch)
@@ -98,21 +125,26 @@ class LineTripletDataset(Dataset):
         neg_rows = half + (rows - half + offsets) % span
         window = np.arange(-half, half + 1)
         item = {
-            "reference": torch.from_numpy(left[rows[:, None] + window][:, None].copy()),
-            "positive": torch.from_numpy(right[rows[:, None] + window][:, None].copy()),
-            "negative": torch.from_numpy(right[neg_rows[:, None] + window][:, None].copy()),
+            # fancy indexing already copies: (N, h, W) -> (N, 1, h, W) stays contiguous
+            "reference": torch.from_numpy(left[rows[:, None] + window][:, None]),
+            "positive": torch.from_numpy(right[rows[:, None] + window][:, None]),
+            "negative": torch.from_numpy(right[neg_rows[:, None] + window][:, None]),
             "rows": torch.from_numpy(rows.astype(np.int64)),
             "max_disparity": torch.tensor(pair.max_disparity, dtype=torch.int64),
             "pair_index": torch.tensor(index, dtype=torch.int64),
         }
-        if pair.has_gt:
-            item["disparity"] = torch.from_numpy(pair.disparity[rows].astype(np.float32))
-            item["valid"] = torch.from_numpy(pair.valid[rows].copy())
+        if decoded.disparity is not None:
+            item["disparity"] = torch.from_numpy(decoded.disparity[rows])
+            item["valid"] = torch.from_numpy(decoded.valid[rows])
         return item
 
 
 def pair_to_sample(pair: StereoPair) -> dict:
-    """A whole pair as tensors: ``left``/``right`` ``(1, H, W)`` normalised; GT keys where present."""
+    """A whole pair as tensors: ``left``/``right`` ``(1, H, W)`` normalised; GT keys where present.
+
+    ``pair`` may be lazy: it is decoded here (in the loader's worker).
+    """
+    pair = pair.load()
     left, right = _normalised(pair)
     sample = {
         "name": pair.name,

@@ -2,11 +2,16 @@
 
 from __future__ import annotations
 
+from collections import OrderedDict
 from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
 
-__all__ = ["StereoPair", "to_gray", "normalize_image", "DatasetNotFoundError"]
+__all__ = ["StereoPair", "LazyStereoPair", "GroundTruth", "to_gray", "normalize_image", "DatasetNotFoundError"]
+
+# (disparity, valid, nonocc), each (H, W): what a ground-truth loader returns
+GroundTruth = tuple[np.ndarray, np.ndarray, np.ndarray]
 
 
 class DatasetNotFoundError(FileNotFoundError):
@@ -58,6 +63,90 @@ class StereoPair:
     @property
     def has_gt(self) -> bool:
         return self.disparity is not None
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """``(H, W)`` of the images."""
+        return self.left.shape
+
+    def load(self) -> "StereoPair":
+        """The decoded pair: itself (a :class:`LazyStereoPair` decodes its files here)."""
+        return self
+
+
+# decoded pairs behind LazyStereoPair's array attributes: a few, so that reading .left then .right decodes once
+_RECENT: OrderedDict[tuple, StereoPair] = OrderedDict()
+_RECENT_SIZE = 4
+
+
+class LazyStereoPair:
+    """A pair known by its files, decoded on :meth:`load`: what the file datamodules return.
+
+    ``setup`` validates every file (existence, header size, truncation) when it builds these, so that a
+    dataset of thousands of pairs is checked in seconds and decoded only when a worker needs a pair.
+    It behaves as a :class:`StereoPair` (``left``, ``right``, ``disparity``... decode on access).
+
+    Args:
+        name: as :attr:`StereoPair.name`.
+        shape: ``(H, W)`` read from the headers.
+        max_disparity: largest disparity searched, ``< W``.
+        load_left, load_right: picklable callables returning ``(H, W)`` float32 gray images.
+        load_gt: picklable callable returning ``(disparity, valid, nonocc)``, or None without GT.
+        files: the paths behind the pair, for messages.
+    """
+
+    def __init__(
+        self,
+        name: str,
+        shape: tuple[int, int],
+        max_disparity: int,
+        load_left: Callable[[], np.ndarray],
+        load_right: Callable[[], np.ndarray],
+        load_gt: Callable[[], GroundTruth] | None = None,
+        files: tuple[str, ...] = (),
+    ) -> None:
+        self.name = name
+        self.shape = tuple(shape)
+        self.max_disparity = max_disparity
+        self.load_left = load_left
+        self.load_right = load_right
+        self.load_gt = load_gt
+        self.files = tuple(files)
+        if not 0 <= max_disparity < self.shape[1]:
+            raise ValueError(f"{name}: max_disparity {max_disparity} must be in [0, width={self.shape[1]})")
+
+    @property
+    def has_gt(self) -> bool:
+        return self.load_gt is not None
+
+    def load(self) -> StereoPair:
+        """Decode the files into a :class:`StereoPair` (its checks re-run on the decoded arrays)."""
+        disparity = valid = nonocc = None
+        if self.load_gt is not None:
+            disparity, valid, nonocc = self.load_gt()
+        pair = StereoPair(
+            self.name, self.load_left(), self.load_right(), self.max_disparity, disparity, valid, nonocc
+        )
+        if pair.shape != self.shape:
+            raise ValueError(f"{self.name}: decoded size {pair.shape} differs from the header's {self.shape}")
+        return pair
+
+    def _decoded(self) -> StereoPair:
+        key = (self.name, self.files, self.max_disparity)
+        if key not in _RECENT:
+            _RECENT[key] = self.load()
+            while len(_RECENT) > _RECENT_SIZE:
+                _RECENT.popitem(last=False)
+        return _RECENT[key]
+
+    left = property(lambda self: self._decoded().left)
+    right = property(lambda self: self._decoded().right)
+    disparity = property(lambda self: self._decoded().disparity)
+    valid = property(lambda self: self._decoded().valid)
+    nonocc = property(lambda self: self._decoded().nonocc)
+
+    def __repr__(self) -> str:
+        return f"LazyStereoPair({self.name!r}, shape={self.shape}, max_disparity={self.max_disparity})"
 
 
 def to_gray(image: np.ndarray) -> np.ndarray:

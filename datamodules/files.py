@@ -1,0 +1,218 @@
+"""What the datamodules over downloaded folders share: checked pair building, splits, validation subsets.
+
+The datamodules read a dataset exactly as downloaded and never write into its folder. ``setup`` checks
+every file it will use (existence, header sizes, truncation) before any training, and raises one clear
+error naming the root, the first offending path and the expected layout.
+"""
+
+from __future__ import annotations
+
+import logging
+from functools import partial
+from pathlib import Path
+from typing import Callable, Sequence
+
+import numpy as np
+
+from .base import StereoDataModule
+from .formats import image_size, read_gray
+from .pairs import DatasetNotFoundError, GroundTruth, LazyStereoPair
+
+__all__ = ["FileStereoDataModule", "check_root", "raise_missing", "make_pair", "select_pairs", "pair_key"]
+
+log = logging.getLogger(__name__)
+
+
+def check_root(root: str | Path, dataset: str, layout: str) -> Path:
+    """``root`` as a Path; :class:`DatasetNotFoundError` naming it and the layout when it is not a folder."""
+    path = Path(root).expanduser()
+    if not path.is_dir():
+        raise DatasetNotFoundError(
+            f"{dataset}: dataset root {str(path)!r} not found (or not a folder). Expected the dataset as "
+            f"downloaded:\n{layout}"
+        )
+    return path
+
+
+def raise_missing(missing: Sequence[Path | str], dataset: str, root: Path, layout: str) -> None:
+    """Raise :class:`DatasetNotFoundError` for ``missing`` files (their count and the first one), if any."""
+    if missing:
+        raise DatasetNotFoundError(
+            f"{dataset}: {len(missing)} expected file(s) missing under {str(root)!r}, the first: "
+            f"{str(missing[0])!r}. Expected layout:\n{layout}"
+        )
+
+
+def _size(path: Path, dataset: str, root: Path, layout: str) -> tuple[int, int]:
+    try:
+        return image_size(path)
+    except FileNotFoundError:
+        raise_missing([path], dataset, root, layout)
+        raise  # pragma: no cover - raise_missing raised
+
+
+def make_pair(
+    name: str,
+    left: Path,
+    right: Path,
+    max_disparity: int | None,
+    gt_files: Sequence[Path] = (),
+    load_gt: Callable[[], GroundTruth] | None = None,
+    *,
+    dataset: str,
+    root: Path,
+    layout: str,
+    load_left: Callable[[], np.ndarray] | None = None,
+    load_right: Callable[[], np.ndarray] | None = None,
+) -> LazyStereoPair:
+    """A :class:`LazyStereoPair` after checking its files' headers: both views and every GT file exist,
+    are complete and have one size, and ``0 <= max_disparity < width``.
+
+    Args:
+        gt_files: the files ``load_gt`` reads (checked for size; may be empty without GT).
+        load_left, load_right: default to gray decoding of ``left``/``right``.
+    """
+    shape = _size(left, dataset, root, layout)
+    right_shape = _size(right, dataset, root, layout)
+    if right_shape != shape:
+        raise ValueError(
+            f"{dataset}: {name}: left and right images differ in size: {left} is {shape[1]}x{shape[0]}, "
+            f"{right} is {right_shape[1]}x{right_shape[0]} (width x height)"
+        )
+    for path in gt_files:
+        gt_shape = _size(path, dataset, root, layout)
+        if gt_shape != shape:
+            raise ValueError(
+                f"{dataset}: {name}: ground truth {path} is {gt_shape[1]}x{gt_shape[0]}, its images "
+                f"{shape[1]}x{shape[0]} (width x height)"
+            )
+    if max_disparity is None:
+        raise ValueError(
+            f"{dataset}: {name}: no disparity range known (no calib.txt ndisp, no GT): set max_disparity"
+        )
+    if not 0 <= max_disparity < shape[1]:
+        raise ValueError(
+            f"{dataset}: {name}: max_disparity {max_disparity} must be in [0, image width {shape[1]})"
+        )
+    return LazyStereoPair(
+        name,
+        shape,
+        max_disparity,
+        load_left or partial(read_gray, str(left)),
+        load_right or partial(read_gray, str(right)),
+        load_gt,
+        files=tuple(str(p) for p in (left, right, *gt_files)),
+    )
+
+
+def pair_key(name: str) -> str:
+    """The short name users give in ``val_names``: the last component, KITTI's ``_10`` dropped."""
+    leaf = name.rsplit("/", 1)[-1]
+    return leaf[:-3] if leaf.endswith("_10") else leaf
+
+
+def select_pairs(pairs: list, names: Sequence[str], what: str) -> list:
+    """The pairs of ``pairs`` named in ``names`` (full names, last components, or KITTI ids like ``000042``)."""
+    chosen = []
+    for wanted in names:
+        found = [p for p in pairs if wanted in (p.name, p.name.rsplit("/", 1)[-1], pair_key(p.name))]
+        if not found:
+            available = sorted({pair_key(p.name) for p in pairs})
+            raise ValueError(f"{what}: unknown name {wanted!r}; available: {available}")
+        chosen.extend(p for p in found if p not in chosen)
+    return chosen
+
+
+class FileStereoDataModule(StereoDataModule):
+    """Splits shared by the datasets read from folders.
+
+    - ``train``: the training pairs, plus the test-set pairs when ``use_test_images`` (no GT is used by the
+      semi-supervised strategies) and the multi-view frames when ``use_multiview``;
+    - ``val`` and ``test``: the training pairs that have GT (transductive, as the paper evaluated on MC-CNN's
+      validation images that it also trained on), optionally only ``val_names`` or a seeded random
+      ``num_val`` of them; with ``train_on_val=False`` they leave ``train``. Without any GT they are all
+      training pairs (no metrics can be computed on them);
+    - ``predict``: the test-set pairs where the dataset has them, else the validation pairs.
+
+    Subclasses implement :meth:`discover` for the parts ``"training"``, ``"testing"``, ``"multiview"``.
+    """
+
+    dataset = "dataset"
+    layout = ""
+
+    def __init__(
+        self,
+        root: str,
+        use_test_images: bool = False,
+        use_multiview: bool = False,
+        val_names: list[str] | None = None,
+        num_val: int | None = None,
+        train_on_val: bool = True,
+        max_disparity: int | None = None,
+        strip_height: int = 9,
+        lines_per_batch: int = 32,
+        batches_per_epoch: int = 100,
+        num_workers: int = 0,
+        seed: int = 0,
+    ) -> None:
+        super().__init__(strip_height, lines_per_batch, batches_per_epoch, max_disparity, num_workers, seed)
+        self.root = root
+        self.use_test_images = use_test_images
+        self.use_multiview = use_multiview
+        self.val_names = list(val_names) if val_names is not None else None
+        self.num_val = num_val
+        self.train_on_val = train_on_val
+        self._parts: dict[str, list[LazyStereoPair]] = {}
+
+    # -- to implement -------------------------------------------------------------------------------
+    def discover(self, part: str) -> list[LazyStereoPair]:
+        """The checked pairs of ``part`` (``"training"``, ``"testing"``, ``"multiview"``); [] if absent."""
+        raise NotImplementedError
+
+    # -- shared -------------------------------------------------------------------------------------
+    def part(self, part: str) -> list[LazyStereoPair]:
+        if part not in self._parts:
+            self._parts[part] = self.discover(part)
+        return self._parts[part]
+
+    def _validation(self) -> list[LazyStereoPair]:
+        training = self.part("training")
+        labelled = [p for p in training if p.has_gt]
+        if not labelled:
+            log.warning("%s: no training pair has ground truth: validation runs without metrics", self.dataset)
+            labelled = training
+        if self.val_names is not None:
+            labelled = select_pairs(labelled, self.val_names, f"{self.dataset} val_names")
+        if self.num_val is not None:
+            if not 1 <= self.num_val <= len(labelled):
+                raise ValueError(f"num_val must be in [1, {len(labelled)}], got {self.num_val}")
+            chosen = np.random.default_rng(self.seed).choice(len(labelled), self.num_val, replace=False)
+            labelled = [labelled[k] for k in sorted(chosen)]
+        return labelled
+
+    def load_pairs(self, split: str) -> list[LazyStereoPair]:
+        if split == "train":
+            pairs = list(self.part("training"))
+            if not self.train_on_val:
+                held_out = set(id(p) for p in self._validation())
+                pairs = [p for p in pairs if id(p) not in held_out]
+            if self.use_test_images:
+                testing = self.part("testing")
+                if not testing:
+                    raise DatasetNotFoundError(
+                        f"{self.dataset}: use_test_images=True but no test-set pairs under {self.root!r}. "
+                        f"Expected layout:\n{self.layout}"
+                    )
+                pairs += testing
+            if self.use_multiview:
+                pairs += self.part("multiview")
+            if not pairs:
+                raise DatasetNotFoundError(
+                    f"{self.dataset}: no training pairs under {self.root!r}. Expected layout:\n{self.layout}"
+                )
+            return pairs
+        if split in ("val", "test"):
+            return self._validation()
+        if split == "predict":
+            return self.part("testing") or self._validation()
+        raise ValueError(f"unknown split {split!r}; valid: ['predict', 'test', 'train', 'val']")
