@@ -22,7 +22,7 @@ from .kitti import Kitti2012DataModule, Kitti2012ExtDataModule, Kitti2015DataMod
 from .lines import LineTripletDataset, PairDataset, pair_to_sample
 from .middlebury import MiddleburyDataModule
 from .motorcycle import MotorcycleDataModule, load_motorcycle
-from .pairs import DatasetNotFoundError, LazyStereoPair, StereoPair, normalize_image, to_gray
+from .pairs import DatasetNotFoundError, LazyStereoPair, StereoPair, normalize_image, photometric_error, to_gray
 
 # the names the CLI and the configs use (the paper's code's set names, plus ours)
 DATAMODULES: dict[str, type[StereoDataModule]] = {
@@ -71,6 +71,7 @@ __all__ = [
     "StereoPair",
     "LazyStereoPair",
     "normalize_image",
+    "photometric_error",
     "to_gray",
     "read_pfm",
     "write_pfm",

@@ -8,7 +8,7 @@ from typing import Callable
 
 import numpy as np
 
-__all__ = ["StereoPair", "LazyStereoPair", "GroundTruth", "to_gray", "normalize_image", "DatasetNotFoundError"]
+__all__ = ["StereoPair", "LazyStereoPair", "GroundTruth", "photometric_error", "to_gray", "normalize_image", "DatasetNotFoundError"]
 
 # (disparity, valid, nonocc), each (H, W): what a ground-truth loader returns
 GroundTruth = tuple[np.ndarray, np.ndarray, np.ndarray]
@@ -165,3 +165,31 @@ def normalize_image(image: np.ndarray, eps: float = 1e-6) -> np.ndarray:
     image = image.astype(np.float32)
     std = float(image.std())
     return ((image - image.mean()) / max(std, eps)).astype(np.float32)
+
+
+def photometric_error(pair: StereoPair, disparity: np.ndarray | float | None = None) -> float:
+    """Mean ``|L(x) - R(x - d)|`` over the pair's valid pixels whose match lies inside the right image.
+
+    A check that a dataset's GT follows the x_right = x_left - d convention: it should be far smaller at
+    ``d = GT`` (``disparity=None``) than at ``d = 0``. ``R`` is linearly interpolated for fractional ``d``.
+
+    Args:
+        pair: a pair with GT (lazy pairs are decoded).
+        disparity: ``(H, W)`` or a scalar disparity to test; None uses the GT.
+    """
+    pair = pair.load()
+    if not pair.has_gt:
+        raise ValueError(f"{pair.name}: photometric_error needs ground truth (for the valid mask)")
+    height, width = pair.shape
+    d = pair.disparity if disparity is None else np.broadcast_to(np.float32(disparity), pair.shape)
+    x = np.arange(width, dtype=np.float32)[None, :] - d
+    inside = pair.valid & (x >= 0) & (x <= width - 1)
+    rows = np.broadcast_to(np.arange(height)[:, None], pair.shape)[inside]
+    xs = x[inside]
+    x0 = np.floor(xs).astype(np.int64)
+    x1 = np.minimum(x0 + 1, width - 1)
+    t = xs - x0
+    right = (1 - t) * pair.right[rows, x0] + t * pair.right[rows, x1]
+    if right.size == 0:
+        return float("nan")
+    return float(np.abs(pair.left[inside] - right).mean())

@@ -1,0 +1,34 @@
+"""Fixtures: the fake datasets of tests/data/make_fake_datasets.py, made once per session."""
+
+from __future__ import annotations
+
+import importlib.util
+from pathlib import Path
+
+import pytest
+
+_SCRIPT = Path(__file__).resolve().parents[1] / "data" / "make_fake_datasets.py"
+
+
+def _load_maker():
+    spec = importlib.util.spec_from_file_location("make_fake_datasets", _SCRIPT)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+@pytest.fixture(scope="session")
+def fake_module():
+    return _load_maker()
+
+
+@pytest.fixture(scope="session")
+def fake_root(tmp_path_factory, fake_module) -> Path:
+    """A read-only-by-convention tree shared by the tests that only read it."""
+    return fake_module.make_all(tmp_path_factory.mktemp("fake_data"))
+
+
+@pytest.fixture
+def fresh_root(tmp_path, fake_module) -> Path:
+    """A private copy for the tests that break files."""
+    return fake_module.make_all(tmp_path / "data")
