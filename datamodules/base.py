@@ -9,10 +9,24 @@ from torch.utils.data import DataLoader
 
 from .lines import LineTripletDataset, PairDataset
 from .pairs import StereoPair
+from .sampling import LineBatchSampler
 
-__all__ = ["StereoDataModule"]
+__all__ = ["StereoDataModule", "summarize_pairs"]
 
 log = logging.getLogger(__name__)
+
+
+def summarize_pairs(pairs: list, shown: int = 8) -> str:
+    """``"3 pair(s): kitti2015/training x2 (000000_10, 000001_10); kitti2015/testing x1 (000000_10)"``."""
+    groups: dict[str, list[str]] = {}
+    for pair in pairs:
+        group, _, leaf = pair.name.rpartition("/")
+        groups.setdefault(group, []).append(leaf)
+    parts = []
+    for group, leaves in groups.items():
+        listed = ", ".join(leaves[:shown]) + (f", ... ({len(leaves) - shown} more)" if len(leaves) > shown else "")
+        parts.append(f"{group or '.'} x{len(leaves)} ({listed})")
+    return f"{len(pairs)} pair(s): " + "; ".join(parts)
 
 
 def _first(batch: list) -> dict:
@@ -63,7 +77,7 @@ class StereoDataModule(L.LightningDataModule):
             pairs = self.load_pairs(split)
             if self.max_disparity is not None:
                 for pair in pairs:
-                    width = pair.left.shape[1]
+                    width = pair.shape[1]
                     if not 0 <= self.max_disparity < width:
                         raise ValueError(
                             f"max_disparity {self.max_disparity} must be in [0, width) for {pair.name} "
@@ -71,7 +85,8 @@ class StereoDataModule(L.LightningDataModule):
                         )
                     pair.max_disparity = self.max_disparity
             self._pairs[split] = pairs
-            log.info("%s %s: %d pair(s): %s", type(self).__name__, split, len(pairs), ", ".join(p.name for p in pairs))
+            log.info("%s %s: %s", type(self).__name__, split, summarize_pairs(pairs))
+            log.debug("%s %s pairs: %s", type(self).__name__, split, ", ".join(p.name for p in pairs))
         return self._pairs[split]
 
     def setup(self, stage: str | None = None) -> None:
@@ -84,12 +99,26 @@ class StereoDataModule(L.LightningDataModule):
             self.pairs("train"), self.strip_height, self.lines_per_batch, self.batches_per_epoch, self.seed
         )
 
+    def train_sampler(self) -> LineBatchSampler:
+        """Batch keys for this process; resumes mid-epoch where a restored Lightning loop left off."""
+        trainer = self.trainer
+        rank, world = (trainer.global_rank, trainer.world_size) if trainer is not None else (0, 1)
+        sampler = LineBatchSampler(self.batches_per_epoch, rank, world)
+        if trainer is not None:
+            sampler.set_epoch(trainer.current_epoch)
+            epoch_loop = trainer.fit_loop.epoch_loop
+            if epoch_loop.restarting:
+                # batches of this epoch already trained before the checkpoint ("ready" counts the one whose
+                # on_train_batch_end saved it; "completed" is incremented only after that hook)
+                sampler.resume_at(epoch_loop.batch_progress.current.ready)
+        return sampler
+
     def train_dataloader(self) -> DataLoader:
-        dataset = self.train_dataset()
-        if self.trainer is not None:
-            dataset.set_epoch(self.trainer.current_epoch)
-        # batch_size=None: each item already is a batch of lines from one pair
-        return DataLoader(dataset, batch_size=None, shuffle=False, num_workers=self.num_workers)
+        # batch_size=None: each item already is a batch of lines from one pair; the sampler serves
+        # (epoch, k) keys, so batches do not depend on workers, processes or restarts
+        return DataLoader(
+            self.train_dataset(), batch_size=None, sampler=self.train_sampler(), num_workers=self.num_workers
+        )
 
     def _pair_loader(self, split: str) -> DataLoader:
         return DataLoader(PairDataset(self.pairs(split)), batch_size=1, collate_fn=_first, num_workers=self.num_workers)

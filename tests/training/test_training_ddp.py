@@ -1,0 +1,70 @@
+"""Distributed training with Lightning's own DDP (gloo, 2 CPU processes)."""
+
+from __future__ import annotations
+
+import csv
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from datamodules.sampling import LineBatchSampler
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+@pytest.mark.parametrize("world", [1, 2, 3])
+def test_sampler_shards_without_duplicates(world):
+    keys = []
+    for rank in range(world):
+        sampler = LineBatchSampler(10, rank, world)
+        sampler.set_epoch(3)
+        mine = list(sampler)
+        assert len(mine) == len(sampler) == 10 // world
+        keys += mine
+    assert len(set(keys)) == len(keys) == (10 // world) * world
+    assert all(epoch == 3 for epoch, _ in keys)
+
+
+def test_sampler_resumes_mid_epoch():
+    sampler = LineBatchSampler(6)
+    sampler.resume_at(4)
+    assert list(sampler) == [(0, 4), (0, 5)]
+    assert len(list(sampler)) == 6  # only the next pass is shortened
+
+
+def _fit(cwd: Path, *extra: str) -> list[dict]:
+    env = dict(os.environ, PYTHONPATH=str(REPO))
+    args = [
+        "fit", "--model", "mccnn_fst", "--strategy", "contrastive_dp", "--data", "synthetic",
+        "--data.batches_per_epoch", "4", "--trainer.max_epochs", "1", "--trainer.accelerator", "cpu",
+        "--trainer.enable_progress_bar", "false", "--trainer.num_sanity_val_steps", "0",
+        "--trainer.logger", "lightning.pytorch.loggers.CSVLogger", "--trainer.logger.save_dir", "logs",
+        "--model.lr", "0.01", *extra,
+    ]
+    proc = subprocess.run([sys.executable, "-m", "ssdm_lightning.cli", *args], cwd=cwd, env=env,
+                          capture_output=True, text=True, timeout=400)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    (metrics,) = cwd.glob("logs/lightning_logs/version_*/metrics.csv")
+    with open(metrics) as f:
+        return list(csv.DictReader(f))
+
+
+def _last(rows: list[dict], key: str) -> float:
+    return [float(r[key]) for r in rows if r.get(key)][-1]
+
+
+def test_ddp_two_processes_matches_single_process(tmp_path):
+    ddp, single = tmp_path / "ddp", tmp_path / "single"
+    ddp.mkdir()
+    single.mkdir()
+    # 2 processes x 4 lines a step against 1 process x 8 lines: the same global batch size and steps
+    rows_ddp = _fit(ddp, "--trainer.strategy", "ddp", "--trainer.devices", "2", "--data.lines_per_batch", "4")
+    rows_single = _fit(single, "--trainer.devices", "1", "--data.lines_per_batch", "8",
+                       "--data.batches_per_epoch", "2")
+    wta_ddp, wta_single = _last(rows_ddp, "val/wta_error"), _last(rows_single, "val/wta_error")
+    # different lines, same amount of data: the errors agree to within a few points
+    assert abs(wta_ddp - wta_single) < 10.0, (wta_ddp, wta_single)
+    assert _last(rows_ddp, "step") == _last(rows_single, "step")

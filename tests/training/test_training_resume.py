@@ -1,0 +1,84 @@
+"""Training that survives: SIGKILL mid-epoch and resume gives the weights of an uninterrupted run."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import torch
+
+REPO = Path(__file__).resolve().parents[2]
+
+STEPS = 10
+ARGS = [
+    "--model", "mccnn_fst",
+    "--strategy", "contrastive_dp",
+    "--data", "synthetic",
+    "--data.lines_per_batch", "4",
+    "--data.batches_per_epoch", "4",  # 10 steps = 2.5 epochs: the kill lands mid-epoch
+    "--trainer.max_steps", str(STEPS),
+    "--trainer.accelerator", "cpu",
+    "--trainer.enable_progress_bar", "false",
+    "--trainer.num_sanity_val_steps", "0",
+    "--trainer.limit_val_batches", "0",
+    "--model.lr", "0.01",
+    "--checkpoint.every_n_train_steps", "1",
+    "--checkpoint.save_top_k", "-1",
+]
+
+
+def _ssdm(cwd: Path, *args: str) -> subprocess.Popen:
+    env = dict(os.environ, PYTHONPATH=str(REPO))
+    return subprocess.Popen(
+        [sys.executable, "-m", "ssdm_lightning.cli", "fit", *ARGS, *args],
+        cwd=cwd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+    )
+
+
+def _weights(ckpt: Path) -> dict[str, torch.Tensor]:
+    state = torch.load(ckpt, map_location="cpu", weights_only=False)
+    return {k: v for k, v in state["state_dict"].items() if k.startswith("metric.")}
+
+
+def _last(root: Path) -> Path:
+    return max(root.glob("runs/ssdm/version_*/checkpoints/last.ckpt"), key=lambda p: p.stat().st_mtime)
+
+
+def test_kill_and_resume_matches_uninterrupted_run(tmp_path):
+    straight, killed = tmp_path / "straight", tmp_path / "killed"
+    straight.mkdir()
+    killed.mkdir()
+    proc = _ssdm(straight)
+    out, _ = proc.communicate(timeout=300)
+    assert proc.returncode == 0, out
+    reference = _weights(_last(straight))
+
+    proc = _ssdm(killed)
+    ckpt_dir = killed / "runs" / "ssdm" / "version_0" / "checkpoints"
+    deadline = time.time() + 240
+    # kill once step 5 (mid-epoch 2) has been checkpointed
+    while not (ckpt_dir / "step000005.ckpt").exists() and proc.poll() is None and time.time() < deadline:
+        time.sleep(0.05)
+    assert proc.poll() is None, "training ended before it could be killed"
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    # no checkpoint left half-written: every file there loads
+    for ckpt in ckpt_dir.glob("*.ckpt"):
+        torch.load(ckpt, map_location="cpu", weights_only=False)
+    resumed_from = torch.load(ckpt_dir / "last.ckpt", map_location="cpu", weights_only=False)["global_step"]
+    assert 0 < resumed_from < STEPS
+
+    proc = _ssdm(killed, "--ckpt_path", "last")
+    out, _ = proc.communicate(timeout=300)
+    assert proc.returncode == 0, out
+    assert "resuming from" in out
+    final = torch.load(_last(killed), map_location="cpu", weights_only=False)
+    assert final["global_step"] == STEPS
+    # same seed, same batches, same optimizer state: equal to float32 round-off (CPU kernels are deterministic)
+    for name, value in _weights(_last(killed)).items():
+        torch.testing.assert_close(value, reference[name], rtol=0, atol=1e-6)
