@@ -1,0 +1,7 @@
+# --data configs/data/kitti2015_ext.yaml --data.root <your kitti2015 download> (the folder holding training/ and testing/)
+class_path: datamodules.Kitti2015ExtDataModule
+init_args:
+  root: data/kitti2015
+  use_test_images: false
+  lines_per_batch: 32
+  batches_per_epoch: 100

@@ -1,0 +1,3 @@
+# --model configs/model/ad.yaml (a fragment of the model group)
+net: ad
+preset: kitti

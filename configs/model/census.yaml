@@ -1,0 +1,3 @@
+# --model configs/model/census.yaml (a fragment of the model group)
+net: census
+preset: kitti
