@@ -235,7 +235,7 @@ class MiddleburyDataModule(FileStereoDataModule):
         root = check_root(self.root, self.dataset, self.layout)
         found: dict[str, list[LazyStereoPair]] = {"training": [], "testing": []}
         eval3_sizes = set()
-        for dirpath, dirnames, filenames in os.walk(root):
+        for dirpath, dirnames, filenames in os.walk(root, followlinks=True):
             dirnames.sort()
             folder = Path(dirpath)
             split = _EVAL3_SPLIT.match(folder.parent.name)

@@ -359,3 +359,15 @@ def test_line_triplets_over_lazy_pairs(fake_root):
     batch = next(iter(module.val_dataloader()))
     assert batch["left"].shape == (1, 1, 24, 80) and batch["name"] == ["kitti2015/training/000000_10"]
     assert batch["nonocc"].shape == (1, 24, 80)
+
+
+def test_lazy_pairs_pickle_for_workers(fake_root):
+    import pickle
+
+    module = MiddleburyDataModule(str(fake_root / "middlebury"), resolution="Q", lines_per_batch=3)
+    dataset = module.train_dataset()
+    copy = pickle.loads(pickle.dumps(dataset))  # what a spawned worker receives
+    for key, value in dataset[1].items():
+        torch.testing.assert_close(copy[1][key], value)
+    sample = dm.pair_to_sample(module.pairs("val")[0])
+    assert sample["left"].shape == (1, 24, 64) and abs(float(sample["left"].mean())) < 1e-5
