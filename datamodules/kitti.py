@@ -23,7 +23,6 @@ from dataclasses import dataclass
 from functools import partial
 from pathlib import Path
 
-import numpy as np
 
 from .files import FileStereoDataModule, check_root, make_pair, raise_missing
 from .formats import read_kitti_disparity
