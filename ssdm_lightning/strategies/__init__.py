@@ -6,10 +6,27 @@ import inspect
 from typing import Any
 
 from .base import Strategy, StrategyOutput
+from .contrastive_dp import ContrastiveDP, contrastive_dp_loss, occluded_cells
+from .dp import MaxMeanPath, max_mean_path, numba_available, solve_max_mean_path
 
-__all__ = ["Strategy", "StrategyOutput", "STRATEGIES", "get_strategy", "list_strategies"]
+__all__ = [
+    "Strategy",
+    "StrategyOutput",
+    "STRATEGIES",
+    "get_strategy",
+    "list_strategies",
+    "ContrastiveDP",
+    "contrastive_dp_loss",
+    "occluded_cells",
+    "MaxMeanPath",
+    "max_mean_path",
+    "solve_max_mean_path",
+    "numba_available",
+]
 
-STRATEGIES: dict[str, type[Strategy]] = {}
+STRATEGIES: dict[str, type[Strategy]] = {
+    "contrastive_dp": ContrastiveDP,
+}
 
 
 def list_strategies() -> list[str]:
