@@ -6,8 +6,12 @@ import inspect
 from typing import Any
 
 from .base import Strategy, StrategyOutput
+from .contrastive import Contrastive, contrastive_loss
 from .contrastive_dp import ContrastiveDP, contrastive_dp_loss, occluded_cells
 from .dp import MaxMeanPath, max_mean_path, numba_available, solve_max_mean_path
+from .mil import MIL, mil_loss
+from .mil_contrastive import MILContrastive
+from .supervised import Supervised, supervised_loss
 
 __all__ = [
     "Strategy",
@@ -15,6 +19,13 @@ __all__ = [
     "STRATEGIES",
     "get_strategy",
     "list_strategies",
+    "Contrastive",
+    "contrastive_loss",
+    "MIL",
+    "mil_loss",
+    "MILContrastive",
+    "Supervised",
+    "supervised_loss",
     "ContrastiveDP",
     "contrastive_dp_loss",
     "occluded_cells",
@@ -25,7 +36,11 @@ __all__ = [
 ]
 
 STRATEGIES: dict[str, type[Strategy]] = {
+    "mil": MIL,
+    "contrastive": Contrastive,
+    "mil_contrastive": MILContrastive,
     "contrastive_dp": ContrastiveDP,
+    "supervised": Supervised,
 }
 
 

@@ -1,0 +1,36 @@
+"""MIL-CONTRASTIVE: the sum of the MIL and CONTRASTIVE losses, each term once."""
+
+from __future__ import annotations
+
+from ._common import check_int, check_margin
+from .base import Strategy, StrategyOutput
+from .contrastive import contrastive_loss
+from .mil import mil_loss
+
+__all__ = ["MILContrastive"]
+
+
+class MILContrastive(Strategy):
+    """MIL + CONTRASTIVE (the original code added its forward contrastive term twice; here each term
+    enters exactly once). Diagnostics: ``mil_loss_rows``, ``mil_loss_cols``, ``contrastive_loss_rows``, ...
+
+    Args:
+        margin: mu >= 0 (both parts).
+        suppression_radius: t_sup >= 0 (contrastive part).
+    """
+
+    needs_negatives = True
+
+    def __init__(self, margin: float = 0.2, suppression_radius: int = 2) -> None:
+        super().__init__()
+        self.margin = check_margin(margin)
+        self.suppression_radius = check_int("suppression_radius", suppression_radius, 0)
+
+    def forward(self, sim_ref_pos, sim_ref_neg=None, sim_neg_pos=None, disparity=None, valid=None) -> StrategyOutput:
+        mil = mil_loss(sim_ref_pos, sim_ref_neg, sim_neg_pos, self.margin)
+        con = contrastive_loss(sim_ref_pos, self.margin, self.suppression_radius)
+        diagnostics = {f"mil_{k}": v for k, v in mil.diagnostics.items()}
+        diagnostics.update({f"contrastive_{k}": v for k, v in con.diagnostics.items()})
+        diagnostics["loss_mil"] = mil.loss.detach()
+        diagnostics["loss_contrastive"] = con.loss.detach()
+        return StrategyOutput(mil.loss + con.loss, diagnostics)
