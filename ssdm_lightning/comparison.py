@@ -7,10 +7,11 @@ from pathlib import Path
 
 import lightning as L
 import torch
-from lightning.pytorch.utilities import rank_zero_info
+from lightning.pytorch.utilities import rank_zero_only
 
 import zoo
 
+from .progress import say
 from .module import bad_pixel_counts, wta_disparity
 
 __all__ = ["WTAComparison", "evaluate_wta"]
@@ -78,7 +79,7 @@ class WTAComparison(L.Callback):
         width = max(len(k) for k in self.results)
         lines = [f"{'metric':<{width}}  WTA error (% of valid GT pixels off by > {hp.wta_threshold:g} px)"]
         lines += [f"{k:<{width}}  {v:6.2f}" for k, v in self.results.items()]
-        rank_zero_info("[ssdm] " + "\n[ssdm] ".join(lines))
+        say("[ssdm] " + "\n[ssdm] ".join(lines))
         if trainer.log_dir is not None:
             path = Path(trainer.log_dir) / "comparison.json"
             if not path.exists():

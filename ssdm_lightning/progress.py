@@ -6,7 +6,13 @@ import time
 from pathlib import Path
 
 import lightning as L
-from lightning.pytorch.utilities import rank_zero_info
+from lightning.pytorch.utilities import rank_zero_only
+
+@rank_zero_only
+def say(message: str) -> None:
+    """Print on the first process only (a user-facing line, not a log record)."""
+    print(message, flush=True)
+
 
 __all__ = ["RunInfo", "LinesPerSecond"]
 
@@ -22,15 +28,15 @@ class RunInfo(L.Callback):
         return f"logs: {Path(log_dir).resolve()}  checkpoints: {Path(ckpt_dir).resolve() if ckpt_dir != '(no checkpoints)' else ckpt_dir}"
 
     def on_fit_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
-        rank_zero_info(f"[ssdm] {self._where(trainer)}")
+        say(f"[ssdm] {self._where(trainer)}")
 
     def on_fit_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
         ckpt = trainer.checkpoint_callback
         last = getattr(ckpt, "last_model_path", "") or getattr(ckpt, "best_model_path", "")
-        rank_zero_info(f"[ssdm] finished; {self._where(trainer)}" + (f"  last checkpoint: {last}" if last else ""))
+        say(f"[ssdm] finished; {self._where(trainer)}" + (f"  last checkpoint: {last}" if last else ""))
 
     def on_test_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
-        rank_zero_info(f"[ssdm] logs: {Path(trainer.log_dir or trainer.default_root_dir).resolve()}")
+        say(f"[ssdm] logs: {Path(trainer.log_dir or trainer.default_root_dir).resolve()}")
 
 
 class LinesPerSecond(L.Callback):
