@@ -16,13 +16,13 @@ import sys
 from pathlib import Path
 from typing import Sequence
 
-from lightning.pytorch.callbacks import ModelCheckpoint
 from lightning.pytorch.cli import LightningArgumentParser, LightningCLI
 
 import datamodules
 import zoo
 from datamodules import DATAMODULES, DatasetNotFoundError, StereoDataModule
 
+from .checkpoint import SSDMCheckpoint
 from .comparison import WTAComparison
 from .module import CheckpointMismatchError, SSDMModule
 from .progress import LinesPerSecond, RunInfo
@@ -172,7 +172,7 @@ class SSDMCLI(LightningCLI):
         self._resolve_last()
 
     def add_arguments_to_parser(self, parser: LightningArgumentParser) -> None:
-        parser.add_lightning_class_args(ModelCheckpoint, "checkpoint")
+        parser.add_lightning_class_args(SSDMCheckpoint, "checkpoint")
         parser.set_defaults(
             {
                 "checkpoint.save_last": True,

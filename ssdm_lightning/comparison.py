@@ -70,6 +70,7 @@ class WTAComparison(L.Callback):
             self.results[label] = evaluate_wta(baseline, self._loader(trainer), hp.wta_threshold, pl_module.device)
 
     def on_fit_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
+        log_dir = trainer.log_dir  # a collective under DDP: every process asks
         if trainer.global_rank != 0 or self._loader(trainer) is None:
             return
         hp = pl_module.hparams
@@ -80,8 +81,8 @@ class WTAComparison(L.Callback):
         lines = [f"{'metric':<{width}}  WTA error (% of valid GT pixels off by > {hp.wta_threshold:g} px)"]
         lines += [f"{k:<{width}}  {v:6.2f}" for k, v in self.results.items()]
         say("[ssdm] " + "\n[ssdm] ".join(lines))
-        if trainer.log_dir is not None:
-            path = Path(trainer.log_dir) / "comparison.json"
+        if log_dir is not None:
+            path = Path(log_dir) / "comparison.json"
             if not path.exists():
                 path.parent.mkdir(parents=True, exist_ok=True)
                 path.write_text(json.dumps(self.results, indent=2))

@@ -6,6 +6,7 @@ import json
 from pathlib import Path
 
 import pytest
+import torch
 from ssdm_lightning.cli import main
 
 SYNTHETIC = [
@@ -28,7 +29,7 @@ def test_fit_then_test_reproduces_number(tmp_path, monkeypatch, capsys):
     main(["fit", "--model", "mccnn_fst", "--strategy", "contrastive_dp", *SYNTHETIC])
     (run,) = _run_dirs(tmp_path)
     last = run / "checkpoints" / "last.ckpt"
-    assert last.is_file()
+    assert torch.load(last, weights_only=False)["global_step"] == 3  # the final step, not the last multiple
     assert (run / "config.yaml").is_file()
     comparison = json.loads((run / "comparison.json").read_text())
     assert any("untrained" in k for k in comparison) and any(k.startswith("ad ") for k in comparison)

@@ -35,10 +35,10 @@ def test_sampler_resumes_mid_epoch():
     assert len(list(sampler)) == 6  # only the next pass is shortened
 
 
-def _fit(cwd: Path, *extra: str) -> list[dict]:
+def _ssdm(cwd: Path, command: str, *extra: str) -> list[dict]:
     env = dict(os.environ, PYTHONPATH=str(REPO))
     args = [
-        "fit", "--model", "mccnn_fst", "--strategy", "contrastive_dp", "--data", "synthetic",
+        command, "--model", "mccnn_fst", "--strategy", "contrastive_dp", "--data", "synthetic",
         "--data.batches_per_epoch", "4", "--trainer.max_epochs", "1", "--trainer.accelerator", "cpu",
         "--trainer.enable_progress_bar", "false", "--trainer.num_sanity_val_steps", "0",
         "--trainer.logger", "lightning.pytorch.loggers.CSVLogger", "--trainer.logger.save_dir", "logs",
@@ -47,7 +47,7 @@ def _fit(cwd: Path, *extra: str) -> list[dict]:
     proc = subprocess.run([sys.executable, "-m", "ssdm_lightning.cli", *args], cwd=cwd, env=env,
                           capture_output=True, text=True, timeout=400)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
-    (metrics,) = cwd.glob("logs/lightning_logs/version_*/metrics.csv")
+    metrics = max(cwd.glob("logs/*/version_*/metrics.csv"), key=lambda p: p.stat().st_mtime)
     with open(metrics) as f:
         return list(csv.DictReader(f))
 
@@ -61,10 +61,15 @@ def test_ddp_two_processes_matches_single_process(tmp_path):
     ddp.mkdir()
     single.mkdir()
     # 2 processes x 4 lines a step against 1 process x 8 lines: the same global batch size and steps
-    rows_ddp = _fit(ddp, "--trainer.strategy", "ddp", "--trainer.devices", "2", "--data.lines_per_batch", "4")
-    rows_single = _fit(single, "--trainer.devices", "1", "--data.lines_per_batch", "8",
+    rows_ddp = _ssdm(ddp, "fit", "--trainer.strategy", "ddp", "--trainer.devices", "2", "--data.lines_per_batch", "4")
+    rows_single = _ssdm(single, "fit", "--trainer.devices", "1", "--data.lines_per_batch", "8",
                        "--data.batches_per_epoch", "2")
     wta_ddp, wta_single = _last(rows_ddp, "val/wta_error"), _last(rows_single, "val/wta_error")
     # different lines, same amount of data: the errors agree to within a few points
     assert abs(wta_ddp - wta_single) < 10.0, (wta_ddp, wta_single)
     assert _last(rows_ddp, "step") == _last(rows_single, "step")
+
+    # the metric reduced across the 2 processes equals a single process validating the same weights
+    (last,) = ddp.glob("logs/*/version_0/checkpoints/last.ckpt")
+    rows_check = _ssdm(ddp, "validate", "--trainer.devices", "1", "--ckpt_path", str(last))
+    assert _last(rows_check, "val/wta_error") == pytest.approx(wta_ddp, abs=1e-4)
