@@ -1,0 +1,44 @@
+"""MC-CNN's stereo post-processing on similarity volumes ``(B, D+1, H, W)``: cross-based cost aggregation,
+semi-global matching, left-right check, sub-pixel, median and bilateral refinement (vectorised torch,
+CPU and CUDA). Entry point: :func:`run_pipeline` with a :class:`PipelineConfig`."""
+
+from .aggregation import cbca, cross
+from .config import PRESETS, STEPS, PipelineConfig, load_pipeline_config
+from .refine import (
+    CORRECT,
+    MISMATCH,
+    OCCLUSION,
+    bilateral_filter,
+    fill_mismatches,
+    fill_occlusions,
+    lr_check,
+    median_filter,
+    subpixel,
+)
+from .run import aggregate_view, run_pipeline
+from .sgm import sgm
+from .volume import SIMILARITY_KINDS, cost_from_similarity, right_volume_from_left
+
+__all__ = [
+    "PipelineConfig",
+    "PRESETS",
+    "STEPS",
+    "load_pipeline_config",
+    "run_pipeline",
+    "aggregate_view",
+    "cost_from_similarity",
+    "right_volume_from_left",
+    "SIMILARITY_KINDS",
+    "cross",
+    "cbca",
+    "sgm",
+    "lr_check",
+    "fill_occlusions",
+    "fill_mismatches",
+    "subpixel",
+    "median_filter",
+    "bilateral_filter",
+    "CORRECT",
+    "OCCLUSION",
+    "MISMATCH",
+]

@@ -1,0 +1,120 @@
+"""Cross-based cost aggregation (Zhang et al. 2009, as MC-CNN's ``cross`` and ``cbca``), vectorised.
+
+A pixel's cross has four arms; an arm grows while the intensity differs from the centre's by less than
+``tau1`` and the distance stays below ``l1`` (the first neighbour always joins, as in MC-CNN). The support
+region at disparity ``d`` intersects the reference pixel's cross with the cross of its match in the other
+image (``x + sign * d``): the vertical arm bounds the rows, and on every row the two horizontal arms of
+that row bound the columns. Costs are averaged over the region; cells whose match falls outside the other
+image keep their cost.
+"""
+
+from __future__ import annotations
+
+import torch
+
+from .volume import check_image, check_volume
+
+__all__ = ["cross", "cbca"]
+
+
+def _shifted(image: torch.Tensor, k: int, dim: int) -> torch.Tensor:
+    """``out[..., i, ...] = image[..., i + k, ...]`` along ``dim``, NaN outside the image."""
+    size = image.shape[dim]
+    out = torch.full_like(image, float("nan"))
+    if abs(k) >= size:
+        return out
+    if k >= 0:
+        out.narrow(dim, 0, size - k).copy_(image.narrow(dim, k, size - k))
+    else:
+        out.narrow(dim, -k, size + k).copy_(image.narrow(dim, 0, size + k))
+    return out
+
+
+def cross(image: torch.Tensor, l1: int, tau1: float) -> torch.Tensor:
+    """Cross arms of every pixel, as the exclusive coordinates where each arm stops.
+
+    Args:
+        image: ``(B, 1, H, W)`` gray (MC-CNN-normalised: ``tau1`` is in those units).
+        l1: arm length limit (pixels at distance >= l1 are out).
+        tau1: intensity limit (``|I(p) - I(q)| >= tau1`` stops the arm).
+
+    Returns:
+        ``(B, 4, H, W)`` long: ``[left x, right x, up y, down y]``; the support is strictly between them
+        (``left < x' < right``), so ``-1`` / ``W`` mean the arm reached the border.
+    """
+    if image.dim() != 4 or image.shape[1] != 1:
+        raise ValueError(f"image: expected (B, 1, H, W), got {tuple(image.shape)}")
+    img = image.float()
+    _, _, height, width = img.shape
+    x = torch.arange(width, device=img.device).view(1, 1, 1, width)
+    y = torch.arange(height, device=img.device).view(1, 1, height, 1)
+    arms = []
+    for dim, sign, coord, size in ((3, -1, x, width), (3, 1, x, width), (2, -1, y, height), (2, 1, y, height)):
+        alive = torch.ones_like(img, dtype=torch.bool)
+        grown = torch.zeros_like(img, dtype=torch.long)
+        for k in range(2, l1):
+            # NaN outside the image compares False, which stops the arm at the border
+            alive = alive & ((img - _shifted(img, sign * k, dim)).abs() < tau1)
+            grown += alive.long()
+        stop = coord + sign * (2 + grown)
+        arms.append(stop.clamp(-1, size) if sign < 0 else stop.clamp(max=size))
+    return torch.cat([a.clamp(min=-1) for a in arms], dim=1)
+
+
+def cbca(
+    cost: torch.Tensor,
+    cross_ref: torch.Tensor,
+    cross_other: torch.Tensor,
+    sign: int = -1,
+    chunk: int = 16,
+) -> torch.Tensor:
+    """One iteration of cross-based cost aggregation.
+
+    Args:
+        cost: ``(B, D+1, H, W)`` finite costs of the reference view.
+        cross_ref, cross_other: ``(B, 4, H, W)`` from :func:`cross` on the reference and the other image.
+        sign: the match of reference pixel ``x`` at disparity ``d`` is ``x + sign * d`` in the other image
+            (-1 for the left view, +1 for the right view).
+        chunk: disparities processed at once (bounds the memory of the index tensors).
+
+    Returns:
+        ``(B, D+1, H, W)`` aggregated costs.
+    """
+    check_volume(cost, "cost")
+    if sign not in (-1, 1):
+        raise ValueError(f"sign must be -1 (left view) or +1 (right view), got {sign}")
+    batch, ndisp, height, width = cost.shape
+    for name, c in (("cross_ref", cross_ref), ("cross_other", cross_other)):
+        if tuple(c.shape) != (batch, 4, height, width):
+            raise ValueError(f"{name}: expected ({batch}, 4, {height}, {width}), got {tuple(c.shape)}")
+    out = torch.empty_like(cost)
+    x = torch.arange(width, device=cost.device).view(1, 1, 1, width)
+    for d0 in range(0, ndisp, chunk):
+        dc = min(chunk, ndisp - d0)
+        d = torch.arange(d0, d0 + dc, device=cost.device).view(1, dc, 1, 1)
+        xo = x + sign * d
+        inside = (xo >= 0) & (xo < width)
+        index = xo.clamp(0, width - 1).expand(batch, dc, height, width)
+        warped = [cross_other[:, k : k + 1].expand(batch, dc, height, width).gather(3, index) for k in range(4)]
+        xs = torch.maximum(cross_ref[:, 0:1], warped[0] - sign * d)
+        xt = torch.minimum(cross_ref[:, 1:2], warped[1] - sign * d)
+        ys = torch.maximum(cross_ref[:, 2:3], warped[2])
+        yt = torch.minimum(cross_ref[:, 3:4], warped[3])
+        vol = cost[:, d0 : d0 + dc].double()  # float64 prefix sums: no drift over long rows
+        zeros_w = vol.new_zeros(batch, dc, height, 1)
+        prefix = torch.cat([zeros_w, vol.cumsum(3)], dim=3)  # (B, dc, H, W+1)
+        # xs, xt are clamped so that rows outside the valid range still index safely (they are not summed)
+        xs1 = (xs + 1).clamp(0, width)
+        xt_c = xt.clamp(0, width).clamp(min=xs1)
+        row_sum = prefix.gather(3, xt_c) - prefix.gather(3, xs1)
+        row_cnt = (xt_c - xs1).double()
+        zeros_h = vol.new_zeros(batch, dc, 1, width)
+        prefix_s = torch.cat([zeros_h, row_sum.cumsum(2)], dim=2)  # (B, dc, H+1, W)
+        prefix_c = torch.cat([zeros_h, row_cnt.cumsum(2)], dim=2)
+        ys1 = (ys + 1).clamp(0, height)
+        yt_c = yt.clamp(0, height).clamp(min=ys1)
+        total = prefix_s.gather(2, yt_c) - prefix_s.gather(2, ys1)
+        count = prefix_c.gather(2, yt_c) - prefix_c.gather(2, ys1)
+        mean = (total / count.clamp(min=1)).to(cost.dtype)
+        out[:, d0 : d0 + dc] = torch.where(inside & (count > 0), mean, cost[:, d0 : d0 + dc])
+    return out

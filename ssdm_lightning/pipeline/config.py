@@ -1,0 +1,146 @@
+"""The pipeline's settings: one dataclass of plain typed fields, MC-CNN fst's published presets, YAML loading."""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, fields
+from pathlib import Path
+from typing import Any
+
+__all__ = ["PipelineConfig", "STEPS", "PRESETS", "load_pipeline_config"]
+
+# Steps in the order they run; ``stop_after`` names one (MC-CNN's ``sm_terminate``). "cost" is the WTA
+# of the raw volume; "occlusion" and "mismatch" are the two fills after the left-right check.
+STEPS = ("cost", "cbca1", "sgm", "cbca2", "occlusion", "mismatch", "subpixel", "median", "bilateral")
+
+
+@dataclass
+class PipelineConfig:
+    """MC-CNN's post-processing settings (names follow MC-CNN's options).
+
+    Attributes:
+        similarity: how the similarity volume becomes a cost (``"cosine01"``: cost = 1 - 2 s = -cos for the
+            zoo's (cos+1)/2, MC-CNN's fst units, so pi1 / pi2 apply unchanged; ``"negate"``: cost = -s).
+        aggregation: cross-based cost aggregation on/off (``cbca_i1`` before, ``cbca_i2`` after SGM).
+        cbca_l1, cbca_tau1: cross arm length and intensity limits (MC-CNN's L1, tau1).
+        cbca_i1, cbca_i2: aggregation iterations before and after SGM.
+        sgm: semi-global matching on/off.
+        pi1, pi2, q1, q2, alpha1, tau_so: SGM penalties, edge divisors, vertical P1 divisor, edge threshold.
+        lr_check: left-right consistency check on/off (``fill_occlusions``/``fill_mismatches`` choose fills).
+        lr_threshold: ``|d0 - d1| <`` this is consistent (1.1).
+        fill_occlusions: occlusions from the nearest correct pixel to the left.
+        fill_mismatches: mismatches by the median over 16 rays.
+        subpixel: parabola fit on/off.
+        median: median filter on/off; ``median_size`` its window side.
+        bilateral: thresholded bilateral on/off; ``blur_sigma``, ``blur_t`` its sigma and threshold.
+        stop_after: the last step to run, one of :data:`STEPS` (``"bilateral"``: the whole pipeline).
+        disparity_chunk: disparities aggregated at once in CBCA (memory bound, not a result change).
+    """
+
+    similarity: str = "cosine01"
+    aggregation: bool = False
+    cbca_l1: int = 0
+    cbca_tau1: float = 0.0
+    cbca_i1: int = 0
+    cbca_i2: int = 0
+    sgm: bool = True
+    pi1: float = 2.3
+    pi2: float = 18.38
+    q1: float = 3.0
+    q2: float = 2.0
+    alpha1: float = 1.25
+    tau_so: float = 0.08
+    lr_check: bool = True
+    lr_threshold: float = 1.1
+    fill_occlusions: bool = True
+    fill_mismatches: bool = True
+    subpixel: bool = True
+    median: bool = True
+    median_size: int = 5
+    bilateral: bool = True
+    blur_sigma: float = 4.64
+    blur_t: float = 5.0
+    stop_after: str = "bilateral"
+    disparity_chunk: int = 16
+
+    def __post_init__(self) -> None:
+        if self.stop_after not in STEPS:
+            raise ValueError(f"unknown stop_after {self.stop_after!r}; valid: {', '.join(STEPS)}")
+        from .volume import SIMILARITY_KINDS  # local: keeps this module free of torch at import time
+
+        if self.similarity not in SIMILARITY_KINDS:
+            raise ValueError(f"unknown similarity {self.similarity!r}; valid: {', '.join(sorted(SIMILARITY_KINDS))}")
+        for name in ("cbca_i1", "cbca_i2", "cbca_l1"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
+        if self.median_size < 1 or self.median_size % 2 == 0:
+            raise ValueError(f"median_size must be odd and positive, got {self.median_size}")
+        if self.blur_sigma <= 0:
+            raise ValueError(f"blur_sigma must be > 0, got {self.blur_sigma}")
+        if self.disparity_chunk < 1:
+            raise ValueError(f"disparity_chunk must be >= 1, got {self.disparity_chunk}")
+
+    def runs(self, step: str) -> bool:
+        """Whether ``step`` (one of :data:`STEPS`) is reached before ``stop_after``."""
+        return STEPS.index(step) <= STEPS.index(self.stop_after)
+
+    @classmethod
+    def from_dict(cls, values: dict[str, Any]) -> PipelineConfig:
+        """Build from a mapping; unknown keys raise ValueError listing the valid ones."""
+        valid = {f.name for f in fields(cls)}
+        unknown = sorted(set(values) - valid)
+        if unknown:
+            raise ValueError(f"unknown pipeline setting(s) {unknown}; valid: {', '.join(sorted(valid))}")
+        return cls(**values)
+
+    @classmethod
+    def from_yaml(cls, path: str | Path) -> PipelineConfig:
+        """Read a flat YAML mapping of fields (e.g. ``configs/pipeline/kitti2015.yaml``)."""
+        import yaml  # optional heavy import (PyYAML comes with lightning / jsonargparse)
+
+        path = Path(path)
+        try:
+            values = yaml.safe_load(path.read_text()) or {}
+        except yaml.YAMLError as err:
+            raise ValueError(f"{path}: not valid YAML: {err}") from err
+        if not isinstance(values, dict):
+            raise ValueError(f"{path}: expected a mapping of pipeline settings, got {type(values).__name__}")
+        return cls.from_dict(values)
+
+    @classmethod
+    def preset(cls, name: str, **overrides: Any) -> PipelineConfig:
+        """MC-CNN fst's published settings for ``kitti2012``, ``kitti2015`` or ``middlebury`` (``_ext`` sets
+        map to their base set)."""
+        base = name[: -len("_ext")] if name.endswith("_ext") else name
+        if base not in PRESETS:
+            raise ValueError(f"unknown pipeline preset {name!r}; valid: {', '.join(sorted(PRESETS))}")
+        return cls.from_dict({**PRESETS[base], **overrides})
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+
+# MC-CNN fst (jzbontar/mc-cnn main.lua; REFERENCE.md): aggregation off (L1 0, iterations 0 / 0). MC-CNN ran
+# the left-right check on KITTI only; its Middlebury evaluation used the left view alone.
+PRESETS: dict[str, dict[str, Any]] = {
+    "kitti2012": dict(
+        aggregation=False, sgm=True, pi1=4.0, pi2=55.72, q1=3.0, q2=2.5, alpha1=1.5, tau_so=0.02,
+        lr_check=True, blur_sigma=7.74, blur_t=5.0,
+    ),
+    "kitti2015": dict(
+        aggregation=False, sgm=True, pi1=2.3, pi2=18.38, q1=3.0, q2=2.0, alpha1=1.25, tau_so=0.08,
+        lr_check=True, blur_sigma=4.64, blur_t=5.0,
+    ),
+    "middlebury": dict(
+        aggregation=False, sgm=True, pi1=2.3, pi2=24.3, q1=4.0, q2=2.0, alpha1=1.5, tau_so=0.08,
+        lr_check=False, blur_sigma=6.0, blur_t=2.0,
+    ),
+}  # fmt: skip
+
+
+def load_pipeline_config(name_or_path: str | Path, **overrides: Any) -> PipelineConfig:
+    """A preset name (``"kitti2015"``) or the path of a YAML file (``"configs/pipeline/kitti2015.yaml"``)."""
+    text = str(name_or_path)
+    if text.endswith((".yaml", ".yml")):
+        return dataclasses.replace(PipelineConfig.from_yaml(text), **overrides)
+    return PipelineConfig.preset(text, **overrides)

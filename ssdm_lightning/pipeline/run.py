@@ -1,0 +1,107 @@
+"""The whole MC-CNN post-processing, from similarity volumes to a refined disparity."""
+
+from __future__ import annotations
+
+import torch
+
+from .aggregation import cbca, cross
+from .config import PipelineConfig
+from .refine import fill_mismatches, fill_occlusions, lr_check, median_filter, subpixel, bilateral_filter
+from .sgm import sgm
+from .volume import check_image, check_volume, cost_from_similarity, right_volume_from_left
+
+__all__ = ["run_pipeline", "aggregate_view"]
+
+
+def aggregate_view(
+    cost: torch.Tensor, ref_image: torch.Tensor, other_image: torch.Tensor, config: PipelineConfig, sign: int
+) -> torch.Tensor:
+    """cbca1 -> SGM -> cbca2 on one view's cost volume, as far as ``config`` enables and ``stop_after`` allows.
+
+    Args:
+        cost: ``(B, D+1, H, W)`` finite costs of the reference view.
+        ref_image, other_image: ``(B, 1, H, W)``.
+        sign: -1 for the left view (match at ``x - d``), +1 for the right view (match at ``x + d``).
+    """
+    if config.aggregation and (config.cbca_i1 or config.cbca_i2):
+        cross_ref = cross(ref_image, config.cbca_l1, config.cbca_tau1)
+        cross_oth = cross(other_image, config.cbca_l1, config.cbca_tau1)
+    if config.aggregation and config.runs("cbca1"):
+        for _ in range(config.cbca_i1):
+            cost = cbca(cost, cross_ref, cross_oth, sign, config.disparity_chunk)
+    if config.sgm and config.runs("sgm"):
+        cost = sgm(
+            cost, ref_image, other_image, config.pi1, config.pi2, config.q1, config.q2, config.alpha1,
+            config.tau_so, sign,
+        )  # fmt: skip
+    if config.aggregation and config.runs("cbca2"):
+        for _ in range(config.cbca_i2):
+            cost = cbca(cost, cross_ref, cross_oth, sign, config.disparity_chunk)
+    return cost
+
+
+@torch.no_grad()
+def run_pipeline(
+    similarity_left: torch.Tensor,
+    similarity_right: torch.Tensor | None,
+    left_image: torch.Tensor,
+    right_image: torch.Tensor,
+    config: PipelineConfig | None = None,
+) -> torch.Tensor:
+    """MC-CNN's stereo method after the network: aggregation, SGM, left-right check, refinement.
+
+    Order (MC-CNN's ``stereo_predict``): cbca1, SGM, cbca2, WTA, left-right check with occlusion then
+    mismatch filling, sub-pixel parabola, median, bilateral. The similarity becomes a cost with
+    ``config.similarity`` (see :mod:`ssdm_lightning.pipeline.volume`).
+
+    Args:
+        similarity_left: ``(B, D+1, H, W)`` similarities of the left view (``StereoMetric.cost_volume``):
+            ``[b, d, y, x] = S(left(y, x), right(y, x - d))``, ``-inf`` where ``x < d``.
+        similarity_right: ``(B, D+1, H, W)`` of the right view, ``[b, d, y, x] = S(left(y, x + d), right(y, x))``;
+            None derives it from the left one (:func:`right_volume_from_left`). Used by the LR check only.
+        left_image, right_image: ``(B, 1, H, W)`` gray, MC-CNN-normalised (zero mean, unit std per image,
+            as ``pair_to_sample`` gives): ``tau_so`` and ``cbca_tau1`` are in those units.
+        config: settings; ``PipelineConfig()`` (KITTI 2015 fst values) by default.
+
+    Returns:
+        ``(B, H, W)`` float32 disparity on the input's device.
+
+    Example:
+        >>> vol = torch.rand(1, 5, 8, 12); img = torch.randn(1, 1, 8, 12)
+        >>> run_pipeline(vol, None, img, img, PipelineConfig.preset("kitti2015")).shape
+        torch.Size([1, 8, 12])
+    """
+    config = PipelineConfig() if config is None else config
+    check_volume(similarity_left, "similarity_left")
+    check_image(left_image, similarity_left, "left_image")
+    check_image(right_image, similarity_left, "right_image")
+    if similarity_right is not None and similarity_right.shape != similarity_left.shape:
+        raise ValueError(
+            f"similarity_right {tuple(similarity_right.shape)} differs from similarity_left "
+            f"{tuple(similarity_left.shape)}"
+        )
+    left_image = left_image.float()
+    right_image = right_image.float()
+    ndisp = similarity_left.shape[1]
+    cost_left = aggregate_view(cost_from_similarity(similarity_left, config.similarity), left_image, right_image, config, -1)
+    disp = cost_left.argmin(dim=1).float()
+    if config.lr_check and config.runs("occlusion"):
+        if similarity_right is None:
+            similarity_right = right_volume_from_left(similarity_left)
+        cost_right = aggregate_view(
+            cost_from_similarity(similarity_right, config.similarity), right_image, left_image, config, 1
+        )
+        disp_right = cost_right.argmin(dim=1).float()
+        del cost_right
+        labels = lr_check(disp, disp_right, ndisp, config.lr_threshold)
+        if config.fill_occlusions:
+            disp = fill_occlusions(disp, labels)
+        if config.fill_mismatches and config.runs("mismatch"):
+            disp = fill_mismatches(disp, labels)
+    if config.subpixel and config.runs("subpixel"):
+        disp = subpixel(disp, cost_left)
+    if config.median and config.runs("median"):
+        disp = median_filter(disp, config.median_size)
+    if config.bilateral and config.runs("bilateral"):
+        disp = bilateral_filter(disp, config.blur_sigma, config.blur_t)
+    return disp
