@@ -14,6 +14,8 @@ is the mean of the four directions. The loop runs over the scan length, every pi
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import torch
 
 from .volume import check_image, check_volume
@@ -46,6 +48,7 @@ def sgm(
     alpha1: float = 1.0,
     tau_so: float = float("inf"),
     sign: int = -1,
+    directions: Sequence[tuple[int, int]] = DIRECTIONS,
 ) -> torch.Tensor:
     """Semi-global matching of a cost volume (MC-CNN units: see :mod:`ssdm_lightning.pipeline.volume`).
 
@@ -57,15 +60,19 @@ def sgm(
         alpha1: divides P1 on one side of the vertical scans.
         tau_so: edge threshold.
         sign: the match of reference pixel ``x`` at ``d`` is ``x + sign * d`` (-1 left view, +1 right view).
+        directions: ``(dx, dy)`` scans to run, a subset of :data:`DIRECTIONS` (all four by default).
 
     Returns:
-        ``(B, D+1, H, W)``: the mean of the four directions' aggregated costs.
+        ``(B, D+1, H, W)``: the mean over ``directions`` of the aggregated costs.
     """
     check_volume(cost, "cost")
     check_image(ref_image, cost, "ref_image")
     check_image(other_image, cost, "other_image")
     if sign not in (-1, 1):
         raise ValueError(f"sign must be -1 (left view) or +1 (right view), got {sign}")
+    unknown = [r for r in directions if tuple(r) not in DIRECTIONS]
+    if unknown or not directions:
+        raise ValueError(f"directions must be a non-empty subset of {DIRECTIONS}, got {list(directions)}")
     batch, ndisp, height, width = cost.shape
     device = cost.device
     ref = ref_image[:, 0].to(cost.dtype)
@@ -75,7 +82,7 @@ def sgm(
     u = x + sign * d  # the match's column, (1, D+1, 1, W)
     u_index = u.clamp(0, width - 1).expand(batch, ndisp, height, width)
     out = torch.zeros_like(cost)
-    for dx, dy in DIRECTIONS:
+    for dx, dy in directions:
         horizontal = dy == 0
         e1 = _edges(ref, dx, dy).unsqueeze(1)  # (B, 1, H, W)
         e_oth = _edges(oth, dx, dy).unsqueeze(1).expand(batch, ndisp, height, width)
@@ -85,7 +92,8 @@ def sgm(
         both_big = (e1 > tau_so) & (e2 > tau_so)
         del e2
         # 1 / divisor of P1 and P2 at every cell, for the step that arrives there along this direction
-        inv = torch.where(both_small, 1.0, torch.where(both_big, 1.0 / (q1 * q2), 1.0 / q1)).to(cost.dtype)
+        scalars = torch.tensor([1.0, 1.0 / (q1 * q2), 1.0 / q1], dtype=cost.dtype, device=device)
+        inv = torch.where(both_small, scalars[0], torch.where(both_big, scalars[1], scalars[2]))
         del both_small, both_big
         axis = 3 if horizontal else 2
         length = width if horizontal else height
@@ -111,4 +119,4 @@ def sgm(
             out.select(axis, t).add_(cur)
             prev.copy_(cur)
         del inv
-    return out / len(DIRECTIONS)
+    return out / len(directions)

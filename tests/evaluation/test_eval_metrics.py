@@ -1,0 +1,145 @@
+"""Metrics against numpy references, DDP-style state merging, empty images, names."""
+
+from __future__ import annotations
+
+import math
+import warnings
+
+import numpy as np
+import pytest
+import torch
+
+from ssdm_lightning.metrics import (
+    BadPixelRate,
+    D1Error,
+    EndPointError,
+    StereoMetrics,
+    bad_pixel_rate,
+    d1_error,
+    end_point_error,
+    wta_disparity,
+)
+
+
+def _data(seed: int = 0, batch: int = 4, h: int = 7, w: int = 9):
+    g = torch.Generator().manual_seed(seed)
+    gt = torch.rand(batch, h, w, generator=g) * 80 + 1
+    pred = gt + torch.randn(batch, h, w, generator=g) * 4
+    mask = torch.rand(batch, h, w, generator=g) > 0.3
+    return pred, gt, mask
+
+
+def _np_rates(pred, gt, mask, kind, threshold=3.0):
+    p, g, m = pred.numpy().astype(np.float64), gt.numpy().astype(np.float64), mask.numpy()
+    err = np.abs(p - g)
+    if kind == "bad":
+        e = err > threshold
+    elif kind == "d1":
+        e = (err > 3) & (err > 0.05 * g)
+    else:
+        e = err
+    per = [e[k][m[k]].mean() if m[k].any() else np.nan for k in range(len(p))]
+    pooled = e[m].mean()
+    return np.array(per), float(np.nanmean(per)), float(pooled)
+
+
+@pytest.mark.parametrize("threshold", [1.0, 2.0, 3.0, 4.0])
+def test_bad_pixel_rate_matches_numpy(threshold):
+    pred, gt, mask = _data()
+    per, mean, pooled = _np_rates(pred, gt, mask, "bad", threshold)
+    np.testing.assert_allclose(bad_pixel_rate(pred, gt, mask, threshold).numpy(), per, rtol=1e-6)
+    for reduction, ref in (("images", mean), ("pixels", pooled)):
+        metric = BadPixelRate(threshold, reduction=reduction)
+        metric.update(pred, gt, mask)
+        assert float(metric.compute()) == pytest.approx(ref, rel=1e-6)
+
+
+@pytest.mark.parametrize("kind,fn,cls", [("epe", end_point_error, EndPointError), ("d1", d1_error, D1Error)])
+def test_epe_d1_match_numpy(kind, fn, cls):
+    pred, gt, mask = _data(1)
+    per, mean, pooled = _np_rates(pred, gt, mask, kind)
+    np.testing.assert_allclose(fn(pred, gt, mask).numpy(), per, rtol=1e-5)
+    for reduction, ref in (("images", mean), ("pixels", pooled)):
+        metric = cls(reduction=reduction)
+        metric.update(pred, gt, mask)
+        assert float(metric.compute()) == pytest.approx(ref, rel=1e-5)
+
+
+def test_d1_is_not_bad3():
+    gt = torch.tensor([[[100.0, 10.0]]])
+    pred = gt + 4.0  # 4 px: bad-3 both; D1 only where 4 > 5 % of gt (gt=10), not at gt=100 (5 px)
+    mask = torch.ones_like(gt, dtype=torch.bool)
+    assert float(bad_pixel_rate(pred, gt, mask)) == 1.0
+    assert float(d1_error(pred, gt, mask)) == 0.5
+
+
+@pytest.mark.parametrize("cls", [BadPixelRate, EndPointError, D1Error])
+@pytest.mark.parametrize("reduction", ["images", "pixels"])
+def test_split_states_merge_like_ddp(cls, reduction):
+    """Two ranks' states summed (what dist_reduce_fx="sum" does) equal one pass over all images."""
+    pred, gt, mask = _data(2, batch=6)
+    whole = cls(reduction=reduction)
+    whole.update(pred, gt, mask)
+    ranks = [cls(reduction=reduction), cls(reduction=reduction)]
+    ranks[0].update(pred[:2], gt[:2], mask[:2])
+    ranks[1].update(pred[2:5], gt[2:5], mask[2:5])
+    ranks[1].update(pred[5:], gt[5:], mask[5:])
+    merged = cls(reduction=reduction)
+    for name in ("error_sum", "pixel_count", "image_rate_sum", "image_count"):
+        setattr(merged, name, getattr(ranks[0], name) + getattr(ranks[1], name))
+        assert merged._reductions[name] is not None  # a sum reduction is registered for DDP
+    merged._update_count = 1
+    assert float(merged.compute()) == pytest.approx(float(whole.compute()), rel=1e-9)
+
+
+def test_empty_image_is_nan_with_warning_and_left_out():
+    pred, gt, mask = _data(3, batch=3)
+    mask[1] = False
+    with pytest.warns(RuntimeWarning, match="'b'"):
+        out = bad_pixel_rate(pred, gt, mask, names=["a", "b", "c"])
+    assert math.isnan(float(out[1])) and not torch.isnan(out[[0, 2]]).any()
+    metric = BadPixelRate()
+    metric.update(pred, gt, mask)
+    expected = float(torch.nanmean(out))
+    assert float(metric.compute()) == pytest.approx(expected, rel=1e-6)
+    empty = EndPointError()
+    empty.update(pred, gt, torch.zeros_like(mask))
+    assert math.isnan(float(empty.compute()))
+
+
+def test_size_mismatch_names_both_shapes():
+    pred, gt, mask = _data()
+    with pytest.raises(ValueError, match=r"\(4, 7, 9\).*\(4, 7, 8\)"):
+        bad_pixel_rate(pred, gt[..., :8], mask)
+    with pytest.raises(ValueError, match="gt"):
+        BadPixelRate().update(pred, gt[..., :8], mask)
+
+
+def test_stereo_metrics_names_and_values():
+    pred, gt, mask = _data(4)
+    nonocc = mask & (torch.rand(mask.shape, generator=torch.Generator().manual_seed(9)) > 0.2)
+    sm = StereoMetrics("val")
+    sm.update(pred, gt, mask, nonocc)
+    out = sm.compute()
+    assert list(out) == sm.names()
+    assert "val/wta_error" in out and "val/bad3_all" in out and "val/epe_noc" in out and "val/d1_all" in out
+    assert float(out["val/wta_error"]) == pytest.approx(_np_rates(pred, gt, nonocc, "bad")[1], rel=1e-6)
+    assert float(out["val/bad1_all"]) == pytest.approx(_np_rates(pred, gt, mask, "bad", 1.0)[1], rel=1e-6)
+    pipe = StereoMetrics("test", "pipeline")
+    pipe.update(pred, gt, mask)  # no noc mask: noc metrics are NaN, never 0
+    res = pipe.compute()
+    assert "test/pipeline_error" in res and "test/pipeline_epe_all" in res
+    assert math.isnan(float(res["test/pipeline_error"]))
+    pipe.reset()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        assert math.isnan(float(pipe.compute()["test/pipeline_bad3_all"]))
+
+
+def test_wta_disparity_ignores_inf_and_nan():
+    vol = torch.full((1, 4, 1, 3), float("-inf"))
+    vol[0, 0] = 0.1
+    vol[0, 2, 0, 2] = 0.9
+    vol[0, 3, 0, 1] = float("nan")
+    vol[0, 1, 0, 1] = 0.5
+    assert wta_disparity(vol).tolist() == [[[0.0, 1.0, 2.0]]]
