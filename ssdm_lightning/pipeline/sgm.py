@@ -81,7 +81,11 @@ def sgm(
     x = torch.arange(width, device=device).view(1, 1, 1, width)
     u = x + sign * d  # the match's column, (1, D+1, 1, W)
     u_index = u.clamp(0, width - 1).expand(batch, ndisp, height, width)
-    out = torch.zeros_like(cost)
+    # Scan-major contiguous copies (scan axis first): a step then reads one contiguous (B, D+1, N) block,
+    # where slicing the (B, D+1, H, W) volume along W would stride through memory at every step.
+    layouts = {True: (3, 0, 1, 2), False: (2, 0, 1, 3)}  # horizontal: (W, B, D+1, H); vertical: (H, B, D+1, W)
+    scan_cost: dict[bool, torch.Tensor] = {}
+    scan_out: dict[bool, torch.Tensor] = {}
     for dx, dy in directions:
         horizontal = dy == 0
         e1 = _edges(ref, dx, dy).unsqueeze(1)  # (B, 1, H, W)
@@ -95,28 +99,35 @@ def sgm(
         scalars = torch.tensor([1.0, 1.0 / (q1 * q2), 1.0 / q1], dtype=cost.dtype, device=device)
         inv = torch.where(both_small, scalars[0], torch.where(both_big, scalars[1], scalars[2]))
         del both_small, both_big
-        axis = 3 if horizontal else 2
-        length = width if horizontal else height
+        inv = inv.permute(*layouts[horizontal]).contiguous()
+        if horizontal not in scan_cost:
+            scan_cost[horizontal] = cost.permute(*layouts[horizontal]).contiguous()
+            scan_out[horizontal] = torch.zeros_like(scan_cost[horizontal])
+        c_s, o_s = scan_cost[horizontal], scan_out[horizontal]
+        length = c_s.shape[0]
         order = list(range(length)) if (dx + dy) > 0 else list(range(length - 1, -1, -1))
         if horizontal:
             lo_scale, hi_scale = pi1, pi1
         else:  # MC-CNN: P1 / alpha1 on the d-1 term going down, on the d+1 term going up
             lo_scale, hi_scale = (pi1 / alpha1, pi1) if dy > 0 else (pi1, pi1 / alpha1)
-        first = cost.select(axis, order[0])
+        first = c_s[order[0]]
         # prev lives in a buffer padded with +inf at d = -1 and d = D+1, so both neighbours are views
         buf = torch.full((batch, ndisp + 2, first.shape[-1]), float("inf"), dtype=cost.dtype, device=device)
         prev = buf[:, 1:-1]
         prev.copy_(first)
-        out.select(axis, order[0]).add_(first)
+        o_s[order[0]].add_(first)
         for t in order[1:]:
-            c_t = cost.select(axis, t)
-            inv_t = inv.select(axis, t)
+            inv_t = inv[t]
             low = prev.amin(1, keepdim=True)
             best = torch.minimum(prev, low + pi2 * inv_t)
             best = torch.minimum(best, buf[:, :-2] + lo_scale * inv_t)  # from L(p', d-1)
             best = torch.minimum(best, buf[:, 2:] + hi_scale * inv_t)  # from L(p', d+1)
-            cur = best.add_(c_t).sub_(low)
-            out.select(axis, t).add_(cur)
+            cur = best.add_(c_s[t]).sub_(low)
+            o_s[t].add_(cur)
             prev.copy_(cur)
         del inv
+    out = torch.zeros_like(cost)
+    for horizontal, o_s in scan_out.items():
+        inverse = (1, 2, 3, 0) if horizontal else (1, 2, 0, 3)
+        out += o_s.permute(*inverse)
     return out / len(directions)

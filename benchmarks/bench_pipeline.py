@@ -1,0 +1,175 @@
+"""OpenCV StereoSGBM vs ssdm's MC-CNN pipeline on real pairs: bad-3 error and seconds per megapixel.
+
+Our pipeline runs on a census-transform similarity volume (7x7, ``s = 1 - hamming / 48``; with
+``similarity="cosine01"`` its cost ``1 - 2 s`` spans [-1, 1] like MC-CNN's ``-cos``, so the fst presets'
+P1 / P2 keep their scale), with the dataset's MC-CNN fst preset. The untrained ``mccnn_fst`` volume is
+timed too (its errors mean nothing before training). SGBM: blockSize 5, P1 = 8 * 25, P2 = 32 * 25,
+invalid outputs count as errors (set to 0).
+
+Usage::
+
+    SSDM_DATA_ROOT=/work/shared/data python benchmarks/bench_pipeline.py [--device cuda] [--pairs N]
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from datamodules.formats import read_gray, read_kitti_disparity  # noqa: E402
+from datamodules.motorcycle import load_motorcycle  # noqa: E402
+from datamodules.pairs import normalize_image  # noqa: E402
+from ssdm_lightning.metrics import bad_pixel_rate, wta_disparity  # noqa: E402
+from ssdm_lightning.pipeline import PipelineConfig, run_pipeline  # noqa: E402
+
+
+def census_volume(left: torch.Tensor, right: torch.Tensor, max_disparity: int, window: int = 7) -> torch.Tensor:
+    """``(B, 1, H, W)`` x2 -> ``(B, D+1, H, W)`` similarity ``1 - hamming / (window^2 - 1)``, -inf where x < d."""
+    r = window // 2
+
+    def bits(img: torch.Tensor) -> torch.Tensor:
+        pad = torch.nn.functional.pad(img, (r, r, r, r), mode="replicate")
+        patches = torch.nn.functional.unfold(pad, window)  # (B, window^2, H*W)
+        centre = patches[:, (window * window) // 2 : (window * window) // 2 + 1]
+        keep = [k for k in range(window * window) if k != (window * window) // 2]
+        return (patches[:, keep] < centre).view(img.shape[0], -1, img.shape[2], img.shape[3])
+
+    bl, br = bits(left), bits(right)
+    nbits = bl.shape[1]
+    # pack the bits 8 to a byte, so that each disparity compares a few bytes per pixel (xor + popcount table)
+    nbytes = (nbits + 7) // 8
+    weights = (2 ** torch.arange(8, device=left.device)).view(1, 1, 8, 1, 1)
+
+    def pack(bitmap: torch.Tensor) -> torch.Tensor:
+        padded = torch.nn.functional.pad(bitmap.to(torch.uint8), (0, 0, 0, 0, 0, nbytes * 8 - nbits))
+        return (padded.view(bitmap.shape[0], nbytes, 8, *bitmap.shape[2:]) * weights).sum(2).to(torch.uint8)
+
+    pl, pr = pack(bl), pack(br)
+    popcount = torch.tensor([bin(k).count("1") for k in range(256)], dtype=torch.uint8, device=left.device)
+    b, _, h, w = left.shape
+    vol = torch.full((b, max_disparity + 1, h, w), float("-inf"), device=left.device)
+    for d in range(max_disparity + 1):
+        ham = popcount[(pl[..., d:] ^ pr[..., : w - d]).long()].sum(1, dtype=torch.int32).float()
+        vol[:, d, :, d:] = 1.0 - ham / nbits
+    return vol
+
+
+def load_pairs(root: Path) -> list[dict]:
+    pairs = []
+    for dataset, img_l, img_r, disp in (
+        ("kitti2012", "colored_0", "colored_1", "disp_occ"),
+        ("kitti2015", "image_2", "image_3", "disp_occ_0"),
+    ):
+        folder = root / dataset / "training"
+        for left in sorted((folder / img_l).glob("*_10.png")):
+            gt, valid = read_kitti_disparity(folder / disp / left.name)
+            pairs.append(dict(
+                name=f"{dataset}/{left.stem}", preset=dataset, left=read_gray(left),
+                right=read_gray(folder / img_r / left.name), gt=gt, mask=valid,
+                max_disparity=228 if dataset == "kitti2012" else 230,
+            ))  # fmt: skip
+    for scene in ("tsukuba", "venus"):
+        folder = root / "middlebury" / "v2" / scene
+        scale, max_disp = (float(x) for x in (folder / "info.txt").read_text().split()[:2])
+        import cv2
+
+        gt = cv2.imread(str(folder / "groundtruth.png"), cv2.IMREAD_GRAYSCALE).astype(np.float32) / scale
+        nonocc = cv2.imread(str(folder / "nonocc.png"), cv2.IMREAD_GRAYSCALE) == 255
+        pairs.append(dict(
+            name=f"middlebury/{scene}", preset="middlebury", left=read_gray(folder / "imL.png"),
+            right=read_gray(folder / "imR.png"), gt=gt, mask=nonocc & (gt > 0), max_disparity=int(max_disp),
+        ))  # fmt: skip
+    moto = load_motorcycle()
+    pairs.append(dict(
+        name=moto.name, preset="middlebury", left=moto.left, right=moto.right, gt=moto.disparity,
+        mask=moto.valid, max_disparity=int(math.ceil(float(moto.disparity[moto.valid].max()))),
+    ))  # fmt: skip
+    return pairs
+
+
+def sgbm(left: np.ndarray, right: np.ndarray, max_disparity: int) -> np.ndarray:
+    import cv2
+
+    ndisp = int(math.ceil((max_disparity + 1) / 16) * 16)
+    matcher = cv2.StereoSGBM_create(minDisparity=0, numDisparities=ndisp, blockSize=5, P1=8 * 25, P2=32 * 25,
+                                    uniquenessRatio=10, speckleWindowSize=100, speckleRange=2, disp12MaxDiff=1)  # fmt: skip
+    out = matcher.compute(left.astype(np.uint8), right.astype(np.uint8)).astype(np.float32) / 16.0
+    return np.where(out < 0, 0.0, out)
+
+
+def timed(fn, device: torch.device):
+    if device.type == "cuda":
+        torch.cuda.synchronize()
+    t = time.perf_counter()
+    out = fn()
+    if device.type == "cuda":
+        torch.cuda.synchronize()
+    return out, time.perf_counter() - t
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--root", default=os.environ.get("SSDM_DATA_ROOT", ""))
+    parser.add_argument("--device", default="cpu")
+    parser.add_argument("--pairs", type=int, default=0, help="first N pairs only (0: all)")
+    parser.add_argument("--threads", type=int, default=0,
+                        help="torch CPU threads (0: torch's default; 1 is much faster on a shared, busy CPU)")  # fmt: skip
+    args = parser.parse_args()
+    if args.threads:
+        torch.set_num_threads(args.threads)
+        cv2_threads = args.threads
+    else:
+        cv2_threads = -1
+    if not args.root or not Path(args.root).is_dir():
+        sys.exit("set SSDM_DATA_ROOT (or --root) to the folder of real pairs, e.g. /work/shared/data")
+    device = torch.device(args.device)
+    import cv2
+    import zoo
+
+    cv2.setNumThreads(cv2_threads)
+
+    fst = zoo.get_model("mccnn_fst").to(device).eval()
+    pairs = load_pairs(Path(args.root))
+    pairs = pairs[: args.pairs] if args.pairs else pairs
+    dev_name = torch.cuda.get_device_name(device) if device.type == "cuda" else platform.processor() or "cpu"
+    print(f"# machine: {platform.node()} {dev_name}, {torch.get_num_threads()} threads; torch {torch.__version__}, "
+          f"opencv {cv2.__version__}, python {platform.python_version()}")  # fmt: skip
+    print("# bad-3 (%) over GT pixels (Middlebury v2: non-occluded); s/MP = seconds per megapixel")
+    head = (f"{'pair':34s} {'HxW':>9s} {'D':>4s} | {'SGBM bad3':>9s} {'s/MP':>6s} | {'census WTA':>10s} "
+            f"{'pipe bad3':>9s} {'vol s/MP':>8s} {'pipe s/MP':>9s} {'pipe/vol':>8s} | {'fst vol s/MP':>12s}")  # fmt: skip
+    print(head)
+    print("-" * len(head))
+    for p in pairs:
+        h, w = p["left"].shape
+        mp = h * w / 1e6
+        gt = torch.from_numpy(p["gt"])[None]
+        mask = torch.from_numpy(p["mask"])[None]
+        (sg, t_sg) = timed(lambda: sgbm(p["left"], p["right"], p["max_disparity"]), torch.device("cpu"))
+        sg_err = float(bad_pixel_rate(torch.from_numpy(sg)[None], gt, mask))
+        left = torch.from_numpy(normalize_image(p["left"]))[None, None].to(device)
+        right = torch.from_numpy(normalize_image(p["right"]))[None, None].to(device)
+        vol, t_vol = timed(lambda: census_volume(left, right, p["max_disparity"]), device)
+        wta_err = float(bad_pixel_rate(wta_disparity(vol).cpu(), gt, mask))
+        cfg = PipelineConfig.preset(p["preset"])
+        disp, t_pipe = timed(lambda: run_pipeline(vol, None, left, right, cfg), device)
+        pipe_err = float(bad_pixel_rate(disp.cpu(), gt, mask))
+        del vol
+        with torch.no_grad():
+            _, t_fst = timed(lambda: fst.cost_volume(left, right, p["max_disparity"]), device)
+        print(f"{p['name']:34s} {h:4d}x{w:<4d} {p['max_disparity']:4d} | {100 * sg_err:9.2f} {t_sg / mp:6.2f} | "
+              f"{100 * wta_err:10.2f} {100 * pipe_err:9.2f} {t_vol / mp:8.2f} {t_pipe / mp:9.2f} "
+              f"{t_pipe / t_vol:8.1f} | {t_fst / mp:12.2f}", flush=True)  # fmt: skip
+
+
+if __name__ == "__main__":
+    main()
