@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import torch
 
-from .volume import check_image, check_volume
+from .volume import check_volume
 
 __all__ = ["cross", "cbca"]
 
