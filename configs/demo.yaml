@@ -6,7 +6,7 @@
 seed_everything: 0
 trainer:
   max_steps: 150
-  val_check_interval: 50
+  val_check_interval: 75
   check_val_every_n_epoch: null
   num_sanity_val_steps: 0
   log_every_n_steps: 10

@@ -14,7 +14,7 @@ from __future__ import annotations
 import os
 import sys
 from pathlib import Path
-from typing import Sequence
+from typing import Optional, Sequence
 
 from lightning.pytorch.cli import LightningArgumentParser, LightningCLI
 
@@ -24,9 +24,10 @@ from datamodules import DATAMODULES, DatasetNotFoundError, StereoDataModule
 
 from .checkpoint import SSDMCheckpoint
 from .comparison import WTAComparison
-from .module import CheckpointMismatchError, SSDMModule
+from .module import ConfigurationError, SSDMModule
 from .progress import LinesPerSecond, RunInfo
 from .strategies import list_strategies
+from .writers import DisparityWriter
 
 __all__ = ["main", "build_cli", "find_last_checkpoint", "expand_short_forms", "SSDMCLI", "ShortFormError"]
 
@@ -170,6 +171,18 @@ class SSDMCLI(LightningCLI):
 
     def before_predict(self) -> None:
         self._resolve_last()
+        config = self.config_init["predict"]
+        output_dir = config.get("output_dir") or str(Path(self.trainer.log_dir) / "predictions")
+        writer = DisparityWriter(
+            output_dir,
+            format=config.get("output_format", "auto"),
+            save_cost_volume=bool(config.get("save_cost_volume")),
+            overwrite=bool(config.get("overwrite")),
+        )
+        if writer.save_cost_volume:
+            self.model.hparams.keep_cost_volume = True
+        self.trainer.callbacks.append(writer)
+        print(f"[ssdm] predictions go to {Path(output_dir).resolve()}")
 
     def add_arguments_to_parser(self, parser: LightningArgumentParser) -> None:
         parser.add_lightning_class_args(SSDMCheckpoint, "checkpoint")
@@ -181,6 +194,13 @@ class SSDMCLI(LightningCLI):
                 "checkpoint.every_n_train_steps": 100,
             }
         )
+        # what `ssdm predict` writes (other subcommands ignore these)
+        parser.add_argument("--output_dir", type=Optional[str], default=None,
+                            help="predict: output folder (default: <run folder>/predictions); never a dataset folder")
+        parser.add_argument("--output_format", type=str, default="auto",
+                            help="predict: auto (KITTI uint16 PNG for KITTI pairs, else PFM), kitti_png or pfm")
+        parser.add_argument("--save_cost_volume", type=bool, default=False, help="predict: also write N_cost.npy")
+        parser.add_argument("--overwrite", type=bool, default=False, help="predict: replace existing outputs")
         parser.link_arguments(("model.net", "model.preset"), "data.init_args.strip_height", compute_fn=_strip_height)
         parser.description = NAMES_HELP.format(
             models=", ".join(zoo.list_models()),
@@ -189,7 +209,7 @@ class SSDMCLI(LightningCLI):
         )
 
 
-USER_ERRORS = (CheckpointMismatchError, DatasetNotFoundError, LastCheckpointNotFoundError)
+USER_ERRORS = (ConfigurationError, DatasetNotFoundError, LastCheckpointNotFoundError)
 
 
 def build_cli(argv: Sequence[str], run: bool = True) -> SSDMCLI:

@@ -12,33 +12,31 @@ from lightning.pytorch.utilities import rank_zero_only
 import zoo
 
 from .progress import say
-from .module import bad_pixel_counts, wta_disparity
+from .metrics import BadPixelRate, wta_disparity
 
 __all__ = ["WTAComparison", "evaluate_wta"]
 
 
 @torch.no_grad()
 def evaluate_wta(metric: zoo.StereoMetric, loader, threshold: float = 3.0, device: torch.device | None = None) -> float:
-    """WTA error in percent of ``metric`` over every pair of ``loader`` with GT (pixels pooled)."""
+    """WTA error in percent of ``metric`` over the pairs of ``loader`` with GT: the mean of the per-image
+    errors over non-occluded valid pixels, as ``val/wta_error``."""
     was_training = metric.training
     metric.eval()
-    bad_total = count_total = 0
+    rate = BadPixelRate(threshold)
     for batch in loader:
+        if "disparity" not in batch:
+            continue
         left, right = batch["left"], batch["right"]
         if left.dim() == 3:
             left, right = left[:, None], right[:, None]
         if device is not None:
             left, right = left.to(device), right.to(device)
-        if "disparity" not in batch:
-            continue
         volume = metric.cost_volume(left, right, int(batch["max_disparity"].reshape(-1)[0]))
-        bad, count = bad_pixel_counts(
-            wta_disparity(volume).cpu(), batch["disparity"], batch["nonocc"], threshold
-        )
-        bad_total += int(bad)
-        count_total += int(count)
+        mask = batch["nonocc"] if "nonocc" in batch else batch["valid"]
+        rate.update(wta_disparity(volume).cpu(), batch["disparity"], mask)
     metric.train(was_training)
-    return float("nan") if count_total == 0 else 100.0 * bad_total / count_total
+    return 100.0 * float(rate.compute()) if rate.update_count else float("nan")
 
 
 class WTAComparison(L.Callback):

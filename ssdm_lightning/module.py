@@ -3,47 +3,33 @@
 from __future__ import annotations
 
 import logging
-import math
+from pathlib import Path
 
 import lightning as L
 import torch
-from torchmetrics import MeanMetric
+from torch import nn
 
 import zoo
 
+from .metrics import StereoMetrics, bad_pixel_rate, wta_disparity
+from .pipeline import load_pipeline_config, run_pipeline
+from .report import ResultsTable
 from .strategies import get_strategy, list_strategies
 
-__all__ = ["SSDMModule", "CheckpointMismatchError", "wta_disparity", "bad_pixel_counts"]
+# zoo models whose similarity lies in [0, 1] like MC-CNN's (cos + 1) / 2
+UNIT_SIMILARITY_MODELS = ("mccnn_fst", "mccnn_acrt", "siamese_unshared")
+
+__all__ = ["SSDMModule", "CheckpointMismatchError", "ConfigurationError"]
 
 log = logging.getLogger(__name__)
 
 
-class CheckpointMismatchError(ValueError):
+class ConfigurationError(ValueError):
+    """A configuration that cannot run (e.g. training a parameter-free baseline)."""
+
+
+class CheckpointMismatchError(ConfigurationError):
     """A checkpoint whose architecture differs from the configured one."""
-
-
-def wta_disparity(cost_volume: torch.Tensor) -> torch.Tensor:
-    """Winner-take-all disparity of a similarity volume ``(B, D+1, H, W)`` -> ``(B, H, W)`` float.
-
-    ``-inf`` cells (x < d) never win while any finite cell is left in the column.
-    """
-    return cost_volume.argmax(dim=1).to(torch.float32)
-
-
-def bad_pixel_counts(
-    pred: torch.Tensor, gt: torch.Tensor, mask: torch.Tensor, threshold: float = 3.0
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """Pixels of ``mask`` whose disparity is off by more than ``threshold``, and the pixels of ``mask``.
-
-    Args:
-        pred, gt: ``(B, H, W)`` disparities. mask: ``(B, H, W)`` bool.
-    """
-    if pred.shape != gt.shape or gt.shape != mask.shape:
-        raise ValueError(
-            f"prediction, GT and mask sizes differ: {tuple(pred.shape)}, {tuple(gt.shape)}, {tuple(mask.shape)}"
-        )
-    bad = ((pred - gt).abs() > threshold) & mask
-    return bad.sum(), mask.sum()
 
 
 class SSDMModule(L.LightningModule):
@@ -61,6 +47,11 @@ class SSDMModule(L.LightningModule):
             (MC-CNN KITTI 1 / 4 / 10).
         lr: Adam learning rate (1e-4 in the paper).
         wta_threshold: a pixel is wrong when off by more than this (3 px).
+        pipeline: MC-CNN post-processing after the metric: a preset (``kitti2012``, ``kitti2015``,
+            ``middlebury``) or a YAML file (``configs/pipeline/*.yaml``); None evaluates WTA only. Its error is
+            logged as ``test/pipeline_error`` and its disparities are what ``ssdm predict`` writes.
+        pipeline_in_validation: also run the pipeline at every validation (slow on a CPU).
+        keep_cost_volume: ``predict`` also returns the similarity volume (for ``--writer.save_cost_volume``).
     """
 
     def __init__(
@@ -76,6 +67,9 @@ class SSDMModule(L.LightningModule):
         negative_high: float = 10.0,
         lr: float = 1e-4,
         wta_threshold: float = 3.0,
+        pipeline: str | None = None,
+        pipeline_in_validation: bool = False,
+        keep_cost_volume: bool = False,
     ) -> None:
         super().__init__()
         self.save_hyperparameters()
@@ -92,20 +86,27 @@ class SSDMModule(L.LightningModule):
             negative_high=negative_high,
         )
         self.wta_threshold = wta_threshold
-        self.val_wta = MeanMetric()
-        self.test_wta = MeanMetric()
+        # similarities in [0, 1] become MC-CNN's -cos cost; others (minus a distance or a count) are negated
+        self.pipeline_config = None
+        if pipeline is not None:
+            kind = "cosine01" if net in UNIT_SIMILARITY_MODELS else "negate"
+            self.pipeline_config = load_pipeline_config(pipeline, similarity=kind)
+        self.eval_metrics = nn.ModuleDict(
+            {f"{stage}_{source}": StereoMetrics(stage, source) for stage in ("val", "test") for source in ("wta", "pipeline")}
+        )
+        self.results = ResultsTable()
         self.last_train_output: dict = {}
 
     # -- set-up checks --------------------------------------------------------------------------------
     def setup(self, stage: str) -> None:
         if stage == "fit" and not self.metric.trainable:
-            raise ValueError(
+            raise ConfigurationError(
                 f"model {self.hparams.net!r} has no parameters to train; evaluate it with `ssdm test` instead"
             )
         datamodule = getattr(self.trainer, "datamodule", None) if self._trainer is not None else None
         strip = getattr(datamodule, "strip_height", None)
         if stage == "fit" and strip is not None and strip < self.metric.receptive_field:
-            raise ValueError(
+            raise ConfigurationError(
                 f"data.strip_height {strip} is shorter than the receptive field {self.metric.receptive_field} of "
                 f"{self.hparams.net} (preset {self.hparams.preset})"
             )
@@ -138,7 +139,7 @@ class SSDMModule(L.LightningModule):
         disparity = valid = None
         if self.strategy.needs_ground_truth:
             if "disparity" not in batch:
-                raise ValueError(
+                raise ConfigurationError(
                     f"strategy {self.hparams.strategy!r} needs ground truth, but the training pairs have none"
                 )
             disparity, valid = batch["disparity"], batch["valid"]
@@ -163,34 +164,82 @@ class SSDMModule(L.LightningModule):
         """Similarity volume ``(B, D+1, H, W)`` of whole images ``(B, 1, H, W)``."""
         return self.metric.cost_volume(left, right, max_disparity)
 
-    def _evaluate(self, batch: dict, metric: MeanMetric, prefix: str) -> dict:
+    def _disparities(self, batch: dict, with_pipeline: bool) -> dict:
+        """WTA (and pipeline) disparities ``(B, H, W)`` of a whole-pair batch, and its volume."""
         left = batch["left"][:, None] if batch["left"].dim() == 3 else batch["left"]
         right = batch["right"][:, None] if batch["right"].dim() == 3 else batch["right"]
         max_disparity = int(batch["max_disparity"].reshape(-1)[0])
         volume = self(left, right, max_disparity)
-        pred = wta_disparity(volume)
-        result = {"name": batch.get("name"), "disparity": pred}
+        out = {"volume": volume, "wta": wta_disparity(volume)}
+        if with_pipeline and self.pipeline_config is not None:
+            out["pipeline"] = run_pipeline(volume, None, left, right, self.pipeline_config)
+        return out
+
+    def _evaluate(self, batch: dict, stage: str) -> dict:
+        with_pipeline = stage == "test" or self.hparams.pipeline_in_validation
+        result = self._disparities(batch, with_pipeline)
+        names = batch.get("name")
+        row: dict[str, float] = {}
         if "disparity" in batch:
-            bad, count = bad_pixel_counts(pred, batch["disparity"], batch["nonocc"], self.wta_threshold)
-            if count == 0:
-                log.warning("%s: no valid ground-truth pixel, left out of %s/wta_error", batch.get("name"), prefix)
-            else:
-                # weighted by pixel count: the error of the whole set, as the paper pools pixels
-                metric.update(bad.float() / count * 100.0, weight=count.float())
-                result["wta_error"] = float(bad) / float(count) * 100.0
-            # logged in percent, as the paper's tables
-            self.log(f"{prefix}/wta_error", metric, batch_size=1, prog_bar=prefix == "val")
-        return result
+            gt, valid, nonocc = batch["disparity"], batch["valid"], batch.get("nonocc")
+            for source in ("wta", "pipeline"):
+                if source not in result:
+                    continue
+                metrics = self.eval_metrics[f"{stage}_{source}"]
+                metrics.update(result[source], gt, valid, nonocc, names)
+                mask = valid if nonocc is None else nonocc
+                row[f"{source}_error"] = float(
+                    bad_pixel_rate(result[source], gt, mask, self.wta_threshold, names)[0]
+                )
+        if stage == "test":
+            self.results.add(names[0] if names else f"pair{len(self.results.rows)}", **row)
+        return row
+
+    def _log_metrics(self, stage: str) -> None:
+        sources = ["wta"]
+        if self.pipeline_config is not None and (stage == "test" or self.hparams.pipeline_in_validation):
+            sources.append("pipeline")
+        # the same sources on every process: compute() is a collective under DDP
+        for source in sources:
+            metrics = self.eval_metrics[f"{stage}_{source}"]
+            values = metrics.compute()  # synced across processes
+            for name, value in values.items():
+                self.log(name, value, prog_bar=name == metrics.headline, sync_dist=False)
+            metrics.reset()
 
     def validation_step(self, batch: dict, batch_idx: int) -> dict:
-        return self._evaluate(batch, self.val_wta, "val")
+        return self._evaluate(batch, "val")
+
+    def on_validation_epoch_end(self) -> None:
+        self._log_metrics("val")
+
+    def on_test_epoch_start(self) -> None:
+        columns = ["wta_error"] + (["pipeline_error"] if self.pipeline_config is not None else [])
+        self.results = ResultsTable(columns, title=f"{self.hparams.net} ({self.hparams.strategy})")
 
     def test_step(self, batch: dict, batch_idx: int) -> dict:
-        return self._evaluate(batch, self.test_wta, "test")
+        return self._evaluate(batch, "test")
+
+    def on_test_epoch_end(self) -> None:
+        self._log_metrics("test")
+        log_dir = self.trainer.log_dir if self._trainer is not None else None  # a collective under DDP
+        if self.trainer.global_rank != 0 or not self.results.rows:
+            return
+        print(self.results.format(), flush=True)
+        if log_dir is not None:
+            folder = Path(log_dir)
+            folder.mkdir(parents=True, exist_ok=True)
+            csv_path = self.results.write_csv(folder / "test_results.csv")
+            self.results.write_json(folder / "test_results.json")
+            print(f"[ssdm] test table written to {csv_path} and .json", flush=True)
 
     def predict_step(self, batch: dict, batch_idx: int) -> dict:
-        left = batch["left"][:, None] if batch["left"].dim() == 3 else batch["left"]
-        right = batch["right"][:, None] if batch["right"].dim() == 3 else batch["right"]
-        max_disparity = int(batch["max_disparity"].reshape(-1)[0])
-        volume = self(left, right, max_disparity)
-        return {"name": batch.get("name"), "disparity": wta_disparity(volume)}
+        result = self._disparities(batch, with_pipeline=True)
+        out = {
+            "name": batch.get("name"),
+            "disparity": result.get("pipeline", result["wta"]),
+            "max_disparity": int(batch["max_disparity"].reshape(-1)[0]),
+        }
+        if self.hparams.keep_cost_volume:
+            out["cost_volume"] = result["volume"]
+        return out

@@ -41,4 +41,22 @@ def test_fit_then_test_reproduces_number(tmp_path, monkeypatch, capsys):
     cli = main(["test", "--model", "mccnn_fst", *SYNTHETIC, "--ckpt_path", str(last)])
     runs = _run_dirs(tmp_path)
     assert len(runs) == 2 and last.is_file()
-    assert cli.trainer.callback_metrics["test/wta_error"].item() == pytest.approx(trained, abs=1e-4)
+    assert 100 * cli.trainer.callback_metrics["test/wta_error"].item() == pytest.approx(trained, abs=1e-4)
+    # the per-image table is printed and written into the test run's folder
+    assert (runs[1] / "test_results.csv").is_file() and (runs[1] / "test_results.json").is_file()
+
+
+def test_predict_writes_disparities_and_refuses_to_overwrite(tmp_path, monkeypatch):
+    from datamodules import make_synthetic_pair, read_pfm
+
+    monkeypatch.chdir(tmp_path)
+    out = tmp_path / "out"
+    args = ["predict", "--model", "ad", *SYNTHETIC, "--output_dir", str(out), "--model.pipeline", "kitti2015"]
+    main(args)
+    written = sorted(p.relative_to(out).as_posix() for p in out.rglob("*.*"))
+    assert written == ["synthetic/000.pfm", "synthetic/000_color.png", "synthetic/001.pfm", "synthetic/001_color.png"]
+    disparity, valid = read_pfm(out / "synthetic" / "000.pfm")
+    gt = make_synthetic_pair(48, 96, 16, 0)
+    assert disparity.shape == gt.disparity.shape and valid.all()
+    with pytest.raises(FileExistsError, match="000"):
+        main(args)

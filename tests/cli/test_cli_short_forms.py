@@ -118,3 +118,45 @@ def test_strip_height_follows_receptive_field(preset, height, monkeypatch):
         ["--config", "configs/demo.yaml", "--model.preset", preset, "--trainer.logger", "false"], run=False
     )
     assert cli.datamodule.strip_height == height == cli.model.metric.receptive_field
+
+
+@pytest.mark.parametrize(
+    "argv, needle, code",
+    [
+        (["fit", "--model", "ad", "--data", "synthetic", "--trainer.logger", "false"], "no parameters to train", 1),
+        (["fit", "--data", "kitti2015", "--data.root", "/no/such/kitti", "--trainer.logger", "false"],
+         "/no/such/kitti", 1),
+        (["fit", "--config", "configs/demo.yaml", "--model.lr", "fast"], "lr", 2),
+        (["fit", "--config", "configs/demo.yaml", "--model.no_such_key", "1"], "no_such_key", 2),
+    ],
+)
+def test_bad_configuration_fails_before_work(argv, needle, code, capsys, monkeypatch, tmp_path):
+    monkeypatch.chdir(tmp_path)
+    argv = [str(REPO / a) if a.startswith("configs/") else a for a in argv]
+    with pytest.raises(SystemExit) as exit_info:
+        main(argv)
+    assert exit_info.value.code == code
+    err = capsys.readouterr().err
+    assert needle in err and "Traceback" not in err
+
+
+def test_checkpoint_of_another_architecture(tmp_path, monkeypatch):
+    import lightning as L
+    import torch
+
+    from datamodules import SyntheticDataModule
+    from ssdm_lightning.module import CheckpointMismatchError, SSDMModule
+
+    monkeypatch.chdir(tmp_path)
+    ckpt = tmp_path / "l2.ckpt"
+    module = SSDMModule(net="l2_embedding")
+    torch.save({"state_dict": module.state_dict(), "hyper_parameters": dict(module.hparams),
+                "pytorch-lightning_version": "2.6.0"}, ckpt)
+    # the CLI takes the architecture from the checkpoint's hyper-parameters
+    cli = main(["test", "--model", "mccnn_fst", "--data", "synthetic", "--ckpt_path", str(ckpt),
+                "--trainer.logger", "false", "--trainer.enable_progress_bar", "false"])
+    assert cli.model.hparams.net == "l2_embedding"
+    # the Python API refuses to load it into another architecture, before touching any weight
+    trainer = L.Trainer(logger=False, enable_progress_bar=False, enable_model_summary=False)
+    with pytest.raises(CheckpointMismatchError, match="net='l2_embedding'"):
+        trainer.test(SSDMModule(net="mccnn_fst"), SyntheticDataModule(), ckpt_path=str(ckpt))
