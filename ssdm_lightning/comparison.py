@@ -23,7 +23,8 @@ def evaluate_wta(metric: zoo.StereoMetric, loader, threshold: float = 3.0, devic
     errors over non-occluded valid pixels, as ``val/wta_error``."""
     was_training = metric.training
     metric.eval()
-    rate = BadPixelRate(threshold)
+    # one process evaluates alone: no sync with the others (a collective would wait for them forever)
+    rate = BadPixelRate(threshold, sync_on_compute=False)
     for batch in loader:
         if "disparity" not in batch:
             continue
