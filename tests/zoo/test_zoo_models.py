@@ -1,0 +1,247 @@
+"""Every model of the zoo: band vs dense vs brute force, strips vs whole images, gradients, bad input."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+import zoo
+from zoo import band_similarity, band_to_dense
+from zoo.base import StereoMetric
+
+MODELS = zoo.list_models()
+TRAINABLE = [name for name in MODELS if zoo.get_model(name).trainable]
+HEIGHT, WIDTH, DISP = 13, 24, 6
+
+
+@pytest.fixture(params=["cpu", "cuda"])
+def device(request: pytest.FixtureRequest) -> torch.device:
+    if request.param == "cuda" and not torch.cuda.is_available():
+        pytest.skip("CUDA not available")
+    return torch.device(request.param)
+
+
+def make(name: str, device: torch.device, **kwargs) -> StereoMetric:
+    torch.manual_seed(0)
+    model = zoo.get_model(name, **kwargs).to(device=device, dtype=torch.float64)
+    # spread the random weights so that ReLUs and the sigmoid are not all saturated or all off
+    with torch.no_grad():
+        for p in model.parameters():
+            p.mul_(2.0)
+    return model
+
+
+def images(device: torch.device, batch: int = 1, height: int = HEIGHT, width: int = WIDTH):
+    gen = torch.Generator().manual_seed(1)
+    left = torch.randn(batch, 1, height, width, generator=gen, dtype=torch.float64)
+    right = torch.randn(batch, 1, height, width, generator=gen, dtype=torch.float64)
+    return left.to(device), right.to(device)
+
+
+def single_patch_descriptors(model: StereoMetric, strip: torch.Tensor, side: str) -> torch.Tensor:
+    """Brute force: the descriptor of each pixel from its own ``rf x rf`` patch, zero-padded in width.
+
+    ``strip``: ``(1, C, rf, W)`` -> ``(W, F)``.
+    """
+    half = model.receptive_field // 2
+    padded = torch.nn.functional.pad(strip, (half, half))
+    patches = torch.cat([padded[..., x : x + model.receptive_field] for x in range(strip.shape[-1])])
+    return model.embed_lines(patches, side)[:, :, half]  # centre column of each patch's own embedding
+
+
+@pytest.mark.parametrize("name", MODELS)
+def test_band_dense_brute_force_agree(name: str, device: torch.device) -> None:
+    model = make(name, device)
+    left, right = images(device, height=model.receptive_field)
+    band = model.line_similarity(left, right, DISP)  # (1, W, D+1)
+    dense = band_to_dense(band)[0]
+    desc_l = single_patch_descriptors(model, left, "left")
+    desc_r = single_patch_descriptors(model, right, "right")
+    pairs = [(i, j) for i in range(WIDTH) for j in range(WIDTH) if 0 <= i - j <= DISP]
+    ii = torch.tensor([p[0] for p in pairs], device=device)
+    jj = torch.tensor([p[1] for p in pairs], device=device)
+    # one-pixel lines with D = 0: the metric on each pair alone
+    brute = model.similarity(desc_l[ii].unsqueeze(-1), desc_r[jj].unsqueeze(-1), 0)[:, 0, 0]
+    if isinstance(model, zoo.MCCNNAcrt):
+        torch.testing.assert_close(brute, model.head(desc_l[ii], desc_r[jj]))
+    # a single patch and the line differ only where a deeper layer's per-layer padding reaches: pixels
+    # within half a patch of the width border, for towers of more than one layer
+    half = model.receptive_field // 2
+    exact_everywhere = isinstance(model, (zoo.AbsoluteDifference, zoo.Census))
+    inner = torch.ones(len(pairs), dtype=torch.bool, device=device)
+    if not exact_everywhere:
+        inner = (ii >= half) & (ii < WIDTH - half) & (jj >= half) & (jj < WIDTH - half)
+        assert inner.sum() > 20
+    torch.testing.assert_close(dense[ii, jj][inner], brute[inner])
+    outside = torch.ones(WIDTH, WIDTH, dtype=torch.bool, device=device)
+    outside[ii, jj] = False
+    assert torch.isneginf(dense[outside]).all()
+    assert torch.isfinite(band[0][torch.arange(WIDTH)[:, None] >= torch.arange(DISP + 1)[None, :]]).all()
+
+
+@pytest.mark.parametrize("name", MODELS)
+def test_strips_equal_whole_image_rows(name: str, device: torch.device) -> None:
+    model = make(name, device)
+    left, right = images(device)
+    volume = model.cost_volume(left, right, DISP)  # (1, D+1, H, W)
+    assert volume.shape == (1, DISP + 1, HEIGHT, WIDTH)
+    half = model.receptive_field // 2
+    rows = list(range(half, HEIGHT - half))
+    strips_l = torch.cat([left[:, :, r - half : r + half + 1] for r in rows])
+    strips_r = torch.cat([right[:, :, r - half : r + half + 1] for r in rows])
+    band = model.line_similarity(strips_l, strips_r, DISP)  # (rows, W, D+1)
+    torch.testing.assert_close(band, volume[0, :, rows].permute(1, 2, 0))
+
+
+@pytest.mark.parametrize("name", MODELS)
+def test_row_chunked_inference_is_unchanged(name: str, device: torch.device) -> None:
+    model = make(name, device)
+    left, right = images(device, batch=2, height=17)
+    whole = model.cost_volume(left, right, DISP)  # gradients on: no chunking
+    feats = model.embed(left)
+    model.row_chunk = 3
+    with torch.no_grad():
+        chunked = model.cost_volume(left, right, DISP)
+        feats_chunked = model.embed(left)
+    torch.testing.assert_close(chunked, whole.detach())
+    torch.testing.assert_close(feats_chunked, feats.detach())
+    if not isinstance(model, zoo.MCCNNAcrt):
+        # the generic band path on the same descriptors (AD's box filter and census' dot trick included)
+        lines_l = model.embed(left).permute(0, 2, 1, 3).reshape(-1, feats.shape[1], left.shape[-1])
+        lines_r = model.embed(right, "right").permute(0, 2, 1, 3).reshape(-1, feats.shape[1], left.shape[-1])
+        generic = band_similarity(lines_l, lines_r, DISP, metric=model.band_metric)
+        if model.band_metric == "dot":  # fst, siamese: (cos + 1) / 2
+            generic = (generic + 1) / 2
+        generic = generic.reshape(2, 17, WIDTH, DISP + 1).permute(0, 3, 1, 2)
+        torch.testing.assert_close(whole.detach(), generic.detach())
+
+
+def test_acrt_chunks_and_presets(device: torch.device) -> None:
+    model = make("mccnn_acrt", device)
+    left, right = images(device, batch=3, height=9)
+    ref, pos = model.embed_lines(left), model.embed_lines(right, "right")
+    full = model.similarity(ref, pos, DISP)
+    model.pairs_per_chunk = 7  # forces chunks over lines and disparities
+    torch.testing.assert_close(model.similarity(ref, pos, DISP), full)
+    kitti, mb = zoo.get_model("mccnn_acrt"), zoo.get_model("mccnn_acrt", preset="middlebury")
+    assert (len(kitti.tower.convs), len(kitti.fc), kitti.receptive_field) == (4, 4, 9)
+    assert (len(mb.tower.convs), len(mb.fc), mb.receptive_field) == (5, 3, 11)
+    assert kitti.fc[0].in_features == 224 and kitti.fc[0].out_features == 384 and kitti.out.out_features == 1
+
+
+@pytest.mark.parametrize("name", MODELS)
+def test_presets(name: str) -> None:
+    assert zoo.get_model(name).receptive_field == 9
+    assert zoo.get_model(name, preset="middlebury").receptive_field == 11
+    with pytest.raises(ValueError, match="kitti"):
+        zoo.get_model(name, preset="nope")
+
+
+@pytest.mark.parametrize("name", TRAINABLE)
+def test_gradients_reach_every_parameter(name: str, device: torch.device) -> None:
+    model = make(name, device)
+    left, right = images(device, batch=2, height=model.receptive_field + 2)
+    if isinstance(model, zoo.MCCNNAcrt):
+        model.pairs_per_chunk = 50  # several checkpointed chunks
+    band = model.line_similarity(left, right, DISP)
+    loss = band[torch.isfinite(band)].sum()
+    if isinstance(model, zoo.SiameseUnshared):  # S(-, +) of MIL: two right lines, right tower only
+        loss = loss + model.line_similarity(right, right.flip(-1), DISP, "right", "right").clamp(min=0).sum()
+    loss.backward()
+    for pname, p in model.named_parameters():
+        assert p.grad is not None and p.grad.abs().sum() > 0, pname
+
+
+def test_siamese_sides_use_their_tower(device: torch.device) -> None:
+    model = make("siamese_unshared", device)
+    left, _ = images(device)
+    assert not torch.allclose(model.embed(left, "left"), model.embed(left, "right"))
+    fst = make("mccnn_fst", device)
+    fst.tower.load_state_dict(model.tower_right.state_dict())
+    torch.testing.assert_close(model.embed(left, "right"), fst.embed(left))
+
+
+def test_parameter_free_baselines(device: torch.device) -> None:
+    left, right = images(device)
+    for name in ("ad", "census"):
+        model = zoo.get_model(name)
+        assert not model.trainable and len(list(model.parameters())) == 0
+    # AD at d = 0 of an image with itself is 0; census bits are 0/1 and the cost counts differing bits
+    ad = zoo.get_model("ad", window=3)
+    assert ad.cost_volume(left, left, DISP)[:, 0].abs().max() == 0
+    census = zoo.get_model("census", window=3).to(torch.float64)
+    bits = census.embed(left)
+    assert bits.shape[1] == 8 and set(bits.unique().tolist()) <= {0.0, 1.0}
+    volume = census.cost_volume(left, right, DISP)
+    bits_r = census.embed(right)
+    y, x, d = 5, 10, 3
+    assert volume[0, d, y, x] == -(bits[0, :, y, x] - bits_r[0, :, y, x - d]).abs().sum()
+
+
+@pytest.mark.parametrize("name", MODELS)
+def test_bad_input(name: str) -> None:
+    model = zoo.get_model(name)
+    rf = model.receptive_field
+    strip = torch.randn(2, 1, rf, WIDTH)
+    image = torch.randn(1, 1, HEIGHT, WIDTH)
+    with pytest.raises(ValueError, match=">= 0"):
+        model.line_similarity(strip, strip, -1)
+    with pytest.raises(ValueError, match=f"< the line width {WIDTH}"):
+        model.line_similarity(strip, strip, WIDTH)
+    with pytest.raises(ValueError, match=f"< the line width {WIDTH}"):
+        model.cost_volume(image, image, WIDTH)
+    with pytest.raises(ValueError, match="-1"):
+        model.cost_volume(image, image, -1)
+    with pytest.raises(ValueError, match="expected 1 channel"):
+        model.line_similarity(strip.expand(2, 3, rf, WIDTH), strip.expand(2, 3, rf, WIDTH), 2)
+    with pytest.raises(ValueError, match="expected 1 channel"):
+        model.cost_volume(image.expand(1, 3, HEIGHT, WIDTH), image.expand(1, 3, HEIGHT, WIDTH), 2)
+    with pytest.raises(ValueError, match=f"height {rf - 1} is shorter than the receptive field {rf}"):
+        model.line_similarity(strip[:, :, 1:], strip[:, :, 1:], 2)
+    with pytest.raises(ValueError, match="differ"):
+        model.line_similarity(strip, strip[:1], 2)
+    with pytest.raises(ValueError, match="differ"):
+        model.cost_volume(image, image[..., :-1], 2)
+    with pytest.raises(ValueError, match=r"\(B, 1, H, W\)"):
+        model.embed(torch.randn(1, HEIGHT, WIDTH))
+    with pytest.raises(ValueError, match="side"):
+        model.embed(image, "middle")
+    ref = model.embed_lines(strip)
+    with pytest.raises(ValueError, match="differ"):
+        model.similarity(ref, ref[..., :-1], 2)
+    with pytest.raises(ValueError, match=f"< the line width {WIDTH}"):
+        model.similarity(ref, ref, WIDTH)
+
+
+def test_registry() -> None:
+    assert set(zoo.list_models()) == {"mccnn_fst", "mccnn_acrt", "l2_embedding", "siamese_unshared", "ad", "census"}
+    with pytest.raises(ValueError) as err:
+        zoo.get_model("mccnn_bogus")
+    for name in zoo.list_models():
+        assert name in str(err.value)
+
+
+def test_band_dot_blocks_agree_with_loop() -> None:
+    gen = torch.Generator().manual_seed(3)
+    ref = torch.randn(3, 5, 37, generator=gen, dtype=torch.float64)
+    pos = torch.randn(3, 5, 37, generator=gen, dtype=torch.float64)
+    loop = torch.full((3, 37, 11), float("-inf"), dtype=torch.float64)
+    for d in range(11):
+        loop[:, d:, d] = (ref[..., d:] * pos[..., : 37 - d]).sum(1)
+    for block in (1, 4, 16, 64):
+        torch.testing.assert_close(band_similarity(ref, pos, 10, block=block), loop)
+    # a transposed (channels-last) view gives the same band
+    torch.testing.assert_close(
+        band_similarity(ref.transpose(1, 2).contiguous().transpose(1, 2), pos, 10), loop
+    )
+
+
+def test_import_zoo_loads_no_lightning() -> None:
+    code = "import sys, zoo; print(any(m.split('.')[0] in ('lightning', 'ssdm_lightning', 'pytorch_lightning') for m in sys.modules))"
+    root = Path(__file__).resolve().parents[2]  # python -c puts the working directory on sys.path
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=root)
+    assert out.stdout.strip() == "False"
