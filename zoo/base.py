@@ -162,8 +162,15 @@ class StereoMetric(nn.Module):
             r1 = min(height, r0 + rows)
             fl = self._embed_rows(left, "left", r0, r1)
             fr = self._embed_rows(right, "right", r0, r1)
-            out[:, r0:r1] = self._rows_band(fl, fr, max_disparity)
+            for b in range(batch):  # out[b, r0:r1] is contiguous: the band can be written straight into it
+                lines_l = fl[b].permute(1, 0, 2)  # (h, F, W): a view of channels-last maps
+                lines_r = fr[b].permute(1, 0, 2)
+                self._similarity_into(lines_l, lines_r, max_disparity, out[b, r0:r1])
         return out.permute(0, 3, 1, 2)
+
+    def _similarity_into(self, ref: torch.Tensor, pos: torch.Tensor, max_disparity: int, out: torch.Tensor) -> None:
+        """Write ``similarity(ref, pos, D)`` into ``out`` ``(N, W, D+1)`` (inference); subclasses may fuse."""
+        out.copy_(self.similarity(ref, pos, max_disparity))
 
     def _rows_band(self, fl: torch.Tensor, fr: torch.Tensor, max_disparity: int) -> torch.Tensor:
         """Band of every row of descriptor maps ``(B, F, h, W)`` x2 -> ``(B, h, W, D+1)``."""

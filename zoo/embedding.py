@@ -7,6 +7,7 @@ import torch.nn.functional as F
 
 from .base import SIDES, StereoMetric
 from .mccnn import ConvTower, check_preset
+from .similarity import band_dot_into, band_similarity
 
 __all__ = ["L2Embedding", "SiameseUnshared"]
 
@@ -69,4 +70,8 @@ class SiameseUnshared(StereoMetric):
         return F.normalize(tower(image, pad_height), dim=1, eps=1e-8)
 
     def similarity(self, ref: torch.Tensor, pos: torch.Tensor, max_disparity: int) -> torch.Tensor:
-        return super().similarity(ref, pos, max_disparity).add_(1.0).mul_(0.5)
+        # (cos + 1) / 2 == 0.5 * cos + 0.5 bit for bit (scaling by 0.5 is exact), fused into the product
+        return band_similarity(ref, pos, max_disparity, "dot", scale=0.5, offset=0.5)
+
+    def _similarity_into(self, ref: torch.Tensor, pos: torch.Tensor, max_disparity: int, out: torch.Tensor) -> None:
+        band_dot_into(ref, pos, max_disparity, out, scale=0.5, offset=0.5)

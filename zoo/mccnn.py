@@ -8,7 +8,7 @@ from torch import nn
 from torch.utils.checkpoint import checkpoint
 
 from .base import StereoMetric
-from .similarity import check_max_disparity
+from .similarity import band_dot_into, band_similarity, check_max_disparity
 
 __all__ = ["ConvTower", "MCCNNFst", "MCCNNAcrt", "PRESETS", "ACRT_PRESETS", "check_preset"]
 
@@ -68,7 +68,8 @@ class ConvTower(nn.Module):
         x = image.contiguous(memory_format=torch.channels_last)
         last = len(self.convs) - 1
         for k, conv in enumerate(self.convs):
-            x = F.conv2d(x, conv.weight, conv.bias, padding=padding)
+            # a 1-channel input is ambiguous about its layout and conv2d then answers NCHW: insist
+            x = F.conv2d(x, conv.weight, conv.bias, padding=padding).contiguous(memory_format=torch.channels_last)
             if k < last or self.final_relu:
                 x = F.relu(x)
         return x
@@ -101,9 +102,11 @@ class MCCNNFst(StereoMetric):
         return F.normalize(self.tower(image, pad_height), dim=1, eps=1e-8)
 
     def similarity(self, ref: torch.Tensor, pos: torch.Tensor, max_disparity: int) -> torch.Tensor:
-        band = super().similarity(ref, pos, max_disparity)
-        # in place: the band is a fresh tensor and neither op needs it saved for backward
-        return band.add_(1.0).mul_(0.5)
+        # (cos + 1) / 2 == 0.5 * cos + 0.5 bit for bit (scaling by 0.5 is exact), fused into the product
+        return band_similarity(ref, pos, max_disparity, "dot", scale=0.5, offset=0.5)
+
+    def _similarity_into(self, ref: torch.Tensor, pos: torch.Tensor, max_disparity: int, out: torch.Tensor) -> None:
+        band_dot_into(ref, pos, max_disparity, out, scale=0.5, offset=0.5)
 
 
 class MCCNNAcrt(StereoMetric):

@@ -15,6 +15,7 @@ __all__ = [
     "band_to_dense",
     "dense_to_band",
     "check_max_disparity",
+    "band_dot_into",
     "BAND_METRICS",
 ]
 
@@ -45,7 +46,14 @@ BAND_METRICS = ("dot", "l1", "l2")
 
 
 def band_similarity(
-    ref: torch.Tensor, pos: torch.Tensor, max_disparity: int, metric: str = "dot", block: int = 32
+    ref: torch.Tensor,
+    pos: torch.Tensor,
+    max_disparity: int,
+    metric: str = "dot",
+    block: int = 64,
+    *,
+    scale: float = 1.0,
+    offset: float = 0.0,
 ) -> torch.Tensor:
     """Banded similarity of descriptor lines.
 
@@ -54,7 +62,8 @@ def band_similarity(
         pos: positive descriptors ``(B, F, W)`` (right image).
         max_disparity: D, with ``0 <= D < W``.
         metric: ``"dot"`` (dot product), ``"l1"`` (minus L1 distance) or ``"l2"`` (minus L2 distance).
-        block: disparities handled per matrix product (``"dot"`` only).
+        block: tile of pixels per matrix product (``"dot"`` only).
+        scale, offset: ``"dot"`` only: return ``scale * dot + offset`` (fused; e.g. ``(cos + 1) / 2``).
 
     Returns:
         ``(B, W, D + 1)`` with ``[b, i, d] = S(ref[b, :, i], pos[b, :, i - d])`` and ``-inf`` where ``i < d``.
@@ -72,7 +81,13 @@ def band_similarity(
     batch, _, width = ref.shape
     check_max_disparity(max_disparity, width)
     if metric == "dot":
-        return _band_dot(ref, pos, max_disparity, block)
+        if torch.is_grad_enabled() and (ref.requires_grad or pos.requires_grad):
+            band = _band_dot(ref * scale if scale != 1.0 else ref, pos, max_disparity, block)
+            return band + offset if offset else band
+        out = ref.new_empty(batch, width, max_disparity + 1)
+        return band_dot_into(ref, pos, max_disparity, out, block=block, scale=scale, offset=offset)
+    if scale != 1.0 or offset:
+        raise ValueError(f"scale and offset apply to the 'dot' metric only, got metric {metric!r}")
     columns = []
     for d in range(max_disparity + 1):
         sim = _pairwise(ref[..., d:], pos[..., : width - d], metric)
@@ -107,6 +122,73 @@ def _band_dot(ref: torch.Tensor, pos: torch.Tensor, max_disparity: int, block: i
     i = torch.arange(width, device=ref.device)
     invalid = i[:, None] < d[None, :]
     return band.masked_fill(invalid, float("-inf"))
+
+
+def band_dot_into(
+    ref: torch.Tensor,
+    pos: torch.Tensor,
+    max_disparity: int,
+    out: torch.Tensor,
+    block: int = 64,
+    scale: float = 1.0,
+    offset: float = 0.0,
+) -> torch.Tensor:
+    """Dot-product band ``scale * (ref . pos) + offset`` written into ``out``, without autograd (inference).
+
+    The line is cut into tiles of ``block`` pixels. Reference tile ``t`` meets positive tiles ``t - j``,
+    ``j = 0..J`` with ``J = ceil(D / block)``, in ``J + 1`` batched ``block x block`` products written side
+    by side into one buffer row per reference pixel; with each positive tile stored reversed, entry
+    ``[k, d]`` of the band lies at column ``d - k + block - 1`` of row ``k``, so the band is a strided view
+    of the buffer with positive strides, read once. Unlike :func:`_band_dot`, nothing of size
+    ``W * (block + D) * F`` is copied, and one line's buffer (``W * (J + 1) * block`` floats) stays in
+    cache. The products cost ``(J + 1) * block / (D + 1)`` times the band's FLOPs.
+
+    Args:
+        ref, pos: ``(B, F, W)`` descriptors (a channels-last ``(B, W, F)`` tensor transposed is cheapest).
+        max_disparity: D, ``0 <= D < W`` (not checked here: see :func:`band_similarity`).
+        out: ``(B, W, D+1)``, written and returned.
+        block: tile size.
+        scale: multiplies ``ref`` first; a power of two keeps the result bitwise equal to scaling after.
+        offset: added to every finite entry.
+
+    Returns:
+        ``out``, with ``-inf`` where ``i < d``.
+    """
+    if out.shape != (ref.shape[0], ref.shape[2], max_disparity + 1):
+        raise ValueError(f"out must be {(ref.shape[0], ref.shape[2], max_disparity + 1)}, got {tuple(out.shape)}")
+    batch, feats, width = ref.shape
+    n_disp = max_disparity + 1
+    n_tiles = -(-width // block)
+    padded = n_tiles * block
+    back = -(-max_disparity // block)  # J: how many tiles back a reference tile reaches
+    cols = (back + 1) * block
+    full = width // block
+    with torch.no_grad():
+        ref_w = ref.transpose(1, 2)
+        if scale != 1.0:
+            ref_w = ref_w * scale
+        ref_t = F.pad(ref_w, (0, 0, 0, padded - width)).reshape(batch, n_tiles, block, feats)
+        # J zero tiles in front (pos_{i-d} with i < d), each tile reversed so the band has positive strides
+        pos_t = F.pad(pos.transpose(1, 2), (0, 0, back * block, padded - width))
+        pos_t = pos_t.reshape(batch, n_tiles + back, block, feats).flip(2).transpose(2, 3)  # (B, T+J, F, block)
+        buf = ref.new_empty(n_tiles, block, cols)
+        # [t, k, d] = buf[t, k, d - k + block - 1]
+        diag = buf.as_strided((n_tiles, block, n_disp), (block * cols, cols - 1, 1), buf.storage_offset() + block - 1)
+        for b in range(batch):
+            for j in range(back + 1):
+                torch.bmm(ref_t[b], pos_t[b, back - j : back - j + n_tiles], out=buf[:, :, j * block : (j + 1) * block])
+            if full:
+                dest = out[b, : full * block].view(full, block, n_disp)
+                torch.add(diag[:full], offset, out=dest) if offset else dest.copy_(diag[:full])
+            if full < n_tiles:
+                dest = out[b, full * block :]
+                torch.add(diag[full, : width - full * block], offset, out=dest) if offset else dest.copy_(
+                    diag[full, : width - full * block]
+                )
+        rows = min(max_disparity, width)
+        tri = torch.arange(rows, device=ref.device)[:, None] < torch.arange(n_disp, device=ref.device)[None, :]
+        out[:, :rows].masked_fill_(tri, float("-inf"))
+    return out
 
 
 def band_to_dense(band: torch.Tensor) -> torch.Tensor:

@@ -233,7 +233,13 @@ def test_band_dot_blocks_agree_with_loop() -> None:
     for d in range(11):
         loop[:, d:, d] = (ref[..., d:] * pos[..., : 37 - d]).sum(1)
     for block in (1, 4, 16, 64):
-        torch.testing.assert_close(band_similarity(ref, pos, 10, block=block), loop)
+        torch.testing.assert_close(band_similarity(ref, pos, 10, block=block), loop)  # inference path
+        grad_ref = ref.clone().requires_grad_()  # autograd path
+        torch.testing.assert_close(band_similarity(grad_ref, pos, 10, block=block).detach(), loop)
+        fused = band_similarity(ref, pos, 10, block=block, scale=0.5, offset=0.5)
+        torch.testing.assert_close(fused, (loop + 1) / 2)
+    with pytest.raises(ValueError, match="dot"):
+        band_similarity(ref, pos, 10, metric="l1", offset=1.0)
     # a transposed (channels-last) view gives the same band
     torch.testing.assert_close(
         band_similarity(ref.transpose(1, 2).contiguous().transpose(1, 2), pos, 10), loop
