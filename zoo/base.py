@@ -40,7 +40,7 @@ class StereoMetric(nn.Module):
     trainable: bool = True
     #: rows embedded and compared at a time when gradients are off (0: whole images). Valid because every
     #: metric of the zoo is row-local: a row's descriptor depends only on rows within receptive_field // 2.
-    row_chunk: int = 32
+    row_chunk: int = 64
 
     def _embed(self, image: torch.Tensor, side: str, pad_height: bool) -> torch.Tensor:
         raise NotImplementedError

@@ -3,10 +3,9 @@
 from __future__ import annotations
 
 import torch
-import torch.nn.functional as F
 
 from .base import SIDES, StereoMetric
-from .mccnn import ConvTower, check_preset
+from .mccnn import ConvTower, check_preset, l2_normalize
 from .similarity import band_dot_into, band_similarity
 
 __all__ = ["L2Embedding", "SiameseUnshared"]
@@ -67,7 +66,7 @@ class SiameseUnshared(StereoMetric):
         if side not in SIDES:
             raise ValueError(f"side must be one of {SIDES}, got {side!r}")
         tower = self.tower_left if side == "left" else self.tower_right
-        return F.normalize(tower(image, pad_height), dim=1, eps=1e-8)
+        return l2_normalize(tower(image, pad_height))
 
     def similarity(self, ref: torch.Tensor, pos: torch.Tensor, max_disparity: int) -> torch.Tensor:
         # (cos + 1) / 2 == 0.5 * cos + 0.5 bit for bit (scaling by 0.5 is exact), fused into the product

@@ -10,7 +10,7 @@ from torch.utils.checkpoint import checkpoint
 from .base import StereoMetric
 from .similarity import band_dot_into, band_similarity, check_max_disparity
 
-__all__ = ["ConvTower", "MCCNNFst", "MCCNNAcrt", "PRESETS", "ACRT_PRESETS", "check_preset"]
+__all__ = ["l2_normalize", "ConvTower", "MCCNNFst", "MCCNNAcrt", "PRESETS", "ACRT_PRESETS", "check_preset"]
 
 # Conv layers per preset, from the MC-CNN paper (fst: KITTI 4 conv layers -> 9x9, Middlebury 5 -> 11x11).
 PRESETS = {"kitti": 4, "middlebury": 5}
@@ -23,6 +23,14 @@ def check_preset(preset: str) -> int:
     if preset not in PRESETS:
         raise ValueError(f"unknown preset {preset!r}; valid: {sorted(PRESETS)}")
     return PRESETS[preset]
+
+
+def l2_normalize(feats: torch.Tensor, eps: float = 1e-8) -> torch.Tensor:
+    """``F.normalize(feats, dim=1, eps=eps)`` ``(B, F, H, W)``, in place when no gradient is recorded."""
+    if torch.is_grad_enabled() and feats.requires_grad:
+        return F.normalize(feats, dim=1, eps=eps)
+    # the same formula as F.normalize, so the same bits, without a second descriptor-sized tensor
+    return feats.div_(torch.linalg.vector_norm(feats, dim=1, keepdim=True).clamp_min_(eps))
 
 
 class ConvTower(nn.Module):
@@ -71,7 +79,8 @@ class ConvTower(nn.Module):
             # a 1-channel input is ambiguous about its layout and conv2d then answers NCHW: insist
             x = F.conv2d(x, conv.weight, conv.bias, padding=padding).contiguous(memory_format=torch.channels_last)
             if k < last or self.final_relu:
-                x = F.relu(x)
+                # in place: conv2d's backward needs its input, not its output, so autograd allows it
+                x = F.relu(x, inplace=True)
         return x
 
 
@@ -99,7 +108,7 @@ class MCCNNFst(StereoMetric):
         self.receptive_field = self.tower.receptive_field
 
     def _embed(self, image: torch.Tensor, side: str, pad_height: bool) -> torch.Tensor:
-        return F.normalize(self.tower(image, pad_height), dim=1, eps=1e-8)
+        return l2_normalize(self.tower(image, pad_height))
 
     def similarity(self, ref: torch.Tensor, pos: torch.Tensor, max_disparity: int) -> torch.Tensor:
         # (cos + 1) / 2 == 0.5 * cos + 0.5 bit for bit (scaling by 0.5 is exact), fused into the product
