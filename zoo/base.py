@@ -133,6 +133,10 @@ class StereoMetric(nn.Module):
         ``h`` must be at least the receptive field; the centre row of the output is returned.
         """
         feats = self.embed(strip, side, pad_height=False)
+        if feats.shape[2] == 1:
+            # squeeze's backward is a view, so the gradient keeps the channels-last layout the convolutions
+            # run fastest on (select's backward would build a fresh NCHW tensor)
+            return feats.squeeze(2)
         return feats[:, :, feats.shape[2] // 2]
 
     def cost_volume(self, left: torch.Tensor, right: torch.Tensor, max_disparity: int) -> torch.Tensor:
