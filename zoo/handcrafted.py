@@ -11,7 +11,7 @@ import torch
 import torch.nn.functional as F
 
 from .base import StereoMetric
-from .similarity import band_similarity, check_max_disparity
+from .similarity import band_dot_into, band_similarity, check_max_disparity
 
 __all__ = ["AbsoluteDifference", "Census", "WINDOWS", "window_values"]
 
@@ -108,8 +108,8 @@ class Census(StereoMetric):
     """Census: ``S(p, q) = -Hamming(c(p), c(q))`` with ``c(p)`` the bits ``[I(p + o) < I(p)]``, ``o != 0``.
 
     Neighbours outside the image count as 0 (the zoo's zero padding). Bits are 0/1 floats, so the
-    Hamming distance equals ``|a| + |b| - 2 a . b`` exactly (integers), which the blocked dot product of
-    the band computes fast.
+    Hamming distance equals ``|a| + |b| - 2 a . b`` exactly (integers): the band is one blocked dot product
+    of augmented vectors. ``similarity`` therefore expects census bit vectors, not arbitrary descriptors.
 
     Args:
         preset: ``"kitti"`` (9x9 window) or ``"middlebury"`` (11x11).
@@ -129,19 +129,35 @@ class Census(StereoMetric):
         self.in_channels = in_channels
 
     def _embed(self, image: torch.Tensor, side: str, pad_height: bool) -> torch.Tensor:
-        values = window_values(image, self.window, pad_height)  # (B, C*k*k, H', W)
-        batch, _, rows, width = values.shape
+        values = window_values(image, self.window, pad_height).permute(0, 2, 3, 1)  # (B, H', W, C*k*k) view
+        batch, rows, width, _ = values.shape
         k2 = self.window * self.window
-        per_channel = values.reshape(batch, self.in_channels, k2, rows, width)
-        centre = per_channel[:, :, k2 // 2 : k2 // 2 + 1]
-        bits = (torch.cat([per_channel[:, :, : k2 // 2], per_channel[:, :, k2 // 2 + 1 :]], 2) < centre)
-        return bits.to(image.dtype).reshape(batch, self.in_channels * (k2 - 1), rows, width)
+        per_channel = values.reshape(batch, rows, width, self.in_channels, k2)
+        centre = per_channel[..., k2 // 2 : k2 // 2 + 1]
+        bits = torch.cat([per_channel[..., : k2 // 2], per_channel[..., k2 // 2 + 1 :]], -1) < centre
+        flat = bits.to(image.dtype).reshape(batch, rows, width, self.in_channels * (k2 - 1))
+        return flat.permute(0, 3, 1, 2)  # (B, C*(k*k-1), H', W), channels-last in memory
 
     def similarity(self, ref: torch.Tensor, pos: torch.Tensor, max_disparity: int) -> torch.Tensor:
         """Minus the Hamming distance of census bit vectors ``(B, F, W)`` x2 -> ``(B, W, D+1)``."""
-        dot = band_similarity(ref, pos, max_disparity, metric="dot")
-        ones_ref = ref.sum(dim=1)  # (B, W)
-        ones_pos = F.pad(pos.sum(dim=1), (max_disparity, 0))  # pos_{i-d} at i + D - d
-        shifted = ones_pos.unfold(1, max_disparity + 1, 1).flip(-1)  # (B, W, D+1): [i, d] = |pos_{i-d}|
-        # -inf entries of dot stay -inf: -(finite - 2 * -inf) = -inf
-        return -(ones_ref.unsqueeze(-1) + shifted - 2.0 * dot)
+        ref_aug, pos_aug = self._augment(ref, pos)
+        return band_similarity(ref_aug, pos_aug, max_disparity, metric="dot")
+
+    def _similarity_into(self, ref: torch.Tensor, pos: torch.Tensor, max_disparity: int, out: torch.Tensor) -> None:
+        ref_aug, pos_aug = self._augment(ref, pos)
+        band_dot_into(ref_aug, pos_aug, max_disparity, out)
+
+    @staticmethod
+    def _augment(ref: torch.Tensor, pos: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``[2a, -|a|, -1] . [b, 1, |b|] = -(|a| + |b| - 2 a . b) = -Hamming(a, b)`` for bit vectors.
+
+        Every term is a small integer, so the float product is exact and the band is one matrix product.
+        Returned as ``(B, F + 2, W)`` views of channels-last ``(B, W, F + 2)`` tensors, the product's layout.
+        """
+        if ref.shape != pos.shape:  # band_similarity would say it too, but after the concatenation
+            raise ValueError(f"reference and positive shapes differ: {tuple(ref.shape)} vs {tuple(pos.shape)}")
+        a, b = ref.transpose(1, 2), pos.transpose(1, 2)  # (B, W, F)
+        ones_a, ones_b = a.sum(-1, keepdim=True), b.sum(-1, keepdim=True)
+        ref_aug = torch.cat([2.0 * a, -ones_a, -torch.ones_like(ones_a)], dim=-1)
+        pos_aug = torch.cat([b, torch.ones_like(ones_b), ones_b], dim=-1)
+        return ref_aug.transpose(1, 2), pos_aug.transpose(1, 2)
