@@ -40,7 +40,7 @@ class StereoMetric(nn.Module):
     trainable: bool = True
     #: rows embedded and compared at a time when gradients are off (0: whole images). Valid because every
     #: metric of the zoo is row-local: a row's descriptor depends only on rows within receptive_field // 2.
-    row_chunk: int = 32
+    row_chunk: int = 64
 
     def _embed(self, image: torch.Tensor, side: str, pad_height: bool) -> torch.Tensor:
         raise NotImplementedError
@@ -133,6 +133,10 @@ class StereoMetric(nn.Module):
         ``h`` must be at least the receptive field; the centre row of the output is returned.
         """
         feats = self.embed(strip, side, pad_height=False)
+        if feats.shape[2] == 1:
+            # squeeze's backward is a view, so the gradient keeps the channels-last layout the convolutions
+            # run fastest on (select's backward would build a fresh NCHW tensor)
+            return feats.squeeze(2)
         return feats[:, :, feats.shape[2] // 2]
 
     def cost_volume(self, left: torch.Tensor, right: torch.Tensor, max_disparity: int) -> torch.Tensor:
@@ -162,8 +166,15 @@ class StereoMetric(nn.Module):
             r1 = min(height, r0 + rows)
             fl = self._embed_rows(left, "left", r0, r1)
             fr = self._embed_rows(right, "right", r0, r1)
-            out[:, r0:r1] = self._rows_band(fl, fr, max_disparity)
+            for b in range(batch):  # out[b, r0:r1] is contiguous: the band can be written straight into it
+                lines_l = fl[b].permute(1, 0, 2)  # (h, F, W): a view of channels-last maps
+                lines_r = fr[b].permute(1, 0, 2)
+                self._similarity_into(lines_l, lines_r, max_disparity, out[b, r0:r1])
         return out.permute(0, 3, 1, 2)
+
+    def _similarity_into(self, ref: torch.Tensor, pos: torch.Tensor, max_disparity: int, out: torch.Tensor) -> None:
+        """Write ``similarity(ref, pos, D)`` into ``out`` ``(N, W, D+1)`` (inference); subclasses may fuse."""
+        out.copy_(self.similarity(ref, pos, max_disparity))
 
     def _rows_band(self, fl: torch.Tensor, fr: torch.Tensor, max_disparity: int) -> torch.Tensor:
         """Band of every row of descriptor maps ``(B, F, h, W)`` x2 -> ``(B, h, W, D+1)``."""
