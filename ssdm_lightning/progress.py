@@ -6,6 +6,8 @@ import time
 from pathlib import Path
 
 import lightning as L
+
+from datamodules import summarize_pairs
 from lightning.pytorch.utilities import rank_zero_only
 
 @rank_zero_only
@@ -29,6 +31,11 @@ class RunInfo(L.Callback):
 
     def on_fit_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
         say(f"[ssdm] {self._where(trainer)}")
+        datamodule = trainer.datamodule
+        if hasattr(datamodule, "pairs"):
+            # which images trained and which validate: the user asked for some, not others
+            for split in ("train", "val"):
+                say(f"[ssdm] {split}: {summarize_pairs(datamodule.pairs(split))}")
 
     def on_fit_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
         ckpt = trainer.checkpoint_callback

@@ -8,6 +8,7 @@ from .base import StereoMetric
 from .embedding import L2Embedding, SiameseUnshared
 from .handcrafted import AbsoluteDifference, Census
 from .mccnn import MCCNNAcrt, MCCNNFst
+from .pretrained import PRETRAINED, list_pretrained, model_card, pretrained
 from .similarity import band_similarity, band_to_dense, dense_to_band
 
 __all__ = [
@@ -24,6 +25,10 @@ __all__ = [
     "get_model",
     "list_models",
     "MODELS",
+    "pretrained",
+    "list_pretrained",
+    "model_card",
+    "PRETRAINED",
 ]
 
 MODELS: dict[str, type[StereoMetric]] = {

@@ -1,0 +1,258 @@
+"""Reproduce the paper's comparisons on the real pairs of ``SSDM_DATA_ROOT`` with a fixed CPU budget per row.
+
+    SSDM_DATA_ROOT=../shared/data PYTHONPATH=. python benchmarks/reproduce.py --minutes 4
+
+For every row of ``configs/experiments/*.yaml`` it runs ``ssdm fit`` for the budget, then measures the WTA
+error (bad-3, mean over the images of each set, non-occluded pixels where a mask exists) of the trained
+mccnn_fst on every test set, next to the untrained network and the AD and Census baselines on the same
+pixels. It prints the paper's tables as Markdown (Table 1: strategies; Table 2: semi-supervised vs
+supervised vs AD / Census; Table 4: across datasets) and writes them, with ``results.json``, a figure
+(the similarity matrix of one line before and after training, and WTA / pipeline disparity maps of one
+pair) and optionally the pretrained weights (``--export-weights``) into a new folder under ``--out``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import subprocess
+import sys
+import time
+from datetime import datetime
+from pathlib import Path
+
+import numpy as np
+import torch
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+import datamodules  # noqa: E402
+import zoo  # noqa: E402
+from ssdm_lightning.comparison import evaluate_wta  # noqa: E402
+
+# training rows: experiment YAML -> (table label, the test sets it is evaluated on)
+KITTI_TESTS = ("kitti2012", "kitti2015", "middlebury_v2", "motorcycle")
+ROWS = {
+    "kitti2012_mil": ("MIL", KITTI_TESTS[:1]),
+    "kitti2012_contrastive": ("CONTRASTIVE", KITTI_TESTS[:1]),
+    "kitti2012_mil_contrastive": ("MIL-CONTRASTIVE", KITTI_TESTS[:1]),
+    "kitti2012_contrastive_dp": ("CONTRASTIVE-DP", KITTI_TESTS),
+    "kitti2012_supervised": ("supervised MC-CNN fst", KITTI_TESTS[:1]),
+    "middlebury_contrastive_dp": ("CONTRASTIVE-DP (Middlebury)", ("middlebury_v2", "motorcycle", "kitti2012", "kitti2015")),
+}
+# the paper's KITTI 2012 WTA errors (Tables 1 and 2), for reference
+PAPER = {"untrained": 42.01, "MIL": 18.45, "CONTRASTIVE": 17.63, "MIL-CONTRASTIVE": 16.12, "CONTRASTIVE-DP": 14.61,
+         "supervised MC-CNN fst": 15.44, "AD 9x9": 32.36, "Census 9x9": 53.52}
+
+
+def test_set(name: str, data_root: Path, strip_height: int) -> datamodules.StereoDataModule | None:
+    """The datamodule of a test set, or None where its files are absent (reported as skipped)."""
+    specs = {
+        "kitti2012": ("kitti2012", {"root": str(data_root / "kitti2012")}),
+        "kitti2015": ("kitti2015", {"root": str(data_root / "kitti2015")}),
+        "middlebury_v2": ("middlebury", {"root": str(data_root / "middlebury" / "v2")}),
+        "motorcycle": ("motorcycle", {}),
+    }
+    registry_name, kwargs = specs[name]
+    dm = datamodules.get_datamodule(registry_name, strip_height=strip_height, **kwargs)
+    try:
+        dm.setup("test")
+    except FileNotFoundError as err:
+        print(f"  skipping test set {name}: {err}")
+        return None
+    return dm
+
+
+def wta_row(metric: zoo.StereoMetric, sets: dict[str, datamodules.StereoDataModule]) -> dict[str, float]:
+    with torch.inference_mode():
+        return {name: evaluate_wta(metric, dm.test_dataloader()) for name, dm in sets.items()}
+
+
+def train(row: str, data_root: Path, minutes: float, out: Path) -> tuple[Path, dict]:
+    """``ssdm fit`` of one experiment YAML for the budget; returns its last checkpoint and facts."""
+    config = REPO / "configs" / "experiments" / f"{row}.yaml"
+    dataset_root = {"kitti2012": "kitti2012", "middlebury": "middlebury"}[row.split("_")[0]]
+    budget = time.strftime("%H:%M:%S", time.gmtime(minutes * 60))
+    args = [sys.executable, "-m", "ssdm_lightning.cli", "fit", "--config", str(config),
+            "--data.root", str(data_root / dataset_root), "--trainer.max_time", f"00:{budget}",
+            "--trainer.enable_progress_bar", "false", "--trainer.logger.init_args.save_dir", str(out / "runs"),
+            "--trainer.logger.init_args.name", row]
+    start = time.time()
+    proc = subprocess.run(args, cwd=out, env=dict(os.environ, PYTHONPATH=str(REPO)), capture_output=True, text=True)
+    (out / f"{row}.log").write_text(proc.stdout + proc.stderr)
+    if proc.returncode != 0:
+        raise RuntimeError(f"training {row} failed; see {out / f'{row}.log'}")
+    ckpt = max((out / "runs" / row).glob("version_*/checkpoints/last.ckpt"), key=lambda p: p.stat().st_mtime)
+    state = torch.load(ckpt, map_location="cpu", weights_only=False)
+    trained_on = [line.split("train: ", 1)[1] for line in proc.stdout.splitlines() if line.startswith("[ssdm] train: ")]
+    return ckpt, {"steps": int(state["global_step"]), "seconds": round(time.time() - start, 1),
+                  "hparams": {k: v for k, v in state["hyper_parameters"].items() if not k.startswith("_")},
+                  "trained_on": trained_on[:1]}
+
+
+def load_metric(ckpt: Path) -> zoo.StereoMetric:
+    state = torch.load(ckpt, map_location="cpu", weights_only=False)
+    hp = state["hyper_parameters"]
+    metric = zoo.get_model(hp["net"], preset=hp["preset"])
+    metric.load_state_dict({k[len("metric."):]: v for k, v in state["state_dict"].items() if k.startswith("metric.")})
+    return metric.eval()
+
+
+def markdown(title: str, header: list[str], rows: list[list[str]]) -> str:
+    lines = [f"**{title}**", "", "| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join(r) + " |" for r in rows]
+    return "\n".join(lines) + "\n"
+
+
+def fmt(value: float | None) -> str:
+    return "—" if value is None or value != value else f"{value:.2f}"
+
+
+def figure(before: zoo.StereoMetric, after: zoo.StereoMetric, dm: datamodules.StereoDataModule, out: Path) -> Path:
+    """The paper's figure: one line's similarity matrix before / after training with its DP path, and the
+    WTA and pipeline disparity maps of the pair after training."""
+    import cv2
+
+    from ssdm_lightning.callbacks import similarity_image
+    from ssdm_lightning.pipeline import load_pipeline_config, run_pipeline
+    from ssdm_lightning.strategies import max_mean_path
+    from ssdm_lightning.writers import colorize_disparity
+
+    sample = next(iter(dm.test_dataloader()))
+    left, right = sample["left"][:, None], sample["right"][:, None]
+    max_disparity = int(sample["max_disparity"].reshape(-1)[0])
+    row = left.shape[2] // 2
+    half = before.receptive_field // 2
+    panels = []
+    with torch.inference_mode():
+        for metric in (before, after):
+            strip_l = left[:, :, row - half: row + half + 1]
+            strip_r = right[:, :, row - half: row + half + 1]
+            band = metric.line_similarity(strip_l, strip_r, max_disparity)
+            x0, x1 = 300, 556  # a 256-pixel window of the line keeps the matrix legible
+            window = band[:, x0:x1].clone()
+            window[:, torch.arange(x1 - x0)[:, None] < torch.arange(max_disparity + 1)[None, :]] = float("-inf")
+            image = similarity_image(window[0], max_mean_path(window)[0])
+            panels.append((image.permute(1, 2, 0).numpy()[..., ::-1] * 255).astype(np.uint8))
+        volume = after.cost_volume(left, right, max_disparity)
+        wta = volume.argmax(1).float()
+        pipe = run_pipeline(volume, None, left, right, load_pipeline_config("kitti2012"))
+    valid = np.ones(wta.shape[1:], dtype=bool)
+    maps = [colorize_disparity(d[0].numpy(), valid, float(max_disparity)) for d in (wta, pipe)]
+    height = 256
+    row_img = np.concatenate([cv2.resize(p, (height, height), interpolation=cv2.INTER_NEAREST) for p in panels], axis=1)
+    scale = (row_img.shape[1]) / maps[0].shape[1]
+    maps = [cv2.resize(m, (row_img.shape[1], int(m.shape[0] * scale))) for m in maps]
+    canvas = np.concatenate([row_img, *maps], axis=0)
+    path = out / "figure.png"
+    cv2.imwrite(str(path), canvas)
+    return path
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--data-root", default=os.environ.get("SSDM_DATA_ROOT"))
+    parser.add_argument("--minutes", type=float, default=4.0, help="training budget per row")
+    parser.add_argument("--rows", nargs="*", default=list(ROWS), choices=list(ROWS))
+    parser.add_argument("--out", default="runs/reproduce")
+    parser.add_argument("--export-weights", action="store_true", help="write zoo/weights/*.pt and model cards")
+    opts = parser.parse_args()
+    if not opts.data_root or not Path(opts.data_root).is_dir():
+        sys.exit("reproduce.py: set SSDM_DATA_ROOT (or --data-root) to the folder of real data, e.g. ../shared/data")
+    data_root = Path(opts.data_root).resolve()
+    out = Path(opts.out).resolve() / datetime.now().strftime("%Y%m%d-%H%M%S")
+    out.mkdir(parents=True, exist_ok=False)  # a new folder: earlier results are never overwritten
+    torch.manual_seed(0)
+
+    results: dict = {"machine": f"{platform.machine()}, {os.cpu_count()} cores, python {platform.python_version()}, "
+                                f"torch {torch.__version__}", "minutes_per_row": opts.minutes, "rows": {}}
+    ckpts = {}
+    for row in opts.rows:
+        print(f"training {row} for {opts.minutes} min ...", flush=True)
+        ckpts[row], facts = train(row, data_root, opts.minutes, out)
+        results["rows"][row] = facts
+        print(f"  {facts['steps']} steps in {facts['seconds']} s", flush=True)
+
+    cache: dict[tuple[str, int], datamodules.StereoDataModule | None] = {}
+    baselines: dict[tuple[str, str], float] = {}
+    for row in opts.rows:
+        label, tests = ROWS[row]
+        trained = load_metric(ckpts[row])
+        rf = trained.receptive_field
+        sets = {}
+        for name in tests:
+            if (name, rf) not in cache:
+                cache[name, rf] = test_set(name, data_root, rf)
+            if cache[name, rf] is not None:
+                sets[name] = cache[name, rf]
+        preset = results["rows"][row]["hparams"]["preset"]
+        torch.manual_seed(0)
+        untrained = zoo.get_model("mccnn_fst", preset=preset).eval()
+        entry = results["rows"][row]
+        entry["label"] = label
+        entry["tested_on"] = {name: [p.name for p in dm.pairs("test")] for name, dm in sets.items()}
+        entry["wta"] = wta_row(trained, sets)
+        for base_name, metric in (("untrained", untrained), ("ad", zoo.get_model("ad", preset=preset)),
+                                  ("census", zoo.get_model("census", preset=preset))):
+            for name in sets:
+                key = (f"{base_name}_{preset}", name)
+                if key not in baselines:
+                    baselines[key] = wta_row(metric, {name: sets[name]})[name]
+        entry["baselines"] = {f"{b}": {name: baselines[(f"{b}_{preset}", name)] for name in sets}
+                              for b in ("untrained", "ad", "census")}
+        print(f"  {label}: {entry['wta']}", flush=True)
+
+    tables = [f"Machine: {results['machine']}; budget {opts.minutes} min of CPU training per row; WTA error in % "
+              "(bad-3, mean over images, non-occluded pixels where a mask exists).\n"]
+    k12 = [r for r in opts.rows if r.startswith("kitti2012_")]
+    if k12:
+        base = results["rows"][k12[0]]["baselines"]
+        images = ", ".join(results["rows"][k12[0]]["tested_on"].get("kitti2012", []))
+        body = [[ "untrained", "—", fmt(base["untrained"].get("kitti2012")), fmt(PAPER["untrained"])]]
+        body += [[results["rows"][r]["label"], str(results["rows"][r]["steps"]), fmt(results["rows"][r]["wta"].get("kitti2012")),
+                  fmt(PAPER.get(results["rows"][r]["label"]))] for r in k12]
+        body += [["AD 9x9", "—", fmt(base["ad"].get("kitti2012")), fmt(PAPER["AD 9x9"])],
+                 ["Census 9x9", "—", fmt(base["census"].get("kitti2012")), fmt(PAPER["Census 9x9"])]]
+        tables.append(markdown(f"Tables 1 and 2: KITTI 2012, trained and tested on {images}",
+                               ["method", "steps", "ours", "paper (389 images, GPU)"], body))
+    cross = [r for r in opts.rows if len(ROWS[r][1]) > 1]
+    for r in cross:
+        entry = results["rows"][r]
+        body = [[name, fmt(entry["wta"][name]), fmt(entry["baselines"]["untrained"][name]), fmt(entry["baselines"]["ad"][name]),
+                 fmt(entry["baselines"]["census"][name]), ", ".join(entry["tested_on"][name])] for name in entry["wta"]]
+        tables.append(markdown(f"Table 4: {entry['label']} trained on {r.split('_')[0]} ({entry['steps']} steps), tested on",
+                               ["test set", "trained", "untrained", "AD", "Census", "images"], body))
+    text = "\n".join(tables)
+    print(text)
+    (out / "tables.md").write_text(text)
+    (out / "results.json").write_text(json.dumps(results, indent=2, default=str))
+
+    if "kitti2012_contrastive_dp" in ckpts and cache.get(("kitti2012", 9)) is not None:
+        torch.manual_seed(0)
+        print("figure:", figure(zoo.get_model("mccnn_fst").eval(), load_metric(ckpts["kitti2012_contrastive_dp"]),
+                                cache["kitti2012", 9], out))
+    if opts.export_weights:
+        for row, name in (("kitti2012_contrastive_dp", "mccnn_fst_kitti"), ("middlebury_contrastive_dp", "mccnn_fst_mb")):
+            if row not in ckpts:
+                continue
+            target = REPO / "zoo" / "weights"
+            torch.save(load_metric(ckpts[row]).state_dict(), target / f"{name}.pt")
+            entry = results["rows"][row]
+            card = [f"# {name}", "", f"MC-CNN fst ({entry['hparams']['preset']} preset) trained by ssdm's "
+                    f"`{entry['hparams']['strategy']}` strategy, without ground truth, for {entry['steps']} steps "
+                    f"({opts.minutes} min on {results['machine']}), lr {entry['hparams']['lr']}, seed 0.",
+                    "", f"Trained on: {'; '.join(entry['trained_on']) or row}.", "", "WTA error (%, bad-3):", ""]
+            card += [f"- {k}: {fmt(v)} (untrained {fmt(entry['baselines']['untrained'][k])}, AD {fmt(entry['baselines']['ad'][k])}, "
+                     f"Census {fmt(entry['baselines']['census'][k])}) on {', '.join(entry['tested_on'][k])}"
+                     for k, v in entry["wta"].items()]
+            card += ["", "Reproduce: `SSDM_DATA_ROOT=../shared/data python benchmarks/reproduce.py --export-weights`."]
+            (target / f"{name}.md").write_text("\n".join(card) + "\n")
+            print("exported", target / f"{name}.pt")
+    print("results in", out)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,24 @@
+# Cross-dataset row (benchmarks/reproduce.py, Table 4): MC-CNN fst (Middlebury preset, 5 layers, 11x11) trained
+# by contrastive_dp on every Middlebury pair under root (2001 v2 with GT, MiddEval3 trainingQ without), tested
+# on KITTI. Run alone: ssdm fit --config configs/experiments/middlebury_contrastive_dp.yaml --data.root DIR
+seed_everything: 0
+trainer:
+  max_time: "00:00:04:00"
+  max_steps: 100000
+  val_check_interval: 1.0
+  num_sanity_val_steps: 0
+  log_every_n_steps: 10
+model:
+  net: mccnn_fst
+  preset: middlebury
+  strategy: contrastive_dp
+  lr: 0.001
+data:
+  class_path: datamodules.MiddleburyDataModule
+  init_args:
+    root: data/middlebury
+    resolution: Q
+    max_disparity: 64
+    lines_per_batch: 30
+    batches_per_epoch: 1000
+    seed: 0

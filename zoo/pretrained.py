@@ -1,0 +1,55 @@
+"""Pretrained weights shipped inside the package (trained by ssdm itself; see each model card)."""
+
+from __future__ import annotations
+
+from importlib import resources
+
+import torch
+
+from .base import StereoMetric
+
+__all__ = ["PRETRAINED", "pretrained", "list_pretrained", "model_card"]
+
+# name -> (zoo model, its constructor arguments, weights file, model card) inside zoo/weights/
+PRETRAINED: dict[str, tuple[str, dict, str, str]] = {
+    "mccnn_fst_kitti": ("mccnn_fst", {"preset": "kitti"}, "mccnn_fst_kitti.pt", "mccnn_fst_kitti.md"),
+    "mccnn_fst_mb": ("mccnn_fst", {"preset": "middlebury"}, "mccnn_fst_mb.pt", "mccnn_fst_mb.md"),
+}
+
+
+def list_pretrained() -> list[str]:
+    """Names accepted by :func:`pretrained`."""
+    return sorted(PRETRAINED)
+
+
+def _resource(filename: str):
+    return resources.files(__package__).joinpath("weights", filename)
+
+
+def model_card(name: str) -> str:
+    """The model card (data, strategy, steps, errors) of a pretrained metric."""
+    if name not in PRETRAINED:
+        raise ValueError(f"unknown pretrained metric {name!r}; valid: {', '.join(list_pretrained())}")
+    return _resource(PRETRAINED[name][3]).read_text()
+
+
+def pretrained(name: str, map_location: str | torch.device = "cpu") -> StereoMetric:
+    """A zoo metric with shipped weights, in eval mode: ``zoo.pretrained("mccnn_fst_kitti")``.
+
+    Raises:
+        ValueError: an unknown name (the message lists the valid ones).
+        FileNotFoundError: the weights file is missing from this installation (names it).
+    """
+    from . import get_model  # the registry lives in the package root
+
+    if name not in PRETRAINED:
+        raise ValueError(f"unknown pretrained metric {name!r}; valid: {', '.join(list_pretrained())}")
+    model_name, kwargs, filename, _ = PRETRAINED[name]
+    resource = _resource(filename)
+    if not resource.is_file():
+        raise FileNotFoundError(f"pretrained weights {filename} are missing from {resource.parent}")
+    model = get_model(model_name, **kwargs)
+    with resources.as_file(resource) as path:
+        state = torch.load(path, map_location=map_location, weights_only=True)
+    model.load_state_dict(state)
+    return model.eval()
