@@ -83,11 +83,12 @@ def band_flops(model: StereoMetric, lines: int, width: int, disp: int) -> float:
 
 
 def bench_wta(model: StereoMetric, left: torch.Tensor, right: torch.Tensor, repeats: int) -> dict[str, float]:
-    """Seconds for embedding alone and for WTA (embedding + cost volume + argmax)."""
+    """Seconds for embedding alone, the cost volume (embedding + band) and WTA (volume + argmax)."""
     with torch.inference_mode():
         t_embed = timed(lambda: (model.embed(left, "left"), model.embed(right, "right")), repeats)
+        t_volume = timed(lambda: model.cost_volume(left, right, DISP), repeats)
         t_wta = timed(lambda: model.cost_volume(left, right, DISP).argmax(dim=1), repeats)
-    return {"embed": t_embed, "wta": t_wta}
+    return {"embed": t_embed, "volume": t_volume, "wta": t_wta}
 
 
 def bench_train(model: StereoMetric, lines: int, repeats: int) -> float:
@@ -126,11 +127,9 @@ def main() -> None:
     print(f"# {platform.processor() or platform.machine()}, {torch.get_num_threads()} threads, "
           f"torch {torch.__version__}, python {platform.python_version()}")
     print(f"# pair {HEIGHT}x{WIDTH}, D={DISP}; training step on {args.train_lines} lines")
-    rate = matmul_rate(args.repeats)
-    print(f"# float32 matmul 2048^3: {rate:.0f} GFLOP/s")
     header = (
-        f"{'model':<17}{'WTA s':>9}{'embed s':>9}{'band %':>8}{'GFLOP':>10}{'GFLOP/s':>9}{'x bound':>8}"
-        f"{'train s':>9}{'tr GFLOP':>9}{'tr GF/s':>8}{'tr %mm':>7}"
+        f"{'model':<17}{'mm GF/s':>8}{'WTA s':>9}{'embed s':>9}{'band %':>8}{'GFLOP':>10}{'GFLOP/s':>9}"
+        f"{'x bound':>8}{'train s':>9}{'tr GFLOP':>9}{'tr GF/s':>8}{'tr %mm':>7}"
     )
     print(header)
     left = torch.randn(1, 1, HEIGHT, WIDTH)
@@ -141,13 +140,15 @@ def main() -> None:
         rows = args.acrt_rows if acrt else HEIGHT
         scale = HEIGHT / rows
         sub_l, sub_r = left[:, :, :rows], right[:, :, :rows]
+        rate = matmul_rate(args.repeats)  # per model: the load of a shared machine drifts
         times = bench_wta(model, sub_l, sub_r, 1 if acrt else args.repeats)
         t_wta, t_embed = times["wta"] * scale, times["embed"] * scale
         flops = 2 * embed_flops(model, HEIGHT, WIDTH, True) + band_flops(model, HEIGHT, WIDTH, DISP)
         bound = flops / (rate * 1e9)
         mark = "*" if acrt else " "
         line = (
-            f"{name:<17}{t_wta:>8.2f}{mark}{t_embed:>9.2f}{100 * (t_wta - t_embed) / t_wta:>7.0f}%"
+            f"{name:<17}{rate:>8.0f}{t_wta:>8.2f}{mark}{t_embed:>9.2f}"
+            f"{100 * (times['volume'] * scale - t_embed) / t_wta:>7.0f}%"
             f"{flops / 1e9:>10.0f}{flops / t_wta / 1e9:>9.0f}{t_wta / bound:>8.2f}"
         )
         if model.trainable and not args.no_train:
@@ -159,7 +160,8 @@ def main() -> None:
             gfs = train_flops / t_train / 1e9
             line += f"{t_train:>8.2f}{mark}{train_flops / 1e9:>9.0f}{gfs:>8.0f}{100 * gfs / rate:>6.0f}%"
         print(line, flush=True)
-    print(f"# x bound = WTA time / (FLOPs at {rate:.0f} GFLOP/s); band % = (WTA - embed) / WTA; "
+    print("# mm GF/s = float32 2048^3 matmul measured just before the row; x bound = WTA time / (FLOPs at "
+          "that rate); band % = (cost volume - embed) / WTA; tr %mm = training GFLOP/s / matmul rate; "
           "* = scaled from a few rows/lines")
 
 

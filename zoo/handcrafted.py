@@ -90,7 +90,8 @@ class AbsoluteDifference(StereoMetric):
         lp = F.pad(left, (half, half, half, half))  # L(y, x) for x in [-h, W + h)
         rp = F.pad(right, (half + max_disparity, half, half, half))  # R(y, x - d) at column D - d + x + h
         padded_width = width + 2 * half
-        out = left.new_empty(batch, max_disparity + 1, height, width)
+        # (B, H, W, D+1) in memory like the base class's volume, so a WTA argmax over d reads contiguously
+        out = left.new_empty(batch, height, width, max_disparity + 1).permute(0, 3, 1, 2)
         step = 16  # disparities per box filter call: bounds the (B, step, H + 2h, W + 2h) difference stack
         for d0 in range(0, max_disparity + 1, step):
             ds = range(d0, min(max_disparity + 1, d0 + step))
