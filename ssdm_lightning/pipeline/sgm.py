@@ -37,11 +37,27 @@ def _edges(image: torch.Tensor, dx: int, dy: int) -> torch.Tensor:
     return out
 
 
-def _classes(edges: torch.Tensor, tau_so: float, neither: int) -> torch.Tensor:
-    """Edge class per pixel, uint8: 0 below ``tau_so``, 1 above, ``neither`` otherwise (equal, NaN)."""
-    out = torch.full(edges.shape, neither, dtype=torch.uint8, device=edges.device)
-    out.masked_fill_(edges < tau_so, 0)
-    return out.masked_fill_(edges > tau_so, 1)
+def _edge_codes(
+    ref_edges: torch.Tensor, oth_edges: torch.Tensor, tau_so: float, ndisp: int, signs: list[int]
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Edge classes as float codes, so that one scan step finds where the reference edge and the other
+    image's edge at the match agree (both small or both big) with one ``eq`` through views (a per-cell
+    ``where`` or a bool -> float cast is several times slower on CPU).
+
+    Returns ``ref_code`` ``(B, H, W)`` (0 below ``tau_so``, 1 above, 3 otherwise: never agrees) and
+    ``oth_code`` ``(B, H, W + D+1)`` (0, 1, 2 otherwise) at ``u``, mirrored in ``u`` for ``s = -1`` (column
+    ``W-1-u``) and padded after the image with the class of the outside edge (10), so that the matches
+    ``u = x + s d``, ``d = 0..D``, of column ``x`` are the forward window starting at ``x`` (``s = +1``) or
+    ``W-1-x`` (``s = -1``).
+    """
+
+    def code(edges: torch.Tensor, neither: float) -> torch.Tensor:
+        out = torch.full_like(edges, neither)
+        return out.masked_fill_(edges < tau_so, 0.0).masked_fill_(edges > tau_so, 1.0)
+
+    outside = torch.full_like(oth_edges[..., :1], _OUTSIDE_EDGE).expand(*oth_edges.shape[:-1], ndisp)
+    mirrored = torch.stack([e if s > 0 else e.flip(-1) for e, s in zip(oth_edges, signs)])
+    return code(ref_edges, 3.0), code(torch.cat([mirrored, outside], dim=-1), 2.0)
 
 
 def sgm(
@@ -67,12 +83,12 @@ def sgm(
         alpha1: divides P1 on one side of the vertical scans.
         tau_so: edge threshold.
         sign: the match of reference pixel ``x`` at ``d`` is ``x + sign * d`` (-1 left view, +1 right view);
-            one per batch item is allowed, so both views of a pair run as one batch.
+            a sequence gives one per batch item.
         directions: ``(dx, dy)`` scans to run, a subset of :data:`DIRECTIONS` (all four by default).
 
     Returns:
         ``(B, D+1, H, W)``: the mean over ``directions`` of the aggregated costs, stored disparity-innermost
-        (a ``(B, H, W, D+1)`` contiguous tensor permuted), the layout of the zoo's ``cost_volume``.
+        (a contiguous ``(B, H, W, D+1)`` tensor, permuted), the layout of the zoo's ``cost_volume``.
     """
     check_volume(cost, "cost")
     check_image(ref_image, cost, "ref_image")
@@ -93,89 +109,78 @@ def sgm(
     ref = ref_image[:, 0].to(dtype)
     oth = other_image[:, 0].to(dtype)
     inv = torch.tensor([1.0, 1.0 / (q1 * q2), 1.0 / q1], dtype=dtype, device=device)  # small, big, mixed edges
-    accum: dict[bool, torch.Tensor] = {}  # one sum per axis: the result is (horizontal + vertical) / n as before
+    accum: dict[bool, torch.Tensor] = {}  # one sum per axis: (horizontal + vertical) / n, MC-CNN's order
     for dx, dy in directions:
         horizontal = dy == 0
         if horizontal:
             lo_scale, hi_scale = pi1, pi1
         else:  # MC-CNN: P1 / alpha1 on the d-1 term going down, on the d+1 term going up
             lo_scale, hi_scale = (pi1 / alpha1, pi1) if dy > 0 else (pi1, pi1 / alpha1)
-        # P1 / P2 (exactly MC-CNN's float products) where both edges agree (small-small, big-big) or not
-        pen = torch.stack([pi2 * inv, lo_scale * inv, hi_scale * inv])  # (3, 3): term x edge class
-        c1 = _classes(_edges(ref, dx, dy), tau_so, 3)  # (B, H, W); 3 never equals an other-image class
-        agree = pen[:, c1.clamp(max=1).long()]  # (3, B, H, W): each term's penalty where the classes agree
-        agree = agree.masked_fill_((c1 == 3).unsqueeze(0), 0)  # unused there
-        other_pen = pen[:, 2]  # (3,): penalty where they do not
-        # The other image's edge class at the match u = x + s d, padded with the class of the outside edge
-        # (10) for D+1 columns past each side, and mirrored for s = -1, so that the classes met along d
-        # at one scan step are a forward window of it.
-        c2 = _classes(_edges(oth, dx, dy), tau_so, 2)
-        outside = _classes(torch.tensor([_OUTSIDE_EDGE], dtype=dtype, device=device), tau_so, 2)
-        pad = outside.expand(batch, height, ndisp)
-        src = [torch.cat([c2[b] if s > 0 else c2[b].flip(-1), pad[b]], dim=-1) for b, s in enumerate(signs)]
-        if horizontal:
-            vol_s = vol.transpose(1, 2)  # (B, W, H, D+1) view: step t reads vol_s[:, t] = (B, H, D+1)
-            agree_s = agree.transpose(2, 3)  # (3, B, W, H)
-            c1_s = c1.transpose(1, 2)
+        # Penalties, the exact float products MC-CNN's per-cell code forms: per reference pixel the value
+        # where the edges agree (small-small: pen * 1, big-big: pen / (q1 q2)), and the mixed value.
+        pens = [pi2 * inv, lo_scale * inv, hi_scale * inv] if lo_scale != hi_scale else [pi2 * inv, lo_scale * inv]
+        ref_code, oth_code = _edge_codes(_edges(ref, dx, dy), _edges(oth, dx, dy), tau_so, ndisp, signs)
+        small, big = (ref_code == 0).to(dtype), (ref_code == 1).to(dtype)
+        agree_pen = [small * p[0] + big * p[1] for p in pens]  # (B, H, W), exact: one term is 0
+        mixed_pen = [p[2] for p in pens]  # 0-dim
+        if horizontal:  # step t over x: lanes are rows; (B, W, ...) views put the scanned axis first
+            vol_s = vol.transpose(1, 2)
+            ref_code = ref_code.transpose(1, 2)
+            agree_pen = [a.transpose(1, 2) for a in agree_pen]
         else:
-            vol_s, agree_s, c1_s = vol, agree, c1
+            vol_s = vol
         length, lanes = vol_s.shape[1], vol_s.shape[2]
-        if horizontal not in accum:
-            first_pass = True
+        first_pass = horizontal not in accum
+        if first_pass:
             accum[horizontal] = torch.empty_like(vol)
-        else:
-            first_pass = False
         acc_s = accum[horizontal].transpose(1, 2) if horizontal else accum[horizontal]
         order = range(length) if (dx + dy) > 0 else range(length - 1, -1, -1)
         # prev lives in a buffer padded with +inf at d = -1 and d = D+1, so both neighbours are views;
-        # two buffers alternate (the new costs are written straight into the other one).
+        # two buffers alternate (a step writes its costs straight into the other one).
         bufs = [torch.full((batch, lanes, ndisp + 2), float("inf"), dtype=dtype, device=device) for _ in range(2)]
         low = torch.empty(batch, lanes, 1, dtype=dtype, device=device)
-        agree_mask = torch.empty(batch, lanes, ndisp, dtype=torch.bool, device=device)
-        p2 = torch.empty(batch, lanes, ndisp, dtype=dtype, device=device)
-        p1 = torch.empty_like(p2)
-        tmp = torch.empty_like(p2)
+        agree = torch.empty(batch, lanes, ndisp, dtype=dtype, device=device)  # 1.0 / 0.0
+        mixed = torch.empty_like(agree)  # 1 - agree
+        pen = torch.empty_like(agree)
+        tmp = torch.empty_like(agree)
         cur = bufs[0][..., 1:-1]
         t0 = order[0]
         cur.copy_(vol_s[:, t0])
-        if first_pass:
-            acc_s[:, t0].copy_(cur)
-        else:
-            acc_s[:, t0].add_(cur)
+        acc_s[:, t0].copy_(cur) if first_pass else acc_s[:, t0].add_(cur)
         torch.amin(cur, dim=-1, keepdim=True, out=low)
         for k, t in enumerate(order[1:]):
             prev_buf, next_buf = bufs[k % 2], bufs[(k + 1) % 2]
-            prev = prev_buf[..., 1:-1]
-            best = next_buf[..., 1:-1]
-            for b, s in enumerate(signs):  # where the two edges' classes agree, (lanes, D+1)
+            prev, best = prev_buf[..., 1:-1], next_buf[..., 1:-1]
+            for b, s in enumerate(signs):  # agree[b, lane, d] = 1.0 where the classes at u = x + s d agree
                 if horizontal:
                     start = t if s > 0 else width - 1 - t
-                    window = src[b][:, start : start + ndisp]
-                    torch.eq(window, c1_s[b, t].unsqueeze(-1), out=agree_mask[b])
+                    window = oth_code[b, :, start : start + ndisp]
+                    torch.eq(window, ref_code[b, t].unsqueeze(-1), out=agree[b])
+                    torch.ne(window, ref_code[b, t].unsqueeze(-1), out=mixed[b])
                 elif s > 0:
-                    window = src[b][t].as_strided((width, ndisp), (1, 1))
-                    torch.eq(window, c1_s[b, t].unsqueeze(-1), out=agree_mask[b])
-                else:  # u = x - d: a forward window in mirrored x, mirrored back
-                    window = src[b][t].as_strided((width, ndisp), (1, 1))
-                    agree_mask[b] = torch.eq(window, c1_s[b, t].flip(0).unsqueeze(-1)).flip(0)
-            torch.where(agree_mask, agree_s[0, :, t].unsqueeze(-1), other_pen[0], out=p2)
-            torch.add(low, p2, out=best)  # min_k L(p', k) + P2
+                    window = oth_code[b, t].as_strided((width, ndisp), (1, 1))
+                    torch.eq(window, ref_code[b, t].unsqueeze(-1), out=agree[b])
+                    torch.ne(window, ref_code[b, t].unsqueeze(-1), out=mixed[b])
+                else:  # u = x - d is a forward window in mirrored x: compare there, mirror back
+                    window = oth_code[b, t].as_strided((width, ndisp), (1, 1))
+                    torch.eq(window, ref_code[b, t].flip(0).unsqueeze(-1), out=pen[b])  # pen: scratch here
+                    agree[b] = pen[b].flip(0)
+                    torch.ne(agree[b], 1.0, out=mixed[b])
+            # P2 term: agree * (low + A) + mixed * (low + M) is exactly low + (agree ? A : M) (one term is 0)
+            low_agree = low + agree_pen[0][:, t].unsqueeze(-1)
+            torch.mul(agree, low_agree, out=best).addcmul_(mixed, low + mixed_pen[0])
             torch.minimum(best, prev, out=best)
-            torch.where(agree_mask, agree_s[1, :, t].unsqueeze(-1), other_pen[1], out=p1)
-            if lo_scale == hi_scale:  # min(a + p, b + p) == min(a, b) + p exactly: rounding is monotonic
-                torch.minimum(prev_buf[..., :-2], prev_buf[..., 2:], out=tmp)
-                tmp.add_(p1)
+            torch.mul(agree, agree_pen[1][:, t].unsqueeze(-1), out=pen).add_(mixed, alpha=float(mixed_pen[1]))
+            if len(pens) == 2:  # min(a + p, b + p) == min(a, b) + p exactly: rounding is monotonic
+                torch.minimum(prev_buf[..., :-2], prev_buf[..., 2:], out=tmp).add_(pen)
             else:
-                torch.add(prev_buf[..., :-2], p1, out=tmp)  # from L(p', d-1)
+                torch.add(prev_buf[..., :-2], pen, out=tmp)  # from L(p', d-1)
                 torch.minimum(best, tmp, out=best)
-                torch.where(agree_mask, agree_s[2, :, t].unsqueeze(-1), other_pen[2], out=p1)
-                torch.add(prev_buf[..., 2:], p1, out=tmp)  # from L(p', d+1)
+                torch.mul(agree, agree_pen[2][:, t].unsqueeze(-1), out=pen).add_(mixed, alpha=float(mixed_pen[2]))
+                torch.add(prev_buf[..., 2:], pen, out=tmp)  # from L(p', d+1)
             torch.minimum(best, tmp, out=best)
             best.add_(vol_s[:, t]).sub_(low)
-            if first_pass:
-                acc_s[:, t].copy_(best)
-            else:
-                acc_s[:, t].add_(best)
+            acc_s[:, t].copy_(best) if first_pass else acc_s[:, t].add_(best)
             torch.amin(best, dim=-1, keepdim=True, out=low)
     sums = list(accum.values())
     out = sums[0]
