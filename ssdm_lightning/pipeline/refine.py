@@ -220,15 +220,23 @@ def bilateral_filter(disp: torch.Tensor, sigma: float, threshold: float, radius:
     offsets = torch.arange(-r, r + 1, device=disp.device, dtype=torch.float32)
     weight_x = torch.exp(-(offsets**2) / (2 * sigma * sigma))  # (2r+1,)
     padded = F.pad(src[:, None], (r, r, r, r), value=float("nan"))[:, 0]  # (B, H+2r, W+2r)
+    values = torch.nan_to_num(padded)  # NaN outside the image -> 0 (once, not per kernel row)
     total = torch.zeros_like(src)
     norm = torch.zeros_like(src)
-    centre = src[..., None]
-    for k in range(2 * r + 1):
-        # one kernel row at a time: the (B, H, W, 2r+1) window view keeps memory at one row of offsets
-        rows = padded[:, k : k + height].unfold(2, 2 * r + 1, 1)  # (B, H, W, 2r+1)
-        w = weight_x * float(math.exp(-((k - r) ** 2) / (2 * sigma * sigma)))
-        keep = (rows - centre).abs() < threshold  # NaN outside the image -> False
-        wk = torch.where(keep, w, torch.zeros_like(rows))
-        total += (wk * torch.nan_to_num(rows)).sum(-1)
-        norm += wk.sum(-1)
+    row_weights = [weight_x * float(math.exp(-((k - r) ** 2) / (2 * sigma * sigma))) for k in range(2 * r + 1)]
+    # bands of image rows: the (B, band, W, 2r+1) temporaries stay in cache; results are unchanged
+    band = max(1, (1 << 19) // max(1, batch * width * (2 * r + 1)))
+    for y0 in range(0, height, band):
+        y1 = min(height, y0 + band)
+        centre = src[:, y0:y1, :, None]
+        keep = torch.empty(batch, y1 - y0, width, 2 * r + 1, dtype=src.dtype, device=src.device)
+        for k in range(2 * r + 1):
+            # one kernel row at a time: the (B, band, W, 2r+1) window views of the padded image
+            rows = padded[:, y0 + k : y1 + k].unfold(2, 2 * r + 1, 1)
+            # 1.0 / 0.0 where |d(q) - d(p)| < threshold (NaN outside -> 0), times the weight: the same
+            # floats as a where(), which is not vectorised on CPU
+            torch.lt((rows - centre).abs(), threshold, out=keep)
+            wk = keep.mul_(row_weights[k])
+            total[:, y0:y1] += (wk * values[:, y0 + k : y1 + k].unfold(2, 2 * r + 1, 1)).sum(-1)
+            norm[:, y0:y1] += wk.sum(-1)
     return (total / norm).to(disp.dtype)

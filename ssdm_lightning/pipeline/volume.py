@@ -48,11 +48,19 @@ def cost_from_similarity(similarity: torch.Tensor, kind: str = "cosine01") -> to
     if kind not in SIMILARITY_KINDS:
         raise ValueError(f"unknown similarity kind {kind!r}; valid: {', '.join(sorted(SIMILARITY_KINDS))}")
     offset, scale = SIMILARITY_KINDS[kind]
-    cost = offset + scale * similarity.float()
-    finite = torch.isfinite(cost)
-    worst = torch.where(finite, cost, torch.full_like(cost, float("-inf"))).flatten(1).amax(1)
+    # one new volume (the input's memory layout), filled in bands of rows that stay in cache: the affine
+    # map and the masked max of a band are one pass over memory, the fill of impossible cells a second
+    cost = torch.empty_like(similarity, dtype=torch.float32)
+    worst = cost.new_full((cost.shape[0],), float("-inf"))
+    band = 8
+    for y0 in range(0, cost.shape[2], band):
+        part = torch.mul(similarity[:, :, y0 : y0 + band].float(), scale, out=cost[:, :, y0 : y0 + band]).add_(offset)
+        masked = torch.where(torch.isfinite(part), part, torch.full_like(part, float("-inf")))
+        worst = torch.maximum(worst, masked.flatten(1).amax(1))
     worst = torch.where(torch.isfinite(worst), worst, torch.zeros_like(worst))  # an all-invalid image
-    return torch.where(finite, cost, worst.view(-1, 1, 1, 1).expand_as(cost))
+    for b, w in enumerate(worst.tolist()):
+        cost[b].nan_to_num_(nan=w, posinf=w, neginf=w)
+    return cost
 
 
 def right_volume_from_left(left: torch.Tensor, fill: float = float("-inf")) -> torch.Tensor:
@@ -68,10 +76,19 @@ def right_volume_from_left(left: torch.Tensor, fill: float = float("-inf")) -> t
         ``(B, D+1, H, W)``.
     """
     check_volume(left, "left")
-    _, ndisp, _, width = left.shape
-    d = torch.arange(ndisp, device=left.device).view(1, ndisp, 1, 1)
-    x = torch.arange(width, device=left.device).view(1, 1, 1, width)
-    src = x + d
-    index = src.clamp(max=width - 1).expand(left.shape[0], ndisp, left.shape[2], width)
-    out = left.gather(3, index)
-    return torch.where(src < width, out, torch.full_like(out, fill))
+    batch, ndisp, height, width = left.shape
+    out = torch.empty_like(left)  # keeps the input's memory layout (the zoo's is disparity-innermost)
+    s_b, s_d, s_y, s_x = left.stride()
+    main = max(width - ndisp + 1, 0)  # columns x < W - D: x + d stays inside the row for every d
+    if main:
+        # right[b, d, y, x] = left[b, d, y, x + d]: a strided view (stride of d grows by the stride of x)
+        view = left.as_strided((batch, ndisp, height, main), (s_b, s_d + s_x, s_y, s_x), left.storage_offset())
+        out[..., :main].copy_(view)
+    if main < width:  # the last D columns, where x + d may leave the image: a gather of those only
+        d = torch.arange(ndisp, device=left.device).view(1, ndisp, 1, 1)
+        x = torch.arange(main, width, device=left.device).view(1, 1, 1, width - main)
+        src = x + d
+        index = src.clamp(max=width - 1).expand(batch, ndisp, height, width - main)
+        tail = left.gather(3, index)
+        out[..., main:] = torch.where(src < width, tail, torch.full_like(tail, fill))
+    return out
