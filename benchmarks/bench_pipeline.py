@@ -6,9 +6,13 @@ P1 / P2 keep their scale), with the dataset's MC-CNN fst preset. The untrained `
 timed too (its errors mean nothing before training). SGBM: blockSize 5, P1 = 8 * 25, P2 = 32 * 25,
 invalid outputs count as errors (set to 0).
 
+``--steps`` instead times each pipeline step on the first KITTI pair (D = 228) on the ``mccnn_fst`` volume
+(seeded, untrained), and the ratio pipeline / volume time measured in the same run.
+
 Usage::
 
     SSDM_DATA_ROOT=/work/shared/data python benchmarks/bench_pipeline.py [--device cuda] [--pairs N]
+    SSDM_DATA_ROOT=/work/shared/data python benchmarks/bench_pipeline.py --steps --threads 1
 """
 
 from __future__ import annotations
@@ -117,6 +121,57 @@ def timed(fn, device: torch.device):
     return out, time.perf_counter() - t
 
 
+def step_timings(pair: dict, max_disparity: int, device: torch.device) -> None:
+    """Seconds of each step of ``run_pipeline`` (kitti2015 preset) on ``mccnn_fst``'s volume of ``pair``."""
+    import zoo
+    from ssdm_lightning.pipeline import (
+        bilateral_filter, cost_from_similarity, fill_mismatches, fill_occlusions, lr_check, median_filter,
+        right_volume_from_left, sgm, subpixel,
+    )  # fmt: skip
+
+    left = torch.from_numpy(normalize_image(pair["left"]))[None, None].to(device)
+    right = torch.from_numpy(normalize_image(pair["right"]))[None, None].to(device)
+    torch.manual_seed(0)
+    fst = zoo.get_model("mccnn_fst").to(device).eval()
+    with torch.inference_mode():
+        vol, t_vol = timed(lambda: fst.cost_volume(left, right, max_disparity), device)
+    cfg = PipelineConfig.preset("kitti2015")
+    sgm_args = (cfg.pi1, cfg.pi2, cfg.q1, cfg.q2, cfg.alpha1, cfg.tau_so)
+    times: dict[str, float] = {}
+
+    def step(name, fn):
+        out, times[name] = timed(fn, device)
+        return out
+
+    with torch.no_grad():
+        cost_l = step("cost_from_similarity (left)", lambda: cost_from_similarity(vol, cfg.similarity))
+        agg_l = step("sgm (left)", lambda: sgm(cost_l, left, right, *sgm_args, sign=-1))
+        del cost_l
+        sim_r = step("right_volume_from_left", lambda: right_volume_from_left(vol))
+        cost_r = step("cost_from_similarity (right)", lambda: cost_from_similarity(sim_r, cfg.similarity))
+        del sim_r
+        agg_r = step("sgm (right)", lambda: sgm(cost_r, right, left, *sgm_args, sign=1))
+        del cost_r
+        disp = step("argmin (both)", lambda: (agg_l.argmin(1).float(), agg_r.argmin(1).float()))
+        del agg_r
+        labels = step("lr_check", lambda: lr_check(disp[0], disp[1], max_disparity + 1, cfg.lr_threshold))
+        d = step("fill_occlusions", lambda: fill_occlusions(disp[0], labels))
+        d = step("fill_mismatches", lambda: fill_mismatches(d, labels))
+        d = step("subpixel", lambda: subpixel(d, agg_l))
+        del agg_l
+        d = step("median", lambda: median_filter(d, cfg.median_size))
+        step("bilateral", lambda: bilateral_filter(d, cfg.blur_sigma, cfg.blur_t))
+        _, t_all = timed(lambda: run_pipeline(vol, None, left, right, cfg), device)
+    h, w = pair["left"].shape
+    print(f"# {pair['name']} {h}x{w}, D={max_disparity}; {torch.get_num_threads()} threads; seconds")
+    for name, t in times.items():
+        print(f"{name:30s} {t:8.2f}")
+    print(f"{'sum of steps':30s} {sum(times.values()):8.2f}")
+    print(f"{'run_pipeline (whole)':30s} {t_all:8.2f}")
+    print(f"{'mccnn_fst cost_volume':30s} {t_vol:8.2f}")
+    print(f"{'pipeline / volume':30s} {t_all / t_vol:8.2f}")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--root", default=os.environ.get("SSDM_DATA_ROOT", ""))
@@ -124,6 +179,7 @@ def main() -> None:
     parser.add_argument("--pairs", type=int, default=0, help="first N pairs only (0: all)")
     parser.add_argument("--threads", type=int, default=0,
                         help="torch CPU threads (0: torch's default; 1 is much faster on a shared, busy CPU)")  # fmt: skip
+    parser.add_argument("--steps", action="store_true", help="per-step timings on the first KITTI pair, D = 228")
     args = parser.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -140,6 +196,9 @@ def main() -> None:
 
     fst = zoo.get_model("mccnn_fst").to(device).eval()
     pairs = load_pairs(Path(args.root))
+    if args.steps:
+        step_timings(pairs[0], 228, device)
+        return
     pairs = pairs[: args.pairs] if args.pairs else pairs
     dev_name = torch.cuda.get_device_name(device) if device.type == "cuda" else platform.processor() or "cpu"
     print(f"# machine: {platform.node()} {dev_name}, {torch.get_num_threads()} threads; torch {torch.__version__}, "

@@ -317,3 +317,37 @@ def test_yaml_presets_parse_and_match(name):
     path = ROOT / "configs" / "pipeline" / f"{name}.yaml"
     assert load_pipeline_config(path) == PipelineConfig.preset(name)
     assert load_pipeline_config(path).aggregation is False
+
+
+def test_sgm_per_item_signs_and_layouts_match_separate_calls():
+    """One batched call over both views (sign per item) equals one call per view, whatever the layout."""
+    g = torch.Generator().manual_seed(3)
+    cost = torch.rand(2, 6, 5, 9, generator=g)
+    ref = torch.rand(2, 1, 5, 9, generator=g) * 0.3
+    oth = torch.rand(2, 1, 5, 9, generator=g) * 0.3
+    args = (0.3, 1.1, 3.0, 2.0, 1.5, 0.1)
+    both = sgm(cost, ref, oth, *args, sign=[-1, 1])
+    for b, s in enumerate((-1, 1)):
+        one = sgm(cost[b : b + 1], ref[b : b + 1], oth[b : b + 1], *args, sign=s)
+        assert torch.equal(both[b : b + 1], one)
+    # disparity-innermost input (the zoo's layout) gives the same floats as a contiguous one
+    inner = cost.permute(0, 2, 3, 1).contiguous().permute(0, 3, 1, 2)
+    assert torch.equal(sgm(inner, ref, oth, *args, sign=[-1, 1]), both)
+    with pytest.raises(ValueError, match="one per batch item"):
+        sgm(cost, ref, oth, *args, sign=[-1])
+
+
+@pytest.mark.parametrize("ndisp", [1, 4, 9])
+@pytest.mark.parametrize("inner", [False, True])
+def test_right_volume_from_left_layouts_and_wide_ranges(ndisp, inner):
+    g = torch.Generator().manual_seed(4)
+    left = torch.rand(2, ndisp, 3, 9, generator=g)
+    if inner:
+        left = left.permute(0, 2, 3, 1).contiguous().permute(0, 3, 1, 2)
+    out = right_volume_from_left(left, fill=-7.0)
+    expected = torch.full_like(left, -7.0)
+    for d in range(ndisp):
+        expected[:, d, :, : 9 - d] = left[:, d, :, d:]
+    assert torch.equal(out, expected)
+    cost = cost_from_similarity(left)
+    assert torch.equal(cost, 1.0 - 2.0 * left.contiguous())
