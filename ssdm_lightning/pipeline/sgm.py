@@ -37,6 +37,29 @@ def _edges(image: torch.Tensor, dx: int, dy: int) -> torch.Tensor:
     return out
 
 
+def _edge_codes(
+    ref_edges: torch.Tensor, oth_edges: torch.Tensor, tau_so: float, ndisp: int, signs: list[int]
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Edge classes as float codes, so that one scan step finds where the reference edge and the other
+    image's edge at the match agree (both small or both big) with one ``eq`` through views (a per-cell
+    ``where`` or a bool -> float cast is several times slower on CPU).
+
+    Returns ``ref_code`` ``(B, H, W)`` (0 below ``tau_so``, 1 above, 3 otherwise: never agrees) and
+    ``oth_code`` ``(B, H, W + D+1)`` (0, 1, 2 otherwise) at ``u``, mirrored in ``u`` for ``s = -1`` (column
+    ``W-1-u``) and padded after the image with the class of the outside edge (10), so that the matches
+    ``u = x + s d``, ``d = 0..D``, of column ``x`` are the forward window starting at ``x`` (``s = +1``) or
+    ``W-1-x`` (``s = -1``).
+    """
+
+    def code(edges: torch.Tensor, neither: float) -> torch.Tensor:
+        out = torch.full_like(edges, neither)
+        return out.masked_fill_(edges < tau_so, 0.0).masked_fill_(edges > tau_so, 1.0)
+
+    outside = torch.full_like(oth_edges[..., :1], _OUTSIDE_EDGE).expand(*oth_edges.shape[:-1], ndisp)
+    mirrored = torch.stack([e if s > 0 else e.flip(-1) for e, s in zip(oth_edges, signs)])
+    return code(ref_edges, 3.0), code(torch.cat([mirrored, outside], dim=-1), 2.0)
+
+
 def sgm(
     cost: torch.Tensor,
     ref_image: torch.Tensor,
@@ -47,7 +70,7 @@ def sgm(
     q2: float = 1.0,
     alpha1: float = 1.0,
     tau_so: float = float("inf"),
-    sign: int = -1,
+    sign: int | Sequence[int] = -1,
     directions: Sequence[tuple[int, int]] = DIRECTIONS,
 ) -> torch.Tensor:
     """Semi-global matching of a cost volume (MC-CNN units: see :mod:`ssdm_lightning.pipeline.volume`).
@@ -59,75 +82,108 @@ def sgm(
         q1, q2: divisors at intensity edges (see the module docstring).
         alpha1: divides P1 on one side of the vertical scans.
         tau_so: edge threshold.
-        sign: the match of reference pixel ``x`` at ``d`` is ``x + sign * d`` (-1 left view, +1 right view).
+        sign: the match of reference pixel ``x`` at ``d`` is ``x + sign * d`` (-1 left view, +1 right view);
+            a sequence gives one per batch item.
         directions: ``(dx, dy)`` scans to run, a subset of :data:`DIRECTIONS` (all four by default).
 
     Returns:
-        ``(B, D+1, H, W)``: the mean over ``directions`` of the aggregated costs.
+        ``(B, D+1, H, W)``: the mean over ``directions`` of the aggregated costs, stored disparity-innermost
+        (a contiguous ``(B, H, W, D+1)`` tensor, permuted), the layout of the zoo's ``cost_volume``.
     """
     check_volume(cost, "cost")
     check_image(ref_image, cost, "ref_image")
     check_image(other_image, cost, "other_image")
-    if sign not in (-1, 1):
-        raise ValueError(f"sign must be -1 (left view) or +1 (right view), got {sign}")
+    batch, ndisp, height, width = cost.shape
+    signs = [sign] * batch if isinstance(sign, int) else list(sign)
+    if len(signs) != batch or any(s not in (-1, 1) for s in signs):
+        raise ValueError(f"sign must be -1 (left view) or +1 (right view), one or one per batch item; got {sign}")
     unknown = [r for r in directions if tuple(r) not in DIRECTIONS]
     if unknown or not directions:
         raise ValueError(f"directions must be a non-empty subset of {DIRECTIONS}, got {list(directions)}")
-    batch, ndisp, height, width = cost.shape
-    device = cost.device
-    ref = ref_image[:, 0].to(cost.dtype)
-    oth = other_image[:, 0].to(cost.dtype)
-    d = torch.arange(ndisp, device=device).view(1, ndisp, 1, 1)
-    x = torch.arange(width, device=device).view(1, 1, 1, width)
-    u = x + sign * d  # the match's column, (1, D+1, 1, W)
-    u_index = u.clamp(0, width - 1).expand(batch, ndisp, height, width)
-    # Scan-major contiguous copies (scan axis first): a step then reads one contiguous (B, D+1, N) block,
-    # where slicing the (B, D+1, H, W) volume along W would stride through memory at every step.
-    layouts = {True: (3, 0, 1, 2), False: (2, 0, 1, 3)}  # horizontal: (W, B, D+1, H); vertical: (H, B, D+1, W)
-    scan_cost: dict[bool, torch.Tensor] = {}
-    scan_out: dict[bool, torch.Tensor] = {}
+    device, dtype = cost.device, cost.dtype
+    # Disparity-innermost (B, H, W, D+1): the zoo's volumes already are (a free view then). A horizontal step
+    # reads H runs of D+1 contiguous costs, a vertical step one contiguous (W, D+1) block; no transposed copy.
+    vol = cost.permute(0, 2, 3, 1)
+    if vol.stride(-1) != 1:
+        vol = vol.contiguous()
+    ref = ref_image[:, 0].to(dtype)
+    oth = other_image[:, 0].to(dtype)
+    inv = torch.tensor([1.0, 1.0 / (q1 * q2), 1.0 / q1], dtype=dtype, device=device)  # small, big, mixed edges
+    accum: dict[bool, torch.Tensor] = {}  # one sum per axis: (horizontal + vertical) / n, MC-CNN's order
     for dx, dy in directions:
         horizontal = dy == 0
-        e1 = _edges(ref, dx, dy).unsqueeze(1)  # (B, 1, H, W)
-        e_oth = _edges(oth, dx, dy).unsqueeze(1).expand(batch, ndisp, height, width)
-        ok = (u >= 0) & (u < width) & (u - dx >= 0) & (u - dx < width)
-        e2 = torch.where(ok, e_oth.gather(3, u_index), torch.full_like(cost, _OUTSIDE_EDGE))
-        both_small = (e1 < tau_so) & (e2 < tau_so)
-        both_big = (e1 > tau_so) & (e2 > tau_so)
-        del e2
-        # 1 / divisor of P1 and P2 at every cell, for the step that arrives there along this direction
-        scalars = torch.tensor([1.0, 1.0 / (q1 * q2), 1.0 / q1], dtype=cost.dtype, device=device)
-        inv = torch.where(both_small, scalars[0], torch.where(both_big, scalars[1], scalars[2]))
-        del both_small, both_big
-        inv = inv.permute(*layouts[horizontal]).contiguous()
-        if horizontal not in scan_cost:
-            scan_cost[horizontal] = cost.permute(*layouts[horizontal]).contiguous()
-            scan_out[horizontal] = torch.zeros_like(scan_cost[horizontal])
-        c_s, o_s = scan_cost[horizontal], scan_out[horizontal]
-        length = c_s.shape[0]
-        order = list(range(length)) if (dx + dy) > 0 else list(range(length - 1, -1, -1))
         if horizontal:
             lo_scale, hi_scale = pi1, pi1
         else:  # MC-CNN: P1 / alpha1 on the d-1 term going down, on the d+1 term going up
             lo_scale, hi_scale = (pi1 / alpha1, pi1) if dy > 0 else (pi1, pi1 / alpha1)
-        first = c_s[order[0]]
-        # prev lives in a buffer padded with +inf at d = -1 and d = D+1, so both neighbours are views
-        buf = torch.full((batch, ndisp + 2, first.shape[-1]), float("inf"), dtype=cost.dtype, device=device)
-        prev = buf[:, 1:-1]
-        prev.copy_(first)
-        o_s[order[0]].add_(first)
-        for t in order[1:]:
-            inv_t = inv[t]
-            low = prev.amin(1, keepdim=True)
-            best = torch.minimum(prev, low + pi2 * inv_t)
-            best = torch.minimum(best, buf[:, :-2] + lo_scale * inv_t)  # from L(p', d-1)
-            best = torch.minimum(best, buf[:, 2:] + hi_scale * inv_t)  # from L(p', d+1)
-            cur = best.add_(c_s[t]).sub_(low)
-            o_s[t].add_(cur)
-            prev.copy_(cur)
-        del inv
-    out = torch.zeros_like(cost)
-    for horizontal, o_s in scan_out.items():
-        inverse = (1, 2, 3, 0) if horizontal else (1, 2, 0, 3)
-        out += o_s.permute(*inverse)
-    return out / len(directions)
+        # Penalties, the exact float products MC-CNN's per-cell code forms: per reference pixel the value
+        # where the edges agree (small-small: pen * 1, big-big: pen / (q1 q2)), and the mixed value.
+        pens = [pi2 * inv, lo_scale * inv, hi_scale * inv] if lo_scale != hi_scale else [pi2 * inv, lo_scale * inv]
+        ref_code, oth_code = _edge_codes(_edges(ref, dx, dy), _edges(oth, dx, dy), tau_so, ndisp, signs)
+        small, big = (ref_code == 0).to(dtype), (ref_code == 1).to(dtype)
+        agree_pen = [small * p[0] + big * p[1] for p in pens]  # (B, H, W), exact: one term is 0
+        mixed_pen = [p[2] for p in pens]  # 0-dim
+        if horizontal:  # step t over x: lanes are rows; (B, W, ...) views put the scanned axis first
+            vol_s = vol.transpose(1, 2)
+            ref_code = ref_code.transpose(1, 2)
+            agree_pen = [a.transpose(1, 2) for a in agree_pen]
+        else:
+            vol_s = vol
+        length, lanes = vol_s.shape[1], vol_s.shape[2]
+        first_pass = horizontal not in accum
+        if first_pass:
+            accum[horizontal] = torch.empty_like(vol)
+        acc_s = accum[horizontal].transpose(1, 2) if horizontal else accum[horizontal]
+        order = range(length) if (dx + dy) > 0 else range(length - 1, -1, -1)
+        # prev lives in a buffer padded with +inf at d = -1 and d = D+1, so both neighbours are views;
+        # two buffers alternate (a step writes its costs straight into the other one).
+        bufs = [torch.full((batch, lanes, ndisp + 2), float("inf"), dtype=dtype, device=device) for _ in range(2)]
+        low = torch.empty(batch, lanes, 1, dtype=dtype, device=device)
+        agree = torch.empty(batch, lanes, ndisp, dtype=dtype, device=device)  # 1.0 / 0.0
+        mixed = torch.empty_like(agree)  # 1 - agree
+        pen = torch.empty_like(agree)
+        tmp = torch.empty_like(agree)
+        cur = bufs[0][..., 1:-1]
+        t0 = order[0]
+        cur.copy_(vol_s[:, t0])
+        acc_s[:, t0].copy_(cur) if first_pass else acc_s[:, t0].add_(cur)
+        torch.amin(cur, dim=-1, keepdim=True, out=low)
+        for k, t in enumerate(order[1:]):
+            prev_buf, next_buf = bufs[k % 2], bufs[(k + 1) % 2]
+            prev, best = prev_buf[..., 1:-1], next_buf[..., 1:-1]
+            for b, s in enumerate(signs):  # agree[b, lane, d] = 1.0 where the classes at u = x + s d agree
+                if horizontal:
+                    start = t if s > 0 else width - 1 - t
+                    window = oth_code[b, :, start : start + ndisp]
+                    torch.eq(window, ref_code[b, t].unsqueeze(-1), out=agree[b])
+                    torch.ne(window, ref_code[b, t].unsqueeze(-1), out=mixed[b])
+                elif s > 0:
+                    window = oth_code[b, t].as_strided((width, ndisp), (1, 1))
+                    torch.eq(window, ref_code[b, t].unsqueeze(-1), out=agree[b])
+                    torch.ne(window, ref_code[b, t].unsqueeze(-1), out=mixed[b])
+                else:  # u = x - d is a forward window in mirrored x: compare there, mirror back
+                    window = oth_code[b, t].as_strided((width, ndisp), (1, 1))
+                    torch.eq(window, ref_code[b, t].flip(0).unsqueeze(-1), out=pen[b])  # pen: scratch here
+                    agree[b] = pen[b].flip(0)
+                    torch.ne(agree[b], 1.0, out=mixed[b])
+            # P2 term: agree * (low + A) + mixed * (low + M) is exactly low + (agree ? A : M) (one term is 0)
+            low_agree = low + agree_pen[0][:, t].unsqueeze(-1)
+            torch.mul(agree, low_agree, out=best).addcmul_(mixed, low + mixed_pen[0])
+            torch.minimum(best, prev, out=best)
+            torch.mul(agree, agree_pen[1][:, t].unsqueeze(-1), out=pen).add_(mixed, alpha=float(mixed_pen[1]))
+            if len(pens) == 2:  # min(a + p, b + p) == min(a, b) + p exactly: rounding is monotonic
+                torch.minimum(prev_buf[..., :-2], prev_buf[..., 2:], out=tmp).add_(pen)
+            else:
+                torch.add(prev_buf[..., :-2], pen, out=tmp)  # from L(p', d-1)
+                torch.minimum(best, tmp, out=best)
+                torch.mul(agree, agree_pen[2][:, t].unsqueeze(-1), out=pen).add_(mixed, alpha=float(mixed_pen[2]))
+                torch.add(prev_buf[..., 2:], pen, out=tmp)  # from L(p', d+1)
+            torch.minimum(best, tmp, out=best)
+            best.add_(vol_s[:, t]).sub_(low)
+            acc_s[:, t].copy_(best) if first_pass else acc_s[:, t].add_(best)
+            torch.amin(best, dim=-1, keepdim=True, out=low)
+    sums = list(accum.values())
+    out = sums[0]
+    for extra in sums[1:]:
+        out.add_(extra)
+    return out.div_(len(directions)).permute(0, 3, 1, 2)
