@@ -122,7 +122,7 @@ def figure(before: zoo.StereoMetric, after: zoo.StereoMetric, dm: datamodules.St
     from ssdm_lightning.writers import colorize_disparity
 
     sample = next(iter(dm.test_dataloader()))
-    left, right = sample["left"][:, None], sample["right"][:, None]
+    left, right = sample["left"], sample["right"]  # (1, 1, H, W)
     max_disparity = int(sample["max_disparity"].reshape(-1)[0])
     row = left.shape[2] // 2
     half = before.receptive_field // 2
