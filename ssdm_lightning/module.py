@@ -51,7 +51,9 @@ class SSDMModule(L.LightningModule):
             ``middlebury``) or a YAML file (``configs/pipeline/*.yaml``); None evaluates WTA only. Its error is
             logged as ``test/pipeline_error`` and its disparities are what ``ssdm predict`` writes.
         pipeline_in_validation: also run the pipeline at every validation (slow on a CPU).
-        keep_cost_volume: ``predict`` also returns the similarity volume (for ``--writer.save_cost_volume``).
+        keep_cost_volume: ``predict`` also returns the similarity volume (for ``--save_cost_volume``).
+        pretrained: start from shipped weights (``zoo.list_pretrained()``, e.g. ``mccnn_fst_kitti``); they are
+            loaded in ``setup``, before a checkpoint given with ``--ckpt_path`` (which then wins).
     """
 
     def __init__(
@@ -70,6 +72,7 @@ class SSDMModule(L.LightningModule):
         pipeline: str | None = None,
         pipeline_in_validation: bool = False,
         keep_cost_volume: bool = False,
+        pretrained: str | None = None,
     ) -> None:
         super().__init__()
         self.save_hyperparameters()
@@ -94,11 +97,27 @@ class SSDMModule(L.LightningModule):
         self.eval_metrics = nn.ModuleDict(
             {f"{stage}_{source}": StereoMetrics(stage, source) for stage in ("val", "test") for source in ("wta", "pipeline")}
         )
+        if pretrained is not None:
+            if pretrained not in zoo.list_pretrained():
+                raise ConfigurationError(
+                    f"unknown pretrained metric {pretrained!r}; valid: {', '.join(zoo.list_pretrained())}"
+                )
+            model_name, kwargs, _, _ = zoo.PRETRAINED[pretrained]
+            if (model_name, kwargs.get("preset")) != (net, preset):
+                raise ConfigurationError(
+                    f"pretrained {pretrained!r} is {model_name} with preset {kwargs.get('preset')!r}; "
+                    f"set --model.net {model_name} --model.preset {kwargs.get('preset')}"
+                )
+        self._pretrained_loaded = False
         self.results = ResultsTable()
         self.last_train_output: dict = {}
 
     # -- set-up checks --------------------------------------------------------------------------------
     def setup(self, stage: str) -> None:
+        if self.hparams.pretrained is not None and not self._pretrained_loaded:
+            # weights are read here, not in __init__; a --ckpt_path checkpoint is restored after setup
+            self.metric.load_state_dict(zoo.pretrained(self.hparams.pretrained).state_dict())
+            self._pretrained_loaded = True
         if stage == "fit" and not self.metric.trainable:
             raise ConfigurationError(
                 f"model {self.hparams.net!r} has no parameters to train; evaluate it with `ssdm test` instead"

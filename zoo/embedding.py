@@ -5,32 +5,19 @@ from __future__ import annotations
 import torch
 
 from .base import SIDES, StereoMetric
-from .mccnn import ConvTower, check_preset, l2_normalize
+from .mccnn import ConvTower, TowerMetric, check_preset, l2_normalize
 from .similarity import band_dot_into, band_similarity
 
 __all__ = ["L2Embedding", "SiameseUnshared"]
 
 
-class L2Embedding(StereoMetric):
+class L2Embedding(TowerMetric):
     """A conv tower like fst's without normalisation; similarity = minus the L2 distance of descriptors.
 
-    Args:
-        preset: ``"kitti"`` (4 layers, 9x9) or ``"middlebury"`` (5 layers, 11x11).
-        features: feature maps per layer (64).
-        num_layers: overrides the preset's layer count.
-        in_channels: 1 for gray input.
+    Arguments as :class:`~zoo.mccnn.TowerMetric`.
     """
 
     band_metric = "l2"
-
-    def __init__(
-        self, preset: str = "kitti", features: int = 64, num_layers: int | None = None, in_channels: int = 1
-    ) -> None:
-        super().__init__()
-        layers = check_preset(preset) if num_layers is None else num_layers
-        self.in_channels = in_channels
-        self.tower = ConvTower(in_channels, layers, features)
-        self.receptive_field = self.tower.receptive_field
 
     def _embed(self, image: torch.Tensor, side: str, pad_height: bool) -> torch.Tensor:
         return self.tower(image, pad_height)

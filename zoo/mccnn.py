@@ -84,10 +84,8 @@ class ConvTower(nn.Module):
         return x
 
 
-class MCCNNFst(StereoMetric):
-    """MC-CNN fst: a conv tower, L2-normalised descriptors, similarity ``(cos + 1) / 2`` in [0, 1].
-
-    The (cos + 1) / 2 scale is the paper's code's, so that its margin 0.2 keeps its meaning.
+class TowerMetric(StereoMetric):
+    """Base of the metrics made of one conv tower shared by both views (``self.tower``).
 
     Args:
         preset: ``"kitti"`` (4 layers, 9x9) or ``"middlebury"`` (5 layers, 11x11).
@@ -95,8 +93,6 @@ class MCCNNFst(StereoMetric):
         num_layers: overrides the preset's layer count.
         in_channels: 1 for gray input.
     """
-
-    band_metric = "dot"
 
     def __init__(
         self, preset: str = "kitti", features: int = 64, num_layers: int | None = None, in_channels: int = 1
@@ -106,6 +102,16 @@ class MCCNNFst(StereoMetric):
         self.in_channels = in_channels
         self.tower = ConvTower(in_channels, layers, features)
         self.receptive_field = self.tower.receptive_field
+
+
+class MCCNNFst(TowerMetric):
+    """MC-CNN fst: a conv tower, L2-normalised descriptors, similarity ``(cos + 1) / 2`` in [0, 1].
+
+    The (cos + 1) / 2 scale is the paper's code's, so that its margin 0.2 keeps its meaning. Arguments as
+    :class:`TowerMetric`.
+    """
+
+    band_metric = "dot"
 
     def _embed(self, image: torch.Tensor, side: str, pad_height: bool) -> torch.Tensor:
         return l2_normalize(self.tower(image, pad_height))
