@@ -248,8 +248,13 @@ class SSDMModule(L.LightningModule):
         if log_dir is not None:
             folder = Path(log_dir)
             folder.mkdir(parents=True, exist_ok=True)
-            csv_path = self.results.write_csv(folder / "test_results.csv")
-            self.results.write_json(folder / "test_results.json")
+            # a run folder shared by several tests (no logger) gets test_results-2, -3...: never overwritten
+            stem, k = "test_results", 1
+            while (folder / f"{stem}.csv").exists() or (folder / f"{stem}.json").exists():
+                k += 1
+                stem = f"test_results-{k}"
+            csv_path = self.results.write_csv(folder / f"{stem}.csv")
+            self.results.write_json(folder / f"{stem}.json")
             print(f"[ssdm] test table written to {csv_path} and .json", flush=True)
 
     def predict_step(self, batch: dict, batch_idx: int) -> dict:
