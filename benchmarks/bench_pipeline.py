@@ -1,8 +1,9 @@
 """OpenCV StereoSGBM vs ssdm's MC-CNN pipeline on real pairs: bad-3 error and seconds per megapixel.
 
-Our pipeline runs on a census-transform similarity volume (7x7, ``s = 1 - hamming / 48``; with
-``similarity="cosine01"`` its cost ``1 - 2 s`` spans [-1, 1] like MC-CNN's ``-cos``, so the fst presets'
-P1 / P2 keep their scale), with the dataset's MC-CNN fst preset. The untrained ``mccnn_fst`` volume is
+Our pipeline runs on the volume of ``--metric`` (default: zoo's census, rescaled to ``1 - hamming / n`` so that
+with ``similarity="cosine01"`` its cost ``1 - 2 s`` spans [-1, 1] like MC-CNN's ``-cos`` and the fst presets'
+P1 / P2 keep their scale; ``--metric pretrained:mccnn_fst_kitti`` for the trained network), with the dataset's
+MC-CNN fst preset. The untrained ``mccnn_fst`` volume is
 timed too (its errors mean nothing before training). SGBM: blockSize 5, P1 = 8 * 25, P2 = 32 * 25,
 invalid outputs count as errors (set to 0).
 
@@ -30,74 +31,54 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from datamodules.formats import read_gray, read_kitti_disparity  # noqa: E402
-from datamodules.motorcycle import load_motorcycle  # noqa: E402
 from datamodules.pairs import normalize_image  # noqa: E402
 from ssdm_lightning.metrics import bad_pixel_rate, wta_disparity  # noqa: E402
 from ssdm_lightning.pipeline import PipelineConfig, run_pipeline  # noqa: E402
 
 
-def census_volume(left: torch.Tensor, right: torch.Tensor, max_disparity: int, window: int = 7) -> torch.Tensor:
-    """``(B, 1, H, W)`` x2 -> ``(B, D+1, H, W)`` similarity ``1 - hamming / (window^2 - 1)``, -inf where x < d."""
-    r = window // 2
+def load_metric(spec: str, preset: str):
+    """``census`` / ``ad`` / any zoo name, ``pretrained:NAME``, or the path of an ``ssdm fit`` checkpoint."""
+    import zoo
 
-    def bits(img: torch.Tensor) -> torch.Tensor:
-        pad = torch.nn.functional.pad(img, (r, r, r, r), mode="replicate")
-        patches = torch.nn.functional.unfold(pad, window)  # (B, window^2, H*W)
-        centre = patches[:, (window * window) // 2 : (window * window) // 2 + 1]
-        keep = [k for k in range(window * window) if k != (window * window) // 2]
-        return (patches[:, keep] < centre).view(img.shape[0], -1, img.shape[2], img.shape[3])
+    if spec.startswith("pretrained:"):
+        return zoo.pretrained(spec.split(":", 1)[1])
+    if spec.endswith(".ckpt"):
+        state = torch.load(spec, map_location="cpu", weights_only=False)
+        hp = state["hyper_parameters"]
+        metric = zoo.get_model(hp["net"], preset=hp["preset"])
+        metric.load_state_dict({k[7:]: v for k, v in state["state_dict"].items() if k.startswith("metric.")})
+        return metric.eval()
+    return zoo.get_model(spec, preset=preset).eval()
 
-    bl, br = bits(left), bits(right)
-    nbits = bl.shape[1]
-    # pack the bits 8 to a byte, so that each disparity compares a few bytes per pixel (xor + popcount table)
-    nbytes = (nbits + 7) // 8
-    weights = (2 ** torch.arange(8, device=left.device)).view(1, 1, 8, 1, 1)
 
-    def pack(bitmap: torch.Tensor) -> torch.Tensor:
-        padded = torch.nn.functional.pad(bitmap.to(torch.uint8), (0, 0, 0, 0, 0, nbytes * 8 - nbits))
-        return (padded.view(bitmap.shape[0], nbytes, 8, *bitmap.shape[2:]) * weights).sum(2).to(torch.uint8)
-
-    pl, pr = pack(bl), pack(br)
-    popcount = torch.tensor([bin(k).count("1") for k in range(256)], dtype=torch.uint8, device=left.device)
-    b, _, h, w = left.shape
-    vol = torch.full((b, max_disparity + 1, h, w), float("-inf"), device=left.device)
-    for d in range(max_disparity + 1):
-        ham = popcount[(pl[..., d:] ^ pr[..., : w - d]).long()].sum(1, dtype=torch.int32).float()
-        vol[:, d, :, d:] = 1.0 - ham / nbits
-    return vol
+def similarity_volume(metric, left: torch.Tensor, right: torch.Tensor, max_disparity: int) -> torch.Tensor:
+    """The metric's volume on MC-CNN's fst scale: similarities in [0, 1], so that ``cosine01`` (cost = 1 - 2 s,
+    MC-CNN's -cos for fst) keeps the presets' P1 / P2 meaningful; census's minus Hamming distance over
+    ``n`` bits becomes ``1 - hamming / n``."""
+    with torch.inference_mode():
+        volume = metric.cost_volume(left, right, max_disparity)
+    if type(metric).__name__ == "Census":
+        bits = metric.receptive_field**2 - 1
+        volume = 1.0 + volume / bits
+    return volume
 
 
 def load_pairs(root: Path) -> list[dict]:
-    pairs = []
-    for dataset, img_l, img_r, disp in (
-        ("kitti2012", "colored_0", "colored_1", "disp_occ"),
-        ("kitti2015", "image_2", "image_3", "disp_occ_0"),
-    ):
-        folder = root / dataset / "training"
-        for left in sorted((folder / img_l).glob("*_10.png")):
-            gt, valid = read_kitti_disparity(folder / disp / left.name)
-            pairs.append(dict(
-                name=f"{dataset}/{left.stem}", preset=dataset, left=read_gray(left),
-                right=read_gray(folder / img_r / left.name), gt=gt, mask=valid,
-                max_disparity=228 if dataset == "kitti2012" else 230,
-            ))  # fmt: skip
-    for scene in ("tsukuba", "venus"):
-        folder = root / "middlebury" / "v2" / scene
-        scale, max_disp = (float(x) for x in (folder / "info.txt").read_text().split()[:2])
-        import cv2
+    """The pairs with GT under ``root``, read by the datamodules (their test splits)."""
+    import datamodules
 
-        gt = cv2.imread(str(folder / "groundtruth.png"), cv2.IMREAD_GRAYSCALE).astype(np.float32) / scale
-        nonocc = cv2.imread(str(folder / "nonocc.png"), cv2.IMREAD_GRAYSCALE) == 255
-        pairs.append(dict(
-            name=f"middlebury/{scene}", preset="middlebury", left=read_gray(folder / "imL.png"),
-            right=read_gray(folder / "imR.png"), gt=gt, mask=nonocc & (gt > 0), max_disparity=int(max_disp),
-        ))  # fmt: skip
-    moto = load_motorcycle()
-    pairs.append(dict(
-        name=moto.name, preset="middlebury", left=moto.left, right=moto.right, gt=moto.disparity,
-        mask=moto.valid, max_disparity=int(math.ceil(float(moto.disparity[moto.valid].max()))),
-    ))  # fmt: skip
+    sets = (("kitti2012", "kitti2012", {"root": str(root / "kitti2012")}),
+            ("kitti2015", "kitti2015", {"root": str(root / "kitti2015")}),
+            ("middlebury", "middlebury", {"root": str(root / "middlebury" / "v2")}),
+            ("middlebury", "motorcycle", {}))  # fmt: skip
+    pairs = []
+    for preset, name, kwargs in sets:
+        dm = datamodules.get_datamodule(name, **kwargs)
+        dm.setup("test")
+        for pair in dm.pairs("test"):
+            pair = pair.load()
+            pairs.append(dict(name=pair.name, preset=preset, left=pair.left, right=pair.right, gt=pair.disparity,
+                              mask=pair.nonocc & pair.valid, max_disparity=pair.max_disparity))  # fmt: skip
     return pairs
 
 
@@ -180,6 +161,8 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=0,
                         help="torch CPU threads (0: torch's default; 1 is much faster on a shared, busy CPU)")  # fmt: skip
     parser.add_argument("--steps", action="store_true", help="per-step timings on the first KITTI pair, D = 228")
+    parser.add_argument("--metric", default="census",
+                        help="census, ad or any zoo name, pretrained:mccnn_fst_kitti, or an ssdm checkpoint (.ckpt)")
     args = parser.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -204,7 +187,8 @@ def main() -> None:
     print(f"# machine: {platform.node()} {dev_name}, {torch.get_num_threads()} threads; torch {torch.__version__}, "
           f"opencv {cv2.__version__}, python {platform.python_version()}")  # fmt: skip
     print("# bad-3 (%) over GT pixels (Middlebury v2: non-occluded); s/MP = seconds per megapixel")
-    head = (f"{'pair':34s} {'HxW':>9s} {'D':>4s} | {'SGBM bad3':>9s} {'s/MP':>6s} | {'census WTA':>10s} "
+    print(f"# metric: {args.metric}")
+    head = (f"{'pair':34s} {'HxW':>9s} {'D':>4s} | {'SGBM bad3':>9s} {'s/MP':>6s} | {'WTA bad3':>10s} "
             f"{'pipe bad3':>9s} {'vol s/MP':>8s} {'pipe s/MP':>9s} {'pipe/vol':>8s} | {'fst vol s/MP':>12s}")  # fmt: skip
     print(head)
     print("-" * len(head))
@@ -217,7 +201,8 @@ def main() -> None:
         sg_err = float(bad_pixel_rate(torch.from_numpy(sg)[None], gt, mask))
         left = torch.from_numpy(normalize_image(p["left"]))[None, None].to(device)
         right = torch.from_numpy(normalize_image(p["right"]))[None, None].to(device)
-        vol, t_vol = timed(lambda: census_volume(left, right, p["max_disparity"]), device)
+        metric = load_metric(args.metric, "kitti" if p["preset"].startswith("kitti") else "middlebury").to(device)
+        vol, t_vol = timed(lambda: similarity_volume(metric, left, right, p["max_disparity"]), device)
         wta_err = float(bad_pixel_rate(wta_disparity(vol).cpu(), gt, mask))
         cfg = PipelineConfig.preset(p["preset"])
         disp, t_pipe = timed(lambda: run_pipeline(vol, None, left, right, cfg), device)
