@@ -16,7 +16,7 @@ import sys
 from pathlib import Path
 from typing import Optional, Sequence
 
-from lightning.pytorch.cli import LightningArgumentParser, LightningCLI
+from lightning.pytorch.cli import LightningArgumentParser, LightningCLI, SaveConfigCallback
 
 import datamodules
 import zoo
@@ -142,6 +142,21 @@ def find_last_checkpoint(runs_root: str | Path) -> Path:
     return max(candidates, key=lambda p: p.stat().st_mtime)
 
 
+class RunConfigSaver(SaveConfigCallback):
+    """Saves the run's config; without a logger (no run folder of its own) as ``config-2.yaml``,
+    ``config-3.yaml``... beside earlier ones instead of refusing to start."""
+
+    def setup(self, trainer, pl_module, stage: str) -> None:
+        if trainer.logger is None:
+            folder = Path(trainer.log_dir or trainer.default_root_dir)
+            name, k = self.config_filename, 1
+            while (folder / name).exists():
+                k += 1
+                name = f"config-{k}.yaml"
+            self.config_filename = name
+        super().setup(trainer, pl_module, stage)
+
+
 class SSDMCLI(LightningCLI):
     """LightningCLI with ssdm's run folders, checkpoints and short forms.
 
@@ -219,6 +234,7 @@ def build_cli(argv: Sequence[str], run: bool = True) -> SSDMCLI:
         StereoDataModule,
         subclass_mode_data=True,
         seed_everything_default=0,
+        save_config_callback=RunConfigSaver,
         trainer_defaults={
             "default_root_dir": "runs",
             "logger": {

@@ -60,3 +60,12 @@ def test_predict_writes_disparities_and_refuses_to_overwrite(tmp_path, monkeypat
     assert disparity.shape == gt.disparity.shape and valid.all()
     with pytest.raises(FileExistsError, match="000"):
         main(args)
+
+
+def test_runs_without_logger_never_overwrite_config_or_tables(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    for _ in range(2):
+        main(["test", "--model", "ad", *SYNTHETIC, "--trainer.logger", "false"])
+    names = sorted(p.name for p in (tmp_path / "runs").iterdir())
+    assert names == ["config-2.yaml", "config.yaml", "test_results-2.csv", "test_results-2.json",
+                     "test_results.csv", "test_results.json"]
