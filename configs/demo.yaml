@@ -19,6 +19,8 @@ model:
   occlusion_length: 1
   # the paper's 1e-4 needs GPU-days; 1e-3 learns within the demo's few minutes
   lr: 0.001
+similarity_logger:
+  every_n_steps: 50
 data:
   class_path: datamodules.MotorcycleDataModule
   init_args:

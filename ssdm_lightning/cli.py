@@ -22,6 +22,7 @@ import datamodules
 import zoo
 from datamodules import DATAMODULES, DatasetNotFoundError, StereoDataModule
 
+from .callbacks import SimilarityMatrixLogger
 from .checkpoint import SSDMCheckpoint
 from .comparison import WTAComparison
 from .module import ConfigurationError, SSDMModule
@@ -201,6 +202,8 @@ class SSDMCLI(LightningCLI):
 
     def add_arguments_to_parser(self, parser: LightningArgumentParser) -> None:
         parser.add_lightning_class_args(SSDMCheckpoint, "checkpoint")
+        # the paper's figure in TensorBoard: one line's similarity matrix with its DP path, every N steps
+        parser.add_lightning_class_args(SimilarityMatrixLogger, "similarity_logger")
         parser.set_defaults(
             {
                 "checkpoint.save_last": True,
