@@ -141,7 +141,9 @@ def figure(before: zoo.StereoMetric, after: zoo.StereoMetric, dm: datamodules.St
         wta = volume.argmax(1).float()
         pipe = run_pipeline(volume, None, left, right, load_pipeline_config("kitti2012"))
     valid = np.ones(wta.shape[1:], dtype=bool)
-    maps = [colorize_disparity(d[0].numpy(), valid, float(max_disparity)) for d in (wta, pipe)]
+    # colours span the scene's disparities (99th percentile of the pipeline's), not the whole search range
+    top = float(np.percentile(pipe[0].numpy(), 99))
+    maps = [colorize_disparity(d[0].numpy(), valid, top) for d in (wta, pipe)]
     height = 256
     row_img = np.concatenate([cv2.resize(p, (height, height), interpolation=cv2.INTER_NEAREST) for p in panels], axis=1)
     scale = (row_img.shape[1]) / maps[0].shape[1]
@@ -159,6 +161,8 @@ def main() -> None:
     parser.add_argument("--rows", nargs="*", default=list(ROWS), choices=list(ROWS))
     parser.add_argument("--out", default="runs/reproduce")
     parser.add_argument("--export-weights", action="store_true", help="write zoo/weights/*.pt and model cards")
+    parser.add_argument("--figure-only", action="store_true",
+                        help="only draw the figure, from the shipped mccnn_fst_kitti weights")
     opts = parser.parse_args()
     if not opts.data_root or not Path(opts.data_root).is_dir():
         sys.exit("reproduce.py: set SSDM_DATA_ROOT (or --data-root) to the folder of real data, e.g. ../shared/data")
@@ -166,6 +170,10 @@ def main() -> None:
     out = Path(opts.out).resolve() / datetime.now().strftime("%Y%m%d-%H%M%S")
     out.mkdir(parents=True, exist_ok=False)  # a new folder: earlier results are never overwritten
     torch.manual_seed(0)
+    if opts.figure_only:
+        untrained = zoo.get_model("mccnn_fst").eval()
+        print("figure:", figure(untrained, zoo.pretrained("mccnn_fst_kitti"), test_set("kitti2012", data_root, 9), out))
+        return
 
     results: dict = {"machine": f"{platform.machine()}, {os.cpu_count()} cores, python {platform.python_version()}, "
                                 f"torch {torch.__version__}", "minutes_per_row": opts.minutes, "rows": {}}
