@@ -16,6 +16,8 @@ import sys
 from pathlib import Path
 from typing import Optional, Sequence
 
+import torch
+
 from lightning.pytorch.cli import LightningArgumentParser, LightningCLI, SaveConfigCallback
 
 import datamodules
@@ -165,28 +167,38 @@ class SSDMCLI(LightningCLI):
     Lightning's own "last" would look in the new, empty one); the resumed run logs into a new folder.
     """
 
-    def _resolve_last(self) -> None:
-        config = self.config_init[self.subcommand]
-        if config.get("ckpt_path") != "last":
+    # the checkpoint's hyper-parameters that define the network: they must match its weights
+    ARCHITECTURE_KEYS = ("net", "preset")
+
+    def _runs_root(self, config) -> Path:
+        """Where this configuration's runs live (the logger's save_dir/name, else default_root_dir)."""
+        trainer = config.get("trainer") or {}
+        logger = trainer.get("logger") if hasattr(trainer, "get") else None
+        init_args = logger.get("init_args") if hasattr(logger, "get") else None
+        if init_args is not None and init_args.get("save_dir"):
+            return Path(init_args.get("save_dir")) / (init_args.get("name") or "lightning_logs")
+        return Path(trainer.get("default_root_dir") or "runs")
+
+    def _parse_ckpt_path(self) -> None:
+        """``--ckpt_path last`` becomes the newest run's ``last.ckpt``; from a checkpoint only the architecture
+        (``net``, ``preset``) is taken, so that ``--model.pipeline`` and the like keep the user's values
+        (Lightning's own version replaced every model argument with the checkpoint's)."""
+        if not self.config.get("subcommand"):
             return
-        logger = self.trainer.logger
-        root = Path(logger.root_dir) if logger is not None and getattr(logger, "root_dir", None) else Path(
-            self.trainer.default_root_dir
-        )
-        config["ckpt_path"] = str(find_last_checkpoint(root))
-        print(f"[ssdm] resuming from {config['ckpt_path']}")
-
-    def before_fit(self) -> None:
-        self._resolve_last()
-
-    def before_validate(self) -> None:
-        self._resolve_last()
-
-    def before_test(self) -> None:
-        self._resolve_last()
+        config = self.config[self.config.subcommand]
+        ckpt_path = config.get("ckpt_path")
+        if ckpt_path == "last":
+            config["ckpt_path"] = ckpt_path = str(find_last_checkpoint(self._runs_root(config)))
+            print(f"[ssdm] --ckpt_path last: {ckpt_path}")
+        if not ckpt_path or not Path(ckpt_path).is_file():
+            return
+        saved = torch.load(ckpt_path, weights_only=True, map_location="cpu").get("hyper_parameters", {})
+        for key in self.ARCHITECTURE_KEYS:
+            if key in saved and config["model"].get(key) != saved[key]:
+                print(f"[ssdm] {ckpt_path} holds model.{key}={saved[key]!r}; using it instead of {config['model'].get(key)!r}")
+                config["model"][key] = saved[key]
 
     def before_predict(self) -> None:
-        self._resolve_last()
         config = self.config_init["predict"]
         output_dir = config.get("output_dir") or str(Path(self.trainer.log_dir) / "predictions")
         writer = DisparityWriter(

@@ -38,10 +38,14 @@ def test_fit_then_test_reproduces_number(tmp_path, monkeypatch, capsys):
     assert "logs:" in out and "checkpoints:" in out
 
     # a second run never overwrites the first, and `test` reproduces the number measured after training
-    cli = main(["test", "--model", "mccnn_fst", *SYNTHETIC, "--ckpt_path", str(last)])
+    cli = main(["test", *SYNTHETIC, "--ckpt_path", "last", "--model.pipeline", "kitti2015"])
     runs = _run_dirs(tmp_path)
     assert len(runs) == 2 and last.is_file()
     assert 100 * cli.trainer.callback_metrics["test/wta_error"].item() == pytest.approx(trained, abs=1e-4)
+    # the user's evaluation settings survive the checkpoint's hyper-parameters
+    assert cli.model.hparams.pipeline == "kitti2015"
+    assert "test/pipeline_error" in cli.trainer.callback_metrics
+    assert f"--ckpt_path last: {last.relative_to(tmp_path)}" in capsys.readouterr().out
     # the per-image table is printed and written into the test run's folder
     assert (runs[1] / "test_results.csv").is_file() and (runs[1] / "test_results.json").is_file()
 

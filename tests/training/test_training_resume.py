@@ -14,13 +14,13 @@ import torch
 
 REPO = Path(__file__).resolve().parents[2]
 
-STEPS = 10
+STEPS = 24
 ARGS = [
     "--model", "mccnn_fst",
     "--strategy", "contrastive_dp",
     "--data", "synthetic",
     "--data.lines_per_batch", "4",
-    "--data.batches_per_epoch", "4",  # 10 steps = 2.5 epochs: the kill lands mid-epoch
+    "--data.batches_per_epoch", "4",  # the kill at step 5 lands mid-epoch 2
     "--trainer.max_steps", str(STEPS),
     "--trainer.accelerator", "cpu",
     "--trainer.enable_progress_bar", "false",
@@ -76,7 +76,7 @@ def test_kill_and_resume_matches_uninterrupted_run(tmp_path):
     proc = _ssdm(killed, "--ckpt_path", "last")
     out, _ = proc.communicate(timeout=300)
     assert proc.returncode == 0, out
-    assert "resuming from" in out
+    assert "--ckpt_path last: " in out
     final = torch.load(_last(killed), map_location="cpu", weights_only=False)
     assert final["global_step"] == STEPS
     # same seed, same batches, same optimizer state: equal to float32 round-off (CPU kernels are deterministic)
