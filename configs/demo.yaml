@@ -1,6 +1,6 @@
 # The demo: MC-CNN fst (KITTI preset, 4 layers, 9x9) trained by CONTRASTIVE-DP on the lines of the
 # Middlebury 2014 Motorcycle pair shipped in scikit-image, without its ground truth; evaluated on the
-# whole pair (WTA error over the pixels with finite GT). About 5 minutes on a 2-core CPU.
+# whole pair (WTA error over the pixels with finite GT). About 3 minutes on a 2-core CPU.
 #   ssdm fit --config configs/demo.yaml
 #   ssdm test --config configs/demo.yaml --ckpt_path <run folder>/checkpoints/last.ckpt
 seed_everything: 0
