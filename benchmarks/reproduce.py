@@ -41,6 +41,11 @@ ROWS = {
     "kitti2012_mil_contrastive": ("MIL-CONTRASTIVE", KITTI_TESTS[:1]),
     "kitti2012_contrastive_dp": ("CONTRASTIVE-DP", KITTI_TESTS),
     "kitti2012_supervised": ("supervised MC-CNN fst", KITTI_TESTS[:1]),
+    "kitti2015_mil": ("MIL", ("kitti2015",)),
+    "kitti2015_contrastive": ("CONTRASTIVE", ("kitti2015",)),
+    "kitti2015_mil_contrastive": ("MIL-CONTRASTIVE", ("kitti2015",)),
+    "kitti2015_contrastive_dp": ("CONTRASTIVE-DP", ("kitti2015",)),
+    "kitti2015_supervised": ("supervised MC-CNN fst", ("kitti2015",)),
     "middlebury_contrastive_dp": ("CONTRASTIVE-DP (Middlebury)", ("middlebury_v2", "motorcycle", "kitti2012", "kitti2015")),
 }
 # the paper's KITTI 2012 WTA errors (Tables 1 and 2), for reference
@@ -74,7 +79,7 @@ def wta_row(metric: zoo.StereoMetric, sets: dict[str, datamodules.StereoDataModu
 def train(row: str, data_root: Path, minutes: float, out: Path) -> tuple[Path, dict]:
     """``ssdm fit`` of one experiment YAML for the budget; returns its last checkpoint and facts."""
     config = REPO / "configs" / "experiments" / f"{row}.yaml"
-    dataset_root = {"kitti2012": "kitti2012", "middlebury": "middlebury"}[row.split("_")[0]]
+    dataset_root = row.split("_")[0]  # kitti2012, kitti2015 or middlebury: the folder under the data root
     budget = time.strftime("%H:%M:%S", time.gmtime(minutes * 60))
     args = [sys.executable, "-m", "ssdm_lightning.cli", "fit", "--config", str(config),
             "--data.root", str(data_root / dataset_root), "--trainer.max_time", f"00:{budget}",
@@ -215,17 +220,19 @@ def main() -> None:
 
     tables = [f"Machine: {results['machine']}; budget {opts.minutes} min of CPU training per row; WTA error in % "
               "(bad-3, mean over images, non-occluded pixels where a mask exists).\n"]
-    k12 = [r for r in opts.rows if r.startswith("kitti2012_")]
-    if k12:
-        base = results["rows"][k12[0]]["baselines"]
-        images = ", ".join(results["rows"][k12[0]]["tested_on"].get("kitti2012", []))
-        body = [[ "untrained", "—", fmt(base["untrained"].get("kitti2012")), fmt(PAPER["untrained"])]]
-        body += [[results["rows"][r]["label"], str(results["rows"][r]["steps"]), fmt(results["rows"][r]["wta"].get("kitti2012")),
-                  fmt(PAPER.get(results["rows"][r]["label"]))] for r in k12]
-        body += [["AD 9x9", "—", fmt(base["ad"].get("kitti2012")), fmt(PAPER["AD 9x9"])],
-                 ["Census 9x9", "—", fmt(base["census"].get("kitti2012")), fmt(PAPER["Census 9x9"])]]
-        tables.append(markdown(f"Tables 1 and 2: KITTI 2012, trained and tested on {images}",
-                               ["method", "steps", "ours", "paper (389 images, GPU)"], body))
+    for dataset, title, paper in (("kitti2012", "KITTI 2012", PAPER), ("kitti2015", "KITTI 2015", {})):
+        rows = [r for r in opts.rows if r.startswith(f"{dataset}_")]
+        if not rows:
+            continue
+        base = results["rows"][rows[0]]["baselines"]
+        images = ", ".join(results["rows"][rows[0]]["tested_on"].get(dataset, []))
+        body = [["untrained", "—", fmt(base["untrained"].get(dataset)), fmt(paper.get("untrained"))]]
+        body += [[results["rows"][r]["label"], str(results["rows"][r]["steps"]), fmt(results["rows"][r]["wta"].get(dataset)),
+                  fmt(paper.get(results["rows"][r]["label"]))] for r in rows]
+        body += [["AD 9x9", "—", fmt(base["ad"].get(dataset)), fmt(paper.get("AD 9x9"))],
+                 ["Census 9x9", "—", fmt(base["census"].get(dataset)), fmt(paper.get("Census 9x9"))]]
+        tables.append(markdown(f"Tables 1 and 2: {title}, trained and tested on {images}",
+                               ["method", "steps", "ours", "paper (KITTI 2012: 389 images, GPU)"], body))
     cross = [r for r in opts.rows if len(ROWS[r][1]) > 1]
     for r in cross:
         entry = results["rows"][r]

@@ -1,0 +1,23 @@
+# One row of the results tables (benchmarks/reproduce.py): MC-CNN fst (KITTI preset) trained by contrastive_dp on
+# KITTI 2015 as ../shared/data holds it (its 2 training pairs: the same images for every strategy and the supervised baseline), WTA error on
+# the training pairs with GT. Run alone: ssdm fit --config configs/experiments/kitti2015_contrastive_dp.yaml --data.root DIR
+seed_everything: 0
+trainer:
+  max_time: "00:00:04:00"
+  max_steps: 100000
+  val_check_interval: 1.0
+  num_sanity_val_steps: 0
+  log_every_n_steps: 10
+model:
+  net: mccnn_fst
+  preset: kitti
+  strategy: contrastive_dp
+  lr: 0.001
+data:
+  class_path: datamodules.Kitti2015DataModule
+  init_args:
+    root: data/kitti2015
+    use_test_images: false
+    lines_per_batch: 32
+    batches_per_epoch: 1000
+    seed: 0
