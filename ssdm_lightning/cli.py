@@ -167,6 +167,10 @@ class SSDMCLI(LightningCLI):
     Lightning's own "last" would look in the new, empty one); the resumed run logs into a new folder.
     """
 
+    def parse_arguments(self, parser: LightningArgumentParser, args) -> None:
+        # main() passes sys.argv, translated, as args: Lightning's warning about both being given is moot
+        self.config = parser.parse_args(args)
+
     # the checkpoint's hyper-parameters that define the network: they must match its weights
     ARCHITECTURE_KEYS = ("net", "preset")
 
