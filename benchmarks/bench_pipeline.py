@@ -43,11 +43,9 @@ def load_metric(spec: str, preset: str):
     if spec.startswith("pretrained:"):
         return zoo.pretrained(spec.split(":", 1)[1])
     if spec.endswith(".ckpt"):
-        state = torch.load(spec, map_location="cpu", weights_only=False)
-        hp = state["hyper_parameters"]
-        metric = zoo.get_model(hp["net"], preset=hp["preset"])
-        metric.load_state_dict({k[7:]: v for k, v in state["state_dict"].items() if k.startswith("metric.")})
-        return metric.eval()
+        from ssdm_lightning.module import metric_from_checkpoint
+
+        return metric_from_checkpoint(spec)
     return zoo.get_model(spec, preset=preset).eval()
 
 

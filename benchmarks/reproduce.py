@@ -32,6 +32,7 @@ sys.path.insert(0, str(REPO))
 import datamodules  # noqa: E402
 import zoo  # noqa: E402
 from ssdm_lightning.comparison import evaluate_wta  # noqa: E402
+from ssdm_lightning.module import metric_from_checkpoint  # noqa: E402
 
 # training rows: experiment YAML -> (table label, the test sets it is evaluated on)
 KITTI_TESTS = ("kitti2012", "kitti2015", "middlebury_v2", "motorcycle")
@@ -96,14 +97,6 @@ def train(row: str, data_root: Path, minutes: float, out: Path) -> tuple[Path, d
     return ckpt, {"steps": int(state["global_step"]), "seconds": round(time.time() - start, 1),
                   "hparams": {k: v for k, v in state["hyper_parameters"].items() if not k.startswith("_")},
                   "trained_on": trained_on[:1]}
-
-
-def load_metric(ckpt: Path) -> zoo.StereoMetric:
-    state = torch.load(ckpt, map_location="cpu", weights_only=False)
-    hp = state["hyper_parameters"]
-    metric = zoo.get_model(hp["net"], preset=hp["preset"])
-    metric.load_state_dict({k[len("metric."):]: v for k, v in state["state_dict"].items() if k.startswith("metric.")})
-    return metric.eval()
 
 
 def markdown(title: str, header: list[str], rows: list[list[str]]) -> str:
@@ -193,7 +186,7 @@ def main() -> None:
     baselines: dict[tuple[str, str], float] = {}
     for row in opts.rows:
         label, tests = ROWS[row]
-        trained = load_metric(ckpts[row])
+        trained = metric_from_checkpoint(ckpts[row])
         rf = trained.receptive_field
         sets = {}
         for name in tests:
@@ -247,14 +240,14 @@ def main() -> None:
 
     if "kitti2012_contrastive_dp" in ckpts and cache.get(("kitti2012", 9)) is not None:
         torch.manual_seed(0)
-        print("figure:", figure(zoo.get_model("mccnn_fst").eval(), load_metric(ckpts["kitti2012_contrastive_dp"]),
+        print("figure:", figure(zoo.get_model("mccnn_fst").eval(), metric_from_checkpoint(ckpts["kitti2012_contrastive_dp"]),
                                 cache["kitti2012", 9], out))
     if opts.export_weights:
         for row, name in (("kitti2012_contrastive_dp", "mccnn_fst_kitti"), ("middlebury_contrastive_dp", "mccnn_fst_mb")):
             if row not in ckpts:
                 continue
             target = REPO / "zoo" / "weights"
-            torch.save(load_metric(ckpts[row]).state_dict(), target / f"{name}.pt")
+            torch.save(metric_from_checkpoint(ckpts[row]).state_dict(), target / f"{name}.pt")
             entry = results["rows"][row]
             card = [f"# {name}", "", f"MC-CNN fst ({entry['hparams']['preset']} preset) trained by ssdm's "
                     f"`{entry['hparams']['strategy']}` strategy, without ground truth, for {entry['steps']} steps "

@@ -27,7 +27,7 @@ from datamodules import DATAMODULES, DatasetNotFoundError, StereoDataModule
 from .callbacks import SimilarityMatrixLogger
 from .checkpoint import SSDMCheckpoint
 from .comparison import WTAComparison
-from .module import ConfigurationError, SSDMModule
+from .module import ARCHITECTURE_KEYS, ConfigurationError, SSDMModule
 from .progress import LinesPerSecond, RunInfo
 from .strategies import list_strategies
 from .writers import DisparityWriter
@@ -171,9 +171,6 @@ class SSDMCLI(LightningCLI):
         # main() passes sys.argv, translated, as args: Lightning's warning about both being given is moot
         self.config = parser.parse_args(args)
 
-    # the checkpoint's hyper-parameters that define the network: they must match its weights
-    ARCHITECTURE_KEYS = ("net", "preset")
-
     def _runs_root(self, config) -> Path:
         """Where this configuration's runs live (the logger's save_dir/name, else default_root_dir)."""
         trainer = config.get("trainer") or {}
@@ -197,7 +194,7 @@ class SSDMCLI(LightningCLI):
         if not ckpt_path or not Path(ckpt_path).is_file():
             return
         saved = torch.load(ckpt_path, weights_only=True, map_location="cpu").get("hyper_parameters", {})
-        for key in self.ARCHITECTURE_KEYS:
+        for key in ARCHITECTURE_KEYS:
             if key in saved and config["model"].get(key) != saved[key]:
                 print(f"[ssdm] {ckpt_path} holds model.{key}={saved[key]!r}; using it instead of {config['model'].get(key)!r}")
                 config["model"][key] = saved[key]

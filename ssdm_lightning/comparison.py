@@ -11,6 +11,7 @@ from lightning.pytorch.utilities import rank_zero_only
 
 import zoo
 
+from .module import pair_images
 from .progress import say
 from .metrics import BadPixelRate, wta_disparity
 
@@ -28,12 +29,10 @@ def evaluate_wta(metric: zoo.StereoMetric, loader, threshold: float = 3.0, devic
     for batch in loader:
         if "disparity" not in batch:
             continue
-        left, right = batch["left"], batch["right"]
-        if left.dim() == 3:
-            left, right = left[:, None], right[:, None]
+        left, right, max_disparity = pair_images(batch)
         if device is not None:
             left, right = left.to(device), right.to(device)
-        volume = metric.cost_volume(left, right, int(batch["max_disparity"].reshape(-1)[0]))
+        volume = metric.cost_volume(left, right, max_disparity)
         mask = batch["nonocc"] if "nonocc" in batch else batch["valid"]
         rate.update(wta_disparity(volume).cpu(), batch["disparity"], mask)
     metric.train(was_training)

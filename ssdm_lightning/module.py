@@ -19,9 +19,32 @@ from .strategies import get_strategy, list_strategies
 # zoo models whose similarity lies in [0, 1] like MC-CNN's (cos + 1) / 2
 UNIT_SIMILARITY_MODELS = ("mccnn_fst", "mccnn_acrt", "siamese_unshared")
 
-__all__ = ["SSDMModule", "CheckpointMismatchError", "ConfigurationError"]
+__all__ = ["SSDMModule", "CheckpointMismatchError", "ConfigurationError", "ARCHITECTURE_KEYS", "pair_images", "metric_from_checkpoint"]
 
 log = logging.getLogger(__name__)
+
+
+# the hyper-parameters that define the network: a checkpoint's weights fit only these
+ARCHITECTURE_KEYS = ("net", "preset")
+
+
+def pair_images(batch: dict) -> tuple[torch.Tensor, torch.Tensor, int]:
+    """``(left, right, max_disparity)`` of a whole-pair batch, images as ``(B, 1, H, W)``
+    (``(B, H, W)`` batches get their channel axis)."""
+    left, right = batch["left"], batch["right"]
+    if left.dim() == 3:
+        left, right = left[:, None], right[:, None]
+    return left, right, int(batch["max_disparity"].reshape(-1)[0])
+
+
+def metric_from_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") -> zoo.StereoMetric:
+    """The trained zoo metric of an ``ssdm fit`` checkpoint, in eval mode, without Lightning's loop."""
+    state = torch.load(path, map_location=map_location, weights_only=False)
+    hp = state["hyper_parameters"]
+    metric = zoo.get_model(hp["net"], preset=hp["preset"])
+    prefix = "metric."
+    metric.load_state_dict({k[len(prefix):]: v for k, v in state["state_dict"].items() if k.startswith(prefix)})
+    return metric.eval()
 
 
 class ConfigurationError(ValueError):
@@ -133,7 +156,7 @@ class SSDMModule(L.LightningModule):
     def on_load_checkpoint(self, checkpoint: dict) -> None:
         # a checkpoint of another architecture fails here, in one sentence, before any weight is loaded
         saved = checkpoint.get("hyper_parameters", {})
-        for key in ("net", "preset"):
+        for key in ARCHITECTURE_KEYS:
             if key in saved and saved[key] != self.hparams[key]:
                 raise CheckpointMismatchError(
                     f"checkpoint was trained with {key}={saved[key]!r}, but this run has {key}={self.hparams[key]!r}; "
@@ -185,9 +208,7 @@ class SSDMModule(L.LightningModule):
 
     def _disparities(self, batch: dict, with_pipeline: bool) -> dict:
         """WTA (and pipeline) disparities ``(B, H, W)`` of a whole-pair batch, and its volume."""
-        left = batch["left"][:, None] if batch["left"].dim() == 3 else batch["left"]
-        right = batch["right"][:, None] if batch["right"].dim() == 3 else batch["right"]
-        max_disparity = int(batch["max_disparity"].reshape(-1)[0])
+        left, right, max_disparity = pair_images(batch)
         volume = self(left, right, max_disparity)
         out = {"volume": volume, "wta": wta_disparity(volume)}
         if with_pipeline and self.pipeline_config is not None:

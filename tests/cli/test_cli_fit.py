@@ -29,7 +29,13 @@ def test_fit_then_test_reproduces_number(tmp_path, monkeypatch, capsys):
     main(["fit", "--model", "mccnn_fst", "--strategy", "contrastive_dp", *SYNTHETIC])
     (run,) = _run_dirs(tmp_path)
     last = run / "checkpoints" / "last.ckpt"
-    assert torch.load(last, weights_only=False)["global_step"] == 3  # the final step, not the last multiple
+    state = torch.load(last, weights_only=False)
+    assert state["global_step"] == 3  # the final step, not the last multiple
+    # the trained metric comes out of the checkpoint without Lightning
+    from ssdm_lightning.module import metric_from_checkpoint
+
+    for k, v in metric_from_checkpoint(last).state_dict().items():
+        torch.testing.assert_close(v, state["state_dict"][f"metric.{k}"])
     assert (run / "config.yaml").is_file()
     comparison = json.loads((run / "comparison.json").read_text())
     assert any("untrained" in k for k in comparison) and any(k.startswith("ad ") for k in comparison)
