@@ -8,7 +8,8 @@ timed too (its errors mean nothing before training). SGBM: blockSize 5, P1 = 8 *
 invalid outputs count as errors (set to 0).
 
 ``--steps`` instead times each pipeline step on the first KITTI pair (D = 228) on the ``mccnn_fst`` volume
-(seeded, untrained), and the ratio pipeline / volume time measured in the same run.
+(seeded, untrained), and the ratio pipeline / volume time measured in the same run, each the best of
+``--repeat`` runs (``--backend torch`` for the torch steps; the default takes the numba kernels on CPU).
 
 Usage::
 
@@ -100,55 +101,78 @@ def timed(fn, device: torch.device):
     return out, time.perf_counter() - t
 
 
-def step_timings(pair: dict, max_disparity: int, device: torch.device) -> None:
-    """Seconds of each step of ``run_pipeline`` (kitti2015 preset) on ``mccnn_fst``'s volume of ``pair``."""
+def best_of(fn, device: torch.device, repeat: int):
+    """``fn()``'s result and its fastest time over ``repeat`` runs (the first also warms caches, numba's
+    compiled kernels and this VM's memory: its guest pages cost about 1 s per 400 MB when first touched)."""
+    times = []
+    for _ in range(repeat):
+        out, t = timed(fn, device)
+        times.append(t)
+    return out, min(times), times[0]
+
+
+def step_timings(pair: dict, max_disparity: int, device: torch.device, backend: str, repeat: int) -> None:
+    """Seconds of each step of ``run_pipeline`` (kitti2012 preset) on ``mccnn_fst``'s volume of ``pair``, and
+    the ratio whole pipeline / volume, each the best of ``repeat`` runs in this process."""
+    import dataclasses
+
     import zoo
     from ssdm_lightning.pipeline import (
         bilateral_filter, cost_from_similarity, fill_mismatches, fill_occlusions, lr_check, median_filter,
         right_volume_from_left, sgm, subpixel,
     )  # fmt: skip
+    from ssdm_lightning.pipeline.sgm import aggregate_similarity, use_numba
 
     left = torch.from_numpy(normalize_image(pair["left"]))[None, None].to(device)
     right = torch.from_numpy(normalize_image(pair["right"]))[None, None].to(device)
     torch.manual_seed(0)
     fst = zoo.get_model("mccnn_fst").to(device).eval()
     with torch.inference_mode():
-        vol, t_vol = timed(lambda: fst.cost_volume(left, right, max_disparity), device)
-    cfg = PipelineConfig.preset("kitti2015")
-    sgm_args = (cfg.pi1, cfg.pi2, cfg.q1, cfg.q2, cfg.alpha1, cfg.tau_so)
+        vol, t_vol, t_vol_first = best_of(lambda: fst.cost_volume(left, right, max_disparity), device, repeat)
+    cfg = dataclasses.replace(PipelineConfig.preset("kitti2012"), backend=backend)
     times: dict[str, float] = {}
 
     def step(name, fn):
-        out, times[name] = timed(fn, device)
+        out, times[name], _ = best_of(fn, device, repeat)
         return out
 
     with torch.no_grad():
-        cost_l = step("cost_from_similarity (left)", lambda: cost_from_similarity(vol, cfg.similarity))
-        agg_l = step("sgm (left)", lambda: sgm(cost_l, left, right, *sgm_args, sign=-1))
-        del cost_l
-        sim_r = step("right_volume_from_left", lambda: right_volume_from_left(vol))
-        cost_r = step("cost_from_similarity (right)", lambda: cost_from_similarity(sim_r, cfg.similarity))
-        del sim_r
-        agg_r = step("sgm (right)", lambda: sgm(cost_r, right, left, *sgm_args, sign=1))
-        del cost_r
-        disp = step("argmin (both)", lambda: (agg_l.argmin(1).float(), agg_r.argmin(1).float()))
-        del agg_r
+        if use_numba(vol.device, backend):
+            params = (cfg.pi1, cfg.pi2, cfg.q1, cfg.q2, cfg.alpha1, cfg.tau_so)
+            _, disp_r = step("sgm right view (+cost, shift, argmin)",
+                             lambda: aggregate_similarity(vol, right, left, params, cfg.similarity, 1, True, backend))  # fmt: skip
+            agg_l, disp_l = step("sgm left view (+cost, argmin)",
+                                 lambda: aggregate_similarity(vol, left, right, params, cfg.similarity, -1, False, backend))  # fmt: skip
+            disp = (disp_l.float(), disp_r.float())
+        else:
+            sgm_args = (cfg.pi1, cfg.pi2, cfg.q1, cfg.q2, cfg.alpha1, cfg.tau_so)
+            cost_l = step("cost_from_similarity (left)", lambda: cost_from_similarity(vol, cfg.similarity))
+            agg_l = step("sgm (left)", lambda: sgm(cost_l, left, right, *sgm_args, sign=-1, backend=backend))
+            del cost_l
+            sim_r = step("right_volume_from_left", lambda: right_volume_from_left(vol))
+            cost_r = step("cost_from_similarity (right)", lambda: cost_from_similarity(sim_r, cfg.similarity))
+            del sim_r
+            agg_r = step("sgm (right)", lambda: sgm(cost_r, right, left, *sgm_args, sign=1, backend=backend))
+            del cost_r
+            disp = step("argmin (both)", lambda: (agg_l.argmin(1).float(), agg_r.argmin(1).float()))
+            del agg_r
         labels = step("lr_check", lambda: lr_check(disp[0], disp[1], max_disparity + 1, cfg.lr_threshold))
         d = step("fill_occlusions", lambda: fill_occlusions(disp[0], labels))
-        d = step("fill_mismatches", lambda: fill_mismatches(d, labels))
+        d = step("fill_mismatches", lambda: fill_mismatches(d, labels, backend=backend))
         d = step("subpixel", lambda: subpixel(d, agg_l))
         del agg_l
-        d = step("median", lambda: median_filter(d, cfg.median_size))
-        step("bilateral", lambda: bilateral_filter(d, cfg.blur_sigma, cfg.blur_t))
-        _, t_all = timed(lambda: run_pipeline(vol, None, left, right, cfg), device)
+        d = step("median", lambda: median_filter(d, cfg.median_size, backend=backend))
+        step("bilateral", lambda: bilateral_filter(d, cfg.blur_sigma, cfg.blur_t, backend=backend))
+        _, t_all, t_all_first = best_of(lambda: run_pipeline(vol, None, left, right, cfg), device, repeat)
     h, w = pair["left"].shape
-    print(f"# {pair['name']} {h}x{w}, D={max_disparity}; {torch.get_num_threads()} threads; seconds")
+    print(f"# {pair['name']} {h}x{w}, D={max_disparity}; {torch.get_num_threads()} threads; backend {backend}; "
+          f"best of {repeat} runs, seconds")  # fmt: skip
     for name, t in times.items():
-        print(f"{name:30s} {t:8.2f}")
-    print(f"{'sum of steps':30s} {sum(times.values()):8.2f}")
-    print(f"{'run_pipeline (whole)':30s} {t_all:8.2f}")
-    print(f"{'mccnn_fst cost_volume':30s} {t_vol:8.2f}")
-    print(f"{'pipeline / volume':30s} {t_all / t_vol:8.2f}")
+        print(f"{name:38s} {t:8.2f}")
+    print(f"{'sum of steps':38s} {sum(times.values()):8.2f}")
+    print(f"{'run_pipeline (whole)':38s} {t_all:8.2f}   (first run {t_all_first:.2f})")
+    print(f"{'mccnn_fst cost_volume':38s} {t_vol:8.2f}   (first run {t_vol_first:.2f})")
+    print(f"{'pipeline / volume':38s} {t_all / t_vol:8.2f}")
 
 
 def main() -> None:
@@ -159,6 +183,9 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=0,
                         help="torch CPU threads (0: torch's default; 1 is much faster on a shared, busy CPU)")  # fmt: skip
     parser.add_argument("--steps", action="store_true", help="per-step timings on the first KITTI pair, D = 228")
+    parser.add_argument("--backend", default="auto", choices=["auto", "torch", "numba"],
+                        help="pipeline kernels: numba (compiled, CPU), torch, or auto (numba on CPU when installed)")
+    parser.add_argument("--repeat", type=int, default=3, help="runs per timing; the fastest is reported")
     parser.add_argument("--metric", default="census",
                         help="census, ad or any zoo name, pretrained:mccnn_fst_kitti, or an ssdm checkpoint (.ckpt)")
     args = parser.parse_args()
@@ -178,14 +205,14 @@ def main() -> None:
     fst = zoo.get_model("mccnn_fst").to(device).eval()
     pairs = load_pairs(Path(args.root))
     if args.steps:
-        step_timings(pairs[0], 228, device)
+        step_timings(pairs[0], 228, device, args.backend, args.repeat)
         return
     pairs = pairs[: args.pairs] if args.pairs else pairs
     dev_name = torch.cuda.get_device_name(device) if device.type == "cuda" else platform.processor() or "cpu"
     print(f"# machine: {platform.node()} {dev_name}, {torch.get_num_threads()} threads; torch {torch.__version__}, "
           f"opencv {cv2.__version__}, python {platform.python_version()}")  # fmt: skip
     print("# bad-3 (%) over GT pixels (Middlebury v2: non-occluded); s/MP = seconds per megapixel")
-    print(f"# metric: {args.metric}")
+    print(f"# metric: {args.metric}; pipeline backend: {args.backend}; times: best of {args.repeat} runs")
     head = (f"{'pair':34s} {'HxW':>9s} {'D':>4s} | {'SGBM bad3':>9s} {'s/MP':>6s} | {'WTA bad3':>10s} "
             f"{'pipe bad3':>9s} {'vol s/MP':>8s} {'pipe s/MP':>9s} {'pipe/vol':>8s} | {'fst vol s/MP':>12s}")  # fmt: skip
     print(head)
@@ -195,19 +222,19 @@ def main() -> None:
         mp = h * w / 1e6
         gt = torch.from_numpy(p["gt"])[None]
         mask = torch.from_numpy(p["mask"])[None]
-        (sg, t_sg) = timed(lambda: sgbm(p["left"], p["right"], p["max_disparity"]), torch.device("cpu"))
+        sg, t_sg, _ = best_of(lambda: sgbm(p["left"], p["right"], p["max_disparity"]), torch.device("cpu"), args.repeat)
         sg_err = float(bad_pixel_rate(torch.from_numpy(sg)[None], gt, mask))
         left = torch.from_numpy(normalize_image(p["left"]))[None, None].to(device)
         right = torch.from_numpy(normalize_image(p["right"]))[None, None].to(device)
         metric = load_metric(args.metric, "kitti" if p["preset"].startswith("kitti") else "middlebury").to(device)
-        vol, t_vol = timed(lambda: similarity_volume(metric, left, right, p["max_disparity"]), device)
+        vol, t_vol, _ = best_of(lambda: similarity_volume(metric, left, right, p["max_disparity"]), device, args.repeat)
         wta_err = float(bad_pixel_rate(wta_disparity(vol).cpu(), gt, mask))
-        cfg = PipelineConfig.preset(p["preset"])
-        disp, t_pipe = timed(lambda: run_pipeline(vol, None, left, right, cfg), device)
+        cfg = PipelineConfig.preset(p["preset"], backend=args.backend)
+        disp, t_pipe, _ = best_of(lambda: run_pipeline(vol, None, left, right, cfg), device, args.repeat)
         pipe_err = float(bad_pixel_rate(disp.cpu(), gt, mask))
         del vol
         with torch.no_grad():
-            _, t_fst = timed(lambda: fst.cost_volume(left, right, p["max_disparity"]), device)
+            _, t_fst, _ = best_of(lambda: fst.cost_volume(left, right, p["max_disparity"]), device, args.repeat)
         print(f"{p['name']:34s} {h:4d}x{w:<4d} {p['max_disparity']:4d} | {100 * sg_err:9.2f} {t_sg / mp:6.2f} | "
               f"{100 * wta_err:10.2f} {100 * pipe_err:9.2f} {t_vol / mp:8.2f} {t_pipe / mp:9.2f} "
               f"{t_pipe / t_vol:8.1f} | {t_fst / mp:12.2f}", flush=True)  # fmt: skip

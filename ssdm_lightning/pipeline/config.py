@@ -35,6 +35,9 @@ class PipelineConfig:
         bilateral: thresholded bilateral on/off; ``blur_sigma``, ``blur_t`` its sigma and threshold.
         stop_after: the last step to run, one of :data:`STEPS` (``"bilateral"``: the whole pipeline).
         disparity_chunk: disparities aggregated at once in CBCA (memory bound, not a result change).
+        backend: ``"auto"`` (the compiled numba kernels of SGM and mismatch filling for CPU volumes when numba
+            is installed, ``pip install 'ssdm[fast]'``; torch otherwise), ``"torch"`` or ``"numba"``. The
+            same disparities either way; not a result change.
     """
 
     similarity: str = "cosine01"
@@ -62,6 +65,7 @@ class PipelineConfig:
     blur_t: float = 5.0
     stop_after: str = "bilateral"
     disparity_chunk: int = 16
+    backend: str = "auto"
 
     def __post_init__(self) -> None:
         if self.stop_after not in STEPS:
@@ -77,6 +81,8 @@ class PipelineConfig:
             raise ValueError(f"median_size must be odd and positive, got {self.median_size}")
         if self.blur_sigma <= 0:
             raise ValueError(f"blur_sigma must be > 0, got {self.blur_sigma}")
+        if self.backend not in ("auto", "torch", "numba"):
+            raise ValueError(f"unknown backend {self.backend!r}; valid: auto, numba, torch")
         if self.disparity_chunk < 1:
             raise ValueError(f"disparity_chunk must be >= 1, got {self.disparity_chunk}")
 

@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+
 import torch
 import torch.nn.functional as F
 
@@ -100,7 +102,7 @@ def _round_half_away(v: torch.Tensor) -> torch.Tensor:
     return (torch.sign(v) * torch.floor(v.abs() + 0.5)).long()
 
 
-def fill_mismatches(disp: torch.Tensor, labels: torch.Tensor, block: int = 16) -> torch.Tensor:
+def fill_mismatches(disp: torch.Tensor, labels: torch.Tensor, block: int = 16, backend: str = "auto") -> torch.Tensor:
     """Mismatched pixels take the median of the first non-mismatched pixels along 16 rays (MC-CNN).
 
     Each ray walks from the pixel while it is on mismatched pixels; the pixel where it stops (inside the
@@ -111,12 +113,18 @@ def fill_mismatches(disp: torch.Tensor, labels: torch.Tensor, block: int = 16) -
         disp: ``(B, H, W)``.
         labels: ``(B, H, W)`` from :func:`lr_check`.
         block: ray steps examined per vectorised round (rays still walking go on to the next round).
+        backend: ``"torch"``, ``"numba"`` (a compiled walk per pixel, the same values) or ``"auto"`` (numba
+            for CPU tensors when it is importable).
     """
     _check_disparity(disp, "disp")
     batch, height, width = disp.shape
     pts = torch.nonzero(labels == MISMATCH)  # (M, 3): b, y, x
     if pts.shape[0] == 0:
         return disp
+    from .sgm import use_numba  # the backend rule SGM follows
+
+    if use_numba(disp.device, backend):
+        return _fill_mismatches_numba(disp, labels, pts)
     dirs = torch.tensor(MISMATCH_DIRECTIONS, dtype=torch.float64, device=disp.device)  # (16, 2)
     n_dirs = dirs.shape[0]
     rb = pts[:, 0].repeat_interleave(n_dirs)
@@ -154,6 +162,25 @@ def fill_mismatches(disp: torch.Tensor, labels: torch.Tensor, block: int = 16) -
     return out
 
 
+def _fill_mismatches_numba(disp: torch.Tensor, labels: torch.Tensor, pts: torch.Tensor) -> torch.Tensor:
+    import numpy as np
+
+    from .kernels import numba_kernels, set_kernel_threads
+
+    set_kernel_threads(torch.get_num_threads())
+    kernel = numba_kernels().fill_mismatches
+    source = disp.detach().cpu().contiguous()
+    out = source.clone()
+    lab = labels.detach().cpu().to(torch.uint8).contiguous()
+    dirs = np.asarray(MISMATCH_DIRECTIONS, dtype=np.float64)
+    for b in range(disp.shape[0]):
+        mine = pts[pts[:, 0] == b].cpu()
+        if mine.shape[0]:
+            kernel(source[b].numpy(), lab[b].numpy(), mine[:, 1].numpy(), mine[:, 2].numpy(), dirs, MISMATCH,
+                   out[b].numpy())  # fmt: skip
+    return out.to(disp.device)
+
+
 def subpixel(disp: torch.Tensor, cost: torch.Tensor) -> torch.Tensor:
     """Parabola through the costs at ``d-1, d, d+1``: ``d - (c+ - c-) / (2 (c+ + c- - 2 c0))``, the offset
     clipped to [-1, 1]; only where ``1 <= d < D`` and the curvature exceeds 1e-5 (MC-CNN).
@@ -178,7 +205,7 @@ def subpixel(disp: torch.Tensor, cost: torch.Tensor) -> torch.Tensor:
     return torch.where(use, d.double() - offset, d.double()).to(disp.dtype if disp.is_floating_point() else torch.float32)
 
 
-def median_filter(disp: torch.Tensor, size: int = 5) -> torch.Tensor:
+def median_filter(disp: torch.Tensor, size: int = 5, backend: str = "auto") -> torch.Tensor:
     """Median over a ``size x size`` window of in-image pixels (upper median ``sorted[n // 2]``, as MC-CNN's).
 
     Note MC-CNN's code called its median with radius 5 (an 11x11 window); the paper and our presets use 5x5.
@@ -186,12 +213,25 @@ def median_filter(disp: torch.Tensor, size: int = 5) -> torch.Tensor:
     Args:
         disp: ``(B, H, W)``.
         size: odd window side.
+        backend: ``"torch"``, ``"numba"`` (compiled, the same values) or ``"auto"`` (numba for CPU tensors
+            when it is importable).
     """
     _check_disparity(disp, "disp")
     if size < 1 or size % 2 == 0:
         raise ValueError(f"size must be an odd positive integer, got {size}")
     if size == 1:
         return disp.clone()
+    from .sgm import use_numba
+
+    if use_numba(disp.device, backend):
+        from .kernels import numba_kernels, set_kernel_threads
+
+        set_kernel_threads(torch.get_num_threads())
+        source = disp.detach().float().cpu().contiguous()
+        out = torch.empty_like(source)
+        for b in range(source.shape[0]):
+            numba_kernels().median_filter(source[b].numpy(), size // 2, out[b].numpy())
+        return out.to(device=disp.device, dtype=disp.dtype)
     batch, height, width = disp.shape
     r = size // 2
     padded = F.pad(disp[:, None].float(), (r, r, r, r), value=float("inf"))
@@ -202,7 +242,9 @@ def median_filter(disp: torch.Tensor, size: int = 5) -> torch.Tensor:
     return med.view(batch, height, width).to(disp.dtype)
 
 
-def bilateral_filter(disp: torch.Tensor, sigma: float, threshold: float, radius: int | None = None) -> torch.Tensor:
+def bilateral_filter(
+    disp: torch.Tensor, sigma: float, threshold: float, radius: int | None = None, backend: str = "auto"
+) -> torch.Tensor:
     """MC-CNN's ``mean2d``: Gaussian-weighted mean over in-image neighbours with ``|d(q) - d(p)| < threshold``.
 
     Args:
@@ -210,6 +252,8 @@ def bilateral_filter(disp: torch.Tensor, sigma: float, threshold: float, radius:
         sigma: Gaussian spatial sigma (``blur_sigma``).
         threshold: disparity difference limit (``blur_t``).
         radius: window radius; MC-CNN's ``ceil(3 sigma)`` by default.
+        backend: ``"torch"``, ``"numba"`` (compiled; its float32 sums run in another order, so values differ
+            in the last bits, about 1e-5 px) or ``"auto"`` (numba for CPU tensors when it is importable).
     """
     _check_disparity(disp, "disp")
     if sigma <= 0:
@@ -219,11 +263,23 @@ def bilateral_filter(disp: torch.Tensor, sigma: float, threshold: float, radius:
     batch, height, width = src.shape
     offsets = torch.arange(-r, r + 1, device=disp.device, dtype=torch.float32)
     weight_x = torch.exp(-(offsets**2) / (2 * sigma * sigma))  # (2r+1,)
+    row_weights = [weight_x * float(math.exp(-((k - r) ** 2) / (2 * sigma * sigma))) for k in range(2 * r + 1)]
+    from .sgm import use_numba
+
+    if use_numba(disp.device, backend):
+        from .kernels import numba_kernels, set_kernel_threads
+
+        set_kernel_threads(torch.get_num_threads())
+        weights = torch.stack(row_weights).contiguous()  # (2r+1, 2r+1): the torch path's float32 weights
+        source = src.detach().cpu().contiguous()
+        out = torch.empty_like(source)
+        for b in range(batch):
+            numba_kernels().bilateral_filter(source[b].numpy(), weights.cpu().numpy(), np.float32(threshold), out[b].numpy())
+        return out.to(device=disp.device, dtype=disp.dtype)
     padded = F.pad(src[:, None], (r, r, r, r), value=float("nan"))[:, 0]  # (B, H+2r, W+2r)
     values = torch.nan_to_num(padded)  # NaN outside the image -> 0 (once, not per kernel row)
     total = torch.zeros_like(src)
     norm = torch.zeros_like(src)
-    row_weights = [weight_x * float(math.exp(-((k - r) ** 2) / (2 * sigma * sigma))) for k in range(2 * r + 1)]
     # bands of image rows: the (B, band, W, 2r+1) temporaries stay in cache; results are unchanged
     band = max(1, (1 << 19) // max(1, batch * width * (2 * r + 1)))
     for y0 in range(0, height, band):

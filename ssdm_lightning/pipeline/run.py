@@ -7,7 +7,7 @@ import torch
 from .aggregation import cbca, cross
 from .config import PipelineConfig
 from .refine import fill_mismatches, fill_occlusions, lr_check, median_filter, subpixel, bilateral_filter
-from .sgm import sgm
+from .sgm import aggregate_similarity, sgm, use_numba, worst_costs
 from .volume import check_image, check_volume, cost_from_similarity, right_volume_from_left
 
 __all__ = ["run_pipeline", "aggregate_view"]
@@ -32,7 +32,7 @@ def aggregate_view(
     if config.sgm and config.runs("sgm"):
         cost = sgm(
             cost, ref_image, other_image, config.pi1, config.pi2, config.q1, config.q2, config.alpha1,
-            config.tau_so, sign,
+            config.tau_so, sign, backend=config.backend,
         )  # fmt: skip
     if config.aggregation and config.runs("cbca2"):
         for _ in range(config.cbca_i2):
@@ -83,25 +83,53 @@ def run_pipeline(
     left_image = left_image.float()
     right_image = right_image.float()
     ndisp = similarity_left.shape[1]
-    cost_left = aggregate_view(cost_from_similarity(similarity_left, config.similarity), left_image, right_image, config, -1)
-    disp = cost_left.argmin(dim=1).float()
-    if config.lr_check and config.runs("occlusion"):
-        if similarity_right is None:
-            similarity_right = right_volume_from_left(similarity_left)
-        cost_right = aggregate_view(
-            cost_from_similarity(similarity_right, config.similarity), right_image, left_image, config, 1
+    use_lr = config.lr_check and config.runs("occlusion")
+    cbca_on = config.aggregation and (
+        (config.cbca_i1 and config.runs("cbca1")) or (config.cbca_i2 and config.runs("cbca2"))
+    )
+    if config.sgm and config.runs("sgm") and not cbca_on and use_numba(similarity_left.device, config.backend):
+        # The compiled SGM reads the similarities directly and gives the argmin with the costs; the right
+        # view goes first, so that only its disparity is kept while the left view is aggregated.
+        params = (config.pi1, config.pi2, config.q1, config.q2, config.alpha1, config.tau_so)
+        batch, _, height, width = similarity_left.shape
+        buffer = torch.empty(batch, height, width, ndisp)  # both views work in it
+        worst = worst_costs(similarity_left, config.similarity)
+        if use_lr:
+            right_given = similarity_right is not None
+            _, disp_right = aggregate_similarity(
+                similarity_right if right_given else similarity_left, right_image, left_image, params,
+                config.similarity, 1, not right_given, config.backend, buffer, with_costs=False,
+                worst=None if right_given else worst,
+            )  # fmt: skip
+            disp_right = disp_right.float()
+        cost_left, disp = aggregate_similarity(
+            similarity_left, left_image, right_image, params, config.similarity, -1, False, config.backend, buffer,
+            worst=worst,
+        )  # fmt: skip
+        disp = disp.float()
+    else:
+        cost_left = aggregate_view(
+            cost_from_similarity(similarity_left, config.similarity), left_image, right_image, config, -1
         )
-        disp_right = cost_right.argmin(dim=1).float()
-        del cost_right
+        disp = cost_left.argmin(dim=1).float()
+        if use_lr:
+            if similarity_right is None:
+                similarity_right = right_volume_from_left(similarity_left)
+            cost_right = aggregate_view(
+                cost_from_similarity(similarity_right, config.similarity), right_image, left_image, config, 1
+            )
+            disp_right = cost_right.argmin(dim=1).float()
+            del cost_right
+    if use_lr:
         labels = lr_check(disp, disp_right, ndisp, config.lr_threshold)
         if config.fill_occlusions:
             disp = fill_occlusions(disp, labels)
         if config.fill_mismatches and config.runs("mismatch"):
-            disp = fill_mismatches(disp, labels)
+            disp = fill_mismatches(disp, labels, backend=config.backend)
     if config.subpixel and config.runs("subpixel"):
         disp = subpixel(disp, cost_left)
     if config.median and config.runs("median"):
-        disp = median_filter(disp, config.median_size)
+        disp = median_filter(disp, config.median_size, backend=config.backend)
     if config.bilateral and config.runs("bilateral"):
-        disp = bilateral_filter(disp, config.blur_sigma, config.blur_t)
+        disp = bilateral_filter(disp, config.blur_sigma, config.blur_t, backend=config.backend)
     return disp

@@ -16,11 +16,13 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
+import numpy as np
 import torch
 
-from .volume import check_image, check_volume
+from .kernels import numba_available, numba_kernels, set_kernel_threads
+from .volume import SIMILARITY_KINDS, check_image, check_volume, cost_from_similarity, right_volume_from_left
 
-__all__ = ["sgm", "DIRECTIONS"]
+__all__ = ["sgm", "sgm_from_similarity", "use_numba", "DIRECTIONS", "BACKENDS"]
 
 # (dx, dy): right, left, down, up (MC-CNN's sgm_direction 0..3)
 DIRECTIONS = ((1, 0), (-1, 0), (0, 1), (0, -1))
@@ -60,6 +62,57 @@ def _edge_codes(
     return code(ref_edges, 3.0), code(torch.cat([mirrored, outside], dim=-1), 2.0)
 
 
+BACKENDS = ("auto", "torch", "numba")
+
+
+class _Direction:
+    """What one scan direction needs: edge classes and the penalties (see :func:`_edge_codes`)."""
+
+    def __init__(self, ref, oth, dx, dy, pi1, pi2, q1, q2, alpha1, tau_so, ndisp, signs):
+        self.horizontal = dy == 0
+        if self.horizontal:
+            lo_scale, hi_scale = pi1, pi1
+        else:  # MC-CNN: P1 / alpha1 on the d-1 term going down, on the d+1 term going up
+            lo_scale, hi_scale = (pi1 / alpha1, pi1) if dy > 0 else (pi1, pi1 / alpha1)
+        dtype, device = ref.dtype, ref.device
+        inv = torch.tensor([1.0, 1.0 / (q1 * q2), 1.0 / q1], dtype=dtype, device=device)  # small, big, mixed
+        # Penalties, the exact float products MC-CNN's per-cell code forms: per reference pixel the value
+        # where the edges agree (small-small: pen * 1, big-big: pen / (q1 q2)), and the mixed value.
+        pens = [pi2 * inv, lo_scale * inv, hi_scale * inv] if lo_scale != hi_scale else [pi2 * inv, lo_scale * inv]
+        self.three = len(pens) == 3
+        self.ref_code, self.oth_code = _edge_codes(_edges(ref, dx, dy), _edges(oth, dx, dy), tau_so, ndisp, signs)
+        small, big = (self.ref_code == 0).to(dtype), (self.ref_code == 1).to(dtype)
+        self.agree_pen = [small * p[0] + big * p[1] for p in pens]  # (B, H, W), exact: one term is 0
+        self.mixed_pen = [p[2] for p in pens]  # 0-dim
+        self.forward = (dx + dy) > 0
+
+
+def _check_sgm_args(cost, ref_image, other_image, sign, directions, backend) -> list[int]:
+    check_volume(cost, "cost")
+    check_image(ref_image, cost, "ref_image")
+    check_image(other_image, cost, "other_image")
+    batch = cost.shape[0]
+    signs = [sign] * batch if isinstance(sign, int) else list(sign)
+    if len(signs) != batch or any(s not in (-1, 1) for s in signs):
+        raise ValueError(f"sign must be -1 (left view) or +1 (right view), one or one per batch item; got {sign}")
+    unknown = [r for r in directions if tuple(r) not in DIRECTIONS]
+    if unknown or not directions:
+        raise ValueError(f"directions must be a non-empty subset of {DIRECTIONS}, got {list(directions)}")
+    if backend not in BACKENDS:
+        raise ValueError(f"unknown SGM backend {backend!r}; valid: {', '.join(BACKENDS)}")
+    if backend == "numba" and not numba_available():
+        raise ValueError("backend 'numba' needs numba (pip install 'ssdm[fast]'); use backend='torch'")
+    return signs
+
+
+def use_numba(device: torch.device, backend: str) -> bool:
+    """Whether ``backend`` (one of :data:`BACKENDS`) means the compiled kernels for a volume on ``device``:
+    ``"auto"`` takes them on CPU when numba is importable; ``"numba"`` on CUDA copies to the CPU."""
+    if backend == "numba":
+        return True
+    return backend == "auto" and device.type == "cpu" and numba_available()
+
+
 def sgm(
     cost: torch.Tensor,
     ref_image: torch.Tensor,
@@ -72,6 +125,7 @@ def sgm(
     tau_so: float = float("inf"),
     sign: int | Sequence[int] = -1,
     directions: Sequence[tuple[int, int]] = DIRECTIONS,
+    backend: str = "auto",
 ) -> torch.Tensor:
     """Semi-global matching of a cost volume (MC-CNN units: see :mod:`ssdm_lightning.pipeline.volume`).
 
@@ -85,21 +139,186 @@ def sgm(
         sign: the match of reference pixel ``x`` at ``d`` is ``x + sign * d`` (-1 left view, +1 right view);
             a sequence gives one per batch item.
         directions: ``(dx, dy)`` scans to run, a subset of :data:`DIRECTIONS` (all four by default).
+        backend: ``"torch"`` (CPU and CUDA), ``"numba"`` (compiled CPU kernels, ``ssdm[fast]``; the same
+            floats) or ``"auto"`` (numba for CPU volumes when it is importable).
 
     Returns:
         ``(B, D+1, H, W)``: the mean over ``directions`` of the aggregated costs, stored disparity-innermost
         (a contiguous ``(B, H, W, D+1)`` tensor, permuted), the layout of the zoo's ``cost_volume``.
     """
-    check_volume(cost, "cost")
-    check_image(ref_image, cost, "ref_image")
-    check_image(other_image, cost, "other_image")
+    signs = _check_sgm_args(cost, ref_image, other_image, sign, directions, backend)
+    if use_numba(cost.device, backend) and (backend == "numba" or cost.dtype == torch.float32):
+        sources = [(_numpy_cells(cost[b].permute(1, 2, 0)), 1.0, 0.0, float("inf"), False) for b in range(cost.shape[0])]
+        out, _ = _sgm_numba(sources, ref_image, other_image, (pi1, pi2, q1, q2, alpha1, tau_so), signs, directions)
+        return out.to(cost.device)
+    return _sgm_torch(cost, ref_image, other_image, (pi1, pi2, q1, q2, alpha1, tau_so), signs, directions)
+
+
+def sgm_from_similarity(
+    similarity: torch.Tensor,
+    ref_image: torch.Tensor,
+    other_image: torch.Tensor,
+    pi1: float,
+    pi2: float,
+    q1: float = 1.0,
+    q2: float = 1.0,
+    alpha1: float = 1.0,
+    tau_so: float = float("inf"),
+    kind: str = "cosine01",
+    right_view: bool = False,
+    backend: str = "auto",
+) -> torch.Tensor:
+    """SGM of the cost of a similarity volume: ``sgm(cost_from_similarity(v, kind), ...)`` where ``v`` is
+    ``similarity`` (the left view) or, with ``right_view``, ``right_volume_from_left(similarity)``.
+
+    The compiled backend never builds the cost or the right view's volume: each cell is converted as the
+    scans read it (the same floats). The torch backend builds both, as the separate steps do.
+
+    Args:
+        similarity: ``(B, D+1, H, W)`` the LEFT view's similarities (``StereoMetric.cost_volume``).
+        ref_image, other_image: ``(B, 1, H, W)``: left, right for the left view; right, left with ``right_view``.
+        kind: a key of :data:`~ssdm_lightning.pipeline.volume.SIMILARITY_KINDS`.
+        right_view: aggregate the right view (match at ``x + d``) instead of the left.
+        Other arguments: as :func:`sgm`.
+
+    Returns:
+        ``(B, D+1, H, W)`` aggregated costs of that view.
+    """
+    sign = 1 if right_view else -1
+    _check_sgm_args(similarity, ref_image, other_image, sign, DIRECTIONS, backend)
+    params = (pi1, pi2, q1, q2, alpha1, tau_so)
+    cost, _ = aggregate_similarity(similarity, ref_image, other_image, params, kind, sign, right_view, backend)
+    return cost
+
+
+def worst_costs(similarity: torch.Tensor, kind: str = "cosine01") -> list[tuple[float, float]]:
+    """Per batch item, the largest finite cost of the left view's volume and of the right view's (the
+    value ``cost_from_similarity`` gives impossible cells; 0.0 for an image without a finite cell), in one
+    compiled pass over ``similarity`` ``(B, D+1, H, W)``. Needs numba."""
+    offset, scale = SIMILARITY_KINDS[kind]
+    kernels = numba_kernels()
+    set_kernel_threads(torch.get_num_threads())
+    out = []
+    for b in range(similarity.shape[0]):
+        pair = kernels.worst_costs(_numpy_cells(similarity[b].permute(1, 2, 0)), np.float32(scale), np.float32(offset))
+        out.append(tuple(float(w) if np.isfinite(w) else 0.0 for w in pair))
+    return out
+
+
+def aggregate_similarity(
+    similarity: torch.Tensor,
+    ref_image: torch.Tensor,
+    other_image: torch.Tensor,
+    params: tuple[float, float, float, float, float, float],
+    kind: str,
+    sign: int,
+    shift: bool,
+    backend: str = "auto",
+    out: torch.Tensor | None = None,
+    with_costs: bool = True,
+    worst: list[tuple[float, float]] | None = None,
+) -> tuple[torch.Tensor | None, torch.Tensor]:
+    """SGM of one view's cost and its WTA disparity, as :func:`run_pipeline` needs them.
+
+    Args:
+        similarity: ``(B, D+1, H, W)``: the view's own similarities, or the left view's with ``shift``
+            (the right view is then ``right_volume_from_left(similarity)``).
+        params: ``(pi1, pi2, q1, q2, alpha1, tau_so)``.
+        sign: -1 for the left view, +1 for the right view.
+        out: a ``(B, H, W, D+1)`` float32 CPU buffer the compiled backend works in (one buffer for both
+            views: the first touch of fresh memory is not free).
+        with_costs: False: the disparity alone (the costs come back as None).
+        worst: :func:`worst_costs` of ``similarity`` if already known (compiled backend).
+
+    Returns:
+        ``(B, D+1, H, W)`` aggregated costs (or None) and ``(B, H, W)`` int64 argmin over d (the first
+        minimum), on the input's device.
+    """
+    if kind not in SIMILARITY_KINDS:
+        raise ValueError(f"unknown similarity kind {kind!r}; valid: {', '.join(sorted(SIMILARITY_KINDS))}")
+    signs = [sign] * similarity.shape[0]
+    if not use_numba(similarity.device, backend):
+        volume = right_volume_from_left(similarity) if shift else similarity
+        cost = _sgm_torch(cost_from_similarity(volume, kind), ref_image, other_image, params, signs, DIRECTIONS)
+        return (cost if with_costs else None), cost.argmin(dim=1)
+    offset, scale = SIMILARITY_KINDS[kind]
+    worst = worst_costs(similarity, kind) if worst is None else worst
+    sources = [
+        (_numpy_cells(similarity[b].permute(1, 2, 0)), scale, offset, worst[b][1 if shift else 0], shift)
+        for b in range(similarity.shape[0])
+    ]  # fmt: skip
+    cost, disp = _sgm_numba(sources, ref_image, other_image, params, signs, DIRECTIONS, out, with_costs)
+    return (cost.to(similarity.device) if cost is not None else None), disp.to(similarity.device)
+
+
+def _numpy_cells(volume: torch.Tensor) -> np.ndarray:
+    """``(H, W, D+1)`` cells as a C-contiguous float32 numpy array on the CPU (a view where the layout allows)."""
+    return np.ascontiguousarray(volume.detach().cpu().float().numpy())
+
+
+COLUMN_BLOCK = 16  # columns per vertical-scan task: its top-down costs, (H, block, D+1), stay in cache
+
+
+def _sgm_numba(
+    sources, ref_image, other_image, params, signs, directions, out=None, store_mean=True
+) -> tuple[torch.Tensor | None, torch.Tensor]:
+    """The compiled scans. ``sources``: per batch item ``(cells, scale, offset, worst, shift)``: C-contiguous
+    float32 ``(H, W, D+1)`` cells whose costs are ``cells * scale + offset``, ``worst`` where not finite
+    (with ``shift``, the left view's cells read as the right view's). ``out``: an optional buffer;
+    without ``store_mean`` only the argmin is computed (the costs come back as None).
+
+    Returns the mean aggregated costs ``(B, D+1, H, W)`` (disparity-innermost) and their argmin
+    ``(B, H, W)`` int64, on the CPU."""
+    pi1, pi2, q1, q2, alpha1, tau_so = params
+    kernels = numba_kernels()
+    threads = torch.get_num_threads()
+    set_kernel_threads(threads)
+    batch, _, height, width = ref_image.shape
+    ndisp = sources[0][0].shape[-1]
+    ref = ref_image[:, 0].detach().float().cpu()
+    oth = other_image[:, 0].detach().float().cpu()
+    padded = (ndisp + 15) // 16 * 16  # the kernels' padded disparity range: their windows read this far
+    ref_codes = torch.zeros(batch, 4, height, width)
+    oth_codes = torch.zeros(batch, 4, height, width + padded)
+    agree = torch.zeros(batch, 4, 3, height, width)
+    mixed = torch.zeros(4, 3)
+    three = np.zeros(4, dtype=np.bool_)
+    run = np.zeros(4, dtype=np.bool_)
+    for dx, dy in directions:
+        r = DIRECTIONS.index((dx, dy))
+        setup = _Direction(ref, oth, dx, dy, pi1, pi2, q1, q2, alpha1, tau_so, ndisp, signs)
+        run[r], three[r] = True, setup.three
+        ref_codes[:, r] = setup.ref_code
+        oth_codes[:, r, :, : width + ndisp] = setup.oth_code
+        for j, k in enumerate((0, 1, 2 if setup.three else 1)):
+            agree[:, r, j] = setup.agree_pen[k]
+            mixed[r, j] = setup.mixed_pen[k]
+    shape = (batch, height, width, ndisp)
+    acc = out if out is not None and tuple(out.shape) == shape and out.dtype == torch.float32 else torch.empty(shape)
+    disp = torch.empty(batch, height, width, dtype=torch.int32)
+    has_rows = bool(run[0] or run[1])
+    for b, (cells, scale, offset, worst, shift) in enumerate(sources):
+        args = (
+            cells, cells.view(np.uint32), np.float32(scale), np.float32(offset), np.float32(worst), shift,
+            ref_codes[b].numpy(), oth_codes[b].numpy(), signs[b], agree[b].numpy(), mixed.numpy(), three, run,
+            acc[b].numpy(),
+        )  # fmt: skip
+        if shift and has_rows:  # the row scans write the right view's costs for the column scans
+            costs = np.empty((height, width, ndisp), dtype=np.float32)
+            kernels.sgm_rows(*args, min(height, 4 * threads), costs)
+            args = (costs, costs.view(np.uint32), np.float32(1.0), np.float32(0.0), np.float32(np.inf), False) + args[6:]
+        elif has_rows:
+            kernels.sgm_rows(*args, min(height, 4 * threads), np.empty((1, 1, 1), dtype=np.float32))
+        elif shift:
+            raise ValueError("the right view from the left volume needs the horizontal scans")  # internal use only
+        kernels.sgm_columns(*args, has_rows, len(directions), COLUMN_BLOCK, disp[b].numpy(), store_mean)
+    return (acc.permute(0, 3, 1, 2) if store_mean else None), disp.long()
+
+
+def _sgm_torch(cost, ref_image, other_image, params, signs, directions) -> torch.Tensor:
+    """The scans in torch: every lane of a scan line at once, one step per position along it."""
+    pi1, pi2, q1, q2, alpha1, tau_so = params
     batch, ndisp, height, width = cost.shape
-    signs = [sign] * batch if isinstance(sign, int) else list(sign)
-    if len(signs) != batch or any(s not in (-1, 1) for s in signs):
-        raise ValueError(f"sign must be -1 (left view) or +1 (right view), one or one per batch item; got {sign}")
-    unknown = [r for r in directions if tuple(r) not in DIRECTIONS]
-    if unknown or not directions:
-        raise ValueError(f"directions must be a non-empty subset of {DIRECTIONS}, got {list(directions)}")
     device, dtype = cost.device, cost.dtype
     # Disparity-innermost (B, H, W, D+1): the zoo's volumes already are (a free view then). A horizontal step
     # reads H runs of D+1 contiguous costs, a vertical step one contiguous (W, D+1) block; no transposed copy.
@@ -108,21 +327,12 @@ def sgm(
         vol = vol.contiguous()
     ref = ref_image[:, 0].to(dtype)
     oth = other_image[:, 0].to(dtype)
-    inv = torch.tensor([1.0, 1.0 / (q1 * q2), 1.0 / q1], dtype=dtype, device=device)  # small, big, mixed edges
     accum: dict[bool, torch.Tensor] = {}  # one sum per axis: (horizontal + vertical) / n, MC-CNN's order
     for dx, dy in directions:
-        horizontal = dy == 0
-        if horizontal:
-            lo_scale, hi_scale = pi1, pi1
-        else:  # MC-CNN: P1 / alpha1 on the d-1 term going down, on the d+1 term going up
-            lo_scale, hi_scale = (pi1 / alpha1, pi1) if dy > 0 else (pi1, pi1 / alpha1)
-        # Penalties, the exact float products MC-CNN's per-cell code forms: per reference pixel the value
-        # where the edges agree (small-small: pen * 1, big-big: pen / (q1 q2)), and the mixed value.
-        pens = [pi2 * inv, lo_scale * inv, hi_scale * inv] if lo_scale != hi_scale else [pi2 * inv, lo_scale * inv]
-        ref_code, oth_code = _edge_codes(_edges(ref, dx, dy), _edges(oth, dx, dy), tau_so, ndisp, signs)
-        small, big = (ref_code == 0).to(dtype), (ref_code == 1).to(dtype)
-        agree_pen = [small * p[0] + big * p[1] for p in pens]  # (B, H, W), exact: one term is 0
-        mixed_pen = [p[2] for p in pens]  # 0-dim
+        setup = _Direction(ref, oth, dx, dy, pi1, pi2, q1, q2, alpha1, tau_so, ndisp, signs)
+        horizontal = setup.horizontal
+        ref_code, oth_code, agree_pen, mixed_pen = setup.ref_code, setup.oth_code, setup.agree_pen, setup.mixed_pen
+        pens = agree_pen  # only its length is used below
         if horizontal:  # step t over x: lanes are rows; (B, W, ...) views put the scanned axis first
             vol_s = vol.transpose(1, 2)
             ref_code = ref_code.transpose(1, 2)
@@ -134,7 +344,7 @@ def sgm(
         if first_pass:
             accum[horizontal] = torch.empty_like(vol)
         acc_s = accum[horizontal].transpose(1, 2) if horizontal else accum[horizontal]
-        order = range(length) if (dx + dy) > 0 else range(length - 1, -1, -1)
+        order = range(length) if setup.forward else range(length - 1, -1, -1)
         # prev lives in a buffer padded with +inf at d = -1 and d = D+1, so both neighbours are views;
         # two buffers alternate (a step writes its costs straight into the other one).
         bufs = [torch.full((batch, lanes, ndisp + 2), float("inf"), dtype=dtype, device=device) for _ in range(2)]

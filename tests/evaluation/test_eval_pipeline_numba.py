@@ -1,0 +1,139 @@
+"""The compiled (numba) pipeline kernels against the torch steps and the brute-force references."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+
+from ssdm_lightning.pipeline import (
+    MISMATCH,
+    PipelineConfig,
+    bilateral_filter,
+    cost_from_similarity,
+    fill_mismatches,
+    median_filter,
+    right_volume_from_left,
+    run_pipeline,
+    sgm,
+)
+from ssdm_lightning.pipeline.kernels import numba_available
+from ssdm_lightning.pipeline.sgm import DIRECTIONS, aggregate_similarity, sgm_from_similarity
+
+from test_eval_pipeline import _sgm_reference, _synthetic  # the same folder (pytest puts it on sys.path)
+
+pytestmark = pytest.mark.skipif(not numba_available(), reason="numba not installed (pip install 'ssdm[fast]')")
+
+PARAMS = [
+    (2.3, 18.38, 3.0, 2.0, 1.25, 0.08),  # kitti2015: P1 / alpha1 on one side of the vertical scans
+    (4.0, 55.72, 3.0, 2.5, 1.0, 0.5),  # alpha1 = 1: two penalties
+    (1.0, 4.0, 1.0, 1.0, 1.0, float("inf")),  # no edges at all
+]
+
+
+def _similarity(batch=2, ndisp=9, height=7, width=13, seed=0):
+    """Zoo-like similarities: (B, D+1, H, W) disparity-innermost, -inf where x < d."""
+    g = torch.Generator().manual_seed(seed)
+    sim = torch.rand(batch, height, width, ndisp, generator=g).permute(0, 3, 1, 2)
+    x = torch.arange(width).view(1, 1, 1, width)
+    d = torch.arange(ndisp).view(1, ndisp, 1, 1)
+    sim = torch.where(x >= d, sim, torch.full_like(sim, float("-inf")))
+    images = torch.randn(2, batch, 1, height, width, generator=g)
+    return sim, images[0], images[1]
+
+
+@pytest.mark.parametrize("params", PARAMS)
+@pytest.mark.parametrize("sign", [-1, 1, [-1, 1]])
+def test_sgm_numba_gives_the_torch_floats(params, sign):
+    sim, ref, oth = _similarity()
+    cost = cost_from_similarity(sim)
+    for directions in [DIRECTIONS, *[[r] for r in DIRECTIONS], DIRECTIONS[:2], DIRECTIONS[2:], DIRECTIONS[1:]]:
+        expected = sgm(cost, ref, oth, *params, sign=sign, directions=directions, backend="torch")
+        ours = sgm(cost, ref, oth, *params, sign=sign, directions=directions, backend="numba")
+        assert torch.equal(ours, expected), directions
+
+
+@pytest.mark.parametrize("direction", DIRECTIONS)
+@pytest.mark.parametrize("sign", [-1, 1])
+def test_sgm_numba_matches_bruteforce(direction, sign):
+    g = torch.Generator().manual_seed(0)
+    cost = torch.rand(1, 5, 4, 7, generator=g)
+    ref = torch.rand(1, 1, 4, 7, generator=g) * 0.3
+    oth = torch.rand(1, 1, 4, 7, generator=g) * 0.3
+    args = dict(pi1=0.3, pi2=1.1, q1=3.0, q2=2.0, alpha1=1.5, tau_so=0.1)
+    ours = sgm(cost, ref, oth, sign=sign, directions=[direction], backend="numba", **args)[0].numpy()
+    expected = _sgm_reference(cost[0].double().numpy(), ref[0, 0].double().numpy(), oth[0, 0].double().numpy(),
+                              sign=sign, direction=direction, **args)  # fmt: skip
+    np.testing.assert_allclose(ours, expected, rtol=1e-5, atol=1e-5)
+
+
+@pytest.mark.parametrize("right_view", [False, True])
+@pytest.mark.parametrize("kind", ["cosine01", "negate"])
+def test_sgm_from_similarity_fuses_cost_and_right_view(right_view, kind):
+    """The compiled path never builds the cost or the right volume; it must give their floats, NaN and
+    all-invalid images included (impossible cells take the image's largest finite cost, 0 if none)."""
+    sim, ref, oth = _similarity(batch=3)
+    sim = sim.clone()
+    sim[0, 2, 3, 5] = float("nan")
+    sim[1] = float("-inf")  # no valid cell at all
+    args = PARAMS[0]
+    volume = right_volume_from_left(sim) if right_view else sim
+    sign = 1 if right_view else -1
+    expected = sgm(cost_from_similarity(volume, kind), ref, oth, *args, sign=sign, backend="torch")
+    ours = sgm_from_similarity(sim, ref, oth, *args, kind=kind, right_view=right_view, backend="numba")
+    assert torch.equal(ours, expected)
+    cost, disp = aggregate_similarity(sim, ref, oth, args, kind, sign, right_view, "numba")
+    assert torch.equal(disp, expected.argmin(dim=1))  # the first minimum, as torch's argmin
+
+
+def test_fill_mismatches_numba_gives_the_torch_values():
+    g = torch.Generator().manual_seed(1)
+    for trial in range(6):
+        disp = torch.randint(0, 20, (2, 13, 17), generator=g).float() + torch.rand(2, 13, 17, generator=g)
+        labels = torch.randint(0, 3, (2, 13, 17), generator=g, dtype=torch.uint8)
+        if trial == 0:
+            labels[0] = MISMATCH  # every ray leaves the image: the value stays
+        expected = fill_mismatches(disp, labels, backend="torch")
+        assert torch.equal(fill_mismatches(disp, labels, backend="numba"), expected)
+
+
+@pytest.mark.parametrize("size", [1, 3, 5, 7])
+def test_median_numba_gives_the_torch_values(size):
+    g = torch.Generator().manual_seed(2)
+    disp = torch.rand(2, 11, 14, generator=g) * 30
+    disp[1, 4, 4] = float("inf")  # left out of the count, as torch's finite count does
+    assert torch.equal(median_filter(disp, size, backend="numba"), median_filter(disp, size, backend="torch"))
+
+
+@pytest.mark.parametrize("sigma, threshold", [(1.0, 2.0), (4.64, 5.0), (7.74, 5.0)])
+def test_bilateral_numba_close_to_torch(sigma, threshold):
+    g = torch.Generator().manual_seed(3)
+    disp = (torch.rand(2, 23, 31, generator=g) * 30).round()
+    ours = bilateral_filter(disp, sigma, threshold, backend="numba")
+    # the same terms, summed in another order in float32
+    torch.testing.assert_close(ours, bilateral_filter(disp, sigma, threshold, backend="torch"), rtol=1e-5, atol=1e-4)
+
+
+@pytest.mark.parametrize("preset", ["kitti2012", "kitti2015", "middlebury"])
+@pytest.mark.parametrize("given_right", [False, True])
+def test_run_pipeline_backends_agree(preset, given_right):
+    sim, left, right = _synthetic(h=14, w=30)
+    sim = sim + 0.05 * torch.rand(sim.shape, generator=torch.Generator().manual_seed(7))
+    cfg = PipelineConfig.preset(preset, similarity="negate", pi1=0.05, pi2=0.2, lr_check=True)
+    sim_right = right_volume_from_left(sim) if given_right else None
+    before_blur = dataclasses.replace(cfg, stop_after="median")
+    exact = [run_pipeline(sim, sim_right, left, right, dataclasses.replace(before_blur, backend=b)) for b in ("torch", "numba")]
+    assert torch.equal(exact[0], exact[1])
+    full = [run_pipeline(sim, sim_right, left, right, dataclasses.replace(cfg, backend=b)) for b in ("torch", "numba")]
+    torch.testing.assert_close(full[1], full[0], rtol=1e-5, atol=1e-4)
+    assert (full[1][:, :, 8:] - 3).abs().max() < 0.5
+
+
+def test_backend_is_checked():
+    with pytest.raises(ValueError, match="auto, numba, torch"):
+        PipelineConfig(backend="cuda")
+    sim, ref, oth = _similarity(batch=1)
+    with pytest.raises(ValueError, match="valid: auto, torch, numba"):
+        sgm(cost_from_similarity(sim), ref, oth, 1.0, 2.0, backend="fast")
