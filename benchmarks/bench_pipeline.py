@@ -34,7 +34,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from datamodules.pairs import normalize_image  # noqa: E402
 from ssdm_lightning.metrics import bad_pixel_rate, wta_disparity  # noqa: E402
-from ssdm_lightning.pipeline import PipelineConfig, run_pipeline  # noqa: E402
+from ssdm_lightning.pipeline import PipelineConfig, PipelineWorkspace, run_pipeline  # noqa: E402
 
 
 def load_metric(spec: str, preset: str):
@@ -163,7 +163,8 @@ def step_timings(pair: dict, max_disparity: int, device: torch.device, backend: 
         del agg_l
         d = step("median", lambda: median_filter(d, cfg.median_size, backend=backend))
         step("bilateral", lambda: bilateral_filter(d, cfg.blur_sigma, cfg.blur_t, backend=backend))
-        _, t_all, t_all_first = best_of(lambda: run_pipeline(vol, None, left, right, cfg), device, repeat)
+        workspace = PipelineWorkspace()  # as ssdm test / predict keep over their images
+        _, t_all, t_all_first = best_of(lambda: run_pipeline(vol, None, left, right, cfg, workspace), device, repeat)
     h, w = pair["left"].shape
     print(f"# {pair['name']} {h}x{w}, D={max_disparity}; {torch.get_num_threads()} threads; backend {backend}; "
           f"best of {repeat} runs, seconds")  # fmt: skip
@@ -217,6 +218,7 @@ def main() -> None:
             f"{'pipe bad3':>9s} {'vol s/MP':>8s} {'pipe s/MP':>9s} {'pipe/vol':>8s} | {'fst vol s/MP':>12s}")  # fmt: skip
     print(head)
     print("-" * len(head))
+    workspace = PipelineWorkspace()  # as ssdm test / predict keep over their images
     for p in pairs:
         h, w = p["left"].shape
         mp = h * w / 1e6
@@ -230,7 +232,7 @@ def main() -> None:
         vol, t_vol, _ = best_of(lambda: similarity_volume(metric, left, right, p["max_disparity"]), device, args.repeat)
         wta_err = float(bad_pixel_rate(wta_disparity(vol).cpu(), gt, mask))
         cfg = PipelineConfig.preset(p["preset"], backend=args.backend)
-        disp, t_pipe, _ = best_of(lambda: run_pipeline(vol, None, left, right, cfg), device, args.repeat)
+        disp, t_pipe, _ = best_of(lambda: run_pipeline(vol, None, left, right, cfg, workspace), device, args.repeat)
         pipe_err = float(bad_pixel_rate(disp.cpu(), gt, mask))
         del vol
         with torch.no_grad():

@@ -12,7 +12,7 @@ from torch import nn
 import zoo
 
 from .metrics import StereoMetrics, bad_pixel_rate, wta_disparity
-from .pipeline import load_pipeline_config, run_pipeline
+from .pipeline import PipelineWorkspace, load_pipeline_config, run_pipeline
 from .report import ResultsTable
 from .strategies import get_strategy, list_strategies
 
@@ -114,6 +114,7 @@ class SSDMModule(L.LightningModule):
         self.wta_threshold = wta_threshold
         # similarities in [0, 1] become MC-CNN's -cos cost; others (minus a distance or a count) are negated
         self.pipeline_config = None
+        self.pipeline_workspace = PipelineWorkspace()  # scratch volumes reused over a loop of images
         if pipeline is not None:
             kind = "cosine01" if net in UNIT_SIMILARITY_MODELS else "negate"
             self.pipeline_config = load_pipeline_config(pipeline, similarity=kind)
@@ -212,7 +213,7 @@ class SSDMModule(L.LightningModule):
         volume = self(left, right, max_disparity)
         out = {"volume": volume, "wta": wta_disparity(volume)}
         if with_pipeline and self.pipeline_config is not None:
-            out["pipeline"] = run_pipeline(volume, None, left, right, self.pipeline_config)
+            out["pipeline"] = run_pipeline(volume, None, left, right, self.pipeline_config, self.pipeline_workspace)
         return out
 
     def _evaluate(self, batch: dict, stage: str) -> dict:
@@ -251,7 +252,11 @@ class SSDMModule(L.LightningModule):
         return self._evaluate(batch, "val")
 
     def on_validation_epoch_end(self) -> None:
+        self.pipeline_workspace.clear()  # free the pipeline's scratch volumes between evaluations
         self._log_metrics("val")
+
+    def on_predict_epoch_end(self) -> None:
+        self.pipeline_workspace.clear()
 
     def on_test_epoch_start(self) -> None:
         columns = ["wta_error"] + (["pipeline_error"] if self.pipeline_config is not None else [])
@@ -261,6 +266,7 @@ class SSDMModule(L.LightningModule):
         return self._evaluate(batch, "test")
 
     def on_test_epoch_end(self) -> None:
+        self.pipeline_workspace.clear()
         self._log_metrics("test")
         log_dir = self.trainer.log_dir if self._trainer is not None else None  # a collective under DDP
         if self.trainer.global_rank != 0 or not self.results.rows:

@@ -1,6 +1,7 @@
 """MC-CNN's stereo post-processing on similarity volumes ``(B, D+1, H, W)``: cross-based cost aggregation,
 semi-global matching, left-right check, sub-pixel, median and bilateral refinement (vectorised torch,
-CPU and CUDA). Entry point: :func:`run_pipeline` with a :class:`PipelineConfig`."""
+CPU and CUDA; compiled numba kernels on CPU when numba is installed, :mod:`.kernels`). Entry point:
+:func:`run_pipeline` with a :class:`PipelineConfig`."""
 
 from .aggregation import cbca, cross
 from .config import PRESETS, STEPS, PipelineConfig, load_pipeline_config
@@ -15,7 +16,7 @@ from .refine import (
     median_filter,
     subpixel,
 )
-from .run import aggregate_view, run_pipeline
+from .run import PipelineWorkspace, aggregate_view, run_pipeline
 from .sgm import sgm
 from .volume import SIMILARITY_KINDS, cost_from_similarity, right_volume_from_left
 
@@ -25,6 +26,7 @@ __all__ = [
     "STEPS",
     "load_pipeline_config",
     "run_pipeline",
+    "PipelineWorkspace",
     "aggregate_view",
     "cost_from_similarity",
     "right_volume_from_left",

@@ -27,12 +27,19 @@ def numba_available() -> bool:
 
 
 def set_kernel_threads(threads: int) -> None:
-    """Use at most ``threads`` numba threads (the pipeline follows ``torch.get_num_threads()``)."""
+    """Use at most ``threads`` numba threads (the pipeline follows ``torch.get_num_threads()``).
+
+    Launching numba's OpenMP thread pool resets the process's OpenMP thread count, which torch reads as its
+    own: torch's setting is put back after it."""
     kernels = numba_kernels()
     if kernels is not None:
         import numba
+        import torch
 
+        torch_threads = torch.get_num_threads()
         numba.set_num_threads(max(1, min(int(threads), numba.config.NUMBA_NUM_THREADS)))
+        if torch.get_num_threads() != torch_threads:
+            torch.set_num_threads(torch_threads)
 
 
 @functools.lru_cache(maxsize=1)
@@ -52,8 +59,8 @@ def numba_kernels() -> Any:
     # check it for wraparound, which stops LLVM vectorising; so the helpers take 1-D views of a pixel.
 
     @numba.njit(inline="always", fastmath=scan_math)
-    def scan_step(cost, oc, rc, a2, alo, ahi, m2, mlo, mhi, three, low, prev, cur, acc, first,
-                  tmp):  # pragma: no cover - compiled
+    def scan_step(cost, oc, rc, a2, alo, ahi, m2, mlo, mhi, three, low, prev, cur, acc, first, box,
+                  box_f):  # pragma: no cover - compiled
         """One SGM step at one pixel, its costs ``cost`` ``(D+1,)`` and the other image's edge classes at
         its matches ``oc`` ``(D+1,)``, from ``prev`` (``(D+3,)``, padded with +inf at both ends) into
         ``cur``, added to (``first``: written into) ``acc``; returns the new minimum. The float operations
@@ -78,23 +85,30 @@ def numba_kernels() -> Any:
                 t = (lo if lo < hi else hi) + (alo if agree else mlo)
                 best = t if t < best else best
             cur[d + 1] = (best + cost[d]) - low
-        return accumulate(cur, acc, first, tmp)
+        return accumulate(cur, acc, first, box, box_f)
 
     @numba.njit(inline="always", fastmath=scan_math)
-    def accumulate(cur, acc, first, tmp):  # pragma: no cover - compiled
-        """``acc (+)= cur[1:-1]``; returns ``min(cur[1:-1])``."""
+    def accumulate(cur, acc, first, box, box_f):  # pragma: no cover - compiled
+        """``acc (+)= cur[1:-1]``; returns ``min(cur[1:-1])``. The minimum runs on the floats' bits made
+        monotonic integers (``b ^ ((b >> 31) & 0x7FFFFFFF)``, exact for every non-NaN float): LLVM vectorises
+        an integer minimum, not a float one. ``box`` / ``box_f``: one int32 and its float32 view."""
         ndisp = acc.shape[0]
+        keys = cur.view(np.int32)
+        low_key = 0x7FFFFFFF
         if first:
             for d in range(ndisp):
-                v = cur[d + 1]
-                acc[d] = v
-                tmp[d] = v
+                acc[d] = cur[d + 1]
+                k = keys[d + 1]
+                k = k ^ ((k >> 31) & 0x7FFFFFFF)
+                low_key = k if k < low_key else low_key
         else:
             for d in range(ndisp):
-                v = cur[d + 1]
-                acc[d] += v
-                tmp[d] = v
-        return halving_min(tmp)
+                acc[d] += cur[d + 1]
+                k = keys[d + 1]
+                k = k ^ ((k >> 31) & 0x7FFFFFFF)
+                low_key = k if k < low_key else low_key
+        box[0] = low_key ^ ((low_key >> 31) & 0x7FFFFFFF)
+        return box_f[0]
 
     @numba.njit(inline="always", fastmath=scan_math)
     def halving_min(tmp):  # pragma: no cover - compiled
@@ -114,6 +128,12 @@ def numba_kernels() -> Any:
             low = p if p < low else low
         return low
 
+    @numba.njit(inline="always", fastmath=scan_math)
+    def copy_costs(source, target):  # pragma: no cover - compiled
+        """``target[:D+1] = source`` (a slice assignment is several times slower than this loop)."""
+        for d in range(source.shape[0]):
+            target[d] = source[d]
+
     @numba.njit(inline="always")
     def padded_length(ndisp):  # pragma: no cover - compiled
         """D+1 rounded up to a multiple of 16: the scans run over whole vectors, the padding +inf (no
@@ -128,10 +148,10 @@ def numba_kernels() -> Any:
         return np.full(size, np.inf, dtype=np.float32)
 
     @numba.njit(inline="always", fastmath=scan_math)
-    def scan_start(cost, prev, acc, first, tmp):  # pragma: no cover - compiled
+    def scan_start(cost, prev, acc, first, box, box_f):  # pragma: no cover - compiled
         for d in range(cost.shape[0]):
             prev[d + 1] = cost[d]
-        return accumulate(prev, acc, first, tmp)
+        return accumulate(prev, acc, first, box, box_f)
 
     @numba.njit(inline="always", fastmath=scan_math)
     def read_costs(src, bits, scale, offset, worst, out):  # pragma: no cover - compiled
@@ -146,34 +166,63 @@ def numba_kernels() -> Any:
     def read_shifted_costs(src_row, bits_row, x, scale, offset, worst, out):  # pragma: no cover - compiled
         """:func:`read_costs` of the right view's pixel ``x`` from the left view's row of cells ``src_row``
         ``(W, D+1)``: cell d is ``src_row[x + d, d]``, ``worst`` where ``x + d`` leaves the image."""
-        width = src_row.shape[0]
-        for d in range(out.shape[0]):
-            xx = x + d
-            if xx < width:
-                c = src_row[xx, d] * scale + offset
-                finite = (bits_row[xx, d] & 0x7F800000) != 0x7F800000
-                out[d] = c if finite and np.abs(c) < np.inf else worst
-            else:
-                out[d] = worst
+        inside = min(out.shape[0], src_row.shape[0] - x)
+        for d in range(inside):
+            c = src_row[x + d, d] * scale + offset
+            finite = (bits_row[x + d, d] & 0x7F800000) != 0x7F800000
+            out[d] = c if finite and np.abs(c) < np.inf else worst
+        for d in range(max(inside, 0), out.shape[0]):
+            out[d] = worst
 
-    @numba.njit(parallel=True, cache=True)
-    def worst_costs(src, scale, offset):  # pragma: no cover - compiled
+    @numba.njit(inline="always", fastmath=scan_math)
+    def halving_max(tmp):  # pragma: no cover - compiled
+        """The maximum of ``tmp`` (a power of two >= 16 long), which it overwrites."""
+        m = tmp.shape[0]
+        while m > 16:
+            h = m // 2
+            for d in range(h):
+                p = tmp[d]
+                q = tmp[d + h]
+                tmp[d] = p if p > q else q
+            m = h
+        high = np.float32(-np.inf)
+        for d in range(m):
+            p = tmp[d]
+            high = p if p > high else high
+        return high
+
+    @numba.njit(parallel=True, cache=True, fastmath=scan_math)
+    def worst_costs(src, bits, scale, offset):  # pragma: no cover - compiled
         """The largest finite ``src * scale + offset`` of ``(H, W, D+1)`` float32 cells, and of those with
-        ``x >= d`` (the cells of the right view's volume); -inf where there is none."""
+        ``x >= d`` (the cells of the right view's volume); -inf where there is none. A pixel's costs go
+        through a buffer (-inf where not finite) whose maximum is found by halving, which vectorises."""
         height, width, ndisp = src.shape
         row_all = np.full(height, -np.inf, dtype=np.float32)
         row_shift = np.full(height, -np.inf, dtype=np.float32)
         for y in numba.prange(height):
+            tmp = np.empty(ndisp, dtype=np.float32)
+            size = 16  # a power of two >= D+1: the halvings write below size / 2 < D+1, the tail stays -inf
+            while size < ndisp:
+                size *= 2
+            buf = np.full(size, -np.inf, dtype=np.float32)
             m_all = np.float32(-np.inf)
             m_shift = np.float32(-np.inf)
             for x in range(width):
+                cells = src[y, x]
+                cell_bits = bits[y, x]
                 for d in range(ndisp):
-                    c = src[y, x, d] * scale + offset
-                    if np.isfinite(c):
-                        if c > m_all:
-                            m_all = c
-                        if x >= d and c > m_shift:
-                            m_shift = c
+                    c = cells[d] * scale + offset
+                    finite = (cell_bits[d] & 0x7F800000) != 0x7F800000
+                    tmp[d] = c if finite and np.abs(c) < np.inf else np.float32(-np.inf)
+                for d in range(ndisp):
+                    buf[d] = tmp[d]
+                high = halving_max(buf)
+                m_all = high if high > m_all else m_all
+                if x < ndisp - 1:  # the right view has only d <= x here
+                    for d in range(ndisp):
+                        buf[d] = tmp[d] if d <= x else np.float32(-np.inf)
+                    high = halving_max(buf)
+                m_shift = high if high > m_shift else m_shift
             row_all[y] = m_all
             row_shift[y] = m_shift
         return row_all.max(), row_shift.max()
@@ -182,8 +231,7 @@ def numba_kernels() -> Any:
     def sgm_rows(src, bits, scale, offset, worst, shift, ref_codes, oth_codes, sign, agree, mixed, three, run,
                  acc, n_chunks, costs_out):  # pragma: no cover - compiled
         """The horizontal scans (directions 0: left-to-right, 1: right-to-left, where ``run``) of every row:
-        ``acc[y, x, :] = L_0 + L_1``. A row's costs are converted once into a buffer that stays in cache
-        for both scans, its sum is copied out once; chunks of rows in parallel.
+        ``acc[y, x, :] = L_0 + L_1``; chunks of rows in parallel.
 
         src, bits ``(H, W, D+1)`` float32 cells and their bits (with ``shift`` the left view's, read as the
         right view's: :func:`read_shifted_costs`; ``costs_out`` ``(H, W, D+1)`` then receives the right view's
@@ -196,37 +244,38 @@ def numba_kernels() -> Any:
         inf = np.float32(np.inf)
         padded = padded_length(ndisp)
         for chunk in numba.prange(n_chunks):
-            row = np.full((width, padded), inf, dtype=np.float32)
-            total = np.empty((width, padded), dtype=np.float32)
-            tmp = min_scratch(padded)
+            cost = np.full(padded, inf, dtype=np.float32)  # one pixel's costs, +inf padding
+            box = np.empty(1, dtype=np.int32)
+            box_f = box.view(np.float32)
             prev = np.full(padded + 2, inf, dtype=np.float32)
             cur = np.full(padded + 2, inf, dtype=np.float32)
             for y in range(chunk * height // n_chunks, (chunk + 1) * height // n_chunks):
-                for x in range(width):
-                    if shift:
-                        read_shifted_costs(src[y], bits[y], x, scale, offset, worst, row[x, :ndisp])
-                    else:
-                        read_costs(src[y, x], bits[y, x], scale, offset, worst, row[x, :ndisp])
-                if shift:
-                    costs_out[y] = row[:, :ndisp]
+                if shift:  # the right view's costs of the row, straight into their volume
+                    for x in range(width):
+                        read_shifted_costs(src[y], bits[y], x, scale, offset, worst, costs_out[y, x])
                 first = True
                 for r in range(2):
                     if not run[r]:
                         continue
                     forward = r == 0
-                    x = 0 if forward else width - 1
-                    low = scan_start(row[x], prev, total[x], first, tmp)
                     oc_row = oth_codes[r, y]
-                    for k in range(1, width):
+                    # a pixel's costs are converted again in each scan: a buffer of the whole row's (with
+                    # the row's sums, 2.3 MB) would not stay in a 2 MB L2 cache
+                    for k in range(width):
                         x = k if forward else width - 1 - k
+                        if shift:
+                            copy_costs(costs_out[y, x], cost)
+                        else:
+                            read_costs(src[y, x], bits[y, x], scale, offset, worst, cost[:ndisp])
+                        if k == 0:
+                            low = scan_start(cost, prev, acc[y, x], first, box, box_f)
+                            continue
                         start = x if sign > 0 else width - 1 - x
-                        low = scan_step(row[x], oc_row[start : start + padded], ref_codes[r, y, x], agree[r, 0, y, x],
+                        low = scan_step(cost, oc_row[start : start + padded], ref_codes[r, y, x], agree[r, 0, y, x],
                                         agree[r, 1, y, x], agree[r, 2, y, x], mixed[r, 0], mixed[r, 1],
-                                        mixed[r, 2], three[r], low, prev, cur, total[x], first, tmp)  # fmt: skip
+                                        mixed[r, 2], three[r], low, prev, cur, acc[y, x], first, box, box_f)  # fmt: skip
                         prev, cur = cur, prev
                     first = False
-                if not first:
-                    acc[y] = total[:, :ndisp]
 
     @numba.njit(parallel=True, cache=True, fastmath=scan_math)
     def sgm_columns(src, bits, scale, offset, worst, shift, ref_codes, oth_codes, sign, agree, mixed, three, run,
@@ -240,6 +289,8 @@ def numba_kernels() -> Any:
         inf = np.float32(np.inf)
         n_blocks = (width + block - 1) // block
         divisor = np.float32(n_dirs)
+        # x / n == x * (1 / n) exactly where 1 / n is a power of two (both the rounded x / n); else divide
+        scale_by = np.float32(1.0 / n_dirs) if n_dirs in (1, 2, 4) else np.float32(0.0)
         padded = padded_length(ndisp)
         for blk in numba.prange(n_blocks):
             x0 = blk * block
@@ -251,7 +302,8 @@ def numba_kernels() -> Any:
             lows = np.empty(lanes, dtype=np.float32)
             cost = np.full(padded, inf, dtype=np.float32)
             total = np.full(padded, inf, dtype=np.float32)
-            tmp = min_scratch(padded)
+            box = np.empty(1, dtype=np.int32)
+            box_f = box.view(np.float32)
             scanned = False
             for r in range(2, 4):
                 if not run[r]:
@@ -267,17 +319,18 @@ def numba_kernels() -> Any:
                         else:
                             read_costs(src[y, x], bits[y, x], scale, offset, worst, cost[:ndisp])
                         if k == 0:
-                            lows[i] = scan_start(cost, prev[i], down[y * lanes + i], not scanned, tmp)
+                            lows[i] = scan_start(cost, prev[i], down[y * lanes + i], not scanned, box, box_f)
                         else:
                             start = x if sign > 0 else width - 1 - x
                             lows[i] = scan_step(cost, oc_row[start : start + padded], ref_codes[r, y, x],
                                                 agree[r, 0, y, x], agree[r, 1, y, x], agree[r, 2, y, x],
                                                 mixed[r, 0], mixed[r, 1], mixed[r, 2], three[r], lows[i], prev[i],
-                                                cur[i], down[y * lanes + i], not scanned, tmp)  # fmt: skip
+                                                cur[i], down[y * lanes + i], not scanned, box, box_f)  # fmt: skip
                     if k > 0:
                         prev, cur = cur, prev
                 scanned = True
             # the mean and its argmin, pixel by pixel
+            total_keys = total.view(np.int32)
             for y in range(height):
                 for i in range(lanes):
                     out = acc[y, x0 + i]
@@ -291,15 +344,23 @@ def numba_kernels() -> Any:
                     else:
                         for d in range(ndisp):
                             total[d] = out[d]
-                    for d in range(padded):  # the padding stays +inf
-                        value = total[d] / divisor
-                        total[d] = value
-                        tmp[d] = value
+                    if scale_by > 0:
+                        for d in range(ndisp):
+                            total[d] = total[d] * scale_by
+                    else:
+                        for d in range(ndisp):
+                            total[d] = total[d] / divisor
                     if store_mean:
                         for d in range(ndisp):
                             out[d] = total[d]
-                    lowest = halving_min(tmp)
-                    best = padded  # the first d at the minimum: an integer minimum, which vectorises
+                    low_key = 0x7FFFFFFF  # the minimum on monotonic integer keys, as in accumulate
+                    for d in range(padded):  # the padding stays +inf
+                        k = total_keys[d]
+                        k = k ^ ((k >> 31) & 0x7FFFFFFF)
+                        low_key = k if k < low_key else low_key
+                    box[0] = low_key ^ ((low_key >> 31) & 0x7FFFFFFF)
+                    lowest = box_f[0]
+                    best = padded  # the first d at the minimum (-0 == +0, as torch's argmin): an integer min
                     for d in range(padded):
                         best = d if (total[d] == lowest and d < best) else best
                     disp[y, x0 + i] = best if best < ndisp else 0

@@ -10,7 +10,30 @@ from .refine import fill_mismatches, fill_occlusions, lr_check, median_filter, s
 from .sgm import aggregate_similarity, sgm, use_numba, worst_costs
 from .volume import check_image, check_volume, cost_from_similarity, right_volume_from_left
 
-__all__ = ["run_pipeline", "aggregate_view"]
+__all__ = ["run_pipeline", "aggregate_view", "PipelineWorkspace"]
+
+
+class PipelineWorkspace:
+    """Scratch volumes of :func:`run_pipeline` kept from one call to the next (images of one size): the
+    compiled SGM works in two float32 ``(B, H, W, D+1)`` volumes, and fresh memory costs its first touch
+    (about 0.1 s per 400 MB on a typical machine, up to 1 s on a VM that hands pages back to its host).
+    ``ssdm test`` / ``predict`` keep one for a loop over images and :meth:`clear` it at the end; without
+    one each call allocates its own."""
+
+    def __init__(self) -> None:
+        self._buffers: dict[str, torch.Tensor] = {}
+
+    def get(self, name: str, shape: tuple[int, ...]) -> torch.Tensor:
+        """The float32 CPU buffer ``name`` of ``shape`` (a new one where the shape changed)."""
+        buffer = self._buffers.get(name)
+        if buffer is None or tuple(buffer.shape) != tuple(shape):
+            self._buffers.pop(name, None)  # free the old one before allocating its successor
+            buffer = self._buffers[name] = torch.empty(shape)
+        return buffer
+
+    def clear(self) -> None:
+        """Free the buffers."""
+        self._buffers.clear()
 
 
 def aggregate_view(
@@ -47,6 +70,7 @@ def run_pipeline(
     left_image: torch.Tensor,
     right_image: torch.Tensor,
     config: PipelineConfig | None = None,
+    workspace: PipelineWorkspace | None = None,
 ) -> torch.Tensor:
     """MC-CNN's stereo method after the network: aggregation, SGM, left-right check, refinement.
 
@@ -62,6 +86,7 @@ def run_pipeline(
         left_image, right_image: ``(B, 1, H, W)`` gray, MC-CNN-normalised (zero mean, unit std per image,
             as ``pair_to_sample`` gives): ``tau_so`` and ``cbca_tau1`` are in those units.
         config: settings; ``PipelineConfig()`` (KITTI 2015 fst values) by default.
+        workspace: scratch volumes to reuse across calls (:class:`PipelineWorkspace`); None allocates.
 
     Returns:
         ``(B, H, W)`` float32 disparity on the input's device.
@@ -92,14 +117,16 @@ def run_pipeline(
         # view goes first, so that only its disparity is kept while the left view is aggregated.
         params = (config.pi1, config.pi2, config.q1, config.q2, config.alpha1, config.tau_so)
         batch, _, height, width = similarity_left.shape
-        buffer = torch.empty(batch, height, width, ndisp)  # both views work in it
+        shape = (batch, height, width, ndisp)
+        buffer = torch.empty(shape) if workspace is None else workspace.get("sums", shape)  # both views'
+        right_costs = None if workspace is None else workspace.get("right_costs", shape[1:])
         worst = worst_costs(similarity_left, config.similarity)
         if use_lr:
             right_given = similarity_right is not None
             _, disp_right = aggregate_similarity(
                 similarity_right if right_given else similarity_left, right_image, left_image, params,
                 config.similarity, 1, not right_given, config.backend, buffer, with_costs=False,
-                worst=None if right_given else worst,
+                worst=None if right_given else worst, costs_buffer=right_costs,
             )  # fmt: skip
             disp_right = disp_right.float()
         cost_left, disp = aggregate_similarity(

@@ -200,7 +200,8 @@ def worst_costs(similarity: torch.Tensor, kind: str = "cosine01") -> list[tuple[
     set_kernel_threads(torch.get_num_threads())
     out = []
     for b in range(similarity.shape[0]):
-        pair = kernels.worst_costs(_numpy_cells(similarity[b].permute(1, 2, 0)), np.float32(scale), np.float32(offset))
+        cells = _numpy_cells(similarity[b].permute(1, 2, 0))
+        pair = kernels.worst_costs(cells, cells.view(np.uint32), np.float32(scale), np.float32(offset))
         out.append(tuple(float(w) if np.isfinite(w) else 0.0 for w in pair))
     return out
 
@@ -217,6 +218,7 @@ def aggregate_similarity(
     out: torch.Tensor | None = None,
     with_costs: bool = True,
     worst: list[tuple[float, float]] | None = None,
+    costs_buffer: torch.Tensor | None = None,
 ) -> tuple[torch.Tensor | None, torch.Tensor]:
     """SGM of one view's cost and its WTA disparity, as :func:`run_pipeline` needs them.
 
@@ -229,6 +231,7 @@ def aggregate_similarity(
             views: the first touch of fresh memory is not free).
         with_costs: False: the disparity alone (the costs come back as None).
         worst: :func:`worst_costs` of ``similarity`` if already known (compiled backend).
+        costs_buffer: a float32 CPU ``(H, W, D+1)`` tensor for the right view's costs (with ``shift``).
 
     Returns:
         ``(B, D+1, H, W)`` aggregated costs (or None) and ``(B, H, W)`` int64 argmin over d (the first
@@ -247,7 +250,7 @@ def aggregate_similarity(
         (_numpy_cells(similarity[b].permute(1, 2, 0)), scale, offset, worst[b][1 if shift else 0], shift)
         for b in range(similarity.shape[0])
     ]  # fmt: skip
-    cost, disp = _sgm_numba(sources, ref_image, other_image, params, signs, DIRECTIONS, out, with_costs)
+    cost, disp = _sgm_numba(sources, ref_image, other_image, params, signs, DIRECTIONS, out, with_costs, costs_buffer)
     return (cost.to(similarity.device) if cost is not None else None), disp.to(similarity.device)
 
 
@@ -260,12 +263,13 @@ COLUMN_BLOCK = 16  # columns per vertical-scan task: its top-down costs, (H, blo
 
 
 def _sgm_numba(
-    sources, ref_image, other_image, params, signs, directions, out=None, store_mean=True
+    sources, ref_image, other_image, params, signs, directions, out=None, store_mean=True, costs_buffer=None
 ) -> tuple[torch.Tensor | None, torch.Tensor]:
     """The compiled scans. ``sources``: per batch item ``(cells, scale, offset, worst, shift)``: C-contiguous
     float32 ``(H, W, D+1)`` cells whose costs are ``cells * scale + offset``, ``worst`` where not finite
     (with ``shift``, the left view's cells read as the right view's). ``out``: an optional buffer;
-    without ``store_mean`` only the argmin is computed (the costs come back as None).
+    without ``store_mean`` only the argmin is computed (the costs come back as None); ``costs_buffer``: an
+    optional float32 ``(H, W, D+1)`` tensor for the right view's costs.
 
     Returns the mean aggregated costs ``(B, D+1, H, W)`` (disparity-innermost) and their argmin
     ``(B, H, W)`` int64, on the CPU."""
@@ -304,7 +308,10 @@ def _sgm_numba(
             acc[b].numpy(),
         )  # fmt: skip
         if shift and has_rows:  # the row scans write the right view's costs for the column scans
-            costs = np.empty((height, width, ndisp), dtype=np.float32)
+            if costs_buffer is not None and tuple(costs_buffer.shape) == (height, width, ndisp):
+                costs = costs_buffer.numpy()
+            else:
+                costs = np.empty((height, width, ndisp), dtype=np.float32)
             kernels.sgm_rows(*args, min(height, 4 * threads), costs)
             args = (costs, costs.view(np.uint32), np.float32(1.0), np.float32(0.0), np.float32(np.inf), False) + args[6:]
         elif has_rows:

@@ -137,3 +137,29 @@ def test_backend_is_checked():
     sim, ref, oth = _similarity(batch=1)
     with pytest.raises(ValueError, match="valid: auto, torch, numba"):
         sgm(cost_from_similarity(sim), ref, oth, 1.0, 2.0, backend="fast")
+
+
+def test_workspace_reuses_its_buffers_and_changes_nothing():
+    from ssdm_lightning.pipeline import PipelineWorkspace
+
+    sim, left, right = _synthetic(h=14, w=30)
+    cfg = PipelineConfig.preset("kitti2015", similarity="negate", pi1=0.05, pi2=0.2)
+    workspace = PipelineWorkspace()
+    plain = run_pipeline(sim, None, left, right, cfg)
+    first = run_pipeline(sim, None, left, right, cfg, workspace)
+    held = workspace.get("sums", (1, 14, 30, sim.shape[1]))
+    again = run_pipeline(sim, None, left, right, cfg, workspace)
+    assert torch.equal(first, plain) and torch.equal(again, plain)
+    assert workspace.get("sums", (1, 14, 30, sim.shape[1])) is held  # the same memory, call after call
+    assert workspace.get("sums", (1, 7, 30, sim.shape[1])) is not held  # another size: a new buffer
+    workspace.clear()
+
+
+def test_kernels_leave_torch_threads_as_they_were():
+    threads = torch.get_num_threads()
+    try:
+        torch.set_num_threads(1)
+        median_filter(torch.rand(1, 9, 9), 3, backend="numba")
+        assert torch.get_num_threads() == 1
+    finally:
+        torch.set_num_threads(threads)
