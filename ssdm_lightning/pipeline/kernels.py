@@ -6,8 +6,10 @@ kernels make one pass per direction, every lane of a scan in parallel over numba
 view's cost volume from the similarity volume in one pass (the conversion, the right view's shift and the
 fill of impossible cells together), so that the pipeline costs about what the cost volume did.
 
-They give the same floats as the torch steps: the same float32 operations in the same order (no fast-math),
-which the tests check cell for cell.
+SGM, mismatch filling and the median give the same floats as the torch steps: the same float32 operations in
+the same order (the only fast-math flag is "no NaN", true once impossible cells are filled; minima, exact in
+any order, run on integer keys), which the tests check cell for cell. The bilateral filter sums its terms in
+another order (about 1e-5 px apart).
 """
 
 from __future__ import annotations
@@ -111,24 +113,6 @@ def numba_kernels() -> Any:
         return box_f[0]
 
     @numba.njit(inline="always", fastmath=scan_math)
-    def halving_min(tmp):  # pragma: no cover - compiled
-        """The minimum of ``tmp`` (a power of two >= 16 long, +inf past D+1), which it overwrites: LLVM
-        vectorises the halvings but not a running float minimum, and a minimum is exact in any order."""
-        m = tmp.shape[0]
-        while m > 16:  # the halvings write below m / 2 < D+1 only: the +inf tail stays
-            h = m // 2
-            for d in range(h):
-                p = tmp[d]
-                q = tmp[d + h]
-                tmp[d] = p if p < q else q
-            m = h
-        low = np.float32(np.inf)
-        for d in range(m):
-            p = tmp[d]
-            low = p if p < low else low
-        return low
-
-    @numba.njit(inline="always", fastmath=scan_math)
     def copy_costs(source, target):  # pragma: no cover - compiled
         """``target[:D+1] = source`` (a slice assignment is several times slower than this loop)."""
         for d in range(source.shape[0]):
@@ -139,13 +123,6 @@ def numba_kernels() -> Any:
         """D+1 rounded up to a multiple of 16: the scans run over whole vectors, the padding +inf (no
         scalar remainder loop, which cost a third of the time at D+1 = 229)."""
         return (ndisp + 15) // 16 * 16
-
-    @numba.njit(inline="always")
-    def min_scratch(ndisp):  # pragma: no cover - compiled
-        size = 16
-        while size < ndisp:
-            size *= 2
-        return np.full(size, np.inf, dtype=np.float32)
 
     @numba.njit(inline="always", fastmath=scan_math)
     def scan_start(cost, prev, acc, first, box, box_f):  # pragma: no cover - compiled
