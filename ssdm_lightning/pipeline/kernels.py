@@ -2,9 +2,10 @@
 
 The torch steps are vectorised along a scan line or over pixels, and on CPU they pay for every
 elementwise pass over a volume of ``H * W * (D+1)`` cells: SGM makes about twenty per scan step. These
-kernels make one pass per direction, every lane of a scan in parallel over numba's threads, and build a
-view's cost volume from the similarity volume in one pass (the conversion, the right view's shift and the
-fill of impossible cells together), so that the pipeline costs about what the cost volume did.
+kernels make one pass per direction, the lanes of a scan in parallel over numba's threads, and read the
+similarity volume directly: the conversion to a cost and the fill of impossible cells happen as a pixel's
+cells are read, and only the right view's costs are written once (by its row scans, for its column scans).
+The pipeline then costs less than the network's cost volume (KITTI, D = 228: 0.8x on 2 cores).
 
 SGM, mismatch filling and the median give the same floats as the torch steps: the same float32 operations in
 the same order (the only fast-math flag is "no NaN", true once impossible cells are filled; minima, exact in
@@ -19,9 +20,6 @@ from types import SimpleNamespace
 from typing import Any
 
 __all__ = ["numba_kernels", "numba_available", "set_kernel_threads"]
-
-_VERTICAL_BLOCK = 32  # columns a vertical-scan task owns: (block, D+1) rows of state stay in cache
-
 
 def numba_available() -> bool:
     """Whether the compiled kernels can be used (numba importable)."""
