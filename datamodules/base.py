@@ -107,10 +107,15 @@ class StereoDataModule(L.LightningDataModule):
         if trainer is not None:
             sampler.set_epoch(trainer.current_epoch)
             epoch_loop = trainer.fit_loop.epoch_loop
-            if epoch_loop.restarting:
+            done = epoch_loop.batch_progress.current.ready
+            if epoch_loop.restarting and done < sampler.num_samples:
                 # batches of this epoch already trained before the checkpoint ("ready" counts the one whose
                 # on_train_batch_end saved it; "completed" is incremented only after that hook)
-                sampler.resume_at(epoch_loop.batch_progress.current.ready)
+                sampler.resume_at(done)
+            elif epoch_loop.restarting:
+                # a checkpoint of an epoch's last batch: Lightning goes on with the next epoch, from its first
+                # batch, without setting the sampler's epoch (it would replay this epoch's keys)
+                sampler.set_epoch(trainer.current_epoch + 1)
         return sampler
 
     def train_dataloader(self) -> DataLoader:

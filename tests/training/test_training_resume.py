@@ -82,3 +82,22 @@ def test_kill_and_resume_matches_uninterrupted_run(tmp_path):
     # same seed, same batches, same optimizer state: equal to float32 round-off (CPU kernels are deterministic)
     for name, value in _weights(_last(killed)).items():
         torch.testing.assert_close(value, reference[name], rtol=0, atol=1e-6)
+
+
+@pytest.mark.parametrize("stop_at", [4, 6])
+def test_resume_from_an_epoch_end_and_mid_epoch_matches_uninterrupted_run(tmp_path, stop_at):
+    """A checkpoint of an epoch's last batch (step 4 of 4-batch epochs) resumes at the next epoch's first
+    batch; it once replayed the finished epoch's batches (the kill test above hit it when its kill landed
+    before last.ckpt reached step 5)."""
+    straight, stopped = tmp_path / "straight", tmp_path / "stopped"
+    straight.mkdir()
+    stopped.mkdir()
+    short = [*ARGS, "--trainer.max_steps", "12"]
+    for cwd, extra in ((straight, []), (stopped, ["--trainer.max_steps", str(stop_at)]), (stopped, ["--ckpt_path", "last"])):
+        env = dict(os.environ, PYTHONPATH=str(REPO))
+        proc = subprocess.run([sys.executable, "-m", "ssdm_lightning.cli", "fit", *short, *extra], cwd=cwd, env=env,
+                              capture_output=True, text=True, timeout=300)  # fmt: skip
+        assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
+    reference = _weights(_last(straight))
+    for name, value in _weights(_last(stopped)).items():
+        torch.testing.assert_close(value, reference[name], rtol=0, atol=1e-6)
