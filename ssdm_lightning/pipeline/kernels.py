@@ -17,13 +17,35 @@ from __future__ import annotations
 
 import functools
 from types import SimpleNamespace
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-__all__ = ["numba_kernels", "numba_available", "set_kernel_threads"]
+if TYPE_CHECKING:
+    import torch
+
+__all__ = ["BACKENDS", "numba_kernels", "numba_available", "ready_kernels", "set_kernel_threads", "use_numba"]
+
+BACKENDS = ("auto", "torch", "numba")
+
 
 def numba_available() -> bool:
     """Whether the compiled kernels can be used (numba importable)."""
     return numba_kernels() is not None
+
+
+def use_numba(device: torch.device, backend: str) -> bool:
+    """Whether ``backend`` (one of :data:`BACKENDS`) means the compiled kernels for a tensor on ``device``:
+    ``"auto"`` takes them on CPU when numba is importable; ``"numba"`` on CUDA copies to the CPU."""
+    if backend == "numba":
+        return True
+    return backend == "auto" and device.type == "cpu" and numba_available()
+
+
+def ready_kernels() -> Any:
+    """The compiled kernels, their thread count set to torch's (:func:`set_kernel_threads`)."""
+    import torch
+
+    set_kernel_threads(torch.get_num_threads())
+    return numba_kernels()
 
 
 def set_kernel_threads(threads: int) -> None:

@@ -10,6 +10,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from .kernels import ready_kernels, use_numba
 from .volume import check_volume
 
 __all__ = [
@@ -121,8 +122,6 @@ def fill_mismatches(disp: torch.Tensor, labels: torch.Tensor, block: int = 16, b
     pts = torch.nonzero(labels == MISMATCH)  # (M, 3): b, y, x
     if pts.shape[0] == 0:
         return disp
-    from .sgm import use_numba  # the backend rule SGM follows
-
     if use_numba(disp.device, backend):
         return _fill_mismatches_numba(disp, labels, pts)
     dirs = torch.tensor(MISMATCH_DIRECTIONS, dtype=torch.float64, device=disp.device)  # (16, 2)
@@ -163,12 +162,7 @@ def fill_mismatches(disp: torch.Tensor, labels: torch.Tensor, block: int = 16, b
 
 
 def _fill_mismatches_numba(disp: torch.Tensor, labels: torch.Tensor, pts: torch.Tensor) -> torch.Tensor:
-    import numpy as np
-
-    from .kernels import numba_kernels, set_kernel_threads
-
-    set_kernel_threads(torch.get_num_threads())
-    kernel = numba_kernels().fill_mismatches
+    kernel = ready_kernels().fill_mismatches
     source = disp.detach().cpu().contiguous()
     out = source.clone()
     lab = labels.detach().cpu().to(torch.uint8).contiguous()
@@ -221,16 +215,12 @@ def median_filter(disp: torch.Tensor, size: int = 5, backend: str = "auto") -> t
         raise ValueError(f"size must be an odd positive integer, got {size}")
     if size == 1:
         return disp.clone()
-    from .sgm import use_numba
-
     if use_numba(disp.device, backend):
-        from .kernels import numba_kernels, set_kernel_threads
-
-        set_kernel_threads(torch.get_num_threads())
+        kernel = ready_kernels().median_filter
         source = disp.detach().float().cpu().contiguous()
         out = torch.empty_like(source)
         for b in range(source.shape[0]):
-            numba_kernels().median_filter(source[b].numpy(), size // 2, out[b].numpy())
+            kernel(source[b].numpy(), size // 2, out[b].numpy())
         return out.to(device=disp.device, dtype=disp.dtype)
     batch, height, width = disp.shape
     r = size // 2
@@ -264,17 +254,13 @@ def bilateral_filter(
     offsets = torch.arange(-r, r + 1, device=disp.device, dtype=torch.float32)
     weight_x = torch.exp(-(offsets**2) / (2 * sigma * sigma))  # (2r+1,)
     row_weights = [weight_x * float(math.exp(-((k - r) ** 2) / (2 * sigma * sigma))) for k in range(2 * r + 1)]
-    from .sgm import use_numba
-
     if use_numba(disp.device, backend):
-        from .kernels import numba_kernels, set_kernel_threads
-
-        set_kernel_threads(torch.get_num_threads())
-        weights = torch.stack(row_weights).contiguous()  # (2r+1, 2r+1): the torch path's float32 weights
+        kernel = ready_kernels().bilateral_filter
+        weights = torch.stack(row_weights).cpu().numpy()  # (2r+1, 2r+1): the torch path's float32 weights
         source = src.detach().cpu().contiguous()
         out = torch.empty_like(source)
         for b in range(batch):
-            numba_kernels().bilateral_filter(source[b].numpy(), weights.cpu().numpy(), np.float32(threshold), out[b].numpy())
+            kernel(source[b].numpy(), weights, np.float32(threshold), out[b].numpy())
         return out.to(device=disp.device, dtype=disp.dtype)
     padded = F.pad(src[:, None], (r, r, r, r), value=float("nan"))[:, 0]  # (B, H+2r, W+2r)
     values = torch.nan_to_num(padded)  # NaN outside the image -> 0 (once, not per kernel row)

@@ -19,7 +19,7 @@ from collections.abc import Sequence
 import numpy as np
 import torch
 
-from .kernels import numba_available, numba_kernels, set_kernel_threads
+from .kernels import BACKENDS, numba_available, ready_kernels, use_numba
 from .volume import SIMILARITY_KINDS, check_image, check_volume, cost_from_similarity, right_volume_from_left
 
 __all__ = ["sgm", "sgm_from_similarity", "use_numba", "DIRECTIONS", "BACKENDS"]
@@ -62,9 +62,6 @@ def _edge_codes(
     return code(ref_edges, 3.0), code(torch.cat([mirrored, outside], dim=-1), 2.0)
 
 
-BACKENDS = ("auto", "torch", "numba")
-
-
 class _Direction:
     """What one scan direction needs: edge classes and the penalties (see :func:`_edge_codes`)."""
 
@@ -103,14 +100,6 @@ def _check_sgm_args(cost, ref_image, other_image, sign, directions, backend) -> 
     if backend == "numba" and not numba_available():
         raise ValueError("backend 'numba' needs numba (pip install 'ssdm[fast]'); use backend='torch'")
     return signs
-
-
-def use_numba(device: torch.device, backend: str) -> bool:
-    """Whether ``backend`` (one of :data:`BACKENDS`) means the compiled kernels for a volume on ``device``:
-    ``"auto"`` takes them on CPU when numba is importable; ``"numba"`` on CUDA copies to the CPU."""
-    if backend == "numba":
-        return True
-    return backend == "auto" and device.type == "cpu" and numba_available()
 
 
 def sgm(
@@ -196,8 +185,7 @@ def worst_costs(similarity: torch.Tensor, kind: str = "cosine01") -> list[tuple[
     value ``cost_from_similarity`` gives impossible cells; 0.0 for an image without a finite cell), in one
     compiled pass over ``similarity`` ``(B, D+1, H, W)``. Needs numba."""
     offset, scale = SIMILARITY_KINDS[kind]
-    kernels = numba_kernels()
-    set_kernel_threads(torch.get_num_threads())
+    kernels = ready_kernels()
     out = []
     for b in range(similarity.shape[0]):
         cells = _numpy_cells(similarity[b].permute(1, 2, 0))
@@ -259,7 +247,7 @@ def _numpy_cells(volume: torch.Tensor) -> np.ndarray:
     return np.ascontiguousarray(volume.detach().cpu().float().numpy())
 
 
-COLUMN_BLOCK = 16  # columns per vertical-scan task: its top-down costs, (H, block, D+1), stay in cache
+COLUMN_BLOCK = 16  # columns per vertical-scan task; its vertical sums, (H, block, D+1), wait in a local buffer
 
 
 def _sgm_numba(
@@ -274,9 +262,8 @@ def _sgm_numba(
     Returns the mean aggregated costs ``(B, D+1, H, W)`` (disparity-innermost) and their argmin
     ``(B, H, W)`` int64, on the CPU."""
     pi1, pi2, q1, q2, alpha1, tau_so = params
-    kernels = numba_kernels()
+    kernels = ready_kernels()
     threads = torch.get_num_threads()
-    set_kernel_threads(threads)
     batch, _, height, width = ref_image.shape
     ndisp = sources[0][0].shape[-1]
     ref = ref_image[:, 0].detach().float().cpu()
