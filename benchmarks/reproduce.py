@@ -48,6 +48,7 @@ ROWS = {
     "kitti2015_contrastive_dp": ("CONTRASTIVE-DP", ("kitti2015",)),
     "kitti2015_supervised": ("supervised MC-CNN fst", ("kitti2015",)),
     "middlebury_contrastive_dp": ("CONTRASTIVE-DP (Middlebury)", ("middlebury_v2", "motorcycle", "kitti2012", "kitti2015")),
+    "eth3d_contrastive_dp": ("CONTRASTIVE-DP (ETH3D)", ("middlebury_v2", "motorcycle", "kitti2012", "kitti2015")),
 }
 # the paper's KITTI 2012 WTA errors (Tables 1 and 2), for reference
 PAPER = {"untrained": 42.01, "MIL": 18.45, "CONTRASTIVE": 17.63, "MIL-CONTRASTIVE": 16.12, "CONTRASTIVE-DP": 14.61,
@@ -80,7 +81,7 @@ def wta_row(metric: zoo.StereoMetric, sets: dict[str, datamodules.StereoDataModu
 def train(row: str, data_root: Path, minutes: float, out: Path) -> tuple[Path, dict]:
     """``ssdm fit`` of one experiment YAML for the budget; returns its last checkpoint and facts."""
     config = REPO / "configs" / "experiments" / f"{row}.yaml"
-    dataset_root = row.split("_")[0]  # kitti2012, kitti2015 or middlebury: the folder under the data root
+    dataset_root = row.split("_")[0]  # kitti2012, kitti2015, middlebury or eth3d: the folder under the data root
     budget = time.strftime("%H:%M:%S", time.gmtime(minutes * 60))
     args = [sys.executable, "-m", "ssdm_lightning.cli", "fit", "--config", str(config),
             "--data.root", str(data_root / dataset_root), "--trainer.max_time", f"00:{budget}",

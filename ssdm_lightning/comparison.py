@@ -75,12 +75,19 @@ class WTAComparison(L.Callback):
         self.results[f"{hp.net} trained ({hp.strategy}, {trainer.global_step} steps)"] = evaluate_wta(
             pl_module.metric, self._loader(trainer), hp.wta_threshold, pl_module.device
         )
-        width = max(len(k) for k in self.results)
-        lines = [f"{'metric':<{width}}  WTA error (% of valid GT pixels off by > {hp.wta_threshold:g} px)"]
-        lines += [f"{k:<{width}}  {v:6.2f}" for k, v in self.results.items()]
-        say("[ssdm] " + "\n[ssdm] ".join(lines))
+        if all(v != v for v in self.results.values()):
+            # unlabelled validation pairs (a user's own rig, ETH3D two-view): no error can be measured, and a
+            # table of NaN would read as a failure of the metric
+            say("[ssdm] WTA comparison skipped: no validation pair has ground truth")
+        else:
+            width = max(len(k) for k in self.results)
+            lines = [f"{'metric':<{width}}  WTA error (% of valid GT pixels off by > {hp.wta_threshold:g} px)"]
+            lines += [f"{k:<{width}}  {v:6.2f}" for k, v in self.results.items()]
+            say("[ssdm] " + "\n[ssdm] ".join(lines))
         if log_dir is not None:
             path = Path(log_dir) / "comparison.json"
             if not path.exists():
                 path.parent.mkdir(parents=True, exist_ok=True)
-                path.write_text(json.dumps(self.results, indent=2))
+                # null, not NaN, where nothing was measured: NaN is not JSON and strict readers reject it
+                measured = {k: (None if v != v else v) for k, v in self.results.items()}
+                path.write_text(json.dumps(measured, indent=2, allow_nan=False))

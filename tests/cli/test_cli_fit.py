@@ -79,3 +79,27 @@ def test_runs_without_logger_never_overwrite_config_or_tables(tmp_path, monkeypa
     names = sorted(p.name for p in (tmp_path / "runs").iterdir())
     assert names == ["config-2.yaml", "config.yaml", "test_results-2.csv", "test_results-2.json",
                      "test_results.csv", "test_results.json"]
+
+
+def test_fit_on_unlabelled_folder_reports_no_gt_instead_of_nan(tmp_path, monkeypatch, capsys):
+    """A rig without GT (ETH3D two-view, a user's own pairs): the comparison says nothing was measured, and
+    comparison.json stays strict JSON (null, not NaN)."""
+    import cv2
+    import numpy as np
+    from datamodules import make_synthetic_pair
+
+    for k in range(2):
+        pair = make_synthetic_pair(height=24, width=48, max_disparity=6, seed=k)
+        scene = tmp_path / "pairs" / f"scene{k}"
+        scene.mkdir(parents=True)
+        for name, image in (("im0.png", pair.left), ("im1.png", pair.right)):
+            cv2.imwrite(str(scene / name), np.clip(np.asarray(image).squeeze(), 0, 255).round().astype(np.uint8))
+    monkeypatch.chdir(tmp_path)
+    main(["fit", "--data", "stereo_folder", "--data.root", str(tmp_path / "pairs"), "--data.max_disparity", "6",
+          "--data.lines_per_batch", "4", "--data.batches_per_epoch", "2", "--trainer.max_steps", "2",
+          "--trainer.accelerator", "cpu", "--trainer.enable_progress_bar", "false"])
+    out = capsys.readouterr().out
+    assert "WTA comparison skipped: no validation pair has ground truth" in out and "nan" not in out
+    (run,) = _run_dirs(tmp_path)
+    text = (run / "comparison.json").read_text()
+    assert "NaN" not in text and all(v is None for v in json.loads(text).values())
