@@ -257,7 +257,10 @@ def main() -> None:
             card += [f"- {k}: {fmt(v)} (untrained {fmt(entry['baselines']['untrained'][k])}, AD {fmt(entry['baselines']['ad'][k])}, "
                      f"Census {fmt(entry['baselines']['census'][k])}) on {', '.join(entry['tested_on'][k])}"
                      for k, v in entry["wta"].items()]
-            card += ["", "Reproduce: `SSDM_DATA_ROOT=../shared/data python benchmarks/reproduce.py --export-weights`."]
+            card += ["", "Training never reads GT; a test pair that is also a training pair was seen without its GT "
+                     "(transductive, as the paper's own evaluation on its training images).",
+                     "", f"Reproduce: `SSDM_DATA_ROOT=../shared/data python benchmarks/reproduce.py --rows {row} "
+                     f"--minutes {opts.minutes:g} --export-weights`."]
             (target / f"{name}.md").write_text("\n".join(card) + "\n")
             print("exported", target / f"{name}.pt")
     print("results in", out)
