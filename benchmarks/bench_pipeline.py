@@ -2,7 +2,8 @@
 
 Our pipeline runs on the volume of ``--metric`` (default: zoo's census, rescaled to ``1 - hamming / n`` so that
 with ``similarity="cosine01"`` its cost ``1 - 2 s`` spans [-1, 1] like MC-CNN's ``-cos`` and the fst presets'
-P1 / P2 keep their scale; ``--metric pretrained:mccnn_fst_kitti`` for the trained network), with the dataset's
+P1 / P2 keep their scale; ``--metric pretrained:mccnn_fst_kitti`` for the trained network, ``pretrained:auto``
+for each dataset's own shipped weights), with the dataset's
 MC-CNN fst preset. The untrained ``mccnn_fst`` volume is
 timed too (its errors mean nothing before training). SGBM: blockSize 5, P1 = 8 * 25, P2 = 32 * 25,
 invalid outputs count as errors (set to 0).
@@ -38,9 +39,12 @@ from ssdm_lightning.pipeline import PipelineConfig, PipelineWorkspace, run_pipel
 
 
 def load_metric(spec: str, preset: str):
-    """``census`` / ``ad`` / any zoo name, ``pretrained:NAME``, or the path of an ``ssdm fit`` checkpoint."""
+    """``census`` / ``ad`` / any zoo name, ``pretrained:NAME``, ``pretrained:auto`` (the shipped weights of the
+    pair's preset: ``mccnn_fst_kitti`` on KITTI, ``mccnn_fst_mb`` on Middlebury), or an ``ssdm fit`` checkpoint."""
     import zoo
 
+    if spec == "pretrained:auto":
+        return zoo.pretrained("mccnn_fst_kitti" if preset == "kitti" else "mccnn_fst_mb")
     if spec.startswith("pretrained:"):
         return zoo.pretrained(spec.split(":", 1)[1])
     if spec.endswith(".ckpt"):
@@ -188,7 +192,8 @@ def main() -> None:
                         help="pipeline kernels: numba (compiled, CPU), torch, or auto (numba on CPU when installed)")
     parser.add_argument("--repeat", type=int, default=3, help="runs per timing; the fastest is reported")
     parser.add_argument("--metric", default="census",
-                        help="census, ad or any zoo name, pretrained:mccnn_fst_kitti, or an ssdm checkpoint (.ckpt)")
+                        help="census, ad or any zoo name, pretrained:mccnn_fst_kitti, pretrained:auto (each preset's "
+                             "shipped weights), or an ssdm checkpoint (.ckpt)")
     args = parser.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
