@@ -81,21 +81,15 @@ def test_runs_without_logger_never_overwrite_config_or_tables(tmp_path, monkeypa
                      "test_results.csv", "test_results.json"]
 
 
-def test_fit_on_unlabelled_folder_reports_no_gt_instead_of_nan(tmp_path, monkeypatch, capsys):
+def test_fit_on_unlabelled_folder_reports_no_gt_instead_of_nan(tmp_path, monkeypatch, capsys, fake_module):
     """A rig without GT (ETH3D two-view, a user's own pairs): the comparison says nothing was measured, and
     comparison.json stays strict JSON (null, not NaN)."""
-    import cv2
     import numpy as np
-    from datamodules import make_synthetic_pair
 
-    for k in range(2):
-        pair = make_synthetic_pair(height=24, width=48, max_disparity=6, seed=k)
-        scene = tmp_path / "pairs" / f"scene{k}"
-        scene.mkdir(parents=True)
-        for name, image in (("im0.png", pair.left), ("im1.png", pair.right)):
-            cv2.imwrite(str(scene / name), np.clip(np.asarray(image).squeeze(), 0, 255).round().astype(np.uint8))
+    # the fake folder's im0 / im1 pairs; its GT files are not named to the datamodule, so the pairs are unlabelled
+    fake_module.make_folder(tmp_path / "pairs", np.random.default_rng(0))
     monkeypatch.chdir(tmp_path)
-    main(["fit", "--data", "stereo_folder", "--data.root", str(tmp_path / "pairs"), "--data.max_disparity", "6",
+    main(["fit", "--data", "stereo_folder", "--data.root", str(tmp_path / "pairs"), "--data.max_disparity", "8",
           "--data.lines_per_batch", "4", "--data.batches_per_epoch", "2", "--trainer.max_steps", "2",
           "--trainer.accelerator", "cpu", "--trainer.enable_progress_bar", "false"])
     out = capsys.readouterr().out

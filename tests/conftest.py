@@ -1,4 +1,4 @@
-"""Fixtures: the fake datasets of tests/data/make_fake_datasets.py, made once per session."""
+"""Fixtures for every test folder: the fake datasets of tests/data/make_fake_datasets.py, made once per session."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-_SCRIPT = Path(__file__).resolve().parents[1] / "data" / "make_fake_datasets.py"
+_SCRIPT = Path(__file__).resolve().parent / "data" / "make_fake_datasets.py"
 
 
 def _load_maker():
