@@ -44,7 +44,9 @@ def load_metric(spec: str, preset: str):
     import zoo
 
     if spec == "pretrained:auto":
-        return zoo.pretrained("mccnn_fst_kitti" if preset == "kitti" else "mccnn_fst_mb")
+        (name,) = [n for n, (model, kwargs, _, _) in zoo.PRETRAINED.items()
+                   if model == "mccnn_fst" and kwargs.get("preset") == preset]  # fmt: skip
+        return zoo.pretrained(name)
     if spec.startswith("pretrained:"):
         return zoo.pretrained(spec.split(":", 1)[1])
     if spec.endswith(".ckpt"):

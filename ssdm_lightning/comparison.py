@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
 import lightning as L
@@ -75,7 +76,9 @@ class WTAComparison(L.Callback):
         self.results[f"{hp.net} trained ({hp.strategy}, {trainer.global_step} steps)"] = evaluate_wta(
             pl_module.metric, self._loader(trainer), hp.wta_threshold, pl_module.device
         )
-        if all(v != v for v in self.results.values()):
+        # None, not NaN, where nothing was measured: NaN is not JSON and strict readers reject it
+        measured = {k: (None if math.isnan(v) else v) for k, v in self.results.items()}
+        if all(v is None for v in measured.values()):
             # unlabelled validation pairs (a user's own rig, ETH3D two-view): no error can be measured, and a
             # table of NaN would read as a failure of the metric
             say("[ssdm] WTA comparison skipped: no validation pair has ground truth")
@@ -88,6 +91,4 @@ class WTAComparison(L.Callback):
             path = Path(log_dir) / "comparison.json"
             if not path.exists():
                 path.parent.mkdir(parents=True, exist_ok=True)
-                # null, not NaN, where nothing was measured: NaN is not JSON and strict readers reject it
-                measured = {k: (None if v != v else v) for k, v in self.results.items()}
                 path.write_text(json.dumps(measured, indent=2, allow_nan=False))
