@@ -109,28 +109,37 @@ def numba_kernels() -> Any:
             cur[d + 1] = (best + cost[d]) - low
         return accumulate(cur, acc, first, box, box_f)
 
+    @numba.njit(inline="always")
+    def order_key(bits):  # pragma: no cover - compiled
+        """The int32 bits of a float32 made a monotonic integer key (``a < b`` as floats iff as keys, for
+        every non-NaN float; -0 < +0); its own inverse, so it also turns a key back into the float's bits."""
+        return bits ^ ((bits >> 31) & 0x7FFFFFFF)
+
+    @numba.njit(inline="always")
+    def key_float(key, box, box_f):  # pragma: no cover - compiled
+        """The float32 whose :func:`order_key` is ``key``, through ``box`` / ``box_f`` (an int32 and its view)."""
+        box[0] = order_key(key)
+        return box_f[0]
+
     @numba.njit(inline="always", fastmath=scan_math)
     def accumulate(cur, acc, first, box, box_f):  # pragma: no cover - compiled
-        """``acc (+)= cur[1:-1]``; returns ``min(cur[1:-1])``. The minimum runs on the floats' bits made
-        monotonic integers (``b ^ ((b >> 31) & 0x7FFFFFFF)``, exact for every non-NaN float): LLVM vectorises
-        an integer minimum, not a float one. ``box`` / ``box_f``: one int32 and its float32 view."""
+        """``acc (+)= cur[1:-1]``; returns ``min(cur[1:-1])``. The minimum runs on :func:`order_key` of the
+        floats' bits (exact for every non-NaN float): LLVM vectorises an integer minimum, not a float one.
+        ``box`` / ``box_f``: one int32 and its float32 view."""
         ndisp = acc.shape[0]
         keys = cur.view(np.int32)
         low_key = 0x7FFFFFFF
         if first:
             for d in range(ndisp):
                 acc[d] = cur[d + 1]
-                k = keys[d + 1]
-                k = k ^ ((k >> 31) & 0x7FFFFFFF)
+                k = order_key(keys[d + 1])
                 low_key = k if k < low_key else low_key
         else:
             for d in range(ndisp):
                 acc[d] += cur[d + 1]
-                k = keys[d + 1]
-                k = k ^ ((k >> 31) & 0x7FFFFFFF)
+                k = order_key(keys[d + 1])
                 low_key = k if k < low_key else low_key
-        box[0] = low_key ^ ((low_key >> 31) & 0x7FFFFFFF)
-        return box_f[0]
+        return key_float(low_key, box, box_f)
 
     @numba.njit(inline="always", fastmath=scan_math)
     def copy_costs(source, target):  # pragma: no cover - compiled
@@ -352,11 +361,9 @@ def numba_kernels() -> Any:
                             out[d] = total[d]
                     low_key = 0x7FFFFFFF  # the minimum on monotonic integer keys, as in accumulate
                     for d in range(padded):  # the padding stays +inf
-                        k = total_keys[d]
-                        k = k ^ ((k >> 31) & 0x7FFFFFFF)
+                        k = order_key(total_keys[d])
                         low_key = k if k < low_key else low_key
-                    box[0] = low_key ^ ((low_key >> 31) & 0x7FFFFFFF)
-                    lowest = box_f[0]
+                    lowest = key_float(low_key, box, box_f)
                     best = padded  # the first d at the minimum (-0 == +0, as torch's argmin): an integer min
                     for d in range(padded):
                         best = d if (total[d] == lowest and d < best) else best
