@@ -22,6 +22,7 @@ from .kitti import Kitti2012DataModule, Kitti2012ExtDataModule, Kitti2015DataMod
 from .lines import LineTripletDataset, PairDataset, pair_to_sample
 from .middlebury import MiddleburyDataModule
 from .motorcycle import MotorcycleDataModule, load_motorcycle
+from .occlusion import occluded_from_disparity
 from .pairs import DatasetNotFoundError, LazyStereoPair, StereoPair, normalize_image, photometric_error, to_gray
 from .sampling import LineBatchSampler
 from .synthetic import SyntheticDataModule, make_synthetic_pair
@@ -66,6 +67,7 @@ __all__ = [
     "StereoFolderDataModule",
     "MotorcycleDataModule",
     "load_motorcycle",
+    "occluded_from_disparity",
     "LineTripletDataset",
     "PairDataset",
     "pair_to_sample",

@@ -6,14 +6,18 @@
   ``<...>/test{Q,H,F}/<Scene>/{im0.png, im1.png, calib.txt}``. Only the ``resolution`` asked for is read.
   ``disp0GT.pfm``: ``inf`` = unknown; ``mask0nocc.png``: 255 non-occluded, 128 occluded, 0 invalid.
 - 2014 full size: ``<Scene>-perfect/{im0.png, im1.png, im1E.png, im1L.png, disp0.pfm, calib.txt}`` (``im1.png``
-  is the right view; ``-imperfect`` folders are read too). No occlusion mask: ``nonocc = valid``.
+  is the right view; ``-imperfect`` folders are read too). No occlusion mask: see below.
 - 2005/2006: ``<Scene>/{view1.png, view5.png, disp1.png}``; ``disp1.png`` uint8, 0 = unknown, stored as the
   full-size disparity, so ``d = v / k`` at 1/k size: k = 1 (FullSize), 2 (HalfSize), 3 (ThirdSize), taken
   from an enclosing folder named ``FullSize``/``HalfSize``/``ThirdSize``, else from the width (about 1330 /
-  width, rounded), else from ``legacy_disparity_scale``. ``nonocc = valid``.
+  width, rounded), else from ``legacy_disparity_scale``. No occlusion mask: see below.
 - 2001/2003 v2 layout: ``<scene>/{imL.png, imR.png, groundtruth.png, info.txt, nonocc.png}`` (or ``im2.png``/
   ``im6.png``); ``info.txt`` holds the GT scale then the maximum disparity; ``d = v / scale``, 0 = unknown;
   ``nonocc.png`` 255 = non-occluded and evaluated.
+
+Where a scene ships no occlusion mask (2014, 2005/2006, or a missing ``mask0nocc.png`` / ``nonocc.png``),
+``nonocc`` drops the pixels :func:`~datamodules.occlusion.occluded_from_disparity` finds occluded in its
+dense GT, so that the WTA error counts non-occluded pixels on every layout, as the paper's.
 
 Disparity range per scene: ``max_disparity = ndisp - 1`` from ``calib.txt`` (MiddEval3: search d in
 0..ndisp-1), the maximum of ``info.txt`` (v2), else ``ceil(max GT)``, unless ``max_disparity`` is set.
@@ -34,6 +38,7 @@ import numpy as np
 
 from .files import FileStereoDataModule, check_root, make_pair
 from .formats import UnreadableFileError, image_size, read_image, read_pfm
+from .occlusion import occluded_from_disparity
 from .pairs import DatasetNotFoundError, GroundTruth, LazyStereoPair
 
 __all__ = ["MiddleburyDataModule", "read_calib", "MIDDLEBURY_FAMILIES"]
@@ -76,22 +81,28 @@ def _channel0(path: str) -> np.ndarray:
     return image[..., 0] if image.ndim == 3 else image
 
 
+def _derived_nonocc(disparity: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    return valid & ~occluded_from_disparity(np.where(valid, disparity, 0.0), valid)
+
+
 def load_pfm_gt(disp: str, mask: str | None) -> GroundTruth:
-    """MiddEval3 / 2014: PFM with ``inf`` unknown; ``mask0nocc.png`` 255 = non-occluded where given."""
+    """MiddEval3 / 2014: PFM with ``inf`` unknown; ``mask0nocc.png`` 255 = non-occluded where given, else
+    the occlusions derived from the GT."""
     disparity, valid = read_pfm(disp)
     if disparity.ndim != 2:
         raise UnreadableFileError(f"{disp}: a disparity PFM must be one-channel ('Pf')")
     valid &= disparity > 0
-    nonocc = valid if mask is None else (_channel0(mask) == 255) & valid
+    nonocc = _derived_nonocc(disparity, valid) if mask is None else (_channel0(mask) == 255) & valid
     return disparity, valid, nonocc
 
 
 def load_png_gt(disp: str, scale: float, nonocc_mask: str | None) -> GroundTruth:
-    """8-bit PNG GT: ``d = v / scale``, 0 unknown; ``nonocc_mask`` 255 = non-occluded where given."""
+    """8-bit PNG GT: ``d = v / scale``, 0 unknown; ``nonocc_mask`` 255 = non-occluded where given, else the
+    occlusions derived from the GT."""
     value = _channel0(disp)
     valid = value > 0
     disparity = value.astype(np.float32) / np.float32(scale)
-    nonocc = valid if nonocc_mask is None else (_channel0(nonocc_mask) == 255) & valid
+    nonocc = _derived_nonocc(disparity, valid) if nonocc_mask is None else (_channel0(nonocc_mask) == 255) & valid
     return disparity, valid, nonocc
 
 

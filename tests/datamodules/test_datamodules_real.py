@@ -69,3 +69,22 @@ def test_real_set_loads_and_gt_fits(data_root, name):
         assert pair.load().disparity.max() <= pair.max_disparity + 1
     item = module.train_dataset()[0]
     assert item["reference"].shape[1:3] == (1, module.strip_height)
+
+
+@pytest.mark.parametrize("scene", ["tsukuba", "venus"])
+def test_derived_occlusions_agree_with_shipped_mask(data_root, scene):
+    """The occlusions derived from the GT alone against Middlebury's own mask, away from the 20-pixel
+    border its mask leaves unevaluated (which is no occlusion)."""
+    from datamodules import occluded_from_disparity
+
+    module = MiddleburyDataModule(str(data_root / "middlebury" / "v2"))
+    module.setup("fit")
+    pair = next(p for p in module.pairs("train") if p.name.endswith(scene)).load()
+    inner = np.zeros_like(pair.valid)
+    inner[20:-20, 20:-20] = True
+    considered = pair.valid & inner
+    shipped = considered & ~pair.nonocc
+    derived = considered & occluded_from_disparity(pair.disparity, pair.valid)
+    precision, recall = (derived & shipped).sum() / derived.sum(), (derived & shipped).sum() / shipped.sum()
+    print(f"{scene}: precision {precision:.3f}, recall {recall:.3f}")
+    assert precision > 0.9 and recall > 0.75
