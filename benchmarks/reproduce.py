@@ -9,6 +9,9 @@ pixels. It prints the paper's tables as Markdown (Table 1: strategies; Table 2: 
 supervised vs AD / Census; Table 4: across datasets) and writes them, with ``results.json``, a figure
 (the similarity matrix of one line before and after training, and WTA / pipeline disparity maps of one
 pair) and optionally the pretrained weights (``--export-weights``) into a new folder under ``--out``.
+
+``--from-run DIR`` trains nothing: it scores the checkpoints of an earlier run folder again with today's
+evaluation (its steps, budget and machine are taken from that folder's ``results.json``).
 """
 
 from __future__ import annotations
@@ -100,6 +103,22 @@ def train(row: str, data_root: Path, minutes: float, out: Path) -> tuple[Path, d
                   "trained_on": trained_on[:1]}
 
 
+def earlier_run(row: str, run: Path) -> tuple[Path, dict, str]:
+    """The last checkpoint, the facts and the machine of ``row`` in an earlier reproduce.py folder ``run``."""
+    ckpts = sorted((run / "runs" / row).glob("version_*/checkpoints/last.ckpt"), key=lambda p: p.stat().st_mtime)
+    results = run / "results.json"
+    if not ckpts or not results.is_file():
+        raise FileNotFoundError(f"{run}: no {row} checkpoint (runs/{row}/version_*/checkpoints/last.ckpt) "
+                                "or no results.json: not a reproduce.py folder holding that row")
+    earlier = json.loads(results.read_text())
+    facts = earlier["rows"].get(row)
+    if facts is None:
+        raise FileNotFoundError(f"{results}: has no row {row}")
+    kept = {k: facts[k] for k in ("steps", "seconds", "hparams", "trained_on")}
+    kept.update(minutes=facts.get("minutes", earlier["minutes_per_row"]), from_run=str(run))
+    return ckpts[-1], kept, earlier["machine"]
+
+
 def markdown(title: str, header: list[str], rows: list[list[str]]) -> str:
     lines = [f"**{title}**", "", "| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     lines += ["| " + " | ".join(r) + " |" for r in rows]
@@ -160,6 +179,8 @@ def main() -> None:
     parser.add_argument("--rows", nargs="*", default=list(ROWS), choices=list(ROWS))
     parser.add_argument("--out", default="runs/reproduce")
     parser.add_argument("--export-weights", action="store_true", help="write zoo/weights/*.pt and model cards")
+    parser.add_argument("--from-run", nargs="*", default=[], metavar="DIR",
+                        help="score the checkpoints of earlier run folders again instead of training")
     parser.add_argument("--figure-only", action="store_true",
                         help="only draw the figure, from the shipped mccnn_fst_kitti weights")
     opts = parser.parse_args()
@@ -178,10 +199,18 @@ def main() -> None:
                                 f"torch {torch.__version__}", "minutes_per_row": opts.minutes, "rows": {}}
     ckpts = {}
     for row in opts.rows:
-        print(f"training {row} for {opts.minutes} min ...", flush=True)
-        ckpts[row], facts = train(row, data_root, opts.minutes, out)
+        if opts.from_run:
+            runs = [Path(d).resolve() for d in opts.from_run if (Path(d) / "runs" / row).is_dir()]
+            if not runs:
+                sys.exit(f"reproduce.py: no folder of --from-run {opts.from_run} holds a {row} run")
+            ckpts[row], facts, results["machine"] = earlier_run(row, runs[0])
+            print(f"{row}: checkpoint of {runs[0]} ({facts['steps']} steps)", flush=True)
+        else:
+            print(f"training {row} for {opts.minutes} min ...", flush=True)
+            ckpts[row], facts = train(row, data_root, opts.minutes, out)
+            facts["minutes"] = opts.minutes
+            print(f"  {facts['steps']} steps in {facts['seconds']} s", flush=True)
         results["rows"][row] = facts
-        print(f"  {facts['steps']} steps in {facts['seconds']} s", flush=True)
 
     cache: dict[tuple[str, int], datamodules.StereoDataModule | None] = {}
     baselines: dict[tuple[str, str], float] = {}
@@ -212,8 +241,12 @@ def main() -> None:
                               for b in ("untrained", "ad", "census")}
         print(f"  {label}: {entry['wta']}", flush=True)
 
-    tables = [f"Machine: {results['machine']}; budget {opts.minutes} min of CPU training per row; WTA error in % "
-              "(bad-3, mean over images, non-occluded pixels where a mask exists).\n"]
+    budgets = sorted({results["rows"][r]["minutes"] for r in opts.rows})
+    results["minutes_per_row"] = budgets[0] if len(budgets) == 1 else budgets
+    budget = " or ".join(f"{m:g}" for m in budgets)
+    tables = [f"Machine: {results['machine']}; budget {budget} min of CPU training per row; WTA error in % "
+              "(bad-3, mean over images, non-occluded pixels: the dataset's mask, else derived from its GT "
+              "where the GT is dense, as Motorcycle's).\n"]
     for dataset, title, paper in (("kitti2012", "KITTI 2012", PAPER), ("kitti2015", "KITTI 2015", {})):
         rows = [r for r in opts.rows if r.startswith(f"{dataset}_")]
         if not rows:
@@ -232,7 +265,8 @@ def main() -> None:
         entry = results["rows"][r]
         body = [[name, fmt(entry["wta"][name]), fmt(entry["baselines"]["untrained"][name]), fmt(entry["baselines"]["ad"][name]),
                  fmt(entry["baselines"]["census"][name]), ", ".join(entry["tested_on"][name])] for name in entry["wta"]]
-        tables.append(markdown(f"Table 4: {entry['label']} trained on {r.split('_')[0]} ({entry['steps']} steps), tested on",
+        tables.append(markdown(f"Table 4: {entry['label']} trained on {r.split('_')[0]} ({entry['minutes']:g} min, "
+                               f"{entry['steps']} steps), tested on",
                                ["test set", "trained", "untrained", "AD", "Census", "images"], body))
     text = "\n".join(tables)
     print(text)
@@ -252,7 +286,7 @@ def main() -> None:
             entry = results["rows"][row]
             card = [f"# {name}", "", f"MC-CNN fst ({entry['hparams']['preset']} preset) trained by ssdm's "
                     f"`{entry['hparams']['strategy']}` strategy, without ground truth, for {entry['steps']} steps "
-                    f"({opts.minutes} min on {results['machine']}), lr {entry['hparams']['lr']}, seed 0.",
+                    f"({entry['minutes']:g} min on {results['machine']}), lr {entry['hparams']['lr']}, seed 0.",
                     "", f"Trained on: {'; '.join(entry['trained_on']) or row}.", "", "WTA error (%, bad-3):", ""]
             card += [f"- {k}: {fmt(v)} (untrained {fmt(entry['baselines']['untrained'][k])}, AD {fmt(entry['baselines']['ad'][k])}, "
                      f"Census {fmt(entry['baselines']['census'][k])}) on {', '.join(entry['tested_on'][k])}"
@@ -260,7 +294,7 @@ def main() -> None:
             card += ["", "Training never reads GT; a test pair that is also a training pair was seen without its GT "
                      "(transductive, as the paper's own evaluation on its training images).",
                      "", f"Reproduce: `SSDM_DATA_ROOT=../shared/data python benchmarks/reproduce.py --rows {row} "
-                     f"--minutes {opts.minutes:g} --export-weights`."]
+                     f"--minutes {entry['minutes']:g} --export-weights`."]
             (target / f"{name}.md").write_text("\n".join(card) + "\n")
             print("exported", target / f"{name}.pt")
     print("results in", out)
