@@ -219,7 +219,7 @@ def main() -> None:
     dev_name = torch.cuda.get_device_name(device) if device.type == "cuda" else platform.processor() or "cpu"
     print(f"# machine: {platform.node()} {dev_name}, {torch.get_num_threads()} threads; torch {torch.__version__}, "
           f"opencv {cv2.__version__}, python {platform.python_version()}")  # fmt: skip
-    print("# bad-3 (%) over GT pixels (Middlebury v2: non-occluded); s/MP = seconds per megapixel")
+    print("# bad-3 (%) over GT pixels (non-occluded: Middlebury v2 by its mask, Motorcycle by its GT); s/MP = seconds per megapixel")
     print(f"# metric: {args.metric}; pipeline backend: {args.backend}; times: best of {args.repeat} runs")
     head = (f"{'pair':34s} {'HxW':>9s} {'D':>4s} | {'SGBM bad3':>9s} {'s/MP':>6s} | {'WTA bad3':>10s} "
             f"{'pipe bad3':>9s} {'vol s/MP':>8s} {'pipe s/MP':>9s} {'pipe/vol':>8s} | {'fst vol s/MP':>12s}")  # fmt: skip
