@@ -3,12 +3,12 @@
     SSDM_DATA_ROOT=../shared/data PYTHONPATH=. python benchmarks/reproduce.py --minutes 4
 
 For every row of ``configs/experiments/*.yaml`` it runs ``ssdm fit`` for the budget, then measures the WTA
-error (bad-3, mean over the images of each set, non-occluded pixels: the dataset's mask, else derived from a dense GT) of the trained
-mccnn_fst on every test set, next to the untrained network and the AD and Census baselines on the same
-pixels. It prints the paper's tables as Markdown (Table 1: strategies; Table 2: semi-supervised vs
-supervised vs AD / Census; Table 4: across datasets) and writes them, with ``results.json``, a figure
-(the similarity matrix of one line before and after training, and WTA / pipeline disparity maps of one
-pair) and optionally the pretrained weights (``--export-weights``) into a new folder under ``--out``.
+error (bad-3, mean over the images of each set, non-occluded pixels: the dataset's mask, else derived from
+a dense GT) of the trained mccnn_fst on every test set, next to the untrained network and the AD and Census
+baselines on the same pixels. It prints the paper's tables as Markdown (Table 1: strategies; Table 2:
+semi-supervised vs supervised vs AD / Census; Table 4: across datasets) and writes them, with
+``results.json``, a figure (the similarity matrix of one line before and after training, and WTA / pipeline
+disparity maps of one pair) and optionally the pretrained weights (``--export-weights``) into a new folder under ``--out``.
 
 ``--from-run DIR`` trains nothing: it scores the checkpoints of an earlier run folder again with today's
 evaluation (its steps, budget and machine are taken from that folder's ``results.json``).
