@@ -119,6 +119,20 @@ def earlier_run(row: str, run: Path) -> tuple[Path, dict, str]:
     return ckpts[-1], kept, earlier["machine"]
 
 
+def baseline_header(entry: dict) -> list[str]:
+    """``AD 9x9``, ``Census 9x9``; ``AD 11x11 / 9x9``... where the preset's window is not 9x9."""
+    window = entry["window"]
+    sizes = "9x9" if window == 9 else f"{window}x{window} / 9x9"
+    return [f"AD {sizes}", f"Census {sizes}"]
+
+
+def baseline_cells(entry: dict, name: str) -> list[str]:
+    base = entry["baselines"]
+    if entry["window"] == 9:
+        return [fmt(base["ad"][name]), fmt(base["census"][name])]
+    return [f"{fmt(base[b][name])} / {fmt(base[f'{b}_9x9'][name])}" for b in ("ad", "census")]
+
+
 def markdown(title: str, header: list[str], rows: list[list[str]]) -> str:
     lines = [f"**{title}**", "", "| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     lines += ["| " + " | ".join(r) + " |" for r in rows]
@@ -231,14 +245,19 @@ def main() -> None:
         entry["label"] = label
         entry["tested_on"] = {name: [p.name for p in dm.pairs("test")] for name, dm in sets.items()}
         entry["wta"] = wta_row(trained, sets)
-        for base_name, metric in (("untrained", untrained), ("ad", zoo.get_model("ad", preset=preset)),
-                                  ("census", zoo.get_model("census", preset=preset))):
+        # AD and Census with the preset's window, and with 9x9, the window the targets and the paper's Table 2 use;
+        # each is measured once per window and test set
+        entry["baselines"] = {}
+        for base, metric in (("untrained", untrained), ("ad", zoo.get_model("ad", preset=preset)),
+                             ("census", zoo.get_model("census", preset=preset)),
+                             ("ad_9x9", zoo.get_model("ad", preset="kitti")),
+                             ("census_9x9", zoo.get_model("census", preset="kitti"))):
+            kind = f"untrained_{preset}" if base == "untrained" else f"{base.split('_')[0]}_{metric.window}"
             for name in sets:
-                key = (f"{base_name}_{preset}", name)
-                if key not in baselines:
-                    baselines[key] = wta_row(metric, {name: sets[name]})[name]
-        entry["baselines"] = {f"{b}": {name: baselines[(f"{b}_{preset}", name)] for name in sets}
-                              for b in ("untrained", "ad", "census")}
+                if (kind, name) not in baselines:
+                    baselines[kind, name] = wta_row(metric, {name: sets[name]})[name]
+            entry["baselines"][base] = {name: baselines[kind, name] for name in sets}
+        entry["window"] = zoo.get_model("ad", preset=preset).window
         print(f"  {label}: {entry['wta']}", flush=True)
 
     budgets = sorted({results["rows"][r]["minutes"] for r in opts.rows})
@@ -256,18 +275,18 @@ def main() -> None:
         body = [["untrained", "—", fmt(base["untrained"].get(dataset)), fmt(paper.get("untrained"))]]
         body += [[results["rows"][r]["label"], str(results["rows"][r]["steps"]), fmt(results["rows"][r]["wta"].get(dataset)),
                   fmt(paper.get(results["rows"][r]["label"]))] for r in rows]
-        body += [["AD 9x9", "—", fmt(base["ad"].get(dataset)), fmt(paper.get("AD 9x9"))],
-                 ["Census 9x9", "—", fmt(base["census"].get(dataset)), fmt(paper.get("Census 9x9"))]]
+        body += [["AD 9x9", "—", fmt(base["ad_9x9"].get(dataset)), fmt(paper.get("AD 9x9"))],
+                 ["Census 9x9", "—", fmt(base["census_9x9"].get(dataset)), fmt(paper.get("Census 9x9"))]]
         tables.append(markdown(f"Tables 1 and 2: {title}, trained and tested on {images}",
                                ["method", "steps", "ours", "paper (KITTI 2012: 389 images, GPU)"], body))
     cross = [r for r in opts.rows if len(ROWS[r][1]) > 1]
     for r in cross:
         entry = results["rows"][r]
-        body = [[name, fmt(entry["wta"][name]), fmt(entry["baselines"]["untrained"][name]), fmt(entry["baselines"]["ad"][name]),
-                 fmt(entry["baselines"]["census"][name]), ", ".join(entry["tested_on"][name])] for name in entry["wta"]]
+        body = [[name, fmt(entry["wta"][name]), fmt(entry["baselines"]["untrained"][name]), *baseline_cells(entry, name),
+                 ", ".join(entry["tested_on"][name])] for name in entry["wta"]]
         tables.append(markdown(f"Table 4: {entry['label']} trained on {r.split('_')[0]} ({entry['minutes']:g} min, "
                                f"{entry['steps']} steps), tested on",
-                               ["test set", "trained", "untrained", "AD", "Census", "images"], body))
+                               ["test set", "trained", "untrained", *baseline_header(entry), "images"], body))
     text = "\n".join(tables)
     print(text)
     (out / "tables.md").write_text(text)
@@ -288,9 +307,9 @@ def main() -> None:
                     f"`{entry['hparams']['strategy']}` strategy, without ground truth, for {entry['steps']} steps "
                     f"({entry['minutes']:g} min on {results['machine']}), lr {entry['hparams']['lr']}, seed 0.",
                     "", f"Trained on: {'; '.join(entry['trained_on']) or row}.", "", "WTA error (%, bad-3):", ""]
-            card += [f"- {k}: {fmt(v)} (untrained {fmt(entry['baselines']['untrained'][k])}, AD {fmt(entry['baselines']['ad'][k])}, "
-                     f"Census {fmt(entry['baselines']['census'][k])}) on {', '.join(entry['tested_on'][k])}"
-                     for k, v in entry["wta"].items()]
+            card += [f"- {k}: {fmt(v)} (untrained {fmt(entry['baselines']['untrained'][k])}, "
+                     + ", ".join(f"{h} {c}" for h, c in zip(baseline_header(entry), baseline_cells(entry, k)))
+                     + f") on {', '.join(entry['tested_on'][k])}" for k, v in entry["wta"].items()]
             card += ["", "Training never reads GT; a test pair that is also a training pair was seen without its GT "
                      "(transductive, as the paper's own evaluation on its training images).",
                      "", f"Reproduce: `SSDM_DATA_ROOT=../shared/data python benchmarks/reproduce.py --rows {row} "
