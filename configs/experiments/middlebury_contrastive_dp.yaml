@@ -18,7 +18,10 @@ data:
   init_args:
     root: data/middlebury
     resolution: Q
-    max_disparity: 64
+    # one range for every pair: this copy of MiddEval3 trainingQ has no calib.txt. The quarter-size ndisp of
+    # Playroom (82) and Pipes (75) exceed 64; 96 beat 64 on every test set in a 10-minute A/B and in the
+    # 60-minute run behind mccnn_fst_mb (Jadeplant 160 and Vintage 190 stay above it).
+    max_disparity: 96
     lines_per_batch: 30
     batches_per_epoch: 1000
     seed: 0
