@@ -278,7 +278,7 @@ def main() -> None:
         body += [["AD 9x9", "—", fmt(base["ad_9x9"].get(dataset)), fmt(paper.get("AD 9x9"))],
                  ["Census 9x9", "—", fmt(base["census_9x9"].get(dataset)), fmt(paper.get("Census 9x9"))]]
         tables.append(markdown(f"Tables 1 and 2: {title}, trained and tested on {images}",
-                               ["method", "steps", "ours", "paper (KITTI 2012: 389 images, GPU)"], body))
+                               ["method", "steps", "ours", "paper (389 images, GPU)" if paper else "paper"], body))
     cross = [r for r in opts.rows if len(ROWS[r][1]) > 1]
     for r in cross:
         entry = results["rows"][r]
