@@ -38,7 +38,7 @@ import numpy as np
 
 from .files import FileStereoDataModule, check_root, make_pair
 from .formats import UnreadableFileError, image_size, read_image, read_pfm
-from .occlusion import occluded_from_disparity
+from .occlusion import nonoccluded_from_disparity
 from .pairs import DatasetNotFoundError, GroundTruth, LazyStereoPair
 
 __all__ = ["MiddleburyDataModule", "read_calib", "MIDDLEBURY_FAMILIES"]
@@ -81,10 +81,6 @@ def _channel0(path: str) -> np.ndarray:
     return image[..., 0] if image.ndim == 3 else image
 
 
-def _derived_nonocc(disparity: np.ndarray, valid: np.ndarray) -> np.ndarray:
-    return valid & ~occluded_from_disparity(np.where(valid, disparity, 0.0), valid)
-
-
 def load_pfm_gt(disp: str, mask: str | None) -> GroundTruth:
     """MiddEval3 / 2014: PFM with ``inf`` unknown; ``mask0nocc.png`` 255 = non-occluded where given, else
     the occlusions derived from the GT."""
@@ -92,7 +88,7 @@ def load_pfm_gt(disp: str, mask: str | None) -> GroundTruth:
     if disparity.ndim != 2:
         raise UnreadableFileError(f"{disp}: a disparity PFM must be one-channel ('Pf')")
     valid &= disparity > 0
-    nonocc = _derived_nonocc(disparity, valid) if mask is None else (_channel0(mask) == 255) & valid
+    nonocc = nonoccluded_from_disparity(disparity, valid) if mask is None else (_channel0(mask) == 255) & valid
     return disparity, valid, nonocc
 
 
@@ -102,7 +98,7 @@ def load_png_gt(disp: str, scale: float, nonocc_mask: str | None) -> GroundTruth
     value = _channel0(disp)
     valid = value > 0
     disparity = value.astype(np.float32) / np.float32(scale)
-    nonocc = _derived_nonocc(disparity, valid) if nonocc_mask is None else (_channel0(nonocc_mask) == 255) & valid
+    nonocc = nonoccluded_from_disparity(disparity, valid) if nonocc_mask is None else (_channel0(nonocc_mask) == 255) & valid
     return disparity, valid, nonocc
 
 

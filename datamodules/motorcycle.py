@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from .base import StereoDataModule
-from .occlusion import occluded_from_disparity
+from .occlusion import nonoccluded_from_disparity
 from .pairs import StereoPair, to_gray
 
 __all__ = ["MotorcycleDataModule", "load_motorcycle"]
@@ -16,7 +16,7 @@ def load_motorcycle(max_disparity: int = 64) -> StereoPair:
 
     Its ground truth marks invalid pixels with ``+inf`` (not NaN, as its docstring says); they become
     ``valid = False``. It ships no occlusion mask: ``nonocc`` drops the pixels that
-    :func:`~datamodules.occlusion.occluded_from_disparity` finds occluded (10.6% of the valid ones).
+    :func:`~datamodules.occlusion.occluded_from_disparity` finds occluded (10.7% of the valid ones).
     """
     from skimage import data  # optional heavy import, only when the demo data is used
 
@@ -31,7 +31,7 @@ def load_motorcycle(max_disparity: int = 64) -> StereoPair:
         max_disparity=max_disparity,
         disparity=disparity,
         valid=valid,
-        nonocc=valid & ~occluded_from_disparity(disparity, valid),
+        nonocc=nonoccluded_from_disparity(disparity, valid),
     )
 
 

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["occluded_from_disparity"]
+__all__ = ["occluded_from_disparity", "nonoccluded_from_disparity"]
 
 
 def occluded_from_disparity(disparity: np.ndarray, valid: np.ndarray) -> np.ndarray:
@@ -42,3 +42,8 @@ def occluded_from_disparity(disparity: np.ndarray, valid: np.ndarray) -> np.ndar
     suffix = np.minimum.accumulate(landing[:, ::-1], axis=1)[:, ::-1]
     right_of = np.concatenate([suffix[:, 1:], np.full((height, 1), np.inf)], axis=1)
     return valid & ((match < 0) | (right_of < match))
+
+
+def nonoccluded_from_disparity(disparity: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    """``(H, W)`` bool ``nonocc`` mask of a GT without one: ``valid`` less :func:`occluded_from_disparity`."""
+    return valid & ~occluded_from_disparity(disparity, valid)
