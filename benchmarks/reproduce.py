@@ -210,7 +210,7 @@ def main() -> None:
         return
 
     results: dict = {"machine": f"{platform.machine()}, {os.cpu_count()} cores, python {platform.python_version()}, "
-                                f"torch {torch.__version__}", "minutes_per_row": opts.minutes, "rows": {}}
+                                f"torch {torch.__version__}", "rows": {}}
     ckpts = {}
     for row in opts.rows:
         if opts.from_run:
@@ -248,8 +248,8 @@ def main() -> None:
         # AD and Census with the preset's window, and with 9x9, the window the targets and the paper's Table 2 use;
         # each is measured once per window and test set
         entry["baselines"] = {}
-        for base, metric in (("untrained", untrained), ("ad", zoo.get_model("ad", preset=preset)),
-                             ("census", zoo.get_model("census", preset=preset)),
+        ad = zoo.get_model("ad", preset=preset)
+        for base, metric in (("untrained", untrained), ("ad", ad), ("census", zoo.get_model("census", preset=preset)),
                              ("ad_9x9", zoo.get_model("ad", preset="kitti")),
                              ("census_9x9", zoo.get_model("census", preset="kitti"))):
             kind = f"untrained_{preset}" if base == "untrained" else f"{base.split('_')[0]}_{metric.window}"
@@ -257,7 +257,7 @@ def main() -> None:
                 if (kind, name) not in baselines:
                     baselines[kind, name] = wta_row(metric, {name: sets[name]})[name]
             entry["baselines"][base] = {name: baselines[kind, name] for name in sets}
-        entry["window"] = zoo.get_model("ad", preset=preset).window
+        entry["window"] = ad.window
         print(f"  {label}: {entry['wta']}", flush=True)
 
     budgets = sorted({results["rows"][r]["minutes"] for r in opts.rows})
