@@ -1,4 +1,5 @@
-"""Fixtures for every test folder: the fake datasets of tests/data/make_fake_datasets.py, made once per session."""
+"""Fixtures for every test folder: the fake datasets of tests/data/make_fake_datasets.py, made once per session,
+and scripts (benchmarks, generators) loaded as modules."""
 
 from __future__ import annotations
 
@@ -7,19 +8,25 @@ from pathlib import Path
 
 import pytest
 
-_SCRIPT = Path(__file__).resolve().parent / "data" / "make_fake_datasets.py"
+_TESTS = Path(__file__).resolve().parent
 
 
-def _load_maker():
-    spec = importlib.util.spec_from_file_location("make_fake_datasets", _SCRIPT)
+def _load_script(path: Path):
+    """A script outside the packages (no ``__init__`` beside it) as a module named after its file."""
+    spec = importlib.util.spec_from_file_location(path.stem, path)
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module
 
 
 @pytest.fixture(scope="session")
+def load_script():
+    return _load_script
+
+
+@pytest.fixture(scope="session")
 def fake_module():
-    return _load_maker()
+    return _load_script(_TESTS / "data" / "make_fake_datasets.py")
 
 
 @pytest.fixture(scope="session")

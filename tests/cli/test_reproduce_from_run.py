@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import os
 import time
@@ -16,11 +15,8 @@ FACTS = {"steps": 186, "seconds": 480.0, "hparams": {"preset": "kitti", "strateg
 
 
 @pytest.fixture(scope="module")
-def reproduce():
-    spec = importlib.util.spec_from_file_location("reproduce", REPRODUCE)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+def reproduce(load_script):
+    return load_script(REPRODUCE)
 
 
 def _run_folder(root: Path, minutes) -> Path:

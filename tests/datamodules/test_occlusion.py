@@ -59,7 +59,7 @@ def test_middlebury_gt_without_mask_drops_derived_occlusions(tmp_path):
     disparity = np.full((3, 20), 2.0, dtype=np.float32)
     disparity[:, 8:12] = 6.0
     write_pfm(tmp_path / "disp0.pfm", disparity)
-    gt, valid, nonocc = load_pfm_gt(str(tmp_path / "disp0.pfm"), None)
+    _, valid, nonocc = load_pfm_gt(str(tmp_path / "disp0.pfm"), None)
     assert valid.all()
     assert np.flatnonzero(~nonocc[0]).tolist() == [0, 1, 5, 6, 7]
     import cv2
