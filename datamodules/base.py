@@ -7,7 +7,7 @@ import logging
 import lightning as L
 from torch.utils.data import DataLoader
 
-from .lines import LineTripletDataset, PairDataset
+from .lines import LineTripletDataset, PairDataset, check_blocks
 from .pairs import StereoPair
 from .sampling import LineBatchSampler
 
@@ -41,11 +41,14 @@ class StereoDataModule(L.LightningDataModule):
     Args:
         strip_height: rows per training strip; must equal the metric's receptive field (9 for mccnn_fst
             KITTI, 11 for Middlebury).
-        lines_per_batch: line triplets per training batch, all from one pair.
+        lines_per_batch: line triplets per training batch (a multiple of ``block_height``).
         batches_per_epoch: training batches per epoch.
         max_disparity: overrides the dataset's disparity range where set.
         num_workers: data-loading worker processes.
         seed: seeds the line sampler (batches are a function of seed, epoch and index).
+        block_height: consecutive lines per block, each block embedded once as one strip of
+            ``block_height + strip_height - 1`` rows (1: every line its own strip).
+        pairs_per_batch: pairs (and places) each batch draws its blocks from.
     """
 
     def __init__(
@@ -56,6 +59,8 @@ class StereoDataModule(L.LightningDataModule):
         max_disparity: int | None = None,
         num_workers: int = 0,
         seed: int = 0,
+        block_height: int = 1,
+        pairs_per_batch: int = 1,
     ) -> None:
         super().__init__()
         self.strip_height = strip_height
@@ -64,6 +69,8 @@ class StereoDataModule(L.LightningDataModule):
         self.max_disparity = max_disparity
         self.num_workers = num_workers
         self.seed = seed
+        self.block_height = block_height
+        self.pairs_per_batch = pairs_per_batch
         self._pairs: dict[str, list[StereoPair]] = {}
 
     # -- to implement -------------------------------------------------------------------------------
@@ -93,11 +100,20 @@ class StereoDataModule(L.LightningDataModule):
         splits = {"fit": ("train", "val"), "validate": ("val",), "test": ("test",), "predict": ("predict",)}
         for split in splits.get(stage or "fit", ("train", "val")):
             self.pairs(split)
+        if (stage or "fit") == "fit":
+            # blocks that do not fit a pair fail here, naming it, before any training step
+            check_blocks(self.pairs("train"), self.strip_height, self.block_height)
+            self.train_dataset()
 
     def train_dataset(self) -> LineTripletDataset:
         return LineTripletDataset(
-            self.pairs("train"), self.strip_height, self.lines_per_batch, self.batches_per_epoch, self.seed
+            self.pairs("train"), self.strip_height, self.lines_per_batch, self.batches_per_epoch, self.seed,
+            block_height=self.block_height, pairs_per_batch=self.pairs_per_batch, pair_weights=self.pair_weights(),
         )
+
+    def pair_weights(self) -> list[float] | None:
+        """Sampling weight of each training pair (None: uniform); a mixture of datasets overrides it."""
+        return None
 
     def train_sampler(self) -> LineBatchSampler:
         """Batch keys for this process; resumes mid-epoch where a restored Lightning loop left off."""
@@ -119,7 +135,7 @@ class StereoDataModule(L.LightningDataModule):
         return sampler
 
     def train_dataloader(self) -> DataLoader:
-        # batch_size=None: each item already is a batch of lines from one pair; the sampler serves
+        # batch_size=None: each item already is a batch (groups of line blocks); the sampler serves
         # (epoch, k) keys, so batches do not depend on workers, processes or restarts
         return DataLoader(
             self.train_dataset(), batch_size=None, sampler=self.train_sampler(), num_workers=self.num_workers

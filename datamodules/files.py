@@ -154,8 +154,11 @@ class FileStereoDataModule(StereoDataModule):
         batches_per_epoch: int = 100,
         num_workers: int = 0,
         seed: int = 0,
+        block_height: int = 1,
+        pairs_per_batch: int = 1,
     ) -> None:
-        super().__init__(strip_height, lines_per_batch, batches_per_epoch, max_disparity, num_workers, seed)
+        super().__init__(strip_height, lines_per_batch, batches_per_epoch, max_disparity, num_workers, seed,
+                         block_height=block_height, pairs_per_batch=pairs_per_batch)
         self.root = root
         self.use_test_images = use_test_images
         self.use_multiview = use_multiview

@@ -115,10 +115,13 @@ class StereoFolderDataModule(FileStereoDataModule):
         batches_per_epoch: int = 100,
         num_workers: int = 0,
         seed: int = 0,
+        block_height: int = 1,
+        pairs_per_batch: int = 1,
     ) -> None:
         super().__init__(
             root, False, False, val_names, num_val, train_on_val, max_disparity,
             strip_height, lines_per_batch, batches_per_epoch, num_workers, seed,
+            block_height=block_height, pairs_per_batch=pairs_per_batch,
         )
         self.left = left
         self.right = right

@@ -246,11 +246,14 @@ class Kitti2012DataModule(_KittiDataModule):
         batches_per_epoch: int = 100,
         num_workers: int = 0,
         seed: int = 0,
+        block_height: int = 1,
+        pairs_per_batch: int = 1,
     ) -> None:
         super().__init__(
             root, use_test_images, use_multiview, val_names, num_val, train_on_val,
             self.kitti.default_max_disparity if max_disparity is None else max_disparity,
             strip_height, lines_per_batch, batches_per_epoch, num_workers, seed,
+            block_height=block_height, pairs_per_batch=pairs_per_batch,
         )
 
 
@@ -277,11 +280,14 @@ class Kitti2015DataModule(_KittiDataModule):
         batches_per_epoch: int = 100,
         num_workers: int = 0,
         seed: int = 0,
+        block_height: int = 1,
+        pairs_per_batch: int = 1,
     ) -> None:
         super().__init__(
             root, use_test_images, use_multiview, val_names, num_val, train_on_val,
             self.kitti.default_max_disparity if max_disparity is None else max_disparity,
             strip_height, lines_per_batch, batches_per_epoch, num_workers, seed,
+            block_height=block_height, pairs_per_batch=pairs_per_batch,
         )
 
 
@@ -302,10 +308,13 @@ class Kitti2012ExtDataModule(Kitti2012DataModule):
         batches_per_epoch: int = 100,
         num_workers: int = 0,
         seed: int = 0,
+        block_height: int = 1,
+        pairs_per_batch: int = 1,
     ) -> None:
         super().__init__(
             root, use_test_images, use_multiview, val_names, num_val, train_on_val, max_disparity,
             strip_height, lines_per_batch, batches_per_epoch, num_workers, seed,
+            block_height=block_height, pairs_per_batch=pairs_per_batch,
         )
 
 
@@ -326,8 +335,11 @@ class Kitti2015ExtDataModule(Kitti2015DataModule):
         batches_per_epoch: int = 100,
         num_workers: int = 0,
         seed: int = 0,
+        block_height: int = 1,
+        pairs_per_batch: int = 1,
     ) -> None:
         super().__init__(
             root, use_test_images, use_multiview, val_names, num_val, train_on_val, max_disparity,
             strip_height, lines_per_batch, batches_per_epoch, num_workers, seed,
+            block_height=block_height, pairs_per_batch=pairs_per_batch,
         )

@@ -1,4 +1,4 @@
-"""Datasets over stereo pairs: random line triplets for training, whole pairs for evaluation."""
+"""Datasets over stereo pairs: random blocks of line triplets for training, whole pairs for evaluation."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ from torch.utils.data import Dataset
 
 from .pairs import StereoPair, normalize_image
 
-__all__ = ["LineTripletDataset", "PairDataset", "pair_to_sample"]
+__all__ = ["LineTripletDataset", "PairDataset", "pair_to_sample", "check_blocks", "line_groups", "batch_lines", "pair_probabilities"]
 
 
 def _normalised(pair: StereoPair) -> tuple[np.ndarray, np.ndarray]:
@@ -29,27 +29,68 @@ class _Decoded:
         self.valid = pair.valid
 
 
+def check_blocks(pairs: Sequence, strip_height: int, block_height: int) -> None:
+    """Raise ``ValueError`` naming the value and the first pair too short for blocks of ``block_height`` lines.
+
+    A block of ``k`` lines is one strip of ``k + h - 1`` rows; its negative block must lie more than
+    ``h // 2`` rows away inside the image, which needs a height of at least ``2 h + k - 1``.
+    """
+    if isinstance(block_height, bool) or not isinstance(block_height, int) or block_height < 1:
+        raise ValueError(f"block_height must be an int >= 1 (lines per block), got {block_height!r}")
+    need = 2 * strip_height + block_height - 1
+    for pair in pairs:
+        if pair.shape[0] < need:
+            what = f"blocks of {block_height} lines" if block_height > 1 else "single lines"
+            raise ValueError(
+                f"{pair.name}: height {pair.shape[0]} is too small for {what} with strips of {strip_height} rows "
+                f"(need at least {need} rows: 2 x strip_height + block_height - 1); lower block_height"
+            )
+
+
+def line_groups(batch: dict | list) -> list[dict]:
+    """The per-pair groups of a training batch: a :class:`LineTripletDataset` item is a list of them; a
+    single group dict (one pair, as built by hand) is accepted as a list of one."""
+    return list(batch) if isinstance(batch, (list, tuple)) else [batch]
+
+
+def batch_lines(batch: dict | list) -> int:
+    """Reference lines in a training batch (every group's ``rows``)."""
+    return sum(int(group["rows"].numel()) for group in line_groups(batch))
+
+
 class LineTripletDataset(Dataset):
-    """Each item is one batch of line triplets, all from one pair (images differ in size).
+    """Each item is one batch of line triplets: a list of groups, each group blocks of lines of one pair.
+
+    A block is ``k = block_height`` consecutive rows, cut as one strip of ``k + h - 1`` rows, so that a
+    metric embeds it once and gets ``k`` lines (each row's convolutions computed once instead of ``h``
+    times). A batch has ``lines_per_batch / k`` blocks, spread over ``pairs_per_batch`` groups; each group
+    draws its pair (uniformly, or by ``pair_weights``) and its blocks' places at random. The negative block
+    of a block is as tall and lies more than ``h // 2`` rows away in the same right image. With ``k = 1``
+    and one pair per batch an item is exactly the batch of one pair's single-line strips.
 
     Item ``k`` of epoch ``e`` is drawn with a generator seeded by ``(seed, e, k)``, so a batch is the same
     whatever the worker, the process or a resume.
 
-    Keys of an item:
-        ``reference`` ``(N, 1, h, W)``: strips of the left image centred on rows ``rows``;
-        ``positive`` ``(N, 1, h, W)``: the same rows of the right image;
-        ``negative`` ``(N, 1, h, W)``: other rows of the right image, more than ``h // 2`` rows away;
-        ``rows`` ``(N,)``; ``max_disparity`` ``()`` int64; ``pair_index`` ``()`` int64;
-        with GT also ``disparity`` ``(N, W)`` (0 invalid) and ``valid`` ``(N, W)`` bool of the centre rows.
+    Keys of a group (``G`` blocks, ``n = G k`` lines, block-major: line ``g k + i`` is row ``i`` of block ``g``):
+        ``reference`` ``(G, 1, k + h - 1, W)``: left-image strips, block ``g`` covering rows
+        ``rows[g k] - h // 2 ... rows[g k + k - 1] + h // 2``;
+        ``positive`` ``(G, 1, k + h - 1, W)``: the same rows of the right image;
+        ``negative`` ``(G, 1, k + h - 1, W)``: a right-image block whose rows are each more than ``h // 2``
+        rows from the reference's;
+        ``rows`` ``(n,)``: the lines' rows; ``max_disparity`` ``()`` int64; ``pair_index`` ``()`` int64;
+        with GT also ``disparity`` ``(n, W)`` (0 invalid) and ``valid`` ``(n, W)`` bool of the lines' rows.
 
     Args:
         pairs: the training pairs.
-        strip_height: h, rows per strip (the metric's receptive field, odd).
-        lines_per_batch: N.
+        strip_height: h, rows of context per line (the metric's receptive field, odd).
+        lines_per_batch: N, a multiple of ``block_height``.
         batches_per_epoch: items per epoch.
         seed: base seed.
         cache_size: decoded pairs kept per worker process (least recently used dropped); None keeps all.
             Pairs may be :class:`~datamodules.pairs.LazyStereoPair`, decoded on first use.
+        block_height: k, lines per block (>= 1).
+        pairs_per_batch: groups per batch (each its own pair draw), at most the number of blocks.
+        pair_weights: sampling weight of each pair (None: uniform); non-negative, not all zero.
     """
 
     def __init__(
@@ -60,6 +101,9 @@ class LineTripletDataset(Dataset):
         batches_per_epoch: int,
         seed: int = 0,
         cache_size: int | None = 256,
+        block_height: int = 1,
+        pairs_per_batch: int = 1,
+        pair_weights: Sequence[float] | None = None,
     ) -> None:
         if not pairs:
             raise ValueError("LineTripletDataset needs at least one pair")
@@ -69,17 +113,24 @@ class LineTripletDataset(Dataset):
             raise ValueError(
                 f"lines_per_batch and batches_per_epoch must be >= 1, got {lines_per_batch}, {batches_per_epoch}"
             )
-        for pair in pairs:
-            # a negative row needs room: more than h // 2 rows from the reference, inside the image
-            if pair.shape[0] < 2 * strip_height:
-                raise ValueError(
-                    f"{pair.name}: height {pair.shape[0]} is too small for strips of {strip_height} rows "
-                    f"(need at least {2 * strip_height})"
-                )
+        check_blocks(pairs, strip_height, block_height)
+        if lines_per_batch % block_height:
+            raise ValueError(
+                f"lines_per_batch {lines_per_batch} is not a multiple of block_height {block_height}"
+            )
+        blocks = lines_per_batch // block_height
+        if isinstance(pairs_per_batch, bool) or not isinstance(pairs_per_batch, int) or not 1 <= pairs_per_batch <= blocks:
+            raise ValueError(
+                f"pairs_per_batch must be an int in [1, {blocks}] (the blocks per batch: lines_per_batch "
+                f"{lines_per_batch} / block_height {block_height}), got {pairs_per_batch!r}"
+            )
         self.pairs = list(pairs)
+        self.pair_probabilities = None if pair_weights is None else pair_probabilities(pair_weights, len(self.pairs))
         self.strip_height = strip_height
         self.lines_per_batch = lines_per_batch
         self.batches_per_epoch = batches_per_epoch
+        self.block_height = block_height
+        self.pairs_per_batch = pairs_per_batch
         self.seed = seed
         self.epoch = 0
         if cache_size is not None and cache_size < 1:
@@ -103,43 +154,62 @@ class LineTripletDataset(Dataset):
                 self._cache.popitem(last=False)
         return self._cache[index]
 
-    def _images(self, index: int) -> tuple[np.ndarray, np.ndarray]:
+    def _group(self, rng: np.random.Generator, blocks: int) -> dict[str, torch.Tensor]:
+        """``blocks`` blocks of one randomly drawn pair (the draws of the single-line batches when k = 1)."""
+        if self.pair_probabilities is None:
+            index = int(rng.integers(len(self.pairs)))
+        else:
+            index = int(rng.choice(len(self.pairs), p=self.pair_probabilities))
+        pair = self.pairs[index]
         decoded = self._decoded(index)
-        return decoded.left, decoded.right
+        left, right = decoded.left, decoded.right
+        height = left.shape[0]
+        half, k = self.strip_height // 2, self.block_height
+        # a block's first line lies in [half, height - half - k]: `span` places
+        span = height - 2 * half - k + 1
+        starts = rng.integers(half, half + span, size=blocks)
+        # negative block: a cyclic shift of the start among the `span` places by an offset in
+        # [half + 1, span - half - 1], so that it lies more than `half` rows away either way
+        offsets = rng.integers(half + 1, span - half, size=blocks)
+        neg_starts = half + (starts - half + offsets) % span
+        window = np.arange(-half, k + half)
+        rows = (starts[:, None] + np.arange(k)).reshape(-1)
+        group = {
+            # fancy indexing already copies: (G, k + h - 1, W) -> (G, 1, k + h - 1, W) stays contiguous
+            "reference": torch.from_numpy(left[starts[:, None] + window][:, None]),
+            "positive": torch.from_numpy(right[starts[:, None] + window][:, None]),
+            "negative": torch.from_numpy(right[neg_starts[:, None] + window][:, None]),
+            "rows": torch.from_numpy(rows.astype(np.int64)),
+            "max_disparity": torch.tensor(pair.max_disparity, dtype=torch.int64),
+            "pair_index": torch.tensor(index, dtype=torch.int64),
+        }
+        if decoded.disparity is not None:
+            group["disparity"] = torch.from_numpy(decoded.disparity[rows])
+            group["valid"] = torch.from_numpy(decoded.valid[rows])
+        return group
 
-    def __getitem__(self, key: int | tuple[int, int]) -> dict[str, torch.Tensor]:
+    def __getitem__(self, key: int | tuple[int, int]) -> list[dict[str, torch.Tensor]]:
         """Batch ``key``: an index ``k`` of the current epoch, or an ``(epoch, k)`` pair (the sampler's keys,
         which carry the epoch into worker processes)."""
         epoch, k = key if isinstance(key, tuple) else (self.epoch, key)
         if not 0 <= k < self.batches_per_epoch:
             raise IndexError(k)
         rng = np.random.default_rng([self.seed, epoch, k])
-        index = int(rng.integers(len(self.pairs)))
-        pair = self.pairs[index]
-        decoded = self._decoded(index)
-        left, right = decoded.left, decoded.right
-        height = left.shape[0]
-        half = self.strip_height // 2
-        rows = rng.integers(half, height - half, size=self.lines_per_batch)
-        # negative row: a cyclic shift of the reference row among the `span` valid centre rows by an offset
-        # in [half + 1, span - half - 1], so that it lies more than `half` rows away either way
-        span = height - 2 * half
-        offsets = rng.integers(half + 1, span - half, size=self.lines_per_batch)
-        neg_rows = half + (rows - half + offsets) % span
-        window = np.arange(-half, half + 1)
-        item = {
-            # fancy indexing already copies: (N, h, W) -> (N, 1, h, W) stays contiguous
-            "reference": torch.from_numpy(left[rows[:, None] + window][:, None]),
-            "positive": torch.from_numpy(right[rows[:, None] + window][:, None]),
-            "negative": torch.from_numpy(right[neg_rows[:, None] + window][:, None]),
-            "rows": torch.from_numpy(rows.astype(np.int64)),
-            "max_disparity": torch.tensor(pair.max_disparity, dtype=torch.int64),
-            "pair_index": torch.tensor(index, dtype=torch.int64),
-        }
-        if decoded.disparity is not None:
-            item["disparity"] = torch.from_numpy(decoded.disparity[rows])
-            item["valid"] = torch.from_numpy(decoded.valid[rows])
-        return item
+        blocks, groups = self.lines_per_batch // self.block_height, self.pairs_per_batch
+        sizes = [blocks // groups + (g < blocks % groups) for g in range(groups)]
+        return [self._group(rng, size) for size in sizes]
+
+
+def pair_probabilities(weights: Sequence[float], count: int) -> np.ndarray:
+    """Sampling probabilities ``(count,)`` from non-negative weights; ``ValueError`` naming the fault."""
+    w = np.asarray(list(weights), dtype=np.float64)
+    if w.shape != (count,):
+        raise ValueError(f"pair_weights: expected {count} weights (one per pair), got {w.size}")
+    if not np.all(np.isfinite(w)) or np.any(w < 0):
+        raise ValueError(f"pair_weights must be finite and >= 0, got {w.tolist()}")
+    if w.sum() <= 0:
+        raise ValueError("pair_weights are all zero: no pair could be drawn")
+    return w / w.sum()
 
 
 def pair_to_sample(pair: StereoPair) -> dict:

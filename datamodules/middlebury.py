@@ -143,10 +143,13 @@ class MiddleburyDataModule(FileStereoDataModule):
         batches_per_epoch: int = 100,
         num_workers: int = 0,
         seed: int = 0,
+        block_height: int = 1,
+        pairs_per_batch: int = 1,
     ) -> None:
         super().__init__(
             root, use_test_images, False, val_names, num_val, train_on_val, max_disparity,
             strip_height, lines_per_batch, batches_per_epoch, num_workers, seed,
+            block_height=block_height, pairs_per_batch=pairs_per_batch,
         )
         if resolution not in ("Q", "H", "F"):
             raise ValueError(f"resolution must be 'Q', 'H' or 'F', got {resolution!r}")

@@ -52,8 +52,11 @@ class MotorcycleDataModule(StereoDataModule):
         max_disparity: int | None = 64,
         num_workers: int = 0,
         seed: int = 0,
+        block_height: int = 1,
+        pairs_per_batch: int = 1,
     ) -> None:
-        super().__init__(strip_height, lines_per_batch, batches_per_epoch, max_disparity, num_workers, seed)
+        super().__init__(strip_height, lines_per_batch, batches_per_epoch, max_disparity, num_workers, seed,
+                         block_height=block_height, pairs_per_batch=pairs_per_batch)
 
     def load_pairs(self, split: str) -> list[StereoPair]:
         return [load_motorcycle(self.max_disparity if self.max_disparity is not None else 64)]

@@ -28,7 +28,7 @@ from .callbacks import SimilarityMatrixLogger
 from .checkpoint import SSDMCheckpoint
 from .comparison import WTAComparison
 from .module import ARCHITECTURE_KEYS, ConfigurationError, SSDMModule
-from .progress import LinesPerSecond, RunInfo
+from .progress import LinesPerSecond, PrecisionCheck, RunInfo
 from .strategies import list_strategies
 from .writers import DisparityWriter
 
@@ -257,7 +257,7 @@ def build_cli(argv: Sequence[str], run: bool = True) -> SSDMCLI:
                 "class_path": "lightning.pytorch.loggers.TensorBoardLogger",
                 "init_args": {"save_dir": "runs", "name": "ssdm"},
             },
-            "callbacks": [RunInfo(), LinesPerSecond(), WTAComparison()],
+            "callbacks": [RunInfo(), LinesPerSecond(), WTAComparison(), PrecisionCheck()],
         },
         args=list(argv),
         run=run,

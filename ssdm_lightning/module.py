@@ -10,11 +10,12 @@ import torch
 from torch import nn
 
 import zoo
+from datamodules.lines import batch_lines, line_groups
 
 from .metrics import StereoMetrics, bad_pixel_rate, wta_disparity
 from .pipeline import PipelineWorkspace, load_pipeline_config, run_pipeline
 from .report import ResultsTable
-from .strategies import get_strategy, list_strategies
+from .strategies import StrategyOutput, get_strategy, list_strategies
 
 # zoo models whose similarity lies in [0, 1] like MC-CNN's (cos + 1) / 2
 UNIT_SIMILARITY_MODELS = ("mccnn_fst", "mccnn_acrt", "siamese_unshared")
@@ -168,37 +169,73 @@ class SSDMModule(L.LightningModule):
         return torch.optim.Adam(self.metric.parameters(), lr=self.hparams.lr)
 
     # -- training -------------------------------------------------------------------------------------
-    def training_step(self, batch: dict, batch_idx: int) -> torch.Tensor:
-        max_disparity = int(batch["max_disparity"])
-        metric = self.metric
-        ref = metric.embed_lines(batch["reference"], "left")
-        pos = metric.embed_lines(batch["positive"], "right")
-        sim_ref_pos = metric.similarity(ref, pos, max_disparity)
-        sim_ref_neg = sim_neg_pos = None
-        if self.strategy.needs_negatives:
-            neg = metric.embed_lines(batch["negative"], "right")
-            sim_ref_neg = metric.similarity(ref, neg, max_disparity)
-            sim_neg_pos = metric.similarity(neg, pos, max_disparity)
+    def _group_loss(self, group: dict) -> tuple[StrategyOutput, torch.Tensor]:
+        """The strategy's output on one group of line blocks (one pair), and its ``S(r, +)`` band.
+
+        With a strategy that selects its cells (all of this package's), the bands are computed without
+        autograd, the strategy picks the cells its hinges read, and only those are recomputed from the
+        descriptors with autograd (:mod:`ssdm_lightning.strategies.terms`): the same loss and gradients,
+        without the band's backward. Other strategies get bands with autograd and their ``forward``.
+        """
+        max_disparity = int(group["max_disparity"])
+        lines = group["rows"].numel()
+        block_height = lines // group["reference"].shape[0]
+        metric, strategy = self.metric, self.strategy
+        descriptors = {
+            "ref": metric.embed_blocks(group["reference"], "left", block_height),
+            "pos": metric.embed_blocks(group["positive"], "right", block_height),
+        }
+        if strategy.needs_negatives:
+            descriptors["neg"] = metric.embed_blocks(group["negative"], "right", block_height)
         disparity = valid = None
-        if self.strategy.needs_ground_truth:
-            if "disparity" not in batch:
+        if strategy.needs_ground_truth:
+            if "disparity" not in group:
                 raise ConfigurationError(
                     f"strategy {self.hparams.strategy!r} needs ground truth, but the training pairs have none"
                 )
-            disparity, valid = batch["disparity"], batch["valid"]
-        out = self.strategy(sim_ref_pos, sim_ref_neg, sim_neg_pos, disparity=disparity, valid=valid)
-        loss = out.loss
+            disparity, valid = group["disparity"], group["valid"]
+        pairs = {"ref_pos": ("ref", "pos"), "ref_neg": ("ref", "neg"), "neg_pos": ("neg", "pos")}
+        names = list(pairs) if strategy.needs_negatives else ["ref_pos"]
+        if getattr(strategy, "selects", False):
+            with torch.no_grad():
+                bands = [metric.similarity(descriptors[a], descriptors[b], max_disparity) for a, b in map(pairs.get, names)]
+            terms = strategy.select(*bands, disparity=disparity, valid=valid)
+
+            def read(band: str, line: torch.Tensor, i: torch.Tensor, d: torch.Tensor) -> torch.Tensor:
+                a, b = pairs[band]
+                return metric.cell_similarity(descriptors[a], descriptors[b], line, i, d)
+
+            return terms.loss(read), bands[0]
+        bands = [metric.similarity(descriptors[a], descriptors[b], max_disparity) for a, b in map(pairs.get, names)]
+        bands += [None] * (3 - len(bands))
+        return strategy(*bands, disparity=disparity, valid=valid), bands[0]
+
+    def training_step(self, batch: dict | list, batch_idx: int) -> torch.Tensor:
+        # a batch is a list of groups (blocks of lines of one pair each); each group's loss is its strategy's
+        # mean over its lines, and the batch's loss their mean weighted by lines (one group: that loss)
+        groups = line_groups(batch)
+        total = batch_lines(groups)
+        loss = None
+        diagnostics: dict[str, torch.Tensor] = {}
+        for group in groups:
+            out, sim_ref_pos = self._group_loss(group)
+            share = group["rows"].numel() / total
+            loss = out.loss * share if loss is None else loss + out.loss * share
+            for name, value in out.diagnostics.items():
+                if isinstance(value, torch.Tensor) and value.dim() == 0:
+                    diagnostics[name] = diagnostics.get(name, 0.0) + value.detach().float() * share
+            last = (group, out, sim_ref_pos)
         if not torch.isfinite(loss):
             # stop before the optimizer step corrupts the weights
+            group = last[0]
             raise FloatingPointError(
                 f"non-finite loss {loss.item()} at global step {self.global_step} (batch {batch_idx}, "
-                f"pair index {int(batch.get('pair_index', -1))}, rows {batch['rows'][:8].tolist()}...)"
+                f"pair index {int(group.get('pair_index', -1))}, rows {group['rows'][:8].tolist()}...)"
             )
-        lines = batch["reference"].shape[0]
-        self.log("train/loss", loss, prog_bar=True, batch_size=lines)
-        for name, value in out.diagnostics.items():
-            if isinstance(value, torch.Tensor) and value.dim() == 0:
-                self.log(f"train/{name}", value.float(), batch_size=lines)
+        self.log("train/loss", loss, prog_bar=True, batch_size=total)
+        for name, value in diagnostics.items():
+            self.log(f"train/{name}", value, batch_size=total)
+        _, out, sim_ref_pos = last
         self.last_train_output = {"sim_ref_pos": sim_ref_pos.detach(), "diagnostics": out.diagnostics}
         return loss
 
@@ -213,7 +250,11 @@ class SSDMModule(L.LightningModule):
         volume = self(left, right, max_disparity)
         out = {"volume": volume, "wta": wta_disparity(volume)}
         if with_pipeline and self.pipeline_config is not None:
-            out["pipeline"] = run_pipeline(volume, None, left, right, self.pipeline_config, self.pipeline_workspace)
+            # the post-processing's sums and filters run in float32 whatever the precision of the metric
+            with torch.autocast(volume.device.type, enabled=False):
+                out["pipeline"] = run_pipeline(
+                    volume.float(), None, left.float(), right.float(), self.pipeline_config, self.pipeline_workspace
+                )
         return out
 
     def _evaluate(self, batch: dict, stage: str) -> dict:

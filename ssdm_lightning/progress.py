@@ -6,9 +6,13 @@ import time
 from pathlib import Path
 
 import lightning as L
+from lightning.pytorch.utilities import rank_zero_only
 
 from datamodules import summarize_pairs
-from lightning.pytorch.utilities import rank_zero_only
+from datamodules.lines import batch_lines
+
+from .hardware import bf16_warning
+
 
 @rank_zero_only
 def say(message: str) -> None:
@@ -16,7 +20,17 @@ def say(message: str) -> None:
     print(message, flush=True)
 
 
-__all__ = ["RunInfo", "LinesPerSecond"]
+__all__ = ["RunInfo", "LinesPerSecond", "PrecisionCheck"]
+
+
+class PrecisionCheck(L.Callback):
+    """Prints one warning line when a run asks for bf16 on a CPU that emulates it (many times slower than
+    float32); see :func:`ssdm_lightning.hardware.bf16_warning`."""
+
+    def setup(self, trainer: L.Trainer, pl_module: L.LightningModule, stage: str) -> None:
+        message = bf16_warning(trainer.precision, trainer.strategy.root_device.type)
+        if message:
+            say(message)
 
 
 class RunInfo(L.Callback):
@@ -59,6 +73,6 @@ class LinesPerSecond(L.Callback):
         if self._start is None:
             return
         seconds = time.perf_counter() - self._start
-        lines = batch["reference"].shape[0]
+        lines = batch_lines(batch)
         pl_module.log("lines_per_s", lines / max(seconds, 1e-9), prog_bar=True, on_step=True, on_epoch=False,
                       batch_size=lines)

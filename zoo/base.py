@@ -16,7 +16,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from .similarity import band_similarity, check_max_disparity
+from .similarity import BAND_METRICS, band_similarity, check_max_disparity, pair_similarity
 
 __all__ = ["StereoMetric"]
 
@@ -102,6 +102,36 @@ class StereoMetric(nn.Module):
         """Banded similarity of descriptor lines ``(B, F, W)`` x ``(B, F, W)`` -> ``(B, W, D+1)``."""
         return band_similarity(ref, pos, max_disparity, metric=self.band_metric)
 
+    def pair_similarity(self, ref: torch.Tensor, pos: torch.Tensor) -> torch.Tensor:
+        """Similarity of aligned descriptor pairs ``(N, F)`` x ``(N, F)`` -> ``(N,)``: one band cell each.
+
+        The default asks :meth:`similarity` for lines one pixel wide (exact for every metric, and slow for
+        the dot product's tiled kernel); metrics that compare descriptors by a formula override it.
+        """
+        if type(self).similarity is StereoMetric.similarity and self.band_metric in BAND_METRICS:
+            return pair_similarity(ref, pos, self.band_metric)
+        return self.similarity(ref.unsqueeze(-1), pos.unsqueeze(-1), 0)[:, 0, 0]
+
+    def cell_similarity(
+        self, ref: torch.Tensor, pos: torch.Tensor, line: torch.Tensor, i: torch.Tensor, d: torch.Tensor
+    ) -> torch.Tensor:
+        """Band cells ``similarity(ref, pos, D)[line, i, d]`` computed from the descriptors alone, in float32.
+
+        What a training loss needs: a hinge reads a few cells per line, so their gradient reaches the
+        descriptors without the ``(B, W, D+1)`` band ever entering the autograd graph.
+
+        Args:
+            ref, pos: ``(B, F, W)`` descriptor lines.
+            line, i, d: ``(N,)`` int64: cells with ``0 <= i - d`` (the caller keeps to the band's finite cells).
+
+        Returns:
+            ``(N,)``.
+        """
+        ref_cols = ref.transpose(1, 2)[line, i]  # (N, F): rows of the channels-last (B, W, F) layout
+        pos_cols = pos.transpose(1, 2)[line, i - d]
+        with torch.autocast(ref.device.type, enabled=False):
+            return self.pair_similarity(ref_cols, pos_cols)
+
     def line_similarity(
         self,
         ref_strip: torch.Tensor,
@@ -132,12 +162,36 @@ class StereoMetric(nn.Module):
 
         ``h`` must be at least the receptive field; the centre row of the output is returned.
         """
-        feats = self.embed(strip, side, pad_height=False)
+        return self.embed_blocks(strip, side, 1)
+
+    def embed_blocks(self, strips: torch.Tensor, side: str = "left", block_height: int = 1) -> torch.Tensor:
+        """Descriptors of every line of blocks of consecutive rows, each block embedded once.
+
+        Args:
+            strips: ``(G, C, k + h - 1, W)``: ``G`` blocks of ``k = block_height`` lines with ``h // 2`` rows of
+                context above and below (``h >= receptive_field``, odd).
+            block_height: k.
+
+        Returns:
+            ``(G * k, F, W)``, block-major: line ``g * k + i`` is row ``i`` of block ``g``. With ``k = 1`` this
+            is :meth:`embed_lines`; row ``i`` equals the whole-image embedding's row (see the module docstring).
+        """
+        rows = strips.shape[2] - self.receptive_field + 1 if isinstance(strips, torch.Tensor) and strips.dim() == 4 else 0
+        if isinstance(block_height, bool) or not isinstance(block_height, int) or not 1 <= block_height <= max(rows, 1):
+            raise ValueError(
+                f"block_height must be an int in [1, {max(rows, 1)}] for strips of shape "
+                f"{tuple(strips.shape) if isinstance(strips, torch.Tensor) else type(strips).__name__}, got {block_height!r}"
+            )
+        feats = self.embed(strips, side, pad_height=False)  # (G, F, k + h - rf, W)
         if feats.shape[2] == 1:
             # squeeze's backward is a view, so the gradient keeps the channels-last layout the convolutions
             # run fastest on (select's backward would build a fresh NCHW tensor)
             return feats.squeeze(2)
-        return feats[:, :, feats.shape[2] // 2]
+        first = (feats.shape[2] - block_height) // 2  # strips taller than k + rf - 1: the centre k rows
+        feats = feats[:, :, first : first + block_height]
+        blocks, channels, _, width = feats.shape
+        # (G, F, k, W) -> (G, k, F, W) -> (G k, F, W): a view of channels-last maps
+        return feats.permute(0, 2, 1, 3).reshape(blocks * block_height, channels, width)
 
     def cost_volume(self, left: torch.Tensor, right: torch.Tensor, max_disparity: int) -> torch.Tensor:
         """Similarity volume of whole images, each image embedded once.

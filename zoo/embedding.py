@@ -6,7 +6,7 @@ import torch
 
 from .base import SIDES, StereoMetric
 from .mccnn import ConvTower, TowerMetric, check_preset, l2_normalize
-from .similarity import band_dot_into, band_similarity
+from .similarity import band_dot_into, band_similarity, pair_similarity
 
 __all__ = ["L2Embedding", "SiameseUnshared"]
 
@@ -61,3 +61,6 @@ class SiameseUnshared(StereoMetric):
 
     def _similarity_into(self, ref: torch.Tensor, pos: torch.Tensor, max_disparity: int, out: torch.Tensor) -> None:
         band_dot_into(ref, pos, max_disparity, out, scale=0.5, offset=0.5)
+
+    def pair_similarity(self, ref: torch.Tensor, pos: torch.Tensor) -> torch.Tensor:
+        return pair_similarity(ref, pos, "dot", scale=0.5, offset=0.5)

@@ -8,7 +8,7 @@ from torch import nn
 from torch.utils.checkpoint import checkpoint
 
 from .base import StereoMetric
-from .similarity import band_dot_into, band_similarity, check_max_disparity
+from .similarity import band_dot_into, band_dtype, band_similarity, check_max_disparity, pair_similarity
 
 __all__ = ["l2_normalize", "ConvTower", "MCCNNFst", "MCCNNAcrt", "PRESETS", "ACRT_PRESETS", "check_preset"]
 
@@ -123,6 +123,9 @@ class MCCNNFst(TowerMetric):
     def _similarity_into(self, ref: torch.Tensor, pos: torch.Tensor, max_disparity: int, out: torch.Tensor) -> None:
         band_dot_into(ref, pos, max_disparity, out, scale=0.5, offset=0.5)
 
+    def pair_similarity(self, ref: torch.Tensor, pos: torch.Tensor) -> torch.Tensor:
+        return pair_similarity(ref, pos, "dot", scale=0.5, offset=0.5)
+
 
 class MCCNNAcrt(StereoMetric):
     """MC-CNN acrt: a conv tower and a fully connected head on the two concatenated descriptors.
@@ -180,6 +183,9 @@ class MCCNNAcrt(StereoMetric):
     def _embed(self, image: torch.Tensor, side: str, pad_height: bool) -> torch.Tensor:
         return self.tower(image, pad_height)
 
+    def pair_similarity(self, ref: torch.Tensor, pos: torch.Tensor) -> torch.Tensor:
+        return self.head(ref.to(band_dtype(ref.dtype)), pos.to(band_dtype(pos.dtype)))
+
     def head(self, ref: torch.Tensor, pos: torch.Tensor) -> torch.Tensor:
         """Similarity of aligned descriptor pairs ``(..., F)`` x ``(..., F)`` -> ``(...)`` (plain, unsplit)."""
         x = torch.cat([ref, pos], dim=-1)
@@ -231,6 +237,7 @@ class MCCNNAcrt(StereoMetric):
                     cols.append(self._head_chunk(rp, pp, d0, d1))
             rows.append(torch.cat(cols, dim=2))
         band = torch.cat(rows, dim=0)
+        band = band.to(band_dtype(band.dtype))  # float32 also where autocast ran the head in bf16
         i = torch.arange(width, device=ref.device)[:, None]
         d = torch.arange(n_disp, device=ref.device)[None, :]
         return band.masked_fill(i < d, float("-inf"))

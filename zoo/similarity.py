@@ -3,6 +3,14 @@
 Convention (x_right = x_left - d): for a reference line ``ref`` (left image) and a positive line ``pos``
 (right image), the banded similarity is ``band[b, i, d] = S(ref_i, pos_{i-d})`` for d = 0..D, and
 ``-inf`` where ``i - d < 0``. Memory is ``W * (D + 1)``, never ``W * W``.
+
+Precision: under ``torch.autocast`` in bf16 (Lightning's ``bf16-mixed``) the descriptors arrive in bf16
+(the convolutions ran in bf16, accumulating in float32). Bands without autograd (inference, and the bands a
+training step selects its cells on) are computed in float32 from them: the products and sums in float32,
+each descriptor rounded to bf16 once. Bands with autograd (for strategies that do not select cells) run the
+dot band's products in bf16 with float32 accumulation and round each entry to bf16 once. Every band is
+returned in float32 (the ``l1`` / ``l2`` metrics compare in float32 throughout), and
+:func:`pair_similarity`, which a training loss reads its cells with, computes in float32.
 """
 
 from __future__ import annotations
@@ -16,7 +24,10 @@ __all__ = [
     "dense_to_band",
     "check_max_disparity",
     "band_dot_into",
+    "pair_similarity",
+    "band_dtype",
     "BAND_METRICS",
+    "REDUCED_DTYPES",
 ]
 
 
@@ -43,6 +54,32 @@ def _pairwise(ref: torch.Tensor, pos: torch.Tensor, metric: str) -> torch.Tensor
 
 
 BAND_METRICS = ("dot", "l1", "l2")
+# autocast's reduced precisions: descriptors may come in these, similarities always leave in float32
+REDUCED_DTYPES = (torch.float16, torch.bfloat16)
+
+
+def band_dtype(descriptor_dtype: torch.dtype) -> torch.dtype:
+    """The dtype of a band of descriptors in ``descriptor_dtype``: float32 for bf16 / float16, else the same."""
+    return torch.float32 if descriptor_dtype in REDUCED_DTYPES else descriptor_dtype
+
+
+def pair_similarity(ref: torch.Tensor, pos: torch.Tensor, metric: str = "dot", scale: float = 1.0,
+                    offset: float = 0.0) -> torch.Tensor:
+    """Similarity of aligned descriptor pairs ``(N, F)`` x ``(N, F)`` -> ``(N,)``, in float32 or wider.
+
+    The cells of :func:`band_similarity` one by one: ``pair_similarity(ref[:, :, i].T, pos[:, :, i - d].T)``
+    equals ``band[:, i, d]`` (to summation order). Reduced-precision descriptors are compared in float32.
+    """
+    if ref.shape != pos.shape or ref.dim() != 2:
+        raise ValueError(f"expected two (N, F) descriptor sets of one shape, got {tuple(ref.shape)} and {tuple(pos.shape)}")
+    if metric not in BAND_METRICS:
+        raise ValueError(f"unknown band metric {metric!r}; valid: {list(BAND_METRICS)}")
+    if ref.dtype in REDUCED_DTYPES or pos.dtype in REDUCED_DTYPES:
+        ref, pos = ref.float(), pos.float()
+    value = _pairwise(ref.unsqueeze(-1), pos.unsqueeze(-1), metric)[:, 0]
+    if metric == "dot" and (scale != 1.0 or offset):
+        return value * scale + offset
+    return value
 
 
 def band_similarity(
@@ -83,11 +120,15 @@ def band_similarity(
     if metric == "dot":
         if torch.is_grad_enabled() and (ref.requires_grad or pos.requires_grad):
             band = _band_dot(ref * scale if scale != 1.0 else ref, pos, max_disparity, block)
-            return band + offset if offset else band
-        out = ref.new_empty(batch, width, max_disparity + 1)
+            band = band + offset if offset else band
+            return band.float() if band.dtype in REDUCED_DTYPES else band
+        out = ref.new_empty(batch, width, max_disparity + 1, dtype=band_dtype(ref.dtype))
         return band_dot_into(ref, pos, max_disparity, out, block=block, scale=scale, offset=offset)
     if scale != 1.0 or offset:
         raise ValueError(f"scale and offset apply to the 'dot' metric only, got metric {metric!r}")
+    if ref.dtype in REDUCED_DTYPES or pos.dtype in REDUCED_DTYPES:
+        # differences and sums of bf16 descriptors would round at every term: compare in float32
+        ref, pos = ref.float(), pos.float()
     columns = []
     for d in range(max_disparity + 1):
         sim = _pairwise(ref[..., d:], pos[..., : width - d], metric)
@@ -163,7 +204,11 @@ def band_dot_into(
     back = -(-max_disparity // block)  # J: how many tiles back a reference tile reaches
     cols = (back + 1) * block
     full = width // block
-    with torch.no_grad():
+    with torch.no_grad(), torch.autocast(ref.device.type, enabled=False):
+        if ref.dtype in REDUCED_DTYPES or pos.dtype in REDUCED_DTYPES:
+            # reduced-precision descriptors (autocast's convolutions) are compared in float32: one rounding
+            # of each descriptor, none of the products or sums
+            ref, pos = ref.to(out.dtype), pos.to(out.dtype)
         ref_w = ref.transpose(1, 2)
         if scale != 1.0:
             ref_w = ref_w * scale
@@ -171,20 +216,19 @@ def band_dot_into(
         # J zero tiles in front (pos_{i-d} with i < d), each tile reversed so the band has positive strides
         pos_t = F.pad(pos.transpose(1, 2), (0, 0, back * block, padded - width))
         pos_t = pos_t.reshape(batch, n_tiles + back, block, feats).flip(2).transpose(2, 3)  # (B, T+J, F, block)
-        buf = ref.new_empty(n_tiles, block, cols)
+        buf = out.new_empty(n_tiles, block, cols)
         # [t, k, d] = buf[t, k, d - k + block - 1]
         diag = buf.as_strided((n_tiles, block, n_disp), (block * cols, cols - 1, 1), buf.storage_offset() + block - 1)
+        def write(dest: torch.Tensor, source: torch.Tensor) -> None:
+            torch.add(source, offset, out=dest) if offset else dest.copy_(source)
+
         for b in range(batch):
             for j in range(back + 1):
                 torch.bmm(ref_t[b], pos_t[b, back - j : back - j + n_tiles], out=buf[:, :, j * block : (j + 1) * block])
             if full:
-                dest = out[b, : full * block].view(full, block, n_disp)
-                torch.add(diag[:full], offset, out=dest) if offset else dest.copy_(diag[:full])
+                write(out[b, : full * block].view(full, block, n_disp), diag[:full])
             if full < n_tiles:
-                dest = out[b, full * block :]
-                torch.add(diag[full, : width - full * block], offset, out=dest) if offset else dest.copy_(
-                    diag[full, : width - full * block]
-                )
+                write(out[b, full * block :], diag[full, : width - full * block])
         rows = min(max_disparity, width)
         tri = torch.arange(rows, device=ref.device)[:, None] < torch.arange(n_disp, device=ref.device)[None, :]
         out[:, :rows].masked_fill_(tri, float("-inf"))

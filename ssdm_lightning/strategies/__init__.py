@@ -6,12 +6,13 @@ import inspect
 from typing import Any
 
 from .base import Strategy, StrategyOutput
-from .contrastive import Contrastive, contrastive_loss
-from .contrastive_dp import ContrastiveDP, contrastive_dp_loss, occluded_cells
-from .dp import MaxMeanPath, max_mean_path, numba_available, solve_max_mean_path
-from .mil import MIL, mil_loss
+from .contrastive import Contrastive, contrastive_loss, contrastive_terms
+from .contrastive_dp import ContrastiveDP, contrastive_dp_loss, contrastive_dp_terms, occluded_cells
+from .dp import MaxMeanPath, max_mean_path, numba_available, path_rows, solve_max_mean_path
+from .mil import MIL, mil_loss, mil_terms
 from .mil_contrastive import MILContrastive
-from .supervised import Supervised, supervised_loss
+from .supervised import Supervised, supervised_loss, supervised_terms
+from .terms import BANDS, HingeTerms, TermSet
 
 __all__ = [
     "Strategy",
@@ -33,6 +34,14 @@ __all__ = [
     "max_mean_path",
     "solve_max_mean_path",
     "numba_available",
+    "path_rows",
+    "HingeTerms",
+    "TermSet",
+    "BANDS",
+    "mil_terms",
+    "contrastive_terms",
+    "contrastive_dp_terms",
+    "supervised_terms",
 ]
 
 STRATEGIES: dict[str, type[Strategy]] = {

@@ -3,9 +3,13 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import torch
 from torch import nn
+
+if TYPE_CHECKING:  # pragma: no cover
+    from .terms import HingeTerms
 
 __all__ = ["Strategy", "StrategyOutput"]
 
@@ -37,6 +41,8 @@ class Strategy(nn.Module):
 
     needs_negatives: bool = False
     needs_ground_truth: bool = False
+    #: whether :meth:`select` is implemented (the training step then reads only the selected cells)
+    selects: bool = False
 
     def forward(
         self,
@@ -47,3 +53,15 @@ class Strategy(nn.Module):
         valid: torch.Tensor | None = None,
     ) -> StrategyOutput:
         raise NotImplementedError
+
+    def select(
+        self,
+        sim_ref_pos: torch.Tensor,
+        sim_ref_neg: torch.Tensor | None = None,
+        sim_neg_pos: torch.Tensor | None = None,
+        disparity: torch.Tensor | None = None,
+        valid: torch.Tensor | None = None,
+    ) -> "HingeTerms":
+        """The cells the loss of :meth:`forward` reads, chosen on bands without autograd (see
+        :mod:`ssdm_lightning.strategies.terms`); strategies that implement it set ``selects = True``."""
+        raise NotImplementedError(f"{type(self).__name__} has no select(); the training step uses forward()")

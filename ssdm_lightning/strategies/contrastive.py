@@ -6,9 +6,11 @@ import torch
 
 from ._band import check_band, column_band
 from ._common import check_int, check_margin, hinge_mean
+from ._maxima import band_maxima
 from .base import Strategy, StrategyOutput
+from .terms import HingeTerms, TermSet, mean_weights, single
 
-__all__ = ["Contrastive", "contrastive_loss", "best_and_second"]
+__all__ = ["Contrastive", "contrastive_loss", "contrastive_terms", "best_and_second"]
 
 
 def best_and_second(lines: torch.Tensor, radius: int) -> tuple[torch.Tensor, torch.Tensor]:
@@ -44,6 +46,30 @@ def contrastive_loss(sim: torch.Tensor, margin: float = 0.2, suppression_radius:
     return StrategyOutput(loss_rows + loss_cols, {"loss_rows": loss_rows.detach(), "loss_cols": loss_cols.detach()})
 
 
+@torch.no_grad()
+def contrastive_terms(sim: torch.Tensor, margin: float = 0.2, suppression_radius: int = 2, prefix: str = "") -> list[TermSet]:
+    """The cells :func:`contrastive_loss` reads: each row's and column's best and second best."""
+    check_band(sim)
+    batch, width, n_disp = sim.shape
+    r = suppression_radius
+    best_rv, best_rd, best_cv, best_cd = band_maxima(sim)
+    second_rv, second_rd, second_cv, second_cd = band_maxima(sim, best_rd - r, best_rd + r, best_cd - r, best_cd + r)
+    rows = torch.isfinite(best_rv) & torch.isfinite(second_rv)
+    rows[:, : n_disp - 1] = False
+    cols = torch.isfinite(best_cv) & torch.isfinite(second_cv)
+    cols[:, width - n_disp + 1 :] = False
+    line_r, i = torch.nonzero(rows, as_tuple=True)
+    line_c, j = torch.nonzero(cols, as_tuple=True)
+    dev = sim.device
+    b_c, s_c = best_cd[line_c, j], second_cd[line_c, j]
+    return [
+        TermSet(f"{prefix}loss_rows", "ref_pos", "ref_pos", line_r, single(i), single(best_rd[line_r, i]), single(i),
+                single(second_rd[line_r, i]), mean_weights(len(i), len(i), dev), margin),
+        TermSet(f"{prefix}loss_cols", "ref_pos", "ref_pos", line_c, single(j + b_c), single(b_c), single(j + s_c),
+                single(s_c), mean_weights(len(j), len(j), dev), margin),
+    ]
+
+
 class Contrastive(Strategy):
     """CONTRASTIVE: uniqueness: each line's best match above its second best (outside +-t_sup).
 
@@ -54,6 +80,8 @@ class Contrastive(Strategy):
         suppression_radius: t_sup >= 0.
     """
 
+    selects = True
+
     def __init__(self, margin: float = 0.2, suppression_radius: int = 2) -> None:
         super().__init__()
         self.margin = check_margin(margin)
@@ -61,3 +89,6 @@ class Contrastive(Strategy):
 
     def forward(self, sim_ref_pos, sim_ref_neg=None, sim_neg_pos=None, disparity=None, valid=None) -> StrategyOutput:
         return contrastive_loss(sim_ref_pos, self.margin, self.suppression_radius)
+
+    def select(self, sim_ref_pos, sim_ref_neg=None, sim_neg_pos=None, disparity=None, valid=None) -> HingeTerms:
+        return HingeTerms(contrastive_terms(sim_ref_pos, self.margin, self.suppression_radius))

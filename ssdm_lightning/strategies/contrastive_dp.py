@@ -4,12 +4,31 @@ from __future__ import annotations
 
 import torch
 
+import torch.nn.functional as F
+
 from ._band import box_neighbourhood, check_band, column_band, column_index
 from ._common import check_int, check_margin, hinge_sum
+from ._maxima import band_maxima
 from .base import Strategy, StrategyOutput
-from .dp import BACKENDS, max_mean_path
+from .dp import BACKENDS, max_mean_path, solve_max_mean_path
+from .terms import HingeTerms, TermSet, mean_weights, single
 
-__all__ = ["ContrastiveDP", "contrastive_dp_loss", "occluded_cells"]
+__all__ = ["ContrastiveDP", "contrastive_dp_loss", "contrastive_dp_terms", "occluded_cells"]
+
+_FAR = 1 << 30  # a column or row index beyond any image
+
+
+def _window_min(x: torch.Tensor, radius: int) -> torch.Tensor:
+    """Minimum over ``[k - radius, k + radius]`` along the last dim of an int64 ``(B, W)``."""
+    return -_window_max(-x, radius)
+
+
+def _window_max(x: torch.Tensor, radius: int) -> torch.Tensor:
+    if radius == 0:
+        return x
+    # max_pool1d on float64 is exact for these integers (all below 2**31)
+    pooled = F.max_pool1d(F.pad(x.double()[:, None], (radius, radius), value=-float(_FAR)), 2 * radius + 1, 1)
+    return pooled[:, 0].long()
 
 
 def occluded_cells(path: torch.Tensor, occlusion_length: int) -> torch.Tensor:
@@ -86,6 +105,78 @@ def contrastive_dp_loss(
     return StrategyOutput(loss_rows + loss_cols, diagnostics)
 
 
+@torch.no_grad()
+def contrastive_dp_terms(
+    sim: torch.Tensor,
+    margin: float = 0.2,
+    suppression_radius: int = 2,
+    occlusion_length: int = 1,
+    backend: str = "auto",
+) -> HingeTerms:
+    """The cells :func:`contrastive_dp_loss` reads on the max-mean path of ``sim``, found from the path's
+    rows alone (no ``(B, W, D+1)`` mask or neighbourhood is built).
+
+    A monotone path's cells in a row are one run of columns, and in a column one run of rows. So the
+    ``(2 t_sup + 1)^2`` boxes around the path cut from row i exactly the columns ``[j_min - t, j_max + t]``
+    of the path cells in rows ``i - t .. i + t``, and from column j the rows ``[i_min - t, i_max + t]`` of
+    the path cells in columns ``j - t .. j + t``: one excluded interval per row and per column, for
+    :func:`band_maxima`. Occlusions follow from the runs' lengths as in :func:`occluded_cells`.
+    """
+    check_band(sim)
+    batch, width, n_disp = sim.shape
+    dev = sim.device
+    t = suppression_radius
+    solved = solve_max_mean_path(sim, backend, want_mask=False, want_rows=True)
+    d_min, d_max = (x.long() for x in solved.rows)  # (B, W), -1 where the path leaves a row out
+    has = d_min >= 0
+    i = torch.arange(width, device=dev).expand(batch, width)
+    # each row's run of columns [j_lo, j_hi]; rows the path misses lie before its start (-1 keeps both sorted)
+    j_lo = torch.where(has, i - d_max, -1)
+    j_hi = torch.where(has, i - d_min, -1)
+    # each column's run of rows [i_lo, i_hi]: the first row reaching it, the last row starting at or before it
+    j = i
+    i_lo = torch.searchsorted(j_hi.contiguous(), j.contiguous(), side="left")
+    i_hi = torch.searchsorted(j_lo.contiguous(), j.contiguous(), side="right") - 1
+    col_has = has.any(dim=1, keepdim=True) & (j <= j_hi[:, -1:])
+    # excluded intervals (in d) of every row and column
+    j_min = _window_min(torch.where(has, j_lo, _FAR), t)
+    j_max = _window_max(torch.where(has, j_hi, -_FAR), t)
+    i_min = _window_min(torch.where(col_has, i_lo, _FAR), t)
+    i_max = _window_max(torch.where(col_has, i_hi, -_FAR), t)
+    row_v, row_d, col_v, col_d = band_maxima(sim, i - j_max - t, i - j_min + t, i_min - t - j, i_max + t - j)
+    # the path's cells, row by row
+    counts = torch.where(has, d_max - d_min + 1, 0).reshape(-1)
+    line, row = torch.div(torch.arange(batch * width, device=dev), width, rounding_mode="floor"), \
+        torch.arange(batch * width, device=dev) % width
+    line, row = line.repeat_interleave(counts), row.repeat_interleave(counts)
+    starts = torch.cumsum(counts, 0) - counts
+    step = torch.arange(int(counts.sum()), device=dev) - starts.repeat_interleave(counts)
+    d = d_min[line, row] + step
+    col = row - d
+    occluded = (counts.reshape(batch, width)[line, row] > occlusion_length) | (
+        (i_hi - i_lo + 1)[line, col] > occlusion_length
+    )
+    kept = ~occluded
+    n_path, n_kept = len(line), int(kept.sum())
+    line_k, i_k, d_k, j_k = line[kept], row[kept], d[kept], col[kept]
+    by_row = torch.isfinite(row_v[line_k, i_k])
+    by_col = torch.isfinite(col_v[line_k, j_k])
+    nd_c = col_d[line_k, j_k][by_col]
+    sets = [
+        TermSet("loss_rows", "ref_pos", "ref_pos", line_k[by_row], single(i_k[by_row]), single(d_k[by_row]),
+                single(i_k[by_row]), single(row_d[line_k, i_k][by_row]), mean_weights(int(by_row.sum()), n_kept, dev),
+                margin),
+        TermSet("loss_cols", "ref_pos", "ref_pos", line_k[by_col], single(i_k[by_col]), single(d_k[by_col]),
+                single(j_k[by_col] + nd_c), single(nd_c), mean_weights(int(by_col.sum()), n_kept, dev), margin),
+    ]
+    path_values = sim[line, row, d]
+    diagnostics = {
+        "occluded_share": torch.tensor((n_path - n_kept) / max(n_path, 1), dtype=sim.dtype, device=dev),
+        "path_similarity": path_values.sum() / max(n_path, 1),
+    }
+    return HingeTerms(sets, diagnostics)
+
+
 class ContrastiveDP(Strategy):
     """CONTRASTIVE-DP: matches from the exact maximum-mean path (continuity, ordering), occluded segments
     dropped, each match pushed above the best cell outside its ``t_sup`` neighbourhood in its row and column.
@@ -108,6 +199,13 @@ class ContrastiveDP(Strategy):
         if backend not in BACKENDS:
             raise ValueError(f"unknown backend {backend!r}; valid: {', '.join(BACKENDS)}")
         self.backend = backend
+
+    selects = True
+
+    def select(self, sim_ref_pos, sim_ref_neg=None, sim_neg_pos=None, disparity=None, valid=None) -> HingeTerms:
+        return contrastive_dp_terms(
+            sim_ref_pos, self.margin, self.suppression_radius, self.occlusion_length, self.backend
+        )
 
     def forward(self, sim_ref_pos, sim_ref_neg=None, sim_neg_pos=None, disparity=None, valid=None) -> StrategyOutput:
         check_band(sim_ref_pos)

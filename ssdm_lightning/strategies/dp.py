@@ -30,7 +30,7 @@ import torch
 
 from ._band import check_band
 
-__all__ = ["max_mean_path", "solve_max_mean_path", "MaxMeanPath", "BACKENDS", "numba_available"]
+__all__ = ["max_mean_path", "solve_max_mean_path", "MaxMeanPath", "BACKENDS", "numba_available", "path_rows"]
 
 BACKENDS = ("auto", "torch", "numba")
 # move codes, in tie-breaking order (first wins): start here, diagonal, down, right
@@ -46,11 +46,14 @@ class MaxMeanPath:
         mask: bool ``(B, W, D+1)``, True on the path's cells (all False for a line without any path).
         mean: float64 ``(B,)``, the path's mean similarity (``-inf`` for a line without any path).
         iterations: int64 ``(B,)``, Dinkelbach iterations (max-sum DPs) each line needed.
+        rows: ``(d_min, d_max)`` int32 ``(B, W)``, each row's run of path disparities (-1 where the path does
+            not pass), when asked for (``want_rows``); see :func:`path_rows`.
     """
 
-    mask: torch.Tensor
+    mask: torch.Tensor | None
     mean: torch.Tensor
     iterations: torch.Tensor
+    rows: tuple[torch.Tensor, torch.Tensor] | None = None
 
 
 def _tolerance(lam: torch.Tensor) -> torch.Tensor:
@@ -59,11 +62,32 @@ def _tolerance(lam: torch.Tensor) -> torch.Tensor:
 
 
 def _initial_lambda(sim: torch.Tensor) -> torch.Tensor:
-    """Mean of the finite cells of each line ``(B,)`` float64 (any start works; this one is cheap)."""
-    finite = torch.isfinite(sim)
-    total = torch.where(finite, sim, torch.zeros((), dtype=sim.dtype, device=sim.device)).sum(dim=(1, 2))
-    count = finite.sum(dim=(1, 2)).clamp(min=1)
-    return total / count
+    """Start ``(B,)`` float64: the mean of the row maxima over the rows ``i >= D`` (every disparity inside).
+
+    On trained and untrained similarities alike this lies within about 0.01 of the best mean (a WTA match per
+    row is what the best path mostly follows), so few max-sum DPs follow. It may lie above the optimum:
+    the iteration then takes the first path's mean, which is feasible, and goes on from below (see
+    :func:`_converged`). Rows without a finite cell are left out; a line without any finite row maximum
+    starts at its smallest finite cell (or -inf: no path).
+    """
+    s = sim.to(torch.float64)
+    n_disp = s.shape[2]
+    top = s[:, n_disp - 1 :].amax(dim=2)  # (B, W - D)
+    finite = torch.isfinite(top)
+    zero = torch.zeros((), dtype=s.dtype, device=s.device)
+    estimate = torch.where(finite, top, zero).sum(dim=1) / finite.sum(dim=1).clamp(min=1)
+    lowest = torch.where(torch.isfinite(s), s, torch.full_like(s, float("inf"))).amin(dim=(1, 2))
+    lowest = torch.where(torch.isfinite(lowest), lowest, torch.full_like(lowest, float("-inf")))
+    return torch.where(finite.any(dim=1), estimate, lowest)
+
+
+def _converged(mean: torch.Tensor, lam: torch.Tensor) -> torch.Tensor:
+    """Dinkelbach's stop test: the path's mean equals the parameter (to float64 rounding of long sums).
+
+    From below (``lam <= lam*``) the mean only rises until it stops; from above (a start over the
+    optimum) the first path's mean falls below ``lam``, is feasible, and the iteration goes on from there.
+    """
+    return (mean - lam).abs() <= _tolerance(lam)
 
 
 # -- torch backend -------------------------------------------------------------------------------------
@@ -180,7 +204,7 @@ def _solve_torch(sim: torch.Tensor) -> MaxMeanPath:
         d_end[active] = d_a
         found[active] = ok
         mean[active] = m
-        go_on = ok & (m > lam[active] + _tolerance(lam[active]))
+        go_on = ok & ~_converged(m, lam[active])
         lam[active] = torch.where(go_on, m, lam[active])
         active = active[go_on]
     return MaxMeanPath(_backtrack_torch(choices, d_end, found, width), mean, iters)
@@ -201,52 +225,105 @@ def _numba_kernel() -> Any:
     import numpy as np
 
     @numba.njit(cache=True, nogil=True)
-    def dp_line(s, lam, choice, v_prev, v_cur, l_prev, l_cur):  # pragma: no cover - compiled
+    def skew(s, xs):  # pragma: no cover - compiled
+        """Lay a line ``(W, D+1)`` out by anti-diagonals, and return its start (as :func:`_initial_lambda`).
+
+        ``xs[t, 1 + d // 2] = s[(t + d) / 2, d]`` for the cells of anti-diagonal ``t = i + j = 2 i - d``
+        (all of one parity of d), ``-inf`` elsewhere (columns 0 and ``K + 1`` are padding, so the DP reads
+        its neighbours without a bounds test). Rows are read in order; the writes stay in cache.
+        """
         width, n_disp = s.shape
-        neg = -np.inf
+        xs[:] = -np.inf
+        total = 0.0
+        rows = 0
+        lowest = np.inf
         for i in range(width):
-            for d in range(n_disp - 1, -1, -1):  # right moves come from d + 1 of the same row
-                best = neg
-                blen = 0.0
-                code = 0
-                if d == i:  # first column (j = 0): a path may start here
-                    best = 0.0
-                    code = _START
-                if i > 0:
-                    if v_prev[d] > best:
-                        best, blen, code = v_prev[d], l_prev[d], _DIAG
-                    if d > 0 and v_prev[d - 1] > best:
-                        best, blen, code = v_prev[d - 1], l_prev[d - 1], _DOWN
-                if d + 1 < n_disp and v_cur[d + 1] > best:
-                    best, blen, code = v_cur[d + 1], l_cur[d + 1], _RIGHT
-                v_cur[d] = best + (s[i, d] - lam)
-                l_cur[d] = blen + 1.0
-                choice[i, d] = code
-            for d in range(n_disp):
-                v_prev[d] = v_cur[d]
-                l_prev[d] = l_cur[d]
-                v_cur[d] = neg
-        best = neg
-        d_end = 0
-        for d in range(n_disp):
-            if v_prev[d] > best:
-                best = v_prev[d]
-                d_end = d
-        return best, d_end
+            top = -np.inf
+            for d in range(min(i, n_disp - 1) + 1):
+                v = s[i, d]
+                xs[2 * i - d, 1 + d // 2] = v
+                if v > top:
+                    top = v
+                if v < lowest and v > -np.inf:
+                    lowest = v
+            if i >= n_disp - 1 and top > -np.inf and top < np.inf:
+                total += top
+                rows += 1
+        if rows > 0:
+            return total / rows
+        return lowest if lowest < np.inf else -np.inf
 
     @numba.njit(cache=True, nogil=True)
-    def trace(s, choice, d_end, mask):  # pragma: no cover - compiled
-        """Walk back from (W - 1, d_end); mark ``mask`` if given; return (sum, length)."""
+    def dp_wave(xs, width, n_disp, lam, choice, ring):  # pragma: no cover - compiled
+        """One max-sum DP of ``s - lam`` over the skewed line ``xs``; returns (F(lam), end disparity).
+
+        Anti-diagonal by anti-diagonal: every cell of one depends only on the two before it (diagonal
+        move: t - 2, same d; down: t - 1, d - 1; right: t - 1, d + 1), so the loop over a diagonal's cells
+        has no chain and runs at a few cycles per cell. ``ring`` ``(3, K + 2)`` holds the last three
+        diagonals' values. Ties prefer start, diagonal, down, right, as the torch backend; the end is the
+        last-row cell of the largest value, the smallest d on ties.
+        """
+        n_diag = xs.shape[0]
+        neg = -np.inf
+        ring[:, :] = neg
+        end_best = neg
+        end_d = 0
+        for t in range(n_diag):
+            p = t & 1
+            cur = ring[t % 3]
+            prev1 = ring[(t - 1) % 3]
+            prev2 = ring[(t - 2) % 3]
+            xt = xs[t]
+            ch = choice[t]
+            # cells d = 2k + p with d <= t (j >= 0), d <= D and i = (t + d) / 2 <= W - 1
+            d_top = min(t, n_disp - 1, 2 * width - 2 - t)
+            k_top = (d_top - p) // 2 if d_top >= p else -1
+            for k in range(k_top + 1):
+                dg = prev2[k + 1]  # (i - 1, j - 1): same d
+                dn = prev1[k + p]  # (i - 1, j): d - 1, the other parity
+                rt = prev1[k + p + 1]  # (i, j - 1): d + 1
+                code = np.int8(_DOWN) if dn > dg else np.int8(_DIAG)
+                best = dn if dn > dg else dg
+                code = np.int8(_RIGHT) if rt > best else code
+                best = rt if rt > best else best
+                cur[k + 1] = best + (np.float64(xt[k + 1]) - lam)
+                ch[k + 1] = code
+            if t <= n_disp - 1:  # the first-column cell (t, 0), d = t: a path may start here (ties prefer it)
+                k = (t - p) // 2
+                dg, dn, rt = prev2[k + 1], prev1[k + p], prev1[k + p + 1]
+                best = max(dg, dn, rt)
+                if not best > 0.0:
+                    cur[k + 1] = 0.0 + (np.float64(xt[k + 1]) - lam)
+                    ch[k + 1] = _START
+            for k in range(k_top + 1, xs.shape[1] - 1):
+                cur[k + 1] = neg  # beyond the diagonal's last cell: read as -inf by the next two
+            d_end = 2 * width - 2 - t  # the last-row cell of this diagonal
+            if 0 <= d_end <= n_disp - 1:
+                value = cur[1 + d_end // 2]
+                if value >= end_best and value > neg:
+                    end_best = value
+                    end_d = d_end
+        return end_best, end_d
+
+    @numba.njit(cache=True, nogil=True)
+    def trace(s, choice, d_end, mask, d_min, d_max):  # pragma: no cover - compiled
+        """Walk back from (W - 1, d_end); mark ``mask`` and the rows' disparity runs where they are not
+        empty; return (sum, length)."""
         i = s.shape[0] - 1
         d = d_end
         total = 0.0
         n = 0
         while True:
-            total += s[i, d]
+            total += np.float64(s[i, d])
             n += 1
-            if mask is not None:
+            if mask.shape[0] > 0:
                 mask[i, d] = True
-            code = choice[i, d]
+            if d_min.shape[0] > 0:
+                if d < d_min[i] or d_min[i] < 0:
+                    d_min[i] = d
+                if d > d_max[i]:
+                    d_max[i] = d
+            code = choice[2 * i - d, 1 + d // 2]
             if code == _START:
                 break
             if code == _DIAG:
@@ -259,63 +336,83 @@ def _numba_kernel() -> Any:
         return total, n
 
     @numba.njit(parallel=True, cache=True)
-    def solve(s, lam0, mask, mean, iters):  # pragma: no cover - compiled
+    def solve(s, mask, d_min, d_max, mean, iters):  # pragma: no cover - compiled
         batch, width, n_disp = s.shape
+        cols = n_disp // 2 + 3  # the diagonals' cells (D // 2 + 1 at most) and a padding column each side
         for b in numba.prange(batch):
             sb = s[b]
-            choice = np.zeros((width, n_disp), dtype=np.int8)
-            v_prev = np.full(n_disp, -np.inf)
-            v_cur = np.full(n_disp, -np.inf)
-            l_prev = np.zeros(n_disp)
-            l_cur = np.zeros(n_disp)
-            lam = lam0[b]
+            xs = np.empty((2 * width - 1, cols), dtype=sb.dtype)  # the band's own precision
+            choice = np.zeros((2 * width - 1, cols), dtype=np.int8)
+            ring = np.empty((3, cols))
+            lam = skew(sb, xs)
             mean[b] = -np.inf
             d_best = -1
             for _ in range(_MAX_ITER):
-                v_prev[:] = -np.inf
-                v_cur[:] = -np.inf
-                val, d_end = dp_line(sb, lam, choice, v_prev, v_cur, l_prev, l_cur)
+                value, d_end = dp_wave(xs, width, n_disp, lam, choice, ring)
                 iters[b] += 1
-                if not np.isfinite(val):
+                if not np.isfinite(value):
                     d_best = -1
-                    break
-                total, n = trace(sb, choice, d_end, None)
+                    break  # no path: the mask stays empty, the mean -inf
+                total, n = trace(sb, choice, d_end, mask[b, :0], d_min[b, :0], d_max[b, :0])
                 m = total / n
                 d_best = d_end
                 mean[b] = m
-                if not m > lam + 1e-11 * max(abs(lam), 1.0):
+                if abs(m - lam) <= 1e-11 * max(abs(lam), 1.0):
                     break
                 lam = m
             if d_best >= 0:
-                trace(sb, choice, d_best, mask[b])
+                trace(sb, choice, d_best, mask[b], d_min[b], d_max[b])
 
     return solve
 
 
-def _solve_numba(sim: torch.Tensor) -> MaxMeanPath:
+def _solve_numba(sim: torch.Tensor, want_mask: bool = True, want_rows: bool = False) -> MaxMeanPath:
     solve = _numba_kernel()
     if solve is None:
         raise ValueError("backend 'numba' needs numba (pip install 'ssdm[fast]'); use backend='torch'")
     import numpy as np
 
-    s = sim.detach().to(device="cpu", dtype=torch.float64).contiguous().numpy()
-    lam0 = _initial_lambda(torch.from_numpy(s)).numpy()
-    mask = np.zeros(s.shape, dtype=np.bool_)
-    mean = np.empty(s.shape[0], dtype=np.float64)
-    iters = np.zeros(s.shape[0], dtype=np.int64)
-    solve(s, lam0, mask, mean, iters)
+    # float32 bands are read as they are (each value widened to float64 in the kernel, exactly): no copy
+    dtype = torch.float32 if sim.dtype in (torch.float32, torch.float16, torch.bfloat16) else torch.float64
+    s = sim.detach().to(device="cpu", dtype=dtype).contiguous().numpy()
+    batch, width, n_disp = s.shape
+    # arrays the caller does not want are (B, 0, ...): the kernel writes nothing into them
+    mask = np.zeros(s.shape if want_mask else (batch, 0, n_disp), dtype=np.bool_)
+    d_min = np.full((batch, width if want_rows else 0), -1, dtype=np.int32)
+    d_max = np.full((batch, width if want_rows else 0), -1, dtype=np.int32)
+    mean = np.empty(batch, dtype=np.float64)
+    iters = np.zeros(batch, dtype=np.int64)
+    solve(s, mask, d_min, d_max, mean, iters)
     dev = sim.device
-    return MaxMeanPath(torch.from_numpy(mask).to(dev), torch.from_numpy(mean).to(dev), torch.from_numpy(iters).to(dev))
+    rows = (torch.from_numpy(d_min).to(dev), torch.from_numpy(d_max).to(dev)) if want_rows else None
+    return MaxMeanPath(torch.from_numpy(mask).to(dev) if want_mask else None, torch.from_numpy(mean).to(dev),
+                       torch.from_numpy(iters).to(dev), rows)
+
+
+def path_rows(mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """The disparity run of every row of a path: bool ``(B, W, D+1)`` -> ``d_min``, ``d_max`` int32 ``(B, W)``
+    (-1 for rows the path does not visit). A monotone path's cells in one row are consecutive."""
+    n_disp = mask.shape[2]
+    any_cell = mask.any(dim=2)
+    d = torch.arange(n_disp, device=mask.device, dtype=torch.int32)
+    first = torch.where(mask, d, torch.full_like(d, n_disp)).amin(dim=2)
+    last = torch.where(mask, d, torch.full_like(d, -1)).amax(dim=2)
+    minus = torch.full_like(first, -1)
+    return torch.where(any_cell, first, minus).int(), torch.where(any_cell, last, minus).int()
 
 
 # -- public API ----------------------------------------------------------------------------------------
 @torch.no_grad()
-def solve_max_mean_path(similarity: torch.Tensor, backend: str = "auto") -> MaxMeanPath:
+def solve_max_mean_path(
+    similarity: torch.Tensor, backend: str = "auto", want_mask: bool = True, want_rows: bool = False
+) -> MaxMeanPath:
     """Maximum-mean path of every line, with its mean and the iterations it took.
 
     Args:
         similarity: banded ``(B, W, D+1)`` (``band[b, i, d] = S(ref_i, pos_{i-d})``), ``-inf`` at invalid cells.
         backend: ``"torch"``, ``"numba"`` (CPU; CUDA inputs are copied) or ``"auto"`` (numba when importable).
+        want_mask: build the ``(B, W, D+1)`` mask (the training step needs only the rows).
+        want_rows: also return each row's disparity run.
 
     Returns:
         :class:`MaxMeanPath` (mask ``(B, W, D+1)`` on the input's device).
@@ -326,8 +423,13 @@ def solve_max_mean_path(similarity: torch.Tensor, backend: str = "auto") -> MaxM
     if backend == "auto":
         backend = "numba" if numba_available() else "torch"
     if backend == "numba":
-        return _solve_numba(similarity)
-    return _solve_torch(similarity)
+        return _solve_numba(similarity, want_mask, want_rows)
+    result = _solve_torch(similarity)
+    if want_rows:
+        result.rows = path_rows(result.mask)
+    if not want_mask:
+        result.mask = None
+    return result
 
 
 def max_mean_path(similarity: torch.Tensor, backend: str = "auto") -> torch.Tensor:

@@ -6,9 +6,11 @@ import torch
 
 from ._band import check_band, check_same_shape, column_max, row_max
 from ._common import check_margin, hinge_mean
+from ._maxima import band_maxima
 from .base import Strategy, StrategyOutput
+from .terms import HingeTerms, TermSet, mean_weights, single
 
-__all__ = ["MIL", "mil_loss"]
+__all__ = ["MIL", "mil_loss", "mil_terms"]
 
 
 def mil_loss(
@@ -36,6 +38,36 @@ def mil_loss(
     return StrategyOutput(loss_rows + loss_cols, {"loss_rows": loss_rows.detach(), "loss_cols": loss_cols.detach()})
 
 
+@torch.no_grad()
+def mil_terms(
+    sim_ref_pos: torch.Tensor, sim_ref_neg: torch.Tensor, sim_neg_pos: torch.Tensor, margin: float = 0.2,
+    prefix: str = "",
+) -> list[TermSet]:
+    """The cells :func:`mil_loss` reads: each row's and column's maxima (see :mod:`.terms`)."""
+    check_band(sim_ref_pos)
+    check_same_shape(sim_ref_pos, sim_ref_neg, "sim_ref_neg")
+    check_same_shape(sim_ref_pos, sim_neg_pos, "sim_neg_pos")
+    batch, width, n_disp = sim_ref_pos.shape
+    first_row, last_col = n_disp - 1, width - n_disp + 1
+    rp_v, rp_d, cp_v, cp_d = band_maxima(sim_ref_pos)
+    rn_v, rn_d, _, _ = band_maxima(sim_ref_neg)
+    _, _, cn_v, cn_d = band_maxima(sim_neg_pos)
+    rows = torch.isfinite(rp_v) & torch.isfinite(rn_v)
+    rows[:, :first_row] = False
+    cols = torch.isfinite(cp_v) & torch.isfinite(cn_v)
+    cols[:, last_col:] = False
+    line_r, i = torch.nonzero(rows, as_tuple=True)
+    line_c, j = torch.nonzero(cols, as_tuple=True)
+    dev = sim_ref_pos.device
+    dp_c, dn_c = cp_d[line_c, j], cn_d[line_c, j]
+    return [
+        TermSet(f"{prefix}loss_rows", "ref_pos", "ref_neg", line_r, single(i), single(rp_d[line_r, i]), single(i),
+                single(rn_d[line_r, i]), mean_weights(len(i), len(i), dev), margin),
+        TermSet(f"{prefix}loss_cols", "ref_pos", "neg_pos", line_c, single(j + dp_c), single(dp_c), single(j + dn_c),
+                single(dn_c), mean_weights(len(j), len(j), dev), margin),
+    ]
+
+
 class MIL(Strategy):
     """MIL (epipolar and disparity-range constraints): needs S(r, -) and S(-, +).
 
@@ -44,6 +76,7 @@ class MIL(Strategy):
     """
 
     needs_negatives = True
+    selects = True
 
     def __init__(self, margin: float = 0.2) -> None:
         super().__init__()
@@ -51,3 +84,6 @@ class MIL(Strategy):
 
     def forward(self, sim_ref_pos, sim_ref_neg=None, sim_neg_pos=None, disparity=None, valid=None) -> StrategyOutput:
         return mil_loss(sim_ref_pos, sim_ref_neg, sim_neg_pos, self.margin)
+
+    def select(self, sim_ref_pos, sim_ref_neg=None, sim_neg_pos=None, disparity=None, valid=None) -> HingeTerms:
+        return HingeTerms(mil_terms(sim_ref_pos, sim_ref_neg, sim_neg_pos, self.margin))

@@ -4,8 +4,9 @@ from __future__ import annotations
 
 from ._common import check_int, check_margin
 from .base import Strategy, StrategyOutput
-from .contrastive import contrastive_loss
-from .mil import mil_loss
+from .contrastive import contrastive_loss, contrastive_terms
+from .mil import mil_loss, mil_terms
+from .terms import HingeTerms
 
 __all__ = ["MILContrastive"]
 
@@ -20,6 +21,7 @@ class MILContrastive(Strategy):
     """
 
     needs_negatives = True
+    selects = True
 
     def __init__(self, margin: float = 0.2, suppression_radius: int = 2) -> None:
         super().__init__()
@@ -34,3 +36,10 @@ class MILContrastive(Strategy):
         diagnostics["loss_mil"] = mil.loss.detach()
         diagnostics["loss_contrastive"] = con.loss.detach()
         return StrategyOutput(mil.loss + con.loss, diagnostics)
+
+    def select(self, sim_ref_pos, sim_ref_neg=None, sim_neg_pos=None, disparity=None, valid=None) -> HingeTerms:
+        sets = mil_terms(sim_ref_pos, sim_ref_neg, sim_neg_pos, self.margin, prefix="mil_")
+        sets += contrastive_terms(sim_ref_pos, self.margin, self.suppression_radius, prefix="contrastive_")
+        groups = {"loss_mil": ["mil_loss_rows", "mil_loss_cols"],
+                  "loss_contrastive": ["contrastive_loss_rows", "contrastive_loss_cols"]}
+        return HingeTerms(sets, groups=groups)

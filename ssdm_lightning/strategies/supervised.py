@@ -7,8 +7,9 @@ import torch
 from ._band import check_band
 from ._common import check_margin, hinge_mean
 from .base import Strategy, StrategyOutput
+from .terms import HingeTerms, TermSet, mean_weights
 
-__all__ = ["Supervised", "interpolate_band", "supervised_loss"]
+__all__ = ["Supervised", "interpolate_band", "supervised_loss", "supervised_terms"]
 
 
 def interpolate_band(sim: torch.Tensor, disp: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -82,6 +83,52 @@ def supervised_loss(
     return StrategyOutput(loss, {"samples": ok.sum().to(sim.dtype)})
 
 
+def _interpolation_cells(sim: torch.Tensor, disp: torch.Tensor):
+    """The two cells and weights :func:`interpolate_band` mixes, and where it is valid: ``k0``, ``k1``
+    (int64 ``(B, W)``, ``k1`` clamped into the image where its weight is 0), ``w``, ``valid``."""
+    batch, width, n_disp = sim.shape
+    d0 = disp.floor()
+    w = disp - d0
+    i = torch.arange(width, device=sim.device)[None, :]
+    inside = (disp >= 0) & (disp <= n_disp - 1) & (i - disp.ceil() >= 0)
+    k0 = d0.clamp(0, n_disp - 1).long()
+    k1 = (k0 + 1).clamp(max=n_disp - 1)
+    s0 = sim.gather(2, k0[..., None]).squeeze(2)
+    s1 = sim.gather(2, k1[..., None]).squeeze(2)
+    valid = inside & torch.isfinite(s0) & (torch.isfinite(s1) | (w == 0))
+    k1 = torch.where(w > 0, k1, k0)  # an unused second cell points at the first (inside the image)
+    return k0, k1, w, valid
+
+
+@torch.no_grad()
+def supervised_terms(
+    sim: torch.Tensor,
+    disparity: torch.Tensor,
+    valid: torch.Tensor,
+    offsets: torch.Tensor,
+    positive_offset: float = 1.0,
+    negative_low: float = 4.0,
+    negative_high: float = 10.0,
+    margin: float = 0.2,
+) -> HingeTerms:
+    """The cells :func:`supervised_loss` reads (two per side: the interpolated disparities' neighbours)."""
+    check_band(sim)
+    disparity = disparity.to(sim.dtype)
+    u_pos = (2 * offsets[..., 0] - 1) * positive_offset
+    u_neg = negative_low + offsets[..., 1] * (negative_high - negative_low)
+    sign = torch.where(offsets[..., 2] < 0.5, -1.0, 1.0).to(sim.dtype)
+    p0, p1, pw, ok_pos = _interpolation_cells(sim, disparity + u_pos.to(sim.dtype))
+    n0, n1, nw, ok_neg = _interpolation_cells(sim, disparity + sign * u_neg.to(sim.dtype))
+    ok = valid.bool() & torch.isfinite(disparity) & ok_pos & ok_neg
+    line, i = torch.nonzero(ok, as_tuple=True)
+    cells = lambda a, b: torch.stack([a[line, i], b[line, i]], dim=1)  # noqa: E731
+    coef = lambda w: torch.stack([1 - w[line, i], w[line, i]], dim=1)  # noqa: E731
+    ii = torch.stack([i, i], dim=1)
+    terms = TermSet("loss_hinge", "ref_pos", "ref_pos", line, ii, cells(p0, p1), ii, cells(n0, n1),
+                    mean_weights(len(i), len(i), sim.device), margin, coef(pw), coef(nw))
+    return HingeTerms([terms], {"samples": ok.sum().to(sim.dtype)})
+
+
 class Supervised(Strategy):
     """MC-CNN fst's supervised hinge on the lines' ground truth (``needs_ground_truth``).
 
@@ -94,6 +141,7 @@ class Supervised(Strategy):
     """
 
     needs_ground_truth = True
+    selects = True
 
     def __init__(
         self,
@@ -128,15 +176,27 @@ class Supervised(Strategy):
             self._generators[key] = torch.Generator(device=device).manual_seed(self.seed)
         return self._generators[key]
 
-    def forward(self, sim_ref_pos, sim_ref_neg=None, sim_neg_pos=None, disparity=None, valid=None) -> StrategyOutput:
+    def _offsets(self, sim_ref_pos: torch.Tensor, disparity, valid) -> torch.Tensor:
         check_band(sim_ref_pos)
         if disparity is None or valid is None:
             raise ValueError("the supervised strategy needs disparity and valid (needs_ground_truth=True)")
         dev = sim_ref_pos.device
-        offsets = torch.rand(
+        return torch.rand(
             (*sim_ref_pos.shape[:2], 3), generator=self._generator(dev), device=dev, dtype=sim_ref_pos.dtype
         )
+
+    def forward(self, sim_ref_pos, sim_ref_neg=None, sim_neg_pos=None, disparity=None, valid=None) -> StrategyOutput:
+        offsets = self._offsets(sim_ref_pos, disparity, valid)
+        dev = sim_ref_pos.device
         return supervised_loss(
+            sim_ref_pos, disparity.to(dev), valid.to(dev), offsets,
+            self.positive_offset, self.negative_low, self.negative_high, self.margin,
+        )
+
+    def select(self, sim_ref_pos, sim_ref_neg=None, sim_neg_pos=None, disparity=None, valid=None) -> HingeTerms:
+        offsets = self._offsets(sim_ref_pos, disparity, valid)
+        dev = sim_ref_pos.device
+        return supervised_terms(
             sim_ref_pos, disparity.to(dev), valid.to(dev), offsets,
             self.positive_offset, self.negative_low, self.negative_high, self.margin,
         )

@@ -67,8 +67,8 @@ def test_real_set_loads_and_gt_fits(data_root, name):
         print(f"{pair.name}: mean |L(x) - R(x - d)| at GT {at_gt:.2f}, at d = 0 {at_zero:.2f}")
         assert at_gt < 0.5 * at_zero
         assert pair.load().disparity.max() <= pair.max_disparity + 1
-    item = module.train_dataset()[0]
-    assert item["reference"].shape[1:3] == (1, module.strip_height)
+    (item,) = module.train_dataset()[0]
+    assert item["reference"].shape[1:3] == (1, module.strip_height + module.block_height - 1)
 
 
 @pytest.mark.parametrize("scene", ["tsukuba", "venus"])

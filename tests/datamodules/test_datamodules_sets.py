@@ -341,10 +341,10 @@ def test_line_triplets_over_lazy_pairs(fake_root):
     module.setup("fit")
     dataset = module.train_dataset()
     dataset.cache_size = 1
-    item = dataset[2]
+    (item,) = dataset[2]  # one group: one pair per batch by default
     assert item["reference"].shape == (5, 1, 9, 80) and item["reference"].dtype == torch.float32
     assert item["disparity"].shape == (5, 80) and item["valid"].dtype == torch.bool
-    again = module.train_dataset()[2]
+    (again,) = module.train_dataset()[2]
     for key in item:
         torch.testing.assert_close(item[key], again[key])
     for k in range(4):
@@ -366,7 +366,7 @@ def test_lazy_pairs_pickle_for_workers(fake_root):
     module = MiddleburyDataModule(str(fake_root / "middlebury"), resolution="Q", lines_per_batch=3)
     dataset = module.train_dataset()
     copy = pickle.loads(pickle.dumps(dataset))  # what a spawned worker receives
-    for key, value in dataset[1].items():
-        torch.testing.assert_close(copy[1][key], value)
+    for key, value in dataset[1][0].items():
+        torch.testing.assert_close(copy[1][0][key], value)
     sample = dm.pair_to_sample(module.pairs("val")[0])
     assert sample["left"].shape == (1, 24, 64) and abs(float(sample["left"].mean())) < 1e-5

@@ -33,6 +33,29 @@ def test_finite_loss_and_gradients(strategy, flat, width, max_disparity):
         assert param.grad is None or torch.isfinite(param.grad).all(), name
 
 
+@pytest.mark.parametrize("strategy", list_strategies())
+def test_groups_of_blocks_weigh_their_losses_by_lines(strategy):
+    torch.manual_seed(0)
+    module = SSDMModule(strategy=strategy)
+    gen = torch.Generator().manual_seed(1)
+
+    def group(blocks: int, k: int, width: int, max_disparity: int) -> dict:
+        make = lambda: torch.randn(blocks, 1, k + 8, width, generator=gen)  # noqa: E731
+        n = blocks * k
+        return {"reference": make(), "positive": make(), "negative": make(), "rows": torch.arange(n) + 4,
+                "max_disparity": torch.tensor(max_disparity), "pair_index": torch.tensor(0),
+                "disparity": torch.full((n, width), 2.0), "valid": torch.ones(n, width, dtype=torch.bool)}
+
+    # two pairs of different sizes and ranges in one batch: 3 lines and 6 lines
+    groups = [group(1, 3, 20, 5), group(3, 2, 28, 7)]
+    with torch.no_grad():
+        torch.manual_seed(7)  # the supervised baseline draws its samples: the same draws both ways
+        each = [module.training_step(g, 0) for g in groups]
+        torch.manual_seed(7)
+        both = module.training_step(groups, 0)
+    torch.testing.assert_close(both, (3 * each[0] + 6 * each[1]) / 9)
+
+
 class _NaNStrategy(torch.nn.Module):
     needs_negatives = False
     needs_ground_truth = False

@@ -98,6 +98,37 @@ def test_strips_equal_whole_image_rows(name: str, device: torch.device) -> None:
 
 
 @pytest.mark.parametrize("name", MODELS)
+@pytest.mark.parametrize("block_height", [1, 3, 5])
+def test_blocks_embed_to_the_rows_of_single_strips(name: str, block_height: int, device: torch.device) -> None:
+    model = make(name, device)
+    left, _ = images(device, batch=2, height=HEIGHT + 6)
+    half = model.receptive_field // 2
+    starts = [half + 1, half + 3]  # two blocks per image: (4, C, k + rf - 1, W)
+    blocks = torch.cat([left[:, :, s - half : s + block_height + half] for s in starts])
+    lines = model.embed_blocks(blocks, "left", block_height)  # (4 k, F, W), block-major
+    singles = torch.cat([
+        model.embed_lines(left[b : b + 1, :, s + i - half : s + i + half + 1], "left")
+        for s in starts for b in range(2) for i in range(block_height)
+    ])
+    torch.testing.assert_close(lines, singles)
+    # taller strips (more context than the receptive field) give their centre rows
+    taller = torch.cat([left[:, :, s - half - 1 : s + block_height + half + 1] for s in starts])
+    torch.testing.assert_close(model.embed_blocks(taller, "left", block_height), lines)
+    with pytest.raises(ValueError, match=r"block_height must be an int in \[1, "):
+        model.embed_blocks(blocks, "left", block_height + 1)
+
+
+@pytest.mark.parametrize("name", MODELS)
+def test_cells_from_descriptors_equal_the_band(name: str, device: torch.device) -> None:
+    model = make(name, device)
+    left, right = images(device, batch=3, height=model.receptive_field)
+    ref, pos = model.embed_lines(left, "left"), model.embed_lines(right, "right")
+    band = model.similarity(ref, pos, DISP)
+    line, i, d = torch.nonzero(torch.isfinite(band), as_tuple=True)
+    torch.testing.assert_close(model.cell_similarity(ref, pos, line, i, d), band[line, i, d])
+
+
+@pytest.mark.parametrize("name", MODELS)
 def test_row_chunked_inference_is_unchanged(name: str, device: torch.device) -> None:
     model = make(name, device)
     left, right = images(device, batch=2, height=17)

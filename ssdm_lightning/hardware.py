@@ -1,0 +1,95 @@
+"""What the machine can do fast: the CPU's model and bf16 support, and a matmul rate to measure against.
+
+bf16 autocast is several times faster than float32 on CPUs with native bf16 units (Intel AMX-BF16 or
+AVX512-BF16, read from ``/proc/cpuinfo``'s flags) and on recent GPUs; elsewhere the CPU emulates it and
+runs many times slower (about 40x on an AVX2 EPYC). :func:`bf16_warning` is the one line ``ssdm`` prints
+for that case.
+"""
+
+from __future__ import annotations
+
+import functools
+import platform
+import time
+from pathlib import Path
+
+import torch
+
+__all__ = ["cpu_model", "cpu_flags", "cpu_has_native_bf16", "cpu_description", "matmul_rate", "bf16_warning",
+           "BF16_FLAGS"]
+
+# CPU flags (Linux /proc/cpuinfo names) of native bf16 arithmetic
+BF16_FLAGS = ("amx_bf16", "avx512_bf16")
+
+
+@functools.lru_cache(maxsize=1)
+def _cpuinfo() -> str:
+    try:
+        return Path("/proc/cpuinfo").read_text(errors="replace")
+    except OSError:
+        return ""
+
+
+def cpu_model() -> str:
+    """The CPU's model name (``/proc/cpuinfo``), else what :mod:`platform` says."""
+    for line in _cpuinfo().splitlines():
+        if line.lower().startswith("model name"):
+            return line.split(":", 1)[1].strip()
+    return platform.processor() or platform.machine()
+
+
+def cpu_flags() -> set[str]:
+    """The first CPU's feature flags (empty where ``/proc/cpuinfo`` has none)."""
+    for line in _cpuinfo().splitlines():
+        if line.lower().startswith(("flags", "features")):
+            return set(line.split(":", 1)[1].split())
+    return set()
+
+
+def cpu_has_native_bf16(flags: set[str] | None = None) -> bool | None:
+    """Whether the CPU computes bf16 natively; None where its flags cannot be read (not Linux)."""
+    flags = cpu_flags() if flags is None else flags
+    if not flags:
+        return None
+    return any(flag in flags for flag in BF16_FLAGS)
+
+
+def cpu_description() -> str:
+    """``"<model>, <n> cores, bf16 flags: amx_bf16 avx512_bf16"`` (or ``none``), for benchmark headers."""
+    flags = cpu_flags()
+    native = [f for f in BF16_FLAGS if f in flags]
+    simd = [f for f in ("avx2", "avx512f", "amx_tile") if f in flags]
+    return (f"{cpu_model()}, {torch.get_num_threads()} torch threads, SIMD {' '.join(simd) or 'unknown'}, "
+            f"bf16 flags: {' '.join(native) or 'none'}")
+
+
+def matmul_rate(dtype: torch.dtype = torch.float32, n: int = 2048, repeats: int = 5, device: str = "cpu") -> float:
+    """GFLOP/s of an ``n x n`` matmul in ``dtype`` (best of ``repeats`` after a warm-up)."""
+    a = torch.randn(n, n, device=device).to(dtype)
+    b = torch.randn(n, n, device=device).to(dtype)
+    a @ b
+    best = float("inf")
+    for _ in range(repeats):
+        if device != "cpu":
+            torch.cuda.synchronize()
+        start = time.perf_counter()
+        a @ b
+        if device != "cpu":
+            torch.cuda.synchronize()
+        best = min(best, time.perf_counter() - start)
+    return 2 * n**3 / best / 1e9
+
+
+def bf16_warning(precision: str | int | None, accelerator: str) -> str | None:
+    """The warning line for a bf16 run on a CPU without native bf16, else None.
+
+    Args:
+        precision: Lightning's ``trainer.precision`` (``"bf16-mixed"``, ``"bf16-true"``, ``32``...).
+        accelerator: ``"cpu"`` or another accelerator's name (only the CPU is checked).
+    """
+    if "bf16" not in str(precision) or accelerator != "cpu" or cpu_has_native_bf16() is not False:
+        return None
+    return (
+        f"[ssdm] warning: --trainer.precision {precision} on a CPU without native bf16 ({cpu_model()}: none of "
+        f"{', '.join(BF16_FLAGS)} in its flags) runs many times slower than float32; use --trainer.precision 32"
+    )

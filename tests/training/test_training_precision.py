@@ -1,0 +1,80 @@
+"""bf16 autocast (Lightning's bf16-mixed): where similarities accumulate, and a run from fit to predict."""
+
+from __future__ import annotations
+
+import lightning as L
+import pytest
+import torch
+
+import zoo
+from datamodules import SyntheticDataModule
+from ssdm_lightning.hardware import bf16_warning, cpu_has_native_bf16
+from ssdm_lightning.module import SSDMModule
+from zoo.similarity import band_similarity
+
+
+def _strips(seed: int = 0, lines: int = 3, width: int = 40) -> tuple[torch.Tensor, torch.Tensor]:
+    gen = torch.Generator().manual_seed(seed)
+    return torch.randn(lines, 1, 9, width, generator=gen), torch.randn(lines, 1, 9, width, generator=gen)
+
+
+def test_bands_under_autocast_are_float32_products_of_bf16_descriptors():
+    metric = zoo.get_model("mccnn_fst")
+    left, right = _strips()
+    with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16):
+        ref, pos = metric.embed_lines(left, "left"), metric.embed_lines(right, "right")
+        band = metric.similarity(ref, pos, 12)
+        cells = metric.cell_similarity(ref, pos, torch.tensor([0, 2]), torch.tensor([20, 30]), torch.tensor([3, 12]))
+    assert ref.dtype == torch.bfloat16  # the convolutions ran in bf16
+    assert band.dtype == torch.float32 and cells.dtype == torch.float32
+    # the products and sums in float32: the band of the bf16 descriptors widened, computed without autocast
+    expected = band_similarity(ref.float(), pos.float(), 12, scale=0.5, offset=0.5)
+    torch.testing.assert_close(band, expected, rtol=0, atol=0)
+    torch.testing.assert_close(cells, expected[[0, 2], [20, 30], [3, 12]], rtol=1e-6, atol=1e-6)
+    # and close to float32 throughout (one bf16 rounding of each descriptor)
+    with torch.no_grad():
+        exact = metric.similarity(metric.embed_lines(left), metric.embed_lines(right, "right"), 12)
+    finite = torch.isfinite(exact)
+    assert (band[finite] - exact[finite]).abs().max() < 0.02
+
+
+def test_whole_image_volume_under_autocast_is_float32():
+    metric = zoo.get_model("mccnn_fst")
+    left, right = _strips(1, lines=1, width=48)
+    image_l, image_r = left[:, :, :], right[:, :, :]
+    with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16):
+        volume = metric.cost_volume(image_l, image_r, 10)
+    assert volume.dtype == torch.float32 and volume.shape == (1, 11, 9, 48)
+
+
+@pytest.mark.parametrize("strategy", ["contrastive_dp", "mil", "supervised"])
+def test_bf16_mixed_runs_fit_test_and_predict_with_the_pipeline(strategy, tmp_path):
+    torch.manual_seed(0)
+    module = SSDMModule(strategy=strategy, lr=1e-2, pipeline="middlebury")
+    data = SyntheticDataModule(height=40, width=48, max_disparity=6, lines_per_batch=8, batches_per_epoch=2,
+                               block_height=4, pairs_per_batch=2)
+    trainer = L.Trainer(max_steps=2, accelerator="cpu", precision="bf16-mixed", logger=False,
+                        enable_checkpointing=False, enable_progress_bar=False, enable_model_summary=False,
+                        num_sanity_val_steps=0, limit_val_batches=1, default_root_dir=tmp_path)
+    trainer.fit(module, data)
+    assert torch.isfinite(trainer.callback_metrics["train/loss"])
+    assert torch.isfinite(trainer.callback_metrics["val/wta_error"])
+    trainer.test(module, data, verbose=False)
+    assert torch.isfinite(trainer.callback_metrics["test/pipeline_error"])
+    (prediction, *_) = trainer.predict(module, data)
+    assert prediction["disparity"].dtype == torch.float32 and torch.isfinite(prediction["disparity"]).all()
+
+
+def test_bf16_warning_only_on_a_cpu_without_native_bf16(monkeypatch):
+    import ssdm_lightning.hardware as hardware
+
+    assert bf16_warning("32-true", "cpu") is None
+    assert bf16_warning("bf16-mixed", "cuda") is None
+    monkeypatch.setattr(hardware, "cpu_flags", lambda: {"avx2", "fma"})
+    message = bf16_warning("bf16-mixed", "cpu")
+    assert message.startswith("[ssdm] warning: --trainer.precision bf16-mixed") and "\n" not in message
+    assert "amx_bf16" in message and "--trainer.precision 32" in message
+    monkeypatch.setattr(hardware, "cpu_flags", lambda: {"avx2", "amx_bf16"})
+    assert bf16_warning("bf16-mixed", "cpu") is None
+    assert cpu_has_native_bf16({"avx512_bf16"}) and not cpu_has_native_bf16({"avx2"})
+    assert cpu_has_native_bf16(set()) is None  # flags unknown: no warning, no claim
