@@ -177,6 +177,55 @@ def bench(preset: str, block: int, precision: str, path: str, args, pairs: list)
     }
 
 
+BASELINE_SNIPPET = """
+import contextlib, json, os, statistics, sys, time
+import torch, datamodules, zoo
+from ssdm_lightning.module import SSDMModule
+preset, precision, lines, root = sys.argv[1], sys.argv[2], int(sys.argv[3]), sys.argv[4]
+if preset == "kitti":
+    dm = datamodules.get_datamodule("kitti2012", root=root + "/kitti2012", lines_per_batch=lines)
+    weights = "mccnn_fst_kitti"
+else:
+    dm = datamodules.get_datamodule("middlebury", root=root + "/middlebury", resolution="Q", strip_height=11,
+                                    max_disparity=96, lines_per_batch=lines)
+    weights = "mccnn_fst_mb"
+dm.setup("fit")
+module = SSDMModule(net="mccnn_fst", preset=preset)
+module.metric.load_state_dict(zoo.pretrained(weights).state_dict())
+module.log = lambda *a, **k: None
+optimizer = torch.optim.Adam(module.metric.parameters(), lr=1e-4)
+dataset = dm.train_dataset()
+def step(k):
+    start = time.perf_counter()
+    batch = dataset[k]
+    optimizer.zero_grad()
+    with torch.autocast("cpu", dtype=torch.bfloat16) if precision == "bf16" else contextlib.nullcontext():
+        loss = module.training_step(batch, k)
+    loss.backward()
+    optimizer.step()
+    return time.perf_counter() - start
+step(0)
+print(json.dumps(statistics.median(step(k) for k in range(1, 6))))
+"""
+
+
+def baseline_step(checkout: Path, preset: str, precision: str, lines: int) -> float | None:
+    """Seconds of one ``SSDMModule.training_step`` (+ backward, Adam) of another checkout (e.g. the commit
+    before line blocks) on the real pairs, run in a subprocess with that checkout first on the path."""
+    import subprocess
+    import sys
+
+    root = os.environ.get("SSDM_DATA_ROOT")
+    if not root:
+        return None
+    proc = subprocess.run([sys.executable, "-c", BASELINE_SNIPPET, preset, precision, str(lines), root],
+                          env=dict(os.environ, PYTHONPATH=str(checkout)), capture_output=True, text=True)
+    if proc.returncode != 0:
+        print(f"# baseline {checkout} failed: {proc.stderr.strip().splitlines()[-1:]}")
+        return None
+    return float(proc.stdout.strip().splitlines()[-1])
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--presets", nargs="+", default=list(PRESETS), choices=list(PRESETS))
@@ -189,6 +238,9 @@ def main() -> None:
     parser.add_argument("--pairs-per-batch", type=int, default=4, help="groups per batch (capped at the blocks)")
     parser.add_argument("--repeat", type=int, default=3)
     parser.add_argument("--json", type=Path, default=None, help="also write the rows here")
+    parser.add_argument("--baseline-checkout", type=Path, default=None,
+                        help="also time the training step of this checkout (e.g. a worktree of the commit before "
+                             "line blocks) on the same pairs; lines/s are then also given against it")
     args = parser.parse_args()
     torch.manual_seed(0)
     print(f"# {cpu_description()}")
@@ -200,10 +252,18 @@ def main() -> None:
     header = (f"{'preset':<11}{'path':>7}{'k':>4}{'prec':>8}{'step s':>8}{'lines/s':>9}{'x base':>7}{'GFLOP/s':>9}"
               f"{'%mm':>6}" + "".join(f"{p[:6]:>8}" for p in PHASES))
     print(header)
+    baselines = {}
     for preset in args.presets:
         width, max_disparity, _ = PRESETS[preset]
         pairs = real_pairs(preset, width, max_disparity) or synthetic_pairs(width, max_disparity)
         base = None
+        if args.baseline_checkout is not None:
+            for precision in args.precisions:
+                seconds = baseline_step(args.baseline_checkout, preset, precision, args.lines)
+                if seconds is not None:
+                    baselines[preset, precision] = args.lines / seconds
+                    print(f"{preset:<11}{'before':>7}{1:>4}{precision:>8}{seconds:>8.2f}{args.lines / seconds:>9.1f}"
+                          f"   (the training step of {args.baseline_checkout}, real pairs of the preset)", flush=True)
         for precision in args.precisions:
             for path in args.paths:
                 # the dense path is the step before line blocks: single-line strips only
@@ -213,16 +273,20 @@ def main() -> None:
                     row["share_of_matmul"] = row["gflop_per_s"] / rates[precision]
                     base = row["lines_per_s"] if base is None else base
                     row["speedup_vs_base"] = row["lines_per_s"] / base
+                    before = baselines.get((preset, "float32"))
+                    row["speedup_vs_before_float32"] = None if before is None else row["lines_per_s"] / before
                     rows.append(row)
                     shares = "".join(f"{100 * row['phases_s'][p] / row['step_s']:>7.0f}%" for p in PHASES)
                     print(f"{preset:<11}{path:>7}{block:>4}{precision:>8}{row['step_s']:>8.2f}{row['lines_per_s']:>9.1f}"
                           f"{row['speedup_vs_base']:>7.1f}{row['gflop_per_s']:>9.0f}{100 * row['share_of_matmul']:>5.0f}%"
-                          f"{shares}", flush=True)
+                          f"{shares}" + (f"  {row['speedup_vs_before_float32']:.1f}x before" if before else ""),
+                          flush=True)
     print("# x base: lines/s against the preset's first row (float32, dense, k = 1: the step before line blocks, "
           "with today's DP kernel); %mm: GFLOP/s against the matmul rate of the row's precision; phase columns: share "
           "of the step (select: the strategy's maxima and cell lists, without the DP)")
     if args.json:
-        args.json.write_text(json.dumps({"cpu": cpu_description(), "matmul": rates, "rows": rows}, indent=2))
+        args.json.write_text(json.dumps({"cpu": cpu_description(), "matmul": rates, "rows": rows,
+                                         "before": {f"{p}/{q}": v for (p, q), v in baselines.items()}}, indent=2))
 
 
 if __name__ == "__main__":

@@ -52,7 +52,16 @@ ROWS = {
     "kitti2015_supervised": ("supervised MC-CNN fst", ("kitti2015",)),
     "middlebury_contrastive_dp": ("CONTRASTIVE-DP (Middlebury)", ("middlebury_v2", "motorcycle", "kitti2012", "kitti2015")),
     "eth3d_contrastive_dp": ("CONTRASTIVE-DP (ETH3D)", ("middlebury_v2", "motorcycle", "kitti2012", "kitti2015")),
+    # disjoint rows: trained on unlabelled pairs that include no test image (configs/data/mixture_*.yaml)
+    "kitti_disjoint_mil": ("MIL", ("kitti2012", "kitti2015")),
+    "kitti_disjoint_contrastive": ("CONTRASTIVE", ("kitti2012", "kitti2015")),
+    "kitti_disjoint_mil_contrastive": ("MIL-CONTRASTIVE", ("kitti2012", "kitti2015")),
+    "kitti_disjoint_contrastive_dp": ("CONTRASTIVE-DP", ("kitti2012", "kitti2015")),
+    "middlebury_disjoint_contrastive_dp": ("CONTRASTIVE-DP (indoor, unseen)", ("middlebury_v2", "motorcycle")),
 }
+# the shipped weights each training row may be exported as
+EXPORTS = {"kitti2012_contrastive_dp": "mccnn_fst_kitti", "kitti_disjoint_contrastive_dp": "mccnn_fst_kitti",
+           "middlebury_contrastive_dp": "mccnn_fst_mb", "middlebury_disjoint_contrastive_dp": "mccnn_fst_mb"}
 # the paper's KITTI 2012 WTA errors (Tables 1 and 2), for reference
 PAPER = {"untrained": 42.01, "MIL": 18.45, "CONTRASTIVE": 17.63, "MIL-CONTRASTIVE": 16.12, "CONTRASTIVE-DP": 14.61,
          "supervised MC-CNN fst": 15.44, "AD 9x9": 32.36, "Census 9x9": 53.52}
@@ -81,13 +90,30 @@ def wta_row(metric: zoo.StereoMetric, sets: dict[str, datamodules.StereoDataModu
         return {name: evaluate_wta(metric, dm.test_dataloader()) for name, dm in sets.items()}
 
 
-def train(row: str, data_root: Path, minutes: float, out: Path) -> tuple[Path, dict]:
+def row_root(row: str, data_root: Path) -> Path:
+    """The ``--data.root`` of a row: the data root itself for the mixtures, else its dataset's folder
+    (kitti2012, kitti2015, middlebury or eth3d)."""
+    return data_root if "_disjoint_" in row else data_root / row.split("_")[0]
+
+
+def training_images(row: str, data_root: Path) -> list[str]:
+    """Every training pair's name of a row, from its config (no training)."""
+    from ssdm_lightning.cli import build_cli
+
+    config = REPO / "configs" / "experiments" / f"{row}.yaml"
+    cli = build_cli(["--config", str(config), "--data.root", str(row_root(row, data_root)), "--trainer.logger", "false"],
+                    run=False)
+    cli.datamodule.setup("fit")
+    return [p.name for p in cli.datamodule.pairs("train")]
+
+
+def train(row: str, data_root: Path, minutes: float, out: Path, precision: str = "32", seed: int = 0) -> tuple[Path, dict]:
     """``ssdm fit`` of one experiment YAML for the budget; returns its last checkpoint and facts."""
     config = REPO / "configs" / "experiments" / f"{row}.yaml"
-    dataset_root = row.split("_")[0]  # kitti2012, kitti2015, middlebury or eth3d: the folder under the data root
     budget = time.strftime("%H:%M:%S", time.gmtime(minutes * 60))
     args = [sys.executable, "-m", "ssdm_lightning.cli", "fit", "--config", str(config),
-            "--data.root", str(data_root / dataset_root), "--trainer.max_time", f"00:{budget}",
+            "--data.root", str(row_root(row, data_root)), "--trainer.max_time", f"{int(minutes // 1440):02d}:{budget}",
+            "--trainer.precision", precision, "--seed_everything", str(seed), "--data.seed", str(seed),
             "--trainer.enable_progress_bar", "false", "--trainer.logger.init_args.save_dir", str(out / "runs"),
             "--trainer.logger.init_args.name", row]
     start = time.time()
@@ -100,7 +126,7 @@ def train(row: str, data_root: Path, minutes: float, out: Path) -> tuple[Path, d
     trained_on = [line.split("train: ", 1)[1] for line in proc.stdout.splitlines() if line.startswith("[ssdm] train: ")]
     return ckpt, {"steps": int(state["global_step"]), "seconds": round(time.time() - start, 1),
                   "hparams": {k: v for k, v in state["hyper_parameters"].items() if not k.startswith("_")},
-                  "trained_on": trained_on[:1]}
+                  "trained_on": trained_on[:1], "precision": precision, "seed": seed}
 
 
 def earlier_run(row: str, run: Path) -> tuple[Path, dict, str]:
@@ -197,6 +223,9 @@ def main() -> None:
                         help="score the checkpoints of earlier run folders again instead of training")
     parser.add_argument("--figure-only", action="store_true",
                         help="only draw the figure, from the shipped mccnn_fst_kitti weights")
+    parser.add_argument("--precision", default="auto",
+                        help="trainer precision: auto (bf16-mixed on a CPU with native bf16, else 32), 32, bf16-mixed")
+    parser.add_argument("--seed", type=int, default=0, help="seed_everything and the line sampler's seed")
     opts = parser.parse_args()
     if not opts.data_root or not Path(opts.data_root).is_dir():
         sys.exit("reproduce.py: set SSDM_DATA_ROOT (or --data-root) to the folder of real data, e.g. ../shared/data")
@@ -209,8 +238,13 @@ def main() -> None:
         print("figure:", figure(untrained, zoo.pretrained("mccnn_fst_kitti"), test_set("kitti2012", data_root, 9), out))
         return
 
-    results: dict = {"machine": f"{platform.machine()}, {os.cpu_count()} cores, python {platform.python_version()}, "
-                                f"torch {torch.__version__}", "rows": {}}
+    from ssdm_lightning.hardware import cpu_has_native_bf16, cpu_model
+
+    precision = opts.precision
+    if precision == "auto":
+        precision = "bf16-mixed" if cpu_has_native_bf16() else "32"
+    results: dict = {"machine": f"{cpu_model()} ({platform.machine()}), {os.cpu_count()} cores, python "
+                                f"{platform.python_version()}, torch {torch.__version__}", "rows": {}}
     ckpts = {}
     for row in opts.rows:
         if opts.from_run:
@@ -221,7 +255,7 @@ def main() -> None:
             print(f"{row}: checkpoint of {runs[0]} ({facts['steps']} steps)", flush=True)
         else:
             print(f"training {row} for {opts.minutes} min ...", flush=True)
-            ckpts[row], facts = train(row, data_root, opts.minutes, out)
+            ckpts[row], facts = train(row, data_root, opts.minutes, out, precision, opts.seed)
             facts["minutes"] = opts.minutes
             print(f"  {facts['steps']} steps in {facts['seconds']} s", flush=True)
         results["rows"][row] = facts
@@ -279,7 +313,22 @@ def main() -> None:
                  ["Census 9x9", "—", fmt(base["census_9x9"].get(dataset)), fmt(paper.get("Census 9x9"))]]
         tables.append(markdown(f"Tables 1 and 2: {title}, trained and tested on {images}",
                                ["method", "steps", "ours", "paper (389 images, GPU)" if paper else "paper"], body))
-    cross = [r for r in opts.rows if len(ROWS[r][1]) > 1]
+    for prefix, title in (("kitti_disjoint_", "KITTI"), ("middlebury_disjoint_", "Middlebury")):
+        rows = [r for r in opts.rows if r.startswith(prefix)]
+        if not rows:
+            continue
+        first = results["rows"][rows[0]]
+        tests = list(first["wta"])
+        base = first["baselines"]
+        body = [["untrained", "—", *(fmt(base["untrained"].get(t)) for t in tests)]]
+        body += [[results["rows"][r]["label"], str(results["rows"][r]["steps"]),
+                  *(fmt(results["rows"][r]["wta"].get(t)) for t in tests)] for r in rows]
+        body += [[f"{b.split('_')[0].upper() if b.startswith('ad') else 'Census'} 9x9", "—",
+                  *(fmt(base[b].get(t)) for t in tests)] for b in ("ad_9x9", "census_9x9")]
+        images = "; ".join(f"{t}: {', '.join(first['tested_on'][t])}" for t in tests)
+        tables.append(markdown(f"{title} on unseen images: trained on {first['trained_on'][0] if first['trained_on'] else rows[0]}; "
+                               f"tested on {images}", ["method", "steps", *tests], body))
+    cross = [r for r in opts.rows if len(ROWS[r][1]) > 1 and "_disjoint_" not in r]
     for r in cross:
         entry = results["rows"][r]
         body = [[name, fmt(entry["wta"][name]), fmt(entry["baselines"]["untrained"][name]), *baseline_cells(entry, name),
@@ -297,21 +346,32 @@ def main() -> None:
         print("figure:", figure(zoo.get_model("mccnn_fst").eval(), metric_from_checkpoint(ckpts["kitti2012_contrastive_dp"]),
                                 cache["kitti2012", 9], out))
     if opts.export_weights:
-        for row, name in (("kitti2012_contrastive_dp", "mccnn_fst_kitti"), ("middlebury_contrastive_dp", "mccnn_fst_mb")):
+        chosen: dict[str, str] = {}
+        for row, name in EXPORTS.items():
             if row not in ckpts:
                 continue
+            if name in chosen:
+                sys.exit(f"reproduce.py: --export-weights: rows {chosen[name]} and {row} would both write {name}; run one")
+            chosen[name] = row
+        for name, row in chosen.items():
             target = REPO / "zoo" / "weights"
             torch.save(metric_from_checkpoint(ckpts[row]).state_dict(), target / f"{name}.pt")
             entry = results["rows"][row]
             card = [f"# {name}", "", f"MC-CNN fst ({entry['hparams']['preset']} preset) trained by ssdm's "
                     f"`{entry['hparams']['strategy']}` strategy, without ground truth, for {entry['steps']} steps "
                     f"({entry['minutes']:g} min on {results['machine']}), lr {entry['hparams']['lr']}, seed 0.",
-                    "", f"Trained on: {'; '.join(entry['trained_on']) or row}.", "", "WTA error (%, bad-3):", ""]
+                    "", f"Trained on: {'; '.join(entry['trained_on']) or row}.", "",
+                    f"Every training image ({len(images := training_images(row, data_root))}): {', '.join(images)}.", "",
+                    f"Precision: {entry.get('precision', '32')}; block height, lines per batch and pairs per batch as "
+                    f"`configs/experiments/{row}.yaml`.", "", "WTA error (%, bad-3):", ""]
             card += [f"- {k}: {fmt(v)} (untrained {fmt(entry['baselines']['untrained'][k])}, "
                      + ", ".join(f"{h} {c}" for h, c in zip(baseline_header(entry), baseline_cells(entry, k)))
                      + f") on {', '.join(entry['tested_on'][k])}" for k, v in entry["wta"].items()]
-            card += ["", "Training never reads GT; a test pair that is also a training pair was seen without its GT "
-                     "(transductive, as the paper's own evaluation on its training images).",
+            card += ["", "Training never reads GT. " + (
+                     "No test image is among the training images (disjoint: the test pairs were never seen)."
+                     if "_disjoint_" in row else
+                     "A test pair that is also a training pair was seen without its GT (transductive, as the "
+                     "paper's own evaluation on its training images)."),
                      "", f"Reproduce: `SSDM_DATA_ROOT=../shared/data python benchmarks/reproduce.py --rows {row} "
                      f"--minutes {entry['minutes']:g} --export-weights`."]
             (target / f"{name}.md").write_text("\n".join(card) + "\n")

@@ -21,6 +21,7 @@ from .formats import (
 from .kitti import Kitti2012DataModule, Kitti2012ExtDataModule, Kitti2015DataModule, Kitti2015ExtDataModule
 from .lines import LineTripletDataset, PairDataset, pair_to_sample
 from .middlebury import MiddleburyDataModule
+from .mixture import MixtureDataModule, shared_images
 from .motorcycle import MotorcycleDataModule, load_motorcycle
 from .occlusion import occluded_from_disparity
 from .pairs import DatasetNotFoundError, LazyStereoPair, StereoPair, normalize_image, photometric_error, to_gray
@@ -37,6 +38,7 @@ DATAMODULES: dict[str, type[StereoDataModule]] = {
     "middlebury": MiddleburyDataModule,
     "stereo_folder": StereoFolderDataModule,
     "synthetic": SyntheticDataModule,
+    "mixture": MixtureDataModule,
 }
 
 
@@ -64,6 +66,8 @@ __all__ = [
     "Kitti2012ExtDataModule",
     "Kitti2015ExtDataModule",
     "MiddleburyDataModule",
+    "MixtureDataModule",
+    "shared_images",
     "StereoFolderDataModule",
     "MotorcycleDataModule",
     "load_motorcycle",

@@ -48,7 +48,8 @@ class StereoDataModule(L.LightningDataModule):
         seed: seeds the line sampler (batches are a function of seed, epoch and index).
         block_height: consecutive lines per block, each block embedded once as one strip of
             ``block_height + strip_height - 1`` rows (1: every line its own strip).
-        pairs_per_batch: pairs (and places) each batch draws its blocks from.
+        pairs_per_batch: pair draws per batch (each draws a pair and places for its blocks; draws of one pair
+            are merged); None: one per block, up to 8.
     """
 
     def __init__(
@@ -60,7 +61,7 @@ class StereoDataModule(L.LightningDataModule):
         num_workers: int = 0,
         seed: int = 0,
         block_height: int = 1,
-        pairs_per_batch: int = 1,
+        pairs_per_batch: int | None = 1,
     ) -> None:
         super().__init__()
         self.strip_height = strip_height

@@ -155,7 +155,7 @@ class FileStereoDataModule(StereoDataModule):
         num_workers: int = 0,
         seed: int = 0,
         block_height: int = 1,
-        pairs_per_batch: int = 1,
+        pairs_per_batch: int | None = 1,
     ) -> None:
         super().__init__(strip_height, lines_per_batch, batches_per_epoch, max_disparity, num_workers, seed,
                          block_height=block_height, pairs_per_batch=pairs_per_batch)

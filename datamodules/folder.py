@@ -116,7 +116,7 @@ class StereoFolderDataModule(FileStereoDataModule):
         num_workers: int = 0,
         seed: int = 0,
         block_height: int = 1,
-        pairs_per_batch: int = 1,
+        pairs_per_batch: int | None = 1,
     ) -> None:
         super().__init__(
             root, False, False, val_names, num_val, train_on_val, max_disparity,

@@ -247,7 +247,7 @@ class Kitti2012DataModule(_KittiDataModule):
         num_workers: int = 0,
         seed: int = 0,
         block_height: int = 1,
-        pairs_per_batch: int = 1,
+        pairs_per_batch: int | None = 1,
     ) -> None:
         super().__init__(
             root, use_test_images, use_multiview, val_names, num_val, train_on_val,
@@ -281,7 +281,7 @@ class Kitti2015DataModule(_KittiDataModule):
         num_workers: int = 0,
         seed: int = 0,
         block_height: int = 1,
-        pairs_per_batch: int = 1,
+        pairs_per_batch: int | None = 1,
     ) -> None:
         super().__init__(
             root, use_test_images, use_multiview, val_names, num_val, train_on_val,
@@ -309,7 +309,7 @@ class Kitti2012ExtDataModule(Kitti2012DataModule):
         num_workers: int = 0,
         seed: int = 0,
         block_height: int = 1,
-        pairs_per_batch: int = 1,
+        pairs_per_batch: int | None = 1,
     ) -> None:
         super().__init__(
             root, use_test_images, use_multiview, val_names, num_val, train_on_val, max_disparity,
@@ -336,7 +336,7 @@ class Kitti2015ExtDataModule(Kitti2015DataModule):
         num_workers: int = 0,
         seed: int = 0,
         block_height: int = 1,
-        pairs_per_batch: int = 1,
+        pairs_per_batch: int | None = 1,
     ) -> None:
         super().__init__(
             root, use_test_images, use_multiview, val_names, num_val, train_on_val, max_disparity,

@@ -63,8 +63,9 @@ class LineTripletDataset(Dataset):
 
     A block is ``k = block_height`` consecutive rows, cut as one strip of ``k + h - 1`` rows, so that a
     metric embeds it once and gets ``k`` lines (each row's convolutions computed once instead of ``h``
-    times). A batch has ``lines_per_batch / k`` blocks, spread over ``pairs_per_batch`` groups; each group
-    draws its pair (uniformly, or by ``pair_weights``) and its blocks' places at random. The negative block
+    times). A batch has ``lines_per_batch / k`` blocks, spread over ``pairs_per_batch`` draws; each draw
+    takes a pair (uniformly, or by ``pair_weights``) and its blocks' places at random, and the draws of one
+    pair are merged into one group (so a batch has at most ``pairs_per_batch`` groups, one per pair). The negative block
     of a block is as tall and lies more than ``h // 2`` rows away in the same right image. With ``k = 1``
     and one pair per batch an item is exactly the batch of one pair's single-line strips.
 
@@ -89,7 +90,8 @@ class LineTripletDataset(Dataset):
         cache_size: decoded pairs kept per worker process (least recently used dropped); None keeps all.
             Pairs may be :class:`~datamodules.pairs.LazyStereoPair`, decoded on first use.
         block_height: k, lines per block (>= 1).
-        pairs_per_batch: groups per batch (each its own pair draw), at most the number of blocks.
+        pairs_per_batch: pair draws per batch (each group of blocks draws its pair and places), at most the
+            number of blocks; None draws one per block, up to 8. Draws of the same pair are merged into one group.
         pair_weights: sampling weight of each pair (None: uniform); non-negative, not all zero.
     """
 
@@ -102,7 +104,7 @@ class LineTripletDataset(Dataset):
         seed: int = 0,
         cache_size: int | None = 256,
         block_height: int = 1,
-        pairs_per_batch: int = 1,
+        pairs_per_batch: int | None = 1,
         pair_weights: Sequence[float] | None = None,
     ) -> None:
         if not pairs:
@@ -119,6 +121,8 @@ class LineTripletDataset(Dataset):
                 f"lines_per_batch {lines_per_batch} is not a multiple of block_height {block_height}"
             )
         blocks = lines_per_batch // block_height
+        if pairs_per_batch is None:
+            pairs_per_batch = min(8, blocks)
         if isinstance(pairs_per_batch, bool) or not isinstance(pairs_per_batch, int) or not 1 <= pairs_per_batch <= blocks:
             raise ValueError(
                 f"pairs_per_batch must be an int in [1, {blocks}] (the blocks per batch: lines_per_batch "
@@ -197,7 +201,23 @@ class LineTripletDataset(Dataset):
         rng = np.random.default_rng([self.seed, epoch, k])
         blocks, groups = self.lines_per_batch // self.block_height, self.pairs_per_batch
         sizes = [blocks // groups + (g < blocks % groups) for g in range(groups)]
-        return [self._group(rng, size) for size in sizes]
+        return merge_same_pair([self._group(rng, size) for size in sizes])
+
+
+def merge_same_pair(groups: list[dict]) -> list[dict]:
+    """Groups that drew the same pair become one (their blocks side by side, in draw order), so that a
+    metric embeds a pair's blocks in one call; the first group's position is kept."""
+    merged: dict[int, list[dict]] = {}
+    for group in groups:
+        merged.setdefault(int(group["pair_index"]), []).append(group)
+    out = []
+    for same in merged.values():
+        if len(same) == 1:
+            out.append(same[0])
+            continue
+        first = same[0]
+        out.append({key: torch.cat([g[key] for g in same]) if first[key].dim() else first[key] for key in first})
+    return out
 
 
 def pair_probabilities(weights: Sequence[float], count: int) -> np.ndarray:

@@ -144,7 +144,7 @@ class MiddleburyDataModule(FileStereoDataModule):
         num_workers: int = 0,
         seed: int = 0,
         block_height: int = 1,
-        pairs_per_batch: int = 1,
+        pairs_per_batch: int | None = 1,
     ) -> None:
         super().__init__(
             root, use_test_images, False, val_names, num_val, train_on_val, max_disparity,

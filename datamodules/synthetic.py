@@ -73,7 +73,7 @@ class SyntheticDataModule(StereoDataModule):
         num_workers: int = 0,
         seed: int = 0,
         block_height: int = 1,
-        pairs_per_batch: int = 1,
+        pairs_per_batch: int | None = 1,
     ) -> None:
         super().__init__(strip_height, lines_per_batch, batches_per_epoch, None, num_workers, seed,
                          block_height=block_height, pairs_per_batch=pairs_per_batch)

@@ -22,6 +22,9 @@ data:
     right: two_view_training/*/im1.png
     # ETH3D two-view disparities stay below 64 at these sizes (the benchmark's own range)
     max_disparity: 64
-    lines_per_batch: 30
+    # blocks of 4 consecutive lines from 8 places a batch (benchmarks/learning_curves.py)
+    lines_per_batch: 32
+    block_height: 4
+    pairs_per_batch: 8
     batches_per_epoch: 1000
     seed: 0

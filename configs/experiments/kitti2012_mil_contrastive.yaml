@@ -18,6 +18,10 @@ data:
   init_args:
     root: data/kitti2012
     use_test_images: false
+    # blocks of 4 consecutive lines from 8 places a batch (benchmarks/learning_curves.py: as much per line as
+    # single lines, 6x the lines per second with bf16 on an AMX CPU)
     lines_per_batch: 32
+    block_height: 4
+    pairs_per_batch: 8
     batches_per_epoch: 1000
     seed: 0

@@ -22,6 +22,9 @@ data:
     # Playroom (82) and Pipes (75) exceed 64; 96 beat 64 on every test set in a 10-minute A/B and in the
     # 60-minute run behind mccnn_fst_mb (Jadeplant 160 and Vintage 190 stay above it).
     max_disparity: 96
-    lines_per_batch: 30
+    # blocks of 4 consecutive lines from 8 places a batch (benchmarks/learning_curves.py)
+    lines_per_batch: 32
+    block_height: 4
+    pairs_per_batch: 8
     batches_per_epoch: 1000
     seed: 0

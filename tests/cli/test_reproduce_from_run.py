@@ -67,6 +67,7 @@ def test_from_run_rescores_and_exports_without_training(reproduce, tmp_path, mon
     monkeypatch.setattr(reproduce, "test_set", lambda name, root, strip: pairs(name))
     monkeypatch.setattr(reproduce, "wta_row", wta_row)
     monkeypatch.setattr(reproduce, "figure", lambda *args: "no figure")
+    monkeypatch.setattr(reproduce, "training_images", lambda row, root: ["kitti2012/training/000000_10"])
     monkeypatch.setattr(reproduce, "metric_from_checkpoint", lambda ckpt: zoo.get_model("mccnn_fst", preset="kitti"))
     (tmp_path / "repo" / "zoo" / "weights").mkdir(parents=True)
     monkeypatch.setattr(reproduce, "REPO", tmp_path / "repo")
@@ -86,3 +87,4 @@ def test_from_run_rescores_and_exports_without_training(reproduce, tmp_path, mon
     assert len(calls) == 1 + 3 * 4
     card = (tmp_path / "repo" / "zoo" / "weights" / "mccnn_fst_kitti.md").read_text()
     assert "186 steps (8 min on x86_64, 2 cores)" in card and "--minutes 8 --export-weights" in card
+    assert "kitti2012/training/000000_10" in card  # every training image named

@@ -58,7 +58,9 @@ def test_blocks_hold_consecutive_rows_with_far_negatives(block_height, pairs_per
                                  pairs_per_batch=pairs_per_batch)
     for key in range(6):
         groups = dataset[key]
-        assert len(groups) == pairs_per_batch and batch_lines(groups) == lines
+        # draws of the same pair are merged: at most one group per pair
+        assert len(groups) <= pairs_per_batch and batch_lines(groups) == lines
+        assert len({int(g["pair_index"]) for g in groups}) == len(groups)
         for group in groups:
             pair = pairs[int(group["pair_index"])]
             left, right = normalize_image(pair.left), normalize_image(pair.right)
@@ -128,6 +130,19 @@ def test_datamodule_setup_checks_blocks_before_training():
     module.setup("fit")
     groups = next(iter(module.train_dataloader()))
     assert [g["reference"].shape for g in groups] == [(1, 1, 12, 40)] * 2
+
+
+def test_draws_of_one_pair_merge_into_one_group():
+    pairs = _pairs(count=1)
+    dataset = LineTripletDataset(pairs, 9, 12, 3, seed=2, block_height=2, pairs_per_batch=None)
+    for key in range(3):
+        (group,) = dataset[key]  # 6 draws (one per block), all of the only pair
+        assert group["reference"].shape == (6, 1, 10, 48) and group["rows"].shape == (12,)
+        rows = group["rows"].numpy().reshape(6, 2)
+        for g in range(6):
+            np.testing.assert_array_equal(group["reference"][g, 0].numpy(),
+                                          normalize_image(pairs[0].left)[rows[g, 0] - 4 : rows[g, 0] + 6])
+    assert LineTripletDataset(_pairs(), 9, 40, 1, block_height=2, pairs_per_batch=None).pairs_per_batch == 8
 
 
 def test_line_groups_accepts_one_hand_made_group():

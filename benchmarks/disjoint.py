@@ -1,0 +1,143 @@
+"""Scores a trained metric on test pairs it never saw: WTA and pipeline error beside AD 9x9, Census 9x9 and
+OpenCV SGBM on the same pixels, with the training and the test images named.
+
+    SSDM_DATA_ROOT=../shared/data python benchmarks/disjoint.py \\
+        --config configs/experiments/kitti_disjoint_contrastive_dp.yaml --weights runs/.../last.ckpt
+
+``--config`` is the experiment the metric was trained with (its datamodule, a mixture with ``evaluate``
+members, gives the training pairs and the test pairs); ``--weights`` an ``ssdm fit`` checkpoint or
+``pretrained:NAME``. Every number is bad-3 % on the non-occluded GT pixels (all GT pixels for KITTI, whose
+``disp_noc`` is absent here), the mean over the test pairs and per pair. The pipeline is MC-CNN fst's
+post-processing preset of each pair's dataset (``kitti2012``, ``kitti2015``, ``middlebury``); SGBM as in
+``bench_pipeline.py`` (blockSize 5, P1 8·25, P2 32·25; invalid outputs count as errors). Writes
+``disjoint.json`` and ``disjoint.md`` into ``--out`` (a new folder).
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import json
+import os
+import sys
+from datetime import datetime
+from pathlib import Path
+
+import numpy as np
+import torch
+
+REPO = Path(__file__).resolve().parent.parent
+
+
+def _bench_pipeline():
+    spec = importlib.util.spec_from_file_location("bench_pipeline", REPO / "benchmarks" / "bench_pipeline.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def pipeline_preset(name: str) -> str:
+    return "kitti2015" if "kitti2015" in name else "kitti2012" if "kitti" in name else "middlebury"
+
+
+def load_metric(weights: str):
+    import zoo
+    from ssdm_lightning.module import metric_from_checkpoint
+
+    if weights.startswith("pretrained:"):
+        return zoo.pretrained(weights.split(":", 1)[1]).eval()
+    return metric_from_checkpoint(weights)
+
+
+def score(metric, datamodule, bench) -> dict:
+    """Per test pair: WTA, pipeline, AD 9x9, Census 9x9 and SGBM bad-3 % on the pair's non-occluded GT pixels."""
+    import zoo
+    from datamodules.pairs import normalize_image
+    from ssdm_lightning.metrics import wta_disparity
+    from ssdm_lightning.pipeline import PipelineWorkspace, load_pipeline_config, run_pipeline
+
+    baselines = {"ad": zoo.get_model("ad", preset="kitti"), "census": zoo.get_model("census", preset="kitti")}
+    workspace = PipelineWorkspace()
+    rows = {}
+    for pair in datamodule.pairs("test"):
+        pair = pair.load()
+        mask = pair.nonocc & pair.valid
+        gt = pair.disparity
+        d = pair.max_disparity
+
+        def error(disparity: np.ndarray) -> float:
+            return 100.0 * float((np.abs(disparity - gt)[mask] > 3.0).mean())
+
+        left = torch.from_numpy(normalize_image(pair.left))[None, None]
+        right = torch.from_numpy(normalize_image(pair.right))[None, None]
+        with torch.inference_mode():
+            volume = metric.cost_volume(left, right, d)
+            row = {"wta": error(wta_disparity(volume)[0].numpy())}
+            config = load_pipeline_config(pipeline_preset(pair.name), similarity="cosine01")
+            row["pipeline"] = error(run_pipeline(volume, None, left, right, config, workspace)[0].numpy())
+            for name, base in baselines.items():
+                row[f"{name}_9x9"] = error(wta_disparity(base.cost_volume(left, right, d))[0].numpy())
+        row["sgbm"] = error(bench.sgbm(pair.left, pair.right, d))
+        rows[pair.name] = row
+        print(f"  {pair.name}: " + ", ".join(f"{k} {v:.2f}" for k, v in row.items()), flush=True)
+    workspace.clear()
+    return rows
+
+
+def table(result: dict) -> str:
+    columns = ["wta", "pipeline", "ad_9x9", "census_9x9", "sgbm"]
+    heads = ["trained WTA", "trained + pipeline", "AD 9x9", "Census 9x9", "OpenCV SGBM", "WTA / AD"]
+    rows = result["pairs"]
+    mean = {c: float(np.mean([r[c] for r in rows.values()])) for c in columns}
+    lines = [f"**{result['title']}**", "",
+             f"Trained on {result['training']}.", f"Tested on {', '.join(rows)}.", ""]
+    if result["dropped"]:
+        lines += ["Left out of training because they show a test image: "
+                  + "; ".join(f"{a} (= {b})" for a, b in result["dropped"]) + ".", ""]
+    lines += ["Training images that are also test images: "
+              + ("; ".join(f"{a} (= {b})" for a, b in result["shared"]) if result["shared"] else "none") + ".", ""]
+    lines += ["| pair | " + " | ".join(heads) + " |", "|---" * (len(heads) + 1) + "|"]
+    for name, r in [*rows.items(), ("mean", mean)]:
+        cells = [f"{r[c]:.2f}" for c in columns] + [f"{r['wta'] / r['ad_9x9']:.2f}"]
+        lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--config", required=True)
+    parser.add_argument("--weights", required=True, help="an ssdm fit checkpoint or pretrained:NAME")
+    parser.add_argument("--data-root", default=os.environ.get("SSDM_DATA_ROOT"))
+    parser.add_argument("--title", default=None)
+    parser.add_argument("--out", type=Path, default=Path("runs/disjoint"))
+    args = parser.parse_args()
+    if not args.data_root or not Path(args.data_root).is_dir():
+        sys.exit("disjoint.py: set SSDM_DATA_ROOT (or --data-root) to the folder of real data")
+    sys.path.insert(0, str(REPO))
+    from datamodules import summarize_pairs
+    from ssdm_lightning.cli import build_cli
+
+    cli = build_cli(["--config", args.config, "--data.root", str(Path(args.data_root).resolve()),
+                     "--trainer.logger", "false"], run=False)
+    datamodule = cli.datamodule
+    datamodule.setup("fit")
+    datamodule.setup("test")
+    metric = load_metric(args.weights)
+    result = {
+        "title": args.title or f"{Path(args.config).stem}: {args.weights}",
+        "config": args.config, "weights": args.weights,
+        "training": summarize_pairs(datamodule.pairs("train"), shown=60),
+        "dropped": getattr(datamodule, "dropped", []), "shared": getattr(datamodule, "shared", []),
+        "pairs": score(metric, datamodule, _bench_pipeline()),
+    }
+    out = args.out / datetime.now().strftime("%Y%m%d-%H%M%S")
+    out.mkdir(parents=True, exist_ok=False)
+    (out / "disjoint.json").write_text(json.dumps(result, indent=2))
+    text = table(result)
+    (out / "disjoint.md").write_text(text)
+    print(text)
+    print("written to", out)
+
+
+if __name__ == "__main__":
+    main()

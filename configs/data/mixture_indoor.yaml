@@ -1,0 +1,24 @@
+# Unlabelled indoor pairs of ../shared/data: MiddEval3 trainingQ (15), ETH3D two-view (27) and the OAK-D camera (12);
+# validated and tested on Middlebury 2001 tsukuba and venus and on Motorcycle, which training never sees.
+#   --data configs/data/mixture_indoor.yaml --data.root <folder of the datasets>
+class_path: datamodules.MixtureDataModule
+init_args:
+  root: data
+  train:
+    - class_path: datamodules.MiddleburyDataModule
+      init_args: {root: middlebury, resolution: Q, families: [middeval3], max_disparity: 96}
+    - class_path: datamodules.StereoFolderDataModule
+      init_args: {root: eth3d, left: two_view_training/*/im0.png, right: two_view_training/*/im1.png, max_disparity: 64}
+    - class_path: datamodules.StereoFolderDataModule
+      init_args: {root: oakd, left: "*_left.png", right: "*_right.png", max_disparity: 96}
+  weights: [15, 27, 12]
+  evaluate:
+    - class_path: datamodules.MiddleburyDataModule
+      init_args: {root: middlebury/v2, families: ["2001"]}
+    - class_path: datamodules.MotorcycleDataModule
+  strip_height: 11
+  # MiddEval3 trainingQ holds Motorcycle, a test image: training leaves it out (and says so)
+  drop_shared: true
+  lines_per_batch: 32
+  block_height: 4
+  pairs_per_batch: 8
