@@ -144,7 +144,7 @@ def evaluate(path: Path, tests: list[str], data_root: str | None) -> list[dict]:
     return points
 
 
-def plot(curves: dict, tests: list[str], out: Path) -> Path | None:
+def plot(curves: dict, tests: list[str], out: Path, title: str | None = None) -> Path | None:
     try:
         import matplotlib
 
@@ -173,6 +173,8 @@ def plot(curves: dict, tests: list[str], out: Path) -> Path | None:
             ax.set_ylabel(f"WTA error {test} (%)")
             ax.grid(alpha=0.3)
             ax.legend()
+    if title:
+        fig.suptitle(title, fontsize=9)
     fig.tight_layout()
     path = out / "curves.png"
     fig.savefig(path, dpi=90)
@@ -181,14 +183,25 @@ def plot(curves: dict, tests: list[str], out: Path) -> Path | None:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--run", action="append", required=True, help="LABEL:CONFIG[@CHECKOUT][+key=value...]")
+    parser.add_argument("--run", action="append", default=[], help="LABEL:CONFIG[@CHECKOUT][+key=value...]")
     parser.add_argument("--tests", nargs="+", default=["kitti2012"],
                         choices=["kitti2012", "kitti2015", "middlebury_v2", "motorcycle"])
     parser.add_argument("--minutes", type=float, default=16)
     parser.add_argument("--every", type=float, default=2)
     parser.add_argument("--out", type=Path, required=True)
     parser.add_argument("--evaluate-only", action="store_true", help="score the snapshots already in --out")
+    parser.add_argument("--plot-only", action="store_true", help="redraw curves.png from --out/curves.json")
+    parser.add_argument("--legend", action="append", default=[], metavar="LABEL=TEXT",
+                        help="legend text of a run in the plot (default: its label)")
     args = parser.parse_args()
+    legends = dict(item.partition("=")[::2] for item in args.legend)
+    if args.plot_only:
+        saved = json.loads((args.out / "curves.json").read_text())
+        curves = {legends.get(label, label): info for label, info in saved["curves"].items()}
+        print(f"[curves] wrote {plot(curves, saved['tests'], args.out, saved['machine'])}")
+        return
+    if not args.run:
+        parser.error("give at least one --run (or --plot-only)")
     data_root = os.environ.get("SSDM_DATA_ROOT")
     if not data_root:
         sys.exit("learning_curves: set SSDM_DATA_ROOT (the folder of the real datasets)")
@@ -210,7 +223,7 @@ def main() -> None:
     result = {"machine": cpu_description(), "python": platform.python_version(), "minutes": args.minutes,
               "every": args.every, "tests": args.tests, "curves": curves}
     (args.out / "curves.json").write_text(json.dumps(result, indent=2))
-    figure = plot(curves, args.tests, args.out)
+    figure = plot({legends.get(label, label): info for label, info in curves.items()}, args.tests, args.out, result["machine"])
     print(f"[curves] wrote {args.out / 'curves.json'}" + (f" and {figure}" if figure else ""))
 
 

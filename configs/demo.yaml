@@ -1,6 +1,6 @@
 # The demo: MC-CNN fst (KITTI preset, 4 layers, 9x9) trained by CONTRASTIVE-DP on the lines of the
 # Middlebury 2014 Motorcycle pair shipped in scikit-image, without its ground truth; evaluated on the
-# whole pair (WTA error over the pixels with finite GT). About 3 minutes on a 2-core CPU.
+# whole pair (WTA error over the pixels with finite GT). About 2 minutes on a 2-core CPU.
 #   ssdm fit --config configs/demo.yaml
 #   ssdm test --config configs/demo.yaml --ckpt_path <run folder>/checkpoints/last.ckpt
 seed_everything: 0
@@ -24,7 +24,11 @@ similarity_logger:
 data:
   class_path: datamodules.MotorcycleDataModule
   init_args:
+    # blocks of 4 consecutive lines from 8 places a batch: each block is embedded once (4 + 8 rows for
+    # 4 lines, where single lines cost 9 rows each)
     lines_per_batch: 32
+    block_height: 4
+    pairs_per_batch: 8
     batches_per_epoch: 150
     max_disparity: 64
     seed: 0
