@@ -33,7 +33,7 @@ import numpy as np
 from .base import StereoDataModule
 from .pairs import StereoPair
 
-__all__ = ["MixtureDataModule", "shared_images", "thumbnail"]
+__all__ = ["MixtureDataModule", "shared_images", "shared_indices", "thumbnail"]
 
 log = logging.getLogger(__name__)
 
@@ -53,31 +53,38 @@ def thumbnail(image: np.ndarray, size: tuple[int, int] = (24, 8)) -> np.ndarray:
     return small / max(float(np.linalg.norm(small)), 1e-6)
 
 
-def shared_images(train: Sequence, test: Sequence, similarity: float = 0.995) -> list[tuple[str, str]]:
-    """``(test pair, training pair)`` names of every test pair whose left image is also a training pair's:
-    the same file, or a thumbnail correlation above ``similarity`` (the same picture stored differently).
+def shared_indices(train: Sequence, test: Sequence, similarity: float = 0.995,
+                   every: bool = False) -> list[tuple[int, int]]:
+    """``(test index, training index)`` of every test pair whose left image is also a training pair's: the
+    same file, or a thumbnail correlation above ``similarity`` (the same picture stored differently, or
+    the same scene under another exposure). One training pair per test pair (the same file, else the
+    closest), or with ``every`` all of them. Indices, because pair names repeat across members.
 
     Images are decoded (lazy pairs included); meant for evaluation sets of a few hundred pairs.
     """
-    files = {}
-    for pair in train:
+    files: dict[str, list[int]] = {}
+    for k, pair in enumerate(train):
         for path in getattr(pair, "files", ())[:2]:
-            files[str(Path(path).resolve())] = pair.name
+            files.setdefault(str(Path(path).resolve()), []).append(k)
     found = []
     thumbs = None
-    for pair in test:
-        same = [files[str(Path(p).resolve())] for p in getattr(pair, "files", ())[:2] if str(Path(p).resolve()) in files]
-        if same:
-            found.append((pair.name, same[0]))
-            continue
-        if thumbs is None:
-            thumbs = np.stack([thumbnail(p.load().left) for p in train]) if len(train) else np.zeros((0, 192))
-        if len(thumbs):
-            scores = thumbs @ thumbnail(pair.load().left)
-            best = int(np.argmax(scores))
-            if scores[best] > similarity:
-                found.append((pair.name, train[best].name))
+    for t, pair in enumerate(test):
+        same = [k for p in getattr(pair, "files", ())[:2] for k in files.get(str(Path(p).resolve()), [])]
+        matches = list(dict.fromkeys(same))
+        if every or not matches:
+            if thumbs is None:
+                thumbs = np.stack([thumbnail(p.load().left) for p in train]) if len(train) else np.zeros((0, 192))
+            if len(thumbs):
+                scores = thumbs @ thumbnail(pair.load().left)
+                matches += [int(k) for k in np.argsort(-scores) if scores[k] > similarity and int(k) not in matches]
+        found += [(t, k) for k in (matches if every else matches[:1])]
     return found
+
+
+def shared_images(train: Sequence, test: Sequence, similarity: float = 0.995,
+                  every: bool = False) -> list[tuple[str, str]]:
+    """``(test pair, training pair)`` names of :func:`shared_indices`."""
+    return [(test[t].name, train[k].name) for t, k in shared_indices(train, test, similarity, every)]
 
 
 class MixtureDataModule(StereoDataModule):
@@ -152,12 +159,13 @@ class MixtureDataModule(StereoDataModule):
                 members += [k] * len(found)
             if self.drop_shared and self.evaluate is not None:
                 evaluation = {p.name: p for split in ("val", "test") for m in self.evaluate for p in m.pairs(split)}
-                shared = {train: test for test, train in shared_images(pairs, list(evaluation.values()))}
-                self.dropped = sorted(shared.items())
+                tests = list(evaluation.values())
+                shared = {k: t for t, k in shared_indices(pairs, tests, every=True)}
+                self.dropped = [(pairs[k].name, tests[t].name) for k, t in sorted(shared.items())]
                 for train_name, test_name in self.dropped:
                     log.warning("MixtureDataModule: training pair %s left out: it shows evaluation pair %s",
                                 train_name, test_name)
-                kept = [k for k, p in enumerate(pairs) if p.name not in shared]
+                kept = [k for k in range(len(pairs)) if k not in shared]
                 pairs, members = [pairs[k] for k in kept], [members[k] for k in kept]
                 for k in range(len(self.train)):
                     if k not in members:

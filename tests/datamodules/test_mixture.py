@@ -101,3 +101,21 @@ def test_bad_mixtures_name_the_member(fake_root, tmp_path):
     weights_zero_for_one.setup("fit")
     probabilities = np.asarray(weights_zero_for_one.pair_weights())
     assert probabilities[:2].sum() == 0 and probabilities[2:].sum() > 0
+
+
+def test_every_training_pair_showing_a_test_image_is_found(fake_root, tmp_path):
+    # the same scene twice in training (a copy under another folder): both are found, and drop_shared drops both
+    shutil.copytree(fake_root / "folder", tmp_path / "again")
+    one, again = _folder(str(fake_root / "folder")), _folder(str(tmp_path / "again"))
+    one.setup("fit")
+    again.setup("fit")
+    a, b = one.pairs("train")
+    a2, _ = again.pairs("train")
+    assert shared_images([a, a2, b], [a]) == [(a.name, a.name)]
+    assert shared_images([a, a2, b], [a], every=True) == [(a.name, a.name), (a.name, a2.name)]
+    evaluate = [_folder(str(fake_root / "folder"), left="*/im0.png", right="*/im1.png")]
+    mixture = MixtureDataModule([_folder(str(fake_root / "folder")), _folder(str(tmp_path / "again"))],
+                                evaluate=evaluate, lines_per_batch=4, block_height=1, pairs_per_batch=1,
+                                drop_shared=True)
+    with pytest.raises(ValueError, match="no training pair left"):
+        mixture.setup("fit")  # every pair of both members shows an evaluation image
