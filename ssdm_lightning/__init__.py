@@ -2,5 +2,20 @@
 the MC-CNN stereo pipeline (``pipeline``), callbacks, writers and the ``ssdm`` command (``cli``).
 
 Builds on ``zoo`` (networks) and ``datamodules`` (data), which never import it. Submodules are imported on
-use, so ``import ssdm_lightning`` stays light.
+use, so ``import ssdm_lightning`` stays light; ``ssdm_lightning.disparity(left, right)`` (one call from a pair
+to its disparity map, :func:`ssdm_lightning.inference.disparity`) imports what it needs when first used.
 """
+
+from __future__ import annotations
+
+from typing import Any
+
+__all__ = ["disparity"]
+
+
+def __getattr__(name: str) -> Any:
+    if name == "disparity":
+        from .inference import disparity
+
+        return disparity
+    raise AttributeError(f"module 'ssdm_lightning' has no attribute {name!r}")

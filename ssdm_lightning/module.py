@@ -326,12 +326,24 @@ class SSDMModule(L.LightningModule):
             print(f"[ssdm] test table written to {csv_path} and .json", flush=True)
 
     def predict_step(self, batch: dict, batch_idx: int) -> dict:
-        result = self._disparities(batch, with_pipeline=True)
+        # one code path with ssdm_lightning.disparity(): the same numbers from Python and from `ssdm predict`
+        from .inference import PredictOptions, predict_pair, similarity_kind
+
+        left, right, max_disparity = pair_images(batch)
+        options = getattr(self, "predict_options", None) or PredictOptions()
+        result = predict_pair(
+            self.metric, left, right, max_disparity, self.pipeline_config, options, similarity_kind(self.hparams.net),
+            self.pipeline_workspace, keep_volume=self.hparams.keep_cost_volume,
+        )  # fmt: skip
         out = {
             "name": batch.get("name"),
-            "disparity": result.get("pipeline", result["wta"]),
-            "max_disparity": int(batch["max_disparity"].reshape(-1)[0]),
+            "disparity": result.disparity,
+            # dense: the file holds every pixel; sparse: only the valid ones (the mask is written either way)
+            "valid": torch.ones_like(result.mask) if options.dense else result.mask,
+            "mask": result.mask,
+            "max_disparity": max_disparity,
+            "seconds": result.seconds,
         }
         if self.hparams.keep_cost_volume:
-            out["cost_volume"] = result["volume"]
+            out["cost_volume"] = result.cost_volume
         return out

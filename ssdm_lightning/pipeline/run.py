@@ -71,6 +71,7 @@ def run_pipeline(
     right_image: torch.Tensor,
     config: PipelineConfig | None = None,
     workspace: PipelineWorkspace | None = None,
+    details: dict | None = None,
 ) -> torch.Tensor:
     """MC-CNN's stereo method after the network: aggregation, SGM, left-right check, refinement.
 
@@ -87,6 +88,9 @@ def run_pipeline(
             as ``pair_to_sample`` gives): ``tau_so`` and ``cbca_tau1`` are in those units.
         config: settings; ``PipelineConfig()`` (KITTI 2015 fst values) by default.
         workspace: scratch volumes to reuse across calls (:class:`PipelineWorkspace`); None allocates.
+        details: a dict to receive ``"labels"`` ``(B, H, W)`` uint8 (:func:`lr_check` of the aggregated
+            left and right WTA disparities, computed even where ``config.lr_check`` is off, which then only
+            skips the fills). None: nothing extra is computed.
 
     Returns:
         ``(B, H, W)`` float32 disparity on the input's device.
@@ -109,6 +113,7 @@ def run_pipeline(
     right_image = right_image.float()
     ndisp = similarity_left.shape[1]
     use_lr = config.lr_check and config.runs("occlusion")
+    want_right = use_lr or details is not None
     cbca_on = config.aggregation and (
         (config.cbca_i1 and config.runs("cbca1")) or (config.cbca_i2 and config.runs("cbca2"))
     )
@@ -121,7 +126,7 @@ def run_pipeline(
         buffer = torch.empty(shape) if workspace is None else workspace.get("sums", shape)  # both views'
         right_costs = None if workspace is None else workspace.get("right_costs", shape[1:])
         worst = worst_costs(similarity_left, config.similarity)
-        if use_lr:
+        if want_right:
             right_given = similarity_right is not None
             _, disp_right = aggregate_similarity(
                 similarity_right if right_given else similarity_left, right_image, left_image, params,
@@ -139,7 +144,7 @@ def run_pipeline(
             cost_from_similarity(similarity_left, config.similarity), left_image, right_image, config, -1
         )
         disp = cost_left.argmin(dim=1).float()
-        if use_lr:
+        if want_right:
             if similarity_right is None:
                 similarity_right = right_volume_from_left(similarity_left)
             cost_right = aggregate_view(
@@ -147,8 +152,11 @@ def run_pipeline(
             )
             disp_right = cost_right.argmin(dim=1).float()
             del cost_right
-    if use_lr:
+    if want_right:
         labels = lr_check(disp, disp_right, ndisp, config.lr_threshold)
+        if details is not None:
+            details["labels"] = labels
+    if use_lr:
         if config.fill_occlusions:
             disp = fill_occlusions(disp, labels)
         if config.fill_mismatches and config.runs("mismatch"):

@@ -1,0 +1,347 @@
+"""From a rectified pair to a disparity map and its validity mask: what ``ssdm predict`` and
+:func:`disparity` share, so both give the same numbers.
+
+Conventions (those of the rest of the package): disparities are aligned to the LEFT image and
+x_right = x_left - d; volumes are the zoo's similarity volumes ``(B, D+1, H, W)``, ``-inf`` where ``x < d``;
+images go in MC-CNN-normalised (zero mean, unit std per image, :func:`datamodules.pair_to_sample`).
+
+The validity mask is True where a pixel passes both tests:
+
+* left-right consistency: the left and right views' aggregated WTA disparities agree within
+  ``lr_threshold`` (MC-CNN's check, :func:`ssdm_lightning.pipeline.lr_check`; run for every preset, even
+  where the preset's own post-processing skips it);
+* confidence: the matching cost at the chosen disparity is below ``confidence_threshold`` times the lowest
+  cost more than one pixel away from it (the best / second-best ratio, on the network's raw volume, with the
+  cost shifted so that a perfect match costs 0).
+
+``dense=True`` fills every pixel: the left-right check and MC-CNN's occlusion and mismatch fills run for every
+preset (the Middlebury presets skip them, so their left border, as wide as the largest disparity, stays
+garbage), and the mask still says which pixels were filled or guessed. ``dense=False`` gives the preset's
+exact output (MC-CNN's, for the paper's numbers), with the same mask beside it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Union
+
+import numpy as np
+import torch
+
+from .pipeline import CORRECT, PipelineConfig, PipelineWorkspace, fill_mismatches, fill_occlusions, lr_check, run_pipeline
+from .pipeline.volume import SIMILARITY_KINDS, right_volume_from_left
+
+__all__ = [
+    "PredictOptions",
+    "Prediction",
+    "cost_ratio",
+    "validity_mask",
+    "predict_pair",
+    "disparity",
+    "load_weights",
+    "default_max_disparity",
+    "UNIT_SIMILARITY_MODELS",
+    "similarity_kind",
+]
+
+# zoo models whose similarity lies in [0, 1] like MC-CNN's (cos + 1) / 2 (the pipeline's "cosine01")
+UNIT_SIMILARITY_MODELS = ("mccnn_fst", "mccnn_acrt", "siamese_unshared")
+
+# the cost (offset + scale * similarity) of a perfect match, per similarity kind: -1 for -cos; 0 for the
+# negated costs of the zoo's other metrics (distances and counts)
+_PERFECT_COST = {"cosine01": -1.0, "negate": 0.0}
+
+
+def similarity_kind(net: str) -> str:
+    """How ``net``'s similarity becomes a cost (a key of ``SIMILARITY_KINDS``)."""
+    return "cosine01" if net in UNIT_SIMILARITY_MODELS else "negate"
+
+
+@dataclass
+class PredictOptions:
+    """What a prediction writes beside the disparity, and whether it fills.
+
+    Attributes:
+        dense: fill the left border, occlusions and mismatches for every preset (see the module docstring).
+        confidence_threshold: a pixel is confident when its cost is below this times the best cost more than
+            one pixel away (0 < t <= 1; 1 keeps every pixel whose choice is the raw minimum).
+        lr_threshold: left-right consistency, ``|d_left - d_right| <`` this (MC-CNN's 1.1).
+    """
+
+    dense: bool = True
+    confidence_threshold: float = 0.85
+    lr_threshold: float = 1.1
+
+    def __post_init__(self) -> None:
+        if not 0 < self.confidence_threshold <= 1:
+            raise ValueError(f"confidence_threshold must be in (0, 1], got {self.confidence_threshold}")
+        if self.lr_threshold <= 0:
+            raise ValueError(f"lr_threshold must be > 0, got {self.lr_threshold}")
+
+
+@dataclass
+class Prediction:
+    """A predicted batch: ``disparity`` ``(B, H, W)`` float32, ``mask`` ``(B, H, W)`` bool (True: valid),
+    the similarity ``cost_volume`` ``(B, D+1, H, W)`` when asked for, and ``seconds`` of compute."""
+
+    disparity: torch.Tensor
+    mask: torch.Tensor
+    cost_volume: torch.Tensor | None = None
+    seconds: float = 0.0
+
+
+@torch.no_grad()
+def cost_ratio(similarity: torch.Tensor, disparity: torch.Tensor, kind: str = "cosine01", rows: int = 16) -> torch.Tensor:
+    """Cost at the chosen disparity over the lowest cost more than one pixel away from it.
+
+    Args:
+        similarity: ``(B, D+1, H, W)``, higher = better, ``-inf`` where impossible.
+        disparity: ``(B, H, W)``; rounded to the nearest integer.
+        kind: a key of ``SIMILARITY_KINDS`` (how the similarity becomes a cost).
+        rows: rows processed at a time (memory bound only).
+
+    Returns:
+        ``(B, H, W)`` float32 ratios >= 0; ``inf`` where the chosen disparity is impossible or no alternative
+        exists (e.g. at ``x = 0``). Below 1: the choice beats every distant alternative.
+
+    Example:
+        >>> s = torch.tensor([0.5, 1.0, 0.9, 0.5]).view(1, 4, 1, 1)  # cosine01: costs 2 (1 - s) = 1, 0, 0.2, 1
+        >>> cost_ratio(s, torch.ones(1, 1, 1)).item()  # 0 / 1: d = 1 has no rival beyond d = 0 and 2
+        0.0
+    """
+    if similarity.dim() != 4 or disparity.shape != (similarity.shape[0], *similarity.shape[2:]):
+        raise ValueError(
+            f"similarity (B, D+1, H, W) and disparity (B, H, W) disagree: {tuple(similarity.shape)} vs "
+            f"{tuple(disparity.shape)}"
+        )
+    offset, scale = SIMILARITY_KINDS[kind]
+    perfect = _PERFECT_COST[kind]
+    ndisp = similarity.shape[1]
+    d_hat = disparity.round().long().clamp(0, ndisp - 1)
+    steps = torch.arange(ndisp, device=similarity.device).view(1, ndisp, 1, 1)
+    out = torch.empty(disparity.shape, dtype=torch.float32, device=similarity.device)
+    for y0 in range(0, similarity.shape[2], rows):
+        part = similarity[:, :, y0 : y0 + rows].float()
+        cost = (part * scale + (offset - perfect)).clamp_min_(0.0)
+        cost = torch.where(torch.isfinite(part), cost, torch.full_like(cost, float("inf")))
+        chosen = d_hat[:, None, y0 : y0 + rows]
+        c_hat = cost.gather(1, chosen)[:, 0]
+        near = (steps - chosen).abs() <= 1
+        c_alt = cost.masked_fill(near, float("inf")).amin(dim=1)
+        ratio = c_hat / c_alt.clamp_min(1e-12)
+        ratio = torch.where(torch.isfinite(c_alt) & torch.isfinite(c_hat), ratio, torch.full_like(ratio, float("inf")))
+        out[:, y0 : y0 + rows] = ratio
+    return out
+
+
+def validity_mask(labels: torch.Tensor, ratio: torch.Tensor, threshold: float) -> torch.Tensor:
+    """``(B, H, W)`` bool: left-right consistent (``labels == CORRECT``) and confident (``ratio < threshold``)."""
+    return (labels == CORRECT) & (ratio < threshold)
+
+
+def _wta_labels(volume: torch.Tensor, lr_threshold: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """WTA disparity of the left view and its left-right labels against the right view's WTA."""
+    from .metrics import wta_disparity
+
+    disp = wta_disparity(volume)
+    disp_right = wta_disparity(right_volume_from_left(volume))
+    return disp, lr_check(disp, disp_right, volume.shape[1], lr_threshold)
+
+
+@torch.no_grad()
+def predict_volume(
+    volume: torch.Tensor,
+    left: torch.Tensor,
+    right: torch.Tensor,
+    config: PipelineConfig | None,
+    options: PredictOptions,
+    kind: str,
+    workspace: PipelineWorkspace | None = None,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Disparity and validity mask of a similarity volume.
+
+    Args:
+        volume: ``(B, D+1, H, W)`` similarities of the left view.
+        left, right: ``(B, 1, H, W)`` normalised gray images.
+        config: the post-processing; None: winner-take-all.
+        options: dense filling and the mask's thresholds.
+        kind: how the similarity becomes a cost (:func:`similarity_kind`).
+
+    Returns:
+        ``(disparity, mask)``, ``(B, H, W)`` float32 and bool.
+    """
+    volume = volume.float()
+    if config is None:
+        disp, labels = _wta_labels(volume, options.lr_threshold)
+        if options.dense:
+            disp = fill_mismatches(fill_occlusions(disp, labels), labels)
+    else:
+        if options.dense:
+            config = dataclasses.replace(config, lr_check=True, fill_occlusions=True, fill_mismatches=True)
+        config = dataclasses.replace(config, lr_threshold=options.lr_threshold)
+        details: dict[str, Any] = {}
+        with torch.autocast(volume.device.type, enabled=False):
+            disp = run_pipeline(volume, None, left.float(), right.float(), config, workspace, details=details)
+        labels = details.get("labels")
+        if labels is None:  # a config stopped before the check: check the raw WTA instead
+            labels = _wta_labels(volume, options.lr_threshold)[1]
+    mask = validity_mask(labels, cost_ratio(volume, disp, kind), options.confidence_threshold)
+    return disp, mask
+
+
+def predict_pair(
+    metric: torch.nn.Module,
+    left: torch.Tensor,
+    right: torch.Tensor,
+    max_disparity: int,
+    config: PipelineConfig | None,
+    options: PredictOptions,
+    kind: str,
+    workspace: PipelineWorkspace | None = None,
+    keep_volume: bool = False,
+) -> Prediction:
+    """The metric's volume, then :func:`predict_volume`; ``left``/``right`` ``(B, 1, H, W)`` normalised."""
+    start = time.perf_counter()
+    with torch.no_grad():
+        volume = metric.cost_volume(left, right, max_disparity)
+    disp, mask = predict_volume(volume, left, right, config, options, kind, workspace)
+    if disp.device.type == "cuda":
+        torch.cuda.synchronize(disp.device)
+    return Prediction(disp, mask, volume if keep_volume else None, time.perf_counter() - start)
+
+
+# -- one call from Python -------------------------------------------------------------------------------
+ImageLike = Union[str, Path, np.ndarray, torch.Tensor]
+
+# the datamodules' KITTI range; other pipelines search a quarter of the width
+_KITTI_MAX_DISPARITY = 228
+
+
+def default_max_disparity(pipeline: str | None, width: int) -> int:
+    """The disparity range searched when none is given: 228 for the KITTI presets, else ``width // 4``
+    (both below ``width``)."""
+    if pipeline is not None and str(pipeline).startswith("kitti"):
+        return min(_KITTI_MAX_DISPARITY, width - 1)
+    return max(1, min(width // 4, width - 1))
+
+
+def _gray(image: ImageLike, name: str) -> np.ndarray:
+    """``(H, W)`` float32 gray from a path or an ``(H, W)`` / ``(H, W, 3)`` array (8 or 16 bit, or float)."""
+    from datamodules.formats import read_gray
+    from datamodules.pairs import to_gray
+
+    if isinstance(image, (str, Path)):
+        return read_gray(image)
+    if isinstance(image, torch.Tensor):
+        image = image.detach().cpu().numpy()
+    if not isinstance(image, np.ndarray):
+        raise TypeError(f"{name}: expected a path or an (H, W) / (H, W, 3) array, got {type(image).__name__}")
+    if image.ndim not in (2, 3):
+        raise ValueError(f"{name}: expected an (H, W) or (H, W, 3) image, got shape {image.shape}")
+    if image.dtype == np.uint16:
+        image = image.astype(np.float32) / 257.0  # as read_gray: the same scale as 8-bit files
+    return to_gray(image)
+
+
+def load_weights(weights: str | Path) -> tuple[torch.nn.Module, str]:
+    """A metric in eval mode and its zoo name, from a shipped name (``zoo.list_pretrained()``), a zoo model
+    without parameters (``"ad"``, ``"census"``) or an ``ssdm fit`` checkpoint file."""
+    import zoo
+
+    text = str(weights)
+    if text in zoo.PRETRAINED:
+        return zoo.pretrained(text), zoo.PRETRAINED[text][0]
+    if text in zoo.list_models():
+        metric = zoo.get_model(text)
+        if metric.trainable:
+            raise ValueError(
+                f"weights {text!r} names an untrained network; give shipped weights "
+                f"({', '.join(zoo.list_pretrained())}) or a checkpoint file"
+            )
+        return metric.eval(), text
+    if text.endswith(".ckpt"):
+        if not Path(text).is_file():
+            raise FileNotFoundError(f"checkpoint {text!r} does not exist")
+        from .module import metric_from_checkpoint
+
+        state = torch.load(text, map_location="cpu", weights_only=False)
+        return metric_from_checkpoint(text), state["hyper_parameters"]["net"]
+    valid = zoo.list_pretrained() + [m for m in zoo.list_models() if not zoo.get_model(m).trainable]
+    raise ValueError(f"unknown weights {text!r}; valid: {', '.join(valid)} or a .ckpt file")
+
+
+def disparity(
+    left: ImageLike,
+    right: ImageLike,
+    weights: str | Path = "mccnn_fst_kitti",
+    pipeline: str | None = "kitti2015",
+    max_disparity: int | None = None,
+    *,
+    dense: bool = True,
+    confidence_threshold: float = PredictOptions.confidence_threshold,
+    device: str | torch.device | None = None,
+    return_mask: bool = False,
+    return_cost_volume: bool = False,
+) -> np.ndarray | tuple[np.ndarray, ...]:
+    """Disparity map of one rectified pair, in one call (the numbers of ``ssdm predict``).
+
+    Args:
+        left, right: paths, or ``(H, W)`` gray / ``(H, W, 3)`` RGB arrays, uint8, uint16 or float (each image
+            is normalised to zero mean, unit std, so the scale does not matter).
+        weights: shipped weights (``"mccnn_fst_kitti"``, ``"mccnn_fst_mb"``), ``"ad"`` / ``"census"``, or an
+            ``ssdm fit`` checkpoint (``.ckpt``).
+        pipeline: MC-CNN post-processing preset (``kitti2012``, ``kitti2015``, ``middlebury``) or YAML file;
+            None: winner-take-all.
+        max_disparity: largest disparity searched; None: :func:`default_max_disparity`.
+        dense: fill every pixel (see the module docstring); False: the preset's exact output.
+        confidence_threshold: the mask's best / second-best cost ratio (:class:`PredictOptions`).
+        device: ``"cpu"``, ``"cuda"``...; None: CUDA when available, else CPU.
+        return_mask: also return the ``(H, W)`` bool validity mask.
+        return_cost_volume: also return the ``(D+1, H, W)`` float32 similarity volume.
+
+    Returns:
+        ``(H, W)`` float32 disparity, or a tuple ``(disparity, mask[, cost_volume])`` / ``(disparity,
+        cost_volume)`` as asked.
+
+    Example:
+        >>> from skimage.data import stereo_motorcycle
+        >>> left, right, gt = stereo_motorcycle()
+        >>> d, mask = disparity(left, right, "mccnn_fst_mb", "middlebury", max_disparity=64, device="cpu",
+        ...                     return_mask=True)
+        >>> d.shape, mask.dtype
+        ((500, 741), dtype('bool'))
+        >>> ok = mask & np.isfinite(gt)
+        >>> float(np.mean(np.abs(d[ok] - gt[ok]) > 3)) < 0.05  # bad-3 on the pixels the mask keeps
+        True
+    """
+    from datamodules.lines import pair_to_sample
+    from datamodules.pairs import StereoPair
+
+    from .pipeline import load_pipeline_config
+
+    left_gray, right_gray = _gray(left, "left"), _gray(right, "right")
+    if left_gray.shape != right_gray.shape:
+        raise ValueError(f"left and right images differ in size: {left_gray.shape} vs {right_gray.shape}")
+    width = left_gray.shape[1]
+    if max_disparity is None:
+        max_disparity = default_max_disparity(pipeline, width)
+    metric, net = load_weights(weights)
+    kind = similarity_kind(net)
+    config = None if pipeline is None else load_pipeline_config(pipeline, similarity=kind)
+    options = PredictOptions(dense=dense, confidence_threshold=confidence_threshold)
+    sample = pair_to_sample(StereoPair("pair", left_gray, right_gray, int(max_disparity)))
+    device = torch.device(device if device is not None else ("cuda" if torch.cuda.is_available() else "cpu"))
+    metric = metric.to(device)
+    result = predict_pair(
+        metric, sample["left"][None].to(device), sample["right"][None].to(device), int(max_disparity), config,
+        options, kind, keep_volume=return_cost_volume,
+    )  # fmt: skip
+    out: list[np.ndarray] = [result.disparity[0].cpu().numpy()]
+    if return_mask:
+        out.append(result.mask[0].cpu().numpy())
+    if return_cost_volume:
+        out.append(result.cost_volume[0].float().cpu().numpy())
+    return out[0] if len(out) == 1 else tuple(out)
