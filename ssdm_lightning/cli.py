@@ -14,7 +14,7 @@ from __future__ import annotations
 import os
 import sys
 from pathlib import Path
-from typing import Optional, Sequence
+from typing import Sequence
 
 import torch
 
@@ -26,11 +26,12 @@ from datamodules import DATAMODULES, DatasetNotFoundError, StereoDataModule
 
 from .callbacks import SimilarityMatrixLogger
 from .checkpoint import SSDMCheckpoint
+from .cli_predict import add_predict_arguments, expand_pretrained, install_predict_writer
 from .comparison import WTAComparison
+from .config_files import resolve_config_args, shipped_configs
 from .module import ARCHITECTURE_KEYS, ConfigurationError, SSDMModule
-from .progress import LinesPerSecond, PrecisionCheck, RunInfo
+from .progress import LineProgress, LinesPerSecond, PrecisionCheck, RunInfo, is_terminal
 from .strategies import list_strategies
-from .writers import DisparityWriter
 
 __all__ = ["main", "build_cli", "find_last_checkpoint", "expand_short_forms", "SSDMCLI", "ShortFormError"]
 
@@ -115,7 +116,10 @@ def _check_paths(argv: Sequence[str]) -> None:
             if value not in CHECKPOINT_KEYWORDS and not os.path.isfile(value):
                 raise ShortFormError(f"checkpoint {value!r} given to --ckpt_path does not exist")
         elif not value.lstrip().startswith(("{", "[")) and not os.path.isfile(value):
-            raise ShortFormError(f"config file {value!r} given to {option} does not exist")
+            raise ShortFormError(
+                f"config file {value!r} given to {option} does not exist (shipped configs: "
+                f"{', '.join(shipped_configs()[:8])}, ...)"
+            )
 
 
 def _strip_height(net: str, preset: str) -> int:
@@ -200,18 +204,7 @@ class SSDMCLI(LightningCLI):
                 config["model"][key] = saved[key]
 
     def before_predict(self) -> None:
-        config = self.config_init["predict"]
-        output_dir = config.get("output_dir") or str(Path(self.trainer.log_dir) / "predictions")
-        writer = DisparityWriter(
-            output_dir,
-            format=config.get("output_format", "auto"),
-            save_cost_volume=bool(config.get("save_cost_volume")),
-            overwrite=bool(config.get("overwrite")),
-        )
-        if writer.save_cost_volume:
-            self.model.hparams.keep_cost_volume = True
-        self.trainer.callbacks.append(writer)
-        print(f"[ssdm] predictions go to {Path(output_dir).resolve()}")
+        install_predict_writer(self)  # refuses an untrained network and names that cannot fill the layout
 
     def add_arguments_to_parser(self, parser: LightningArgumentParser) -> None:
         parser.add_lightning_class_args(SSDMCheckpoint, "checkpoint")
@@ -225,13 +218,7 @@ class SSDMCLI(LightningCLI):
                 "checkpoint.every_n_train_steps": 100,
             }
         )
-        # what `ssdm predict` writes (other subcommands ignore these)
-        parser.add_argument("--output_dir", type=Optional[str], default=None,
-                            help="predict: output folder (default: <run folder>/predictions); never a dataset folder")
-        parser.add_argument("--output_format", type=str, default="auto",
-                            help="predict: auto (KITTI uint16 PNG for KITTI pairs, else PFM), kitti_png or pfm")
-        parser.add_argument("--save_cost_volume", type=bool, default=False, help="predict: also write N_cost.npy")
-        parser.add_argument("--overwrite", type=bool, default=False, help="predict: replace existing outputs")
+        add_predict_arguments(parser)  # what `ssdm predict` writes (other subcommands ignore these)
         parser.link_arguments(("model.net", "model.preset"), "data.init_args.strip_height", compute_fn=_strip_height)
         parser.description = NAMES_HELP.format(
             models=", ".join(zoo.list_models()),
@@ -257,19 +244,28 @@ def build_cli(argv: Sequence[str], run: bool = True) -> SSDMCLI:
                 "class_path": "lightning.pytorch.loggers.TensorBoardLogger",
                 "init_args": {"save_dir": "runs", "name": "ssdm"},
             },
-            "callbacks": [RunInfo(), LinesPerSecond(), WTAComparison(), PrecisionCheck()],
+            "callbacks": [RunInfo(), LinesPerSecond(), WTAComparison(), PrecisionCheck(), LineProgress()],
+            # piped to a file or CI: one line per 50 steps (LineProgress) instead of carriage-return bars
+            "enable_progress_bar": is_terminal(),
         },
         args=list(argv),
         run=run,
     )
 
 
-def main(args: Sequence[str] | None = None) -> SSDMCLI:
-    """Run the ``ssdm`` command on ``args`` (default: ``sys.argv[1:]``); returns the finished CLI."""
+def main(args: Sequence[str] | None = None) -> SSDMCLI | None:
+    """Run the ``ssdm`` command on ``args`` (default: ``sys.argv[1:]``); returns the finished CLI (None for
+    ``ssdm export``, see :mod:`ssdm_lightning.export`)."""
     argv = list(sys.argv[1:] if args is None else args)
+    if argv[:1] == ["export"]:  # not a Lightning subcommand: the metric's tower to ONNX / TorchScript
+        from .export import main as export_main
+
+        export_main(argv[1:])
+        return None
     try:
+        argv = resolve_config_args(argv)  # `--config demo`: the shipped configs/demo.yaml, from any folder
         _check_paths(argv)
-        argv = expand_short_forms(argv)
+        argv = expand_pretrained(expand_short_forms(argv))
     except ShortFormError as err:
         print(f"ssdm: error: {err}", file=sys.stderr)
         raise SystemExit(2) from None

@@ -1,11 +1,23 @@
-"""Writes predicted disparities (and, on request, cost volumes) to disk during ``trainer.predict``.
+"""Writes predicted disparities, their validity masks (and, on request, cost volumes) during ``trainer.predict``.
 
-Per pair named ``N`` (a name may hold ``/``: it becomes sub-folders of ``output_dir``):
+Layouts (``layout``), per pair named ``N`` (a name may hold ``/``: it becomes sub-folders of ``output_dir``):
 
-* ``N.png`` (``kitti_png``: uint16, ``v = round(256 d)``, 0 invalid) or ``N.pfm`` (``pfm``: float32, ``inf``
-  invalid), through :mod:`datamodules.formats`, so that the datamodules' readers read them back;
-* ``N_color.png``: the disparity colour-mapped (``cv2.COLORMAP_JET``, scaled to ``[0, max]``, invalid black);
-* ``N_cost.npy``: the ``(D+1, H, W)`` float32 volume, only with ``save_cost_volume=True``.
+* ``"default"``: ``N.png`` (``kitti_png``: uint16, ``v = round(256 d)``, 0 invalid) or ``N.pfm`` (``pfm``:
+  float32, ``inf`` invalid), through :mod:`datamodules.formats`, so that the datamodules' readers read them
+  back; ``N_mask.png`` (uint8, 255 where the pixel is valid, 0 where it was filled or guessed);
+  ``color/N.png``: the disparity colour-mapped (``cv2.COLORMAP_JET``, scaled to ``[0, max]``, invalid black);
+  ``N_cost.npy``: the ``(D+1, H, W)`` float32 volume, only with ``save_cost_volume=True``.
+* ``"kitti2012"`` / ``"kitti2015"`` (what the KITTI servers take, zipped): ``disp_0/NNNNNN_10.png`` (uint16 x256),
+  ``mask_0/NNNNNN_10.png``, ``color/NNNNNN_10.png``; the last part of each pair's name must be ``NNNNNN_10``.
+* ``"middlebury"`` (MiddEval3's SDK layout): ``[<split>/]<Scene>/disp0<METHOD>.pfm``, ``time<METHOD>.txt``
+  (seconds of compute, one number), ``mask0<METHOD>.png``, and ``color/[<split>/]<Scene>.png``; the scene is
+  the last part of the name, the split (``trainingQ``, ``testF``...) the one before where it is one.
+
+With a ``calibration`` (:mod:`ssdm_lightning.geometry`) each pair also gets its depth (``N_depth.pfm`` in
+metres, ``inf`` invalid; ``N_depth.png`` uint16 millimetres, 0 invalid) and, with ``point_cloud=True``, a
+coloured binary PLY ``N.ply`` of the valid pixels (``depth/``, ``cloud/`` folders in the KITTI layouts;
+``depth0METHOD.pfm`` / ``.png``, ``cloud0METHOD.ply`` beside the Middlebury files). Pixels the mask marks
+invalid are left out of both.
 """
 
 from __future__ import annotations
@@ -14,15 +26,24 @@ from collections.abc import Sequence
 from pathlib import Path, PurePosixPath
 from typing import Any
 
+import re
+
 import numpy as np
 import torch
 from lightning.pytorch.callbacks import BasePredictionWriter
 
 from datamodules.formats import write_kitti_disparity, write_pfm
 
-__all__ = ["DisparityWriter", "FORMATS", "colorize_disparity"]
+__all__ = ["DisparityWriter", "FORMATS", "LAYOUTS", "colorize_disparity", "LayoutError"]
 
 FORMATS = ("auto", "kitti_png", "pfm")
+LAYOUTS = ("default", "kitti2012", "kitti2015", "middlebury")
+_KITTI_NAME = re.compile(r"^\d{6}_10$")
+_MIDDEVAL3_SPLIT = re.compile(r"^(training|test)[QHF]$")
+
+
+class LayoutError(ValueError):
+    """Pair names that cannot fill an output layout (the message names the pair)."""
 
 
 def colorize_disparity(disparity: np.ndarray, valid: np.ndarray, max_value: float | None = None) -> np.ndarray:
@@ -43,15 +64,21 @@ class DisparityWriter(BasePredictionWriter):
     Args:
         output_dir: where files go (created when the first batch is written).
         format: ``"kitti_png"``, ``"pfm"``, or ``"auto"``: KITTI PNG for pairs whose name contains ``"kitti"``,
-            PFM (Middlebury's format) otherwise.
+            PFM (Middlebury's format) otherwise. The KITTI and Middlebury layouts fix their own format.
+        layout: one of :data:`LAYOUTS` (see the module docstring).
+        method: the method name of the Middlebury layout's ``disp0<METHOD>.pfm`` / ``time<METHOD>.txt``.
+        calibration: a :class:`~ssdm_lightning.geometry.StereoCalibration`: also write depth (and clouds).
+        point_cloud: with a calibration, also write the PLY point cloud.
         save_cost_volume: also write ``N_cost.npy`` when the prediction holds ``"cost_volume"``.
         overwrite: replace existing files; otherwise an existing output raises FileExistsError.
         forbidden_roots: folders the output must not be inside (dataset roots). The datamodule's ``root``
             attribute, when it has one, is added in :meth:`setup`.
 
     The predictions (what ``predict_step`` returns) are dicts: ``"name"`` (list[str], or taken from the batch),
-    ``"disparity"`` ``(B, H, W)``, optional ``"valid"`` ``(B, H, W)`` bool (default: finite pixels),
-    ``"cost_volume"`` ``(B, D+1, H, W)``, and ``"max_disparity"`` (int, scales the colour map).
+    ``"disparity"`` ``(B, H, W)``, optional ``"valid"`` ``(B, H, W)`` bool (the pixels the disparity file holds;
+    default: finite pixels), optional ``"mask"`` ``(B, H, W)`` bool (the validity mask, written beside the
+    disparity), ``"cost_volume"`` ``(B, D+1, H, W)``, ``"max_disparity"`` (int, scales the colour map) and
+    ``"seconds"`` (float, the Middlebury layout's time file).
     """
 
     def __init__(
@@ -61,10 +88,22 @@ class DisparityWriter(BasePredictionWriter):
         save_cost_volume: bool = False,
         overwrite: bool = False,
         forbidden_roots: Sequence[str] | None = None,
+        layout: str = "default",
+        method: str = "ssdm",
+        calibration: Any = None,
+        point_cloud: bool = True,
     ) -> None:
         super().__init__(write_interval="batch")
         if format not in FORMATS:
             raise ValueError(f"unknown format {format!r}; valid: {', '.join(FORMATS)}")
+        if layout not in LAYOUTS:
+            raise ValueError(f"unknown output layout {layout!r}; valid: {', '.join(LAYOUTS)}")
+        if not re.fullmatch(r"[A-Za-z0-9_-]+", method):
+            raise ValueError(f"method name {method!r} must be letters, digits, '_' or '-' (it names files)")
+        self.layout = layout
+        self.method = method
+        self.calibration = calibration
+        self.point_cloud = point_cloud
         self.output_dir = str(output_dir)
         self.format = format
         self.save_cost_volume = save_cost_volume
@@ -93,25 +132,93 @@ class DisparityWriter(BasePredictionWriter):
         self.check_output_dir()
 
     def _format_for(self, name: str) -> str:
+        if self.layout.startswith("kitti"):
+            return "kitti_png"
+        if self.layout == "middlebury":
+            return "pfm"
         if self.format != "auto":
             return self.format
         return "kitti_png" if "kitti" in name.lower() else "pfm"
 
-    def paths_for(self, name: str, with_cost: bool = False) -> dict[str, Path]:
-        """The files written for pair ``name``: keys ``"disparity"``, ``"color"`` and maybe ``"cost_volume"``."""
+    @staticmethod
+    def _parts(name: str) -> tuple[str, ...]:
         rel = PurePosixPath(name.replace("\\", "/"))
         if rel.is_absolute() or ".." in rel.parts or not rel.parts:
             raise ValueError(f"pair name {name!r} must be a relative path without '..'")
-        base = Path(self.output_dir).expanduser().resolve().joinpath(*rel.parts)
-        ext = ".png" if self._format_for(name) == "kitti_png" else ".pfm"
-        paths = {"disparity": base.with_name(base.name + ext), "color": base.with_name(base.name + "_color.png")}
-        if with_cost:
-            paths["cost_volume"] = base.with_name(base.name + "_cost.npy")
+        return rel.parts
+
+    def check_names(self, names: Sequence[str]) -> None:
+        """Raise :class:`LayoutError` naming the first pair whose name cannot fill the layout (a KITTI layout
+        for a name not ending in ``NNNNNN_10``, or two pairs mapped to one file); before any work."""
+        seen: dict[Path, str] = {}
+        for name in names:
+            parts = self._parts(name)
+            if self.layout.startswith("kitti") and not _KITTI_NAME.match(parts[-1]):
+                raise LayoutError(
+                    f"pair {name!r} cannot fill --output_layout {self.layout}: its name must end in NNNNNN_10 "
+                    "(KITTI's disp_0/NNNNNN_10.png); use --output_layout default"
+                )
+            target = self.paths_for(name)["disparity"]
+            if target in seen:
+                raise LayoutError(
+                    f"pairs {seen[target]!r} and {name!r} both map to {target} in --output_layout {self.layout}"
+                )
+            seen[target] = name
+
+    def _with_depth(self, paths: dict[str, Path], depth: Path, cloud: Path) -> dict[str, Path]:
+        if self.calibration is not None:
+            paths["depth"] = depth.with_name(depth.name + ".pfm")
+            paths["depth_png"] = depth.with_name(depth.name + ".png")
+            if self.point_cloud:
+                paths["cloud"] = cloud.with_name(cloud.name + ".ply")
         return paths
 
+    def paths_for(self, name: str, with_cost: bool = False) -> dict[str, Path]:
+        """The files written for pair ``name``: keys ``"disparity"``, ``"mask"``, ``"color"``, maybe
+        ``"cost_volume"``, and ``"time"`` in the Middlebury layout."""
+        parts = self._parts(name)
+        out = Path(self.output_dir).expanduser().resolve()
+        if self.layout.startswith("kitti"):
+            stem = parts[-1]
+            paths = {
+                "disparity": out / "disp_0" / f"{stem}.png",
+                "mask": out / "mask_0" / f"{stem}.png",
+                "color": out / "color" / f"{stem}.png",
+            }
+            if with_cost:
+                paths["cost_volume"] = out / "cost" / f"{stem}.npy"
+            return self._with_depth(paths, out / "depth" / stem, out / "cloud" / stem)
+        if self.layout == "middlebury":
+            scene = parts[-2:] if len(parts) >= 2 and _MIDDEVAL3_SPLIT.match(parts[-2]) else parts[-1:]
+            folder = out.joinpath(*scene)
+            paths = {
+                "disparity": folder / f"disp0{self.method}.pfm",
+                "mask": folder / f"mask0{self.method}.png",
+                "time": folder / f"time{self.method}.txt",
+                "color": out.joinpath("color", *scene[:-1], f"{scene[-1]}.png"),
+            }
+            if with_cost:
+                paths["cost_volume"] = folder / f"cost0{self.method}.npy"
+            return self._with_depth(paths, folder / f"depth0{self.method}", folder / f"cloud0{self.method}")
+        base = out.joinpath(*parts)
+        ext = ".png" if self._format_for(name) == "kitti_png" else ".pfm"
+        paths = {
+            "disparity": base.with_name(base.name + ext),
+            "mask": base.with_name(base.name + "_mask.png"),
+            "color": out.joinpath("color", *parts[:-1], parts[-1] + ".png"),
+        }
+        if with_cost:
+            paths["cost_volume"] = base.with_name(base.name + "_cost.npy")
+        return self._with_depth(paths, base.with_name(base.name + "_depth"), base)
+
     # -- writing ------------------------------------------------------------------------------------
-    def write(self, prediction: dict[str, Any], names: Sequence[str] | None = None) -> list[Path]:
-        """Write every pair of one prediction batch; returns the written paths. Usable without a Trainer."""
+    def write(
+        self, prediction: dict[str, Any], names: Sequence[str] | None = None, images: Sequence[np.ndarray] | None = None
+    ) -> list[Path]:
+        """Write every pair of one prediction batch; returns the written paths. Usable without a Trainer.
+
+        ``images``: the pairs' left images (``(H, W)`` or ``(H, W, 3)``, [0, 255]) that colour the point clouds.
+        """
         import cv2
 
         if not self._checked:
@@ -129,16 +236,24 @@ class DisparityWriter(BasePredictionWriter):
         disparity = disparity.float().cpu().numpy()
         valid = prediction.get("valid")
         valid = np.isfinite(disparity) if valid is None else torch.as_tensor(valid).bool().cpu().numpy() & np.isfinite(disparity)
+        mask = prediction.get("mask")
+        mask = None if mask is None else torch.as_tensor(mask).bool().cpu().numpy()
         cost = prediction.get("cost_volume") if self.save_cost_volume else None
         max_disp = prediction.get("max_disparity")
+        seconds = prediction.get("seconds")
         written: list[Path] = []
         for k, name in enumerate(names):
             paths = self.paths_for(name, with_cost=cost is not None)
+            if mask is None:
+                paths.pop("mask")
+            if seconds is None:
+                paths.pop("time", None)
             if not self.overwrite:
                 for path in paths.values():
                     if path.exists():
                         raise FileExistsError(f"{path} exists; pass overwrite=True to replace it")
-            paths["disparity"].parent.mkdir(parents=True, exist_ok=True)
+            for path in paths.values():
+                path.parent.mkdir(parents=True, exist_ok=True)
             d, v = disparity[k], valid[k]
             if paths["disparity"].suffix == ".png":
                 write_kitti_disparity(paths["disparity"], np.where(v, d, 0.0), v)
@@ -150,10 +265,38 @@ class DisparityWriter(BasePredictionWriter):
                 top = float(flat[k if flat.numel() > 1 else 0])
             if not cv2.imwrite(str(paths["color"]), colorize_disparity(d, v, top)):
                 raise OSError(f"could not write {paths['color']}")
+            if mask is not None and not cv2.imwrite(str(paths["mask"]), mask[k].astype(np.uint8) * 255):
+                raise OSError(f"could not write {paths['mask']}")
+            if "time" in paths:
+                flat = torch.as_tensor(seconds, dtype=torch.float64).flatten()
+                paths["time"].write_text(f"{float(flat[k if flat.numel() > 1 else 0]):.4f}\n")
+            if self.calibration is not None:
+                self._write_depth(paths, d, mask[k] if mask is not None else v, None if images is None else images[k])
             if cost is not None:
                 np.save(paths["cost_volume"], torch.as_tensor(cost[k]).detach().float().cpu().numpy())
             written.extend(paths.values())
         return written
+
+    def _write_depth(self, paths: dict[str, Path], d: np.ndarray, valid: np.ndarray, image: np.ndarray | None) -> None:
+        from .geometry import depth_from_disparity, point_cloud, write_depth_png, write_ply
+
+        depth = depth_from_disparity(d, self.calibration, valid)
+        write_pfm(paths["depth"], np.where(np.isfinite(depth), depth, 0.0), np.isfinite(depth))
+        write_depth_png(paths["depth_png"], depth)
+        if "cloud" in paths:
+            if image is not None:
+                image = np.clip(np.round(np.asarray(image, dtype=np.float32)), 0, 255).astype(np.uint8)
+            write_ply(paths["cloud"], *point_cloud(d, self.calibration, image, valid))
+
+    def _left_images(self, trainer: Any, names: Sequence[str]) -> list[np.ndarray] | None:
+        """The left images of the named predict pairs, from the datamodule (gray, [0, 255]), for colours."""
+        datamodule = getattr(trainer, "datamodule", None)
+        if self.calibration is None or not self.point_cloud or not hasattr(datamodule, "pairs"):
+            return None
+        by_name = {pair.name: pair for pair in datamodule.pairs("predict")}
+        if not all(name in by_name for name in names):
+            return None
+        return [by_name[name].left for name in names]
 
     def write_on_batch_end(
         self,
@@ -166,4 +309,5 @@ class DisparityWriter(BasePredictionWriter):
         dataloader_idx: int = 0,
     ) -> None:
         names = batch.get("name") if isinstance(batch, dict) else None
-        self.write(prediction, names)
+        names = list(prediction.get("name") or names or [])
+        self.write(prediction, names, self._left_images(trainer, names))

@@ -64,7 +64,10 @@ def test_predict_writes_disparities_and_refuses_to_overwrite(tmp_path, monkeypat
     args = ["predict", "--model", "ad", *SYNTHETIC, "--output_dir", str(out), "--model.pipeline", "kitti2015"]
     main(args)
     written = sorted(p.relative_to(out).as_posix() for p in out.rglob("*.*"))
-    assert written == ["synthetic/000.pfm", "synthetic/000_color.png", "synthetic/001.pfm", "synthetic/001_color.png"]
+    assert written == [
+        "color/synthetic/000.png", "color/synthetic/001.png",
+        "synthetic/000.pfm", "synthetic/000_mask.png", "synthetic/001.pfm", "synthetic/001_mask.png",
+    ]  # fmt: skip
     disparity, valid = read_pfm(out / "synthetic" / "000.pfm")
     gt = make_synthetic_pair(48, 96, 16, 0)
     assert disparity.shape == gt.disparity.shape and valid.all()

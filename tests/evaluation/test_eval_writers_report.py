@@ -27,7 +27,7 @@ def test_kitti_png_round_trip(tmp_path):
     pred = _prediction(["kitti2015/training/000000_10", "kitti2015/training/000001_10"])
     writer = DisparityWriter(str(tmp_path / "out"), save_cost_volume=True)
     written = writer.write(pred)
-    assert len(written) == 6
+    assert len(written) == 6  # disparity, colour map (in its own folder), cost volume; no mask was given
     for k, name in enumerate(pred["name"]):
         paths = writer.paths_for(name, with_cost=True)
         assert paths["disparity"].suffix == ".png" and paths["color"].exists()

@@ -1,0 +1,136 @@
+"""What ``ssdm predict`` adds to the CLI: its options, the writer it installs, and the refusals it makes
+before any work (an untrained network, pair names that cannot fill the output layout). Kept out of
+:mod:`ssdm_lightning.cli` so that the CLI itself stays a thin LightningCLI."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Optional, Sequence
+
+import zoo
+
+from .geometry import CalibrationError, StereoCalibration, read_calibration
+from .inference import PredictOptions
+from .module import ConfigurationError
+from .writers import FORMATS, LAYOUTS, DisparityWriter
+
+__all__ = ["expand_pretrained", "add_predict_arguments", "install_predict_writer"]
+
+_ARCHITECTURE_OPTIONS = ("--model.net", "--model.preset")
+
+
+def expand_pretrained(argv: Sequence[str]) -> list[str]:
+    """``--model.pretrained NAME`` also sets ``--model.net`` and ``--model.preset`` from the shipped weights
+    (inserted right after it, so that they override a config file given before), unless the command line
+    sets either itself (the module then checks that they agree). Unknown names pass through: the module
+    refuses them with the list of valid ones."""
+    args = list(argv)
+    if any(a.partition("=")[0] in _ARCHITECTURE_OPTIONS for a in args):
+        return args
+    out: list[str] = []
+    k = 0
+    while k < len(args):
+        option, eq, value = args[k].partition("=")
+        out.append(args[k])
+        if option == "--model.pretrained":
+            if not eq and k + 1 < len(args):
+                value = args[k + 1]
+                out.append(value)
+                k += 1
+            if value in zoo.PRETRAINED:
+                model_name, kwargs, _, _ = zoo.PRETRAINED[value]
+                out += ["--model.net", model_name, "--model.preset", str(kwargs.get("preset"))]
+        k += 1
+    return out
+
+
+def add_predict_arguments(parser: Any) -> None:
+    """The predict options (other subcommands ignore them)."""
+    defaults = PredictOptions()
+    parser.add_argument("--output_dir", type=Optional[str], default=None,
+                        help="predict: output folder (default: <run folder>/predictions); never a dataset folder")
+    parser.add_argument("--output_format", type=str, default="auto",
+                        help=f"predict: {', '.join(FORMATS)} (auto: KITTI uint16 PNG for KITTI pairs, else PFM)")
+    parser.add_argument("--output_layout", type=str, default="default",
+                        help=f"predict: {', '.join(LAYOUTS)}: kitti2012/kitti2015 write disp_0/NNNNNN_10.png, "
+                             "middlebury <scene>/disp0METHOD.pfm and timeMETHOD.txt")
+    parser.add_argument("--output_method", type=str, default="ssdm",
+                        help="predict: METHOD in the Middlebury layout's file names")
+    parser.add_argument("--save_cost_volume", type=bool, default=False, help="predict: also write N_cost.npy")
+    parser.add_argument("--overwrite", type=bool, default=False, help="predict: replace existing outputs")
+    parser.add_argument("--dense", type=bool, default=defaults.dense,
+                        help="predict: fill the left border, occlusions and mismatches for every preset (the "
+                             "mask tells which); false: the preset's exact MC-CNN output, invalid pixels left out")
+    parser.add_argument("--confidence_threshold", type=float, default=defaults.confidence_threshold,
+                        help="predict: a pixel is valid when its cost is below this times the best cost more "
+                             "than 1 px away (and it passes the left-right check)")
+    parser.add_argument("--calibration", type=Optional[str], default=None,
+                        help="predict: also write depth and point clouds, from a Middlebury calib.txt, a KITTI "
+                             "calibration (P2, P3) or an OAK-D-style JSON")
+    parser.add_argument("--focal", type=Optional[float], default=None,
+                        help="predict: focal length in pixels (with --baseline, instead of --calibration)")
+    parser.add_argument("--baseline", type=Optional[float], default=None,
+                        help="predict: baseline in metres (with --focal)")
+    parser.add_argument("--point_cloud", type=bool, default=True,
+                        help="predict: with a calibration, also write a coloured PLY of the valid pixels")
+    parser.add_argument("--allow_untrained", type=bool, default=False,
+                        help="predict: run a network without trained weights (its disparities are noise)")
+
+
+def _check_trained(model: Any, config: Any) -> None:
+    if not model.metric.trainable or model.hparams.pretrained is not None or config.get("ckpt_path"):
+        return
+    if config.get("allow_untrained"):
+        print(f"[ssdm] predicting with an untrained {model.hparams.net} (--allow_untrained true)")
+        return
+    raise ConfigurationError(
+        f"model.net {model.hparams.net!r} has no trained weights: give --model.pretrained NAME "
+        f"({', '.join(zoo.list_pretrained())}) or --ckpt_path FILE, or --allow_untrained true to predict with "
+        "random weights"
+    )
+
+
+def calibration_from(config: Any) -> StereoCalibration | None:
+    """The calibration asked for by ``--calibration`` or ``--focal``/``--baseline``; CalibrationError otherwise."""
+    path, focal, baseline = config.get("calibration"), config.get("focal"), config.get("baseline")
+    if path is not None and (focal is not None or baseline is not None):
+        raise CalibrationError("give --calibration FILE or --focal and --baseline, not both")
+    if path is not None:
+        return read_calibration(path)
+    if focal is None and baseline is None:
+        return None
+    if focal is None or baseline is None:
+        raise CalibrationError(f"--focal and --baseline go together (got focal={focal}, baseline={baseline})")
+    return StereoCalibration(focal=float(focal), baseline=float(baseline))
+
+
+def install_predict_writer(cli: Any) -> DisparityWriter:
+    """Check the predict run and add its writer to the trainer; raises ConfigurationError before any work."""
+    config = cli.config_init["predict"]
+    model, datamodule = cli.model, cli.datamodule
+    _check_trained(model, config)
+    try:
+        options = PredictOptions(dense=bool(config.get("dense", True)),
+                                 confidence_threshold=float(config.get("confidence_threshold", 0.85)))
+        output_dir = config.get("output_dir") or str(Path(cli.trainer.log_dir) / "predictions")
+        writer = DisparityWriter(
+            output_dir,
+            format=config.get("output_format", "auto"),
+            save_cost_volume=bool(config.get("save_cost_volume")),
+            overwrite=bool(config.get("overwrite")),
+            layout=config.get("output_layout") or "default",
+            method=config.get("output_method") or "ssdm",
+            calibration=calibration_from(config),
+            point_cloud=bool(config.get("point_cloud", True)),
+        )
+        if writer.layout != "default" and hasattr(datamodule, "pairs"):
+            datamodule.setup("predict")  # reads the file list only; pairs decode lazily
+            writer.check_names([pair.name for pair in datamodule.pairs("predict")])
+    except ValueError as err:
+        raise ConfigurationError(str(err)) from None
+    model.predict_options = options
+    if writer.save_cost_volume:
+        model.hparams.keep_cost_volume = True
+    cli.trainer.callbacks.append(writer)
+    print(f"[ssdm] predictions go to {Path(output_dir).resolve()}")
+    return writer

@@ -1,0 +1,204 @@
+"""Validity masks, dense filling, the one-call ``disparity()`` and the surprises `ssdm predict` refuses."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+import torch
+
+import zoo
+from datamodules import make_synthetic_pair, read_kitti_disparity, read_pfm
+from datamodules.lines import pair_to_sample
+from ssdm_lightning.cli import main
+from ssdm_lightning.cli_predict import expand_pretrained
+from ssdm_lightning.inference import PredictOptions, cost_ratio, disparity, predict_pair
+from ssdm_lightning.pipeline import PipelineConfig, run_pipeline
+from ssdm_lightning.writers import DisparityWriter, LayoutError
+
+SYNTHETIC = [
+    "--data", "synthetic",
+    "--trainer.accelerator", "cpu",
+    "--trainer.enable_progress_bar", "false",
+    "--trainer.logger", "false",
+]  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def synthetic():
+    pair = make_synthetic_pair(48, 96, 16, 0)
+    sample = pair_to_sample(pair)
+    return pair, sample["left"][None], sample["right"][None]
+
+
+def test_cost_ratio_on_a_hand_volume():
+    # cosine01 costs 2 (1 - s): x = 0 has only d = 0 (no alternative: inf); x = 3 prefers d = 1 (cost 0.2)
+    s = torch.full((1, 4, 1, 4), 0.5)
+    s[0, 1, 0, 3], s[0, 3, 0, 3] = 0.9, 0.6  # costs at x = 3: d0 1.0, d1 0.2, d2 1.0, d3 0.8
+    for d in range(4):
+        s[0, d, 0, :d] = float("-inf")
+    ratio = cost_ratio(s, torch.tensor([[[0.0, 0.0, 0.0, 1.0]]]))
+    assert ratio[0, 0, 0] == float("inf")
+    assert ratio[0, 0, 3].item() == pytest.approx(0.2 / 0.8)  # rival beyond +-1 of d = 1: d = 3
+    assert ratio[0, 0, 1].item() == float("inf")  # d = 0 at x = 1: only d in {0, 1}, both within 1
+
+
+def test_mask_keeps_right_pixels_and_dense_fills_the_left_border(synthetic):
+    pair, left, right = synthetic
+    metric = zoo.get_model("ad")
+    config = PipelineConfig.preset("middlebury", similarity="negate")  # MC-CNN's: no left-right check
+    sparse = predict_pair(metric, left, right, 16, config, PredictOptions(dense=False), "negate")
+    dense = predict_pair(metric, left, right, 16, config, PredictOptions(dense=True), "negate")
+    # dense=False is MC-CNN's exact preset output
+    volume = metric.cost_volume(left, right, 16)
+    torch.testing.assert_close(sparse.disparity, run_pipeline(volume, None, left, right, config))
+    gt = torch.from_numpy(pair.disparity)[None]
+    wrong = (dense.disparity - gt).abs() > 1
+    mask = dense.mask
+    assert 0.3 < mask.float().mean() < 0.99
+    assert wrong[mask].float().mean() < 0.5 * wrong.float().mean()  # the mask keeps the right pixels
+    border = torch.zeros_like(mask)
+    border[..., :16] = True
+    assert mask[border].float().mean() < mask[~border].float().mean()  # the border is mostly invalid
+    # the fill changes pixels the mask rejects, never the valid ones
+    changed = dense.disparity != sparse.disparity
+    assert changed.any() and not (changed & mask & sparse.mask).any()
+    assert torch.isfinite(dense.disparity).all()
+
+
+def _gray_png(path, image):
+    assert cv2.imwrite(str(path), image)
+    return path
+
+
+def test_disparity_takes_paths_and_arrays_gray_colour_16_bit(tmp_path, synthetic):
+    pair = synthetic[0]
+    left8, right8 = (np.clip(pair.left, 0, 255).round().astype(np.uint8), np.clip(pair.right, 0, 255).round().astype(np.uint8))
+    kwargs = dict(weights="ad", pipeline="kitti2015", max_disparity=16, device="cpu", return_mask=True)
+    ref, ref_mask = disparity(left8, right8, **kwargs)
+    assert ref.shape == (48, 96) and ref.dtype == np.float32 and ref_mask.dtype == bool
+    colour = [np.repeat(im[..., None], 3, axis=2) for im in (left8, right8)]
+    sixteen = [im.astype(np.uint16) * 257 for im in (left8, right8)]
+    paths = [_gray_png(tmp_path / "l.png", left8), _gray_png(tmp_path / "r.png", right8)]
+    paths16 = [_gray_png(tmp_path / "l16.png", sixteen[0]), _gray_png(tmp_path / "r16.png", sixteen[1])]
+    for inputs in (colour, sixteen, paths, paths16):
+        d, m = disparity(*inputs, **kwargs)
+        np.testing.assert_array_equal(d, ref)
+        np.testing.assert_array_equal(m, ref_mask)
+    d, volume = disparity(left8, right8, "ad", None, 16, return_cost_volume=True)
+    assert volume.shape == (17, 48, 96) and d.shape == (48, 96)
+
+
+def test_disparity_rejects_untrained_and_unknown_weights(synthetic):
+    pair = synthetic[0]
+    with pytest.raises(ValueError, match="untrained network"):
+        disparity(pair.left, pair.right, weights="mccnn_fst")
+    with pytest.raises(ValueError, match="unknown weights 'nope'.*mccnn_fst_kitti"):
+        disparity(pair.left, pair.right, weights="nope")
+    with pytest.raises(ValueError, match="differ in size"):
+        disparity(pair.left, pair.right[:, :50], weights="ad")
+
+
+def test_predict_equals_disparity_call(tmp_path, monkeypatch, synthetic):
+    """`ssdm predict` on a folder of pairs and `disparity()` on the same files give the same numbers."""
+    pair = synthetic[0]
+    scene = tmp_path / "data" / "scene_a"
+    scene.mkdir(parents=True)
+    left8 = np.clip(pair.left, 0, 255).round().astype(np.uint8)
+    right8 = np.clip(pair.right, 0, 255).round().astype(np.uint8)
+    _gray_png(scene / "im0.png", left8)
+    _gray_png(scene / "im1.png", right8)
+    monkeypatch.chdir(tmp_path)
+    out = tmp_path / "out"
+    main([
+        "predict", "--model.pretrained", "mccnn_fst_kitti", "--model.pipeline", "kitti2015",
+        "--data", "stereo_folder", "--data.root", str(tmp_path / "data"), "--data.left", "*/im0.png",
+        "--data.right", "*/im1.png", "--data.max_disparity", "16", "--output_dir", str(out),
+        "--trainer.accelerator", "cpu", "--trainer.enable_progress_bar", "false", "--trainer.logger", "false",
+    ])  # fmt: skip
+    written, valid = read_pfm(out / "scene_a.pfm")
+    expected, mask = disparity(scene / "im0.png", scene / "im1.png", "mccnn_fst_kitti", "kitti2015", 16,
+                               device="cpu", return_mask=True)
+    assert valid.all()  # dense: every pixel has a value
+    np.testing.assert_array_equal(written, expected)
+    np.testing.assert_array_equal(cv2.imread(str(out / "scene_a_mask.png"), cv2.IMREAD_UNCHANGED) == 255, mask)
+    assert (out / "color" / "scene_a.png").is_file()
+
+
+def test_pretrained_sets_net_and_preset():
+    argv = ["predict", "--config", "x.yaml", "--model.pretrained", "mccnn_fst_mb", "--data", "synthetic"]
+    assert expand_pretrained(argv) == [
+        "predict", "--config", "x.yaml", "--model.pretrained", "mccnn_fst_mb", "--model.net", "mccnn_fst",
+        "--model.preset", "middlebury", "--data", "synthetic",
+    ]  # fmt: skip
+    assert expand_pretrained(["fit", "--model.pretrained=mccnn_fst_kitti"])[-2:] == ["--model.preset", "kitti"]
+    explicit = ["predict", "--model.pretrained", "mccnn_fst_mb", "--model.preset", "kitti"]
+    assert expand_pretrained(explicit) == explicit  # the user's own choice: the module then names the conflict
+
+
+def _error_line(capsys, argv, status=1) -> str:
+    with pytest.raises(SystemExit) as exit_info:
+        main(argv)
+    assert exit_info.value.code == status
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("ssdm: error: ")
+    return err[0]
+
+
+def test_untrained_network_is_refused_unless_asked(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    line = _error_line(capsys, ["predict", "--model", "mccnn_fst", *SYNTHETIC, "--output_dir", str(tmp_path / "o")])
+    assert "no trained weights" in line and "--allow_untrained true" in line and "mccnn_fst_kitti" in line
+    assert not (tmp_path / "o").exists()
+    main(["predict", "--model", "mccnn_fst", *SYNTHETIC, "--output_dir", str(tmp_path / "o"), "--allow_untrained", "true",
+          "--trainer.limit_predict_batches", "1"])
+    assert (tmp_path / "o" / "synthetic" / "000.pfm").is_file()
+
+
+def test_layout_names_the_pair_that_cannot_fill_it(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    line = _error_line(capsys, ["predict", "--model", "ad", *SYNTHETIC, "--output_dir", str(tmp_path / "o"),
+                                "--output_layout", "kitti2015"])
+    assert "'synthetic/000'" in line and "NNNNNN_10" in line
+    assert not (tmp_path / "o").exists()
+    line = _error_line(capsys, ["predict", "--model", "ad", *SYNTHETIC, "--output_layout", "kitti"])
+    assert "unknown output layout 'kitti'" in line
+
+
+def test_kitti_and_middlebury_layouts(tmp_path):
+    disp = torch.rand(1, 6, 9) * 50
+    mask = torch.rand(1, 6, 9) > 0.5
+    kitti = DisparityWriter(str(tmp_path / "k"), layout="kitti2015")
+    kitti.write({"name": ["kitti2015/testing/000003_10"], "disparity": disp, "mask": mask, "seconds": 1.5})
+    d, valid = read_kitti_disparity(tmp_path / "k" / "disp_0" / "000003_10.png")
+    assert valid.all() and np.abs(d - disp[0].numpy()).max() <= 1 / 256
+    assert (tmp_path / "k" / "mask_0" / "000003_10.png").is_file() and (tmp_path / "k" / "color" / "000003_10.png").is_file()
+    with pytest.raises(LayoutError, match="'scene_a'"):
+        kitti.check_names(["kitti2015/testing/000003_10", "scene_a"])
+    mb = DisparityWriter(str(tmp_path / "m"), layout="middlebury", method="mine")
+    with pytest.raises(LayoutError, match="both map to"):
+        mb.check_names(["a/Piano", "b/Piano"])
+    mb.write({"name": ["MiddEval3/trainingQ/Piano"], "disparity": disp, "mask": mask, "seconds": 1.5})
+    folder = tmp_path / "m" / "trainingQ" / "Piano"
+    d, valid = read_pfm(folder / "disp0mine.pfm")
+    np.testing.assert_array_equal(d, disp[0].numpy())
+    assert (folder / "timemine.txt").read_text().strip() == "1.5000"
+    assert (tmp_path / "m" / "color" / "trainingQ" / "Piano.png").is_file()
+
+
+def test_depth_and_point_cloud_from_predict(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    out = tmp_path / "o"
+    main(["predict", "--model", "ad", *SYNTHETIC, "--output_dir", str(out), "--focal", "100", "--baseline", "0.1",
+          "--trainer.limit_predict_batches", "1"])
+    d, _ = read_pfm(out / "synthetic" / "000.pfm")
+    depth, valid = read_pfm(out / "synthetic" / "000_depth.pfm")
+    mask = cv2.imread(str(out / "synthetic" / "000_mask.png"), cv2.IMREAD_UNCHANGED) == 255
+    np.testing.assert_array_equal(valid, mask & (d > 0))  # invalid pixels are left out
+    np.testing.assert_allclose(depth[valid], 10.0 / d[valid], rtol=1e-5)  # f B / d
+    header = (out / "synthetic" / "000.ply").read_bytes().split(b"end_header")[0]
+    assert f"element vertex {int(valid.sum())}".encode() in header
+    line = _error_line(capsys, ["predict", "--model", "ad", *SYNTHETIC, "--calibration", str(tmp_path / "no.txt")])
+    assert "calibration file" in line and "no.txt" in line and "does not exist" in line
+    line = _error_line(capsys, ["predict", "--model", "ad", *SYNTHETIC, "--focal", "0", "--baseline", "0.1"])
+    assert "focal must be > 0, got 0.0" in line
