@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import math
+import sys
 import time
 from pathlib import Path
+from typing import IO
 
 import lightning as L
 from lightning.pytorch.utilities import rank_zero_only
@@ -20,7 +23,21 @@ def say(message: str) -> None:
     print(message, flush=True)
 
 
-__all__ = ["RunInfo", "LinesPerSecond", "PrecisionCheck"]
+__all__ = ["RunInfo", "LinesPerSecond", "PrecisionCheck", "LineProgress", "is_terminal", "format_duration"]
+
+
+def is_terminal(*streams: IO | None) -> bool:
+    """Whether every stream (default: stdout and stderr) is a terminal; a pipe, file or CI log is not."""
+    streams = streams or (sys.stdout, sys.stderr)
+    return all(stream is not None and hasattr(stream, "isatty") and stream.isatty() for stream in streams)
+
+
+def format_duration(seconds: float) -> str:
+    """``3725.2`` -> ``"1:02:05"``; ``"?"`` when unknown."""
+    if not math.isfinite(seconds) or seconds < 0:
+        return "?"
+    seconds = int(round(seconds))
+    return f"{seconds // 3600}:{seconds % 3600 // 60:02d}:{seconds % 60:02d}"
 
 
 class PrecisionCheck(L.Callback):
@@ -76,3 +93,55 @@ class LinesPerSecond(L.Callback):
         lines = batch_lines(batch)
         pl_module.log("lines_per_s", lines / max(seconds, 1e-9), prog_bar=True, on_step=True, on_epoch=False,
                       batch_size=lines)
+
+
+class LineProgress(L.Callback):
+    """Training progress as one line every ``every_n_steps`` steps, for logs read by machines (a pipe, a file,
+    CI): ``[ssdm] step 100/150  loss 0.1234  lines/s 512  ETA 0:00:41``. It prints only when the run has no
+    progress bar, which ``ssdm`` turns off by default when stdout or stderr is not a terminal (carriage-return
+    bars make walls of several MB there); ``--trainer.enable_progress_bar true`` brings the bar back.
+
+    Args:
+        every_n_steps: steps between lines (the last step always gets one).
+        stream: where lines go (default: stdout at print time).
+    """
+
+    def __init__(self, every_n_steps: int = 50, stream: IO | None = None) -> None:
+        if every_n_steps < 1:
+            raise ValueError(f"every_n_steps must be >= 1, got {every_n_steps}")
+        self.every_n_steps = every_n_steps
+        self.stream = stream
+        self._start: float | None = None
+        self._start_step = 0
+        self._mark: tuple[float, int] = (0.0, 0)
+
+    def on_train_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
+        self._start = time.perf_counter()
+        self._start_step = trainer.global_step
+        self._mark = (self._start, 0)
+
+    def line(self, step: int, total: float, loss: float | None, lines_per_s: float, eta: float) -> str:
+        """The text of one progress line."""
+        of = f"/{int(total)}" if math.isfinite(total) else ""
+        loss_text = f"{loss:.4f}" if loss is not None and math.isfinite(loss) else "?"
+        return (f"[ssdm] step {step}{of}  loss {loss_text}  lines/s {lines_per_s:.0f}  "
+                f"ETA {format_duration(eta)}")
+
+    @rank_zero_only
+    def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx) -> None:
+        if trainer.progress_bar_callback is not None or self._start is None:
+            return
+        now = time.perf_counter()
+        mark_time, mark_lines = self._mark
+        lines = mark_lines + batch_lines(batch)
+        step = trainer.global_step
+        total = float(trainer.max_steps) if trainer.max_steps and trainer.max_steps > 0 else float("inf")
+        if step % self.every_n_steps and step < total:
+            self._mark = (mark_time, lines)
+            return
+        loss = trainer.callback_metrics.get("train/loss")
+        done = step - self._start_step
+        eta = (total - step) * (now - self._start) / done if done > 0 else float("nan")
+        text = self.line(step, total, None if loss is None else float(loss), lines / max(now - mark_time, 1e-9), eta)
+        print(text, file=self.stream or sys.stdout, flush=True)
+        self._mark = (now, 0)
