@@ -28,7 +28,7 @@ from .callbacks import SimilarityMatrixLogger
 from .checkpoint import SSDMCheckpoint
 from .cli_predict import add_predict_arguments, expand_pretrained, install_predict_writer
 from .comparison import WTAComparison
-from .config_files import resolve_config_args, shipped_configs
+from .config_files import describe_shipped, resolve_config_args
 from .module import ARCHITECTURE_KEYS, ConfigurationError, SSDMModule
 from .progress import LineProgress, LinesPerSecond, PrecisionCheck, RunInfo, is_terminal
 from .strategies import list_strategies
@@ -117,8 +117,8 @@ def _check_paths(argv: Sequence[str]) -> None:
                 raise ShortFormError(f"checkpoint {value!r} given to --ckpt_path does not exist")
         elif not value.lstrip().startswith(("{", "[")) and not os.path.isfile(value):
             raise ShortFormError(
-                f"config file {value!r} given to {option} does not exist (shipped configs: "
-                f"{', '.join(shipped_configs()[:8])}, ...)"
+                f"config file {value!r} given to {option} does not exist (shipped configs by name: "
+                f"{describe_shipped()})"
             )
 
 

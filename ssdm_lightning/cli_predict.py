@@ -16,17 +16,14 @@ from .writers import FORMATS, LAYOUTS, DisparityWriter
 
 __all__ = ["expand_pretrained", "add_predict_arguments", "install_predict_writer"]
 
-_ARCHITECTURE_OPTIONS = ("--model.net", "--model.preset")
-
 
 def expand_pretrained(argv: Sequence[str]) -> list[str]:
     """``--model.pretrained NAME`` also sets ``--model.net`` and ``--model.preset`` from the shipped weights
-    (inserted right after it, so that they override a config file given before), unless the command line
-    sets either itself (the module then checks that they agree). Unknown names pass through: the module
+    (inserted right after it, so that they override a config file given before), each unless the command
+    line sets it itself (the module then checks that it agrees). Unknown names pass through: the module
     refuses them with the list of valid ones."""
     args = list(argv)
-    if any(a.partition("=")[0] in _ARCHITECTURE_OPTIONS for a in args):
-        return args
+    given = {a.partition("=")[0] for a in args}
     out: list[str] = []
     k = 0
     while k < len(args):
@@ -39,7 +36,9 @@ def expand_pretrained(argv: Sequence[str]) -> list[str]:
                 k += 1
             if value in zoo.PRETRAINED:
                 model_name, kwargs, _, _ = zoo.PRETRAINED[value]
-                out += ["--model.net", model_name, "--model.preset", str(kwargs.get("preset"))]
+                for key, setting in (("--model.net", model_name), ("--model.preset", str(kwargs.get("preset")))):
+                    if key not in given:
+                        out += [key, setting]
         k += 1
     return out
 

@@ -11,7 +11,7 @@ import os
 from pathlib import Path
 from typing import Sequence
 
-__all__ = ["config_roots", "shipped_configs", "resolve_config", "resolve_config_args"]
+__all__ = ["config_roots", "shipped_configs", "describe_shipped", "resolve_config", "resolve_config_args"]
 
 _PACKAGE = Path(__file__).resolve().parent
 _CONFIG_OPTIONS = ("--config", "-c")
@@ -28,6 +28,12 @@ def shipped_configs() -> list[str]:
     for root in config_roots():
         names.update(p.relative_to(root).with_suffix("").as_posix() for p in root.rglob("*.yaml"))
     return sorted(names)
+
+
+def describe_shipped() -> str:
+    """The shipped configs in a few words: ``"data/*, demo, experiments/*, model/*, ..."``."""
+    groups = sorted({name.split("/")[0] + ("/*" if "/" in name else "") for name in shipped_configs()})
+    return ", ".join(groups) or "none found"
 
 
 def resolve_config(value: str) -> str:

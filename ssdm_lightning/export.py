@@ -7,8 +7,8 @@ for ``mccnn_fst``) is a dot product any runtime has; :func:`similarity_from_desc
 checks. Metrics without a tower of their own (``mccnn_acrt``'s learned head compares descriptor pairs) export
 their tower only.
 
-Exporters (``FORMATS``): ``"onnx"`` (``torch.onnx.export``; ``pip install 'ssdm[export]'`` brings onnx and
-onnxruntime) and ``"torchscript"`` (``torch.jit.trace``, no extra dependency).
+Exporters (``FORMATS``): ``"onnx"`` (``torch.onnx.export``, opset 17; running the file needs a runtime:
+``pip install 'ssdm[export]'`` brings onnx and onnxruntime) and ``"torchscript"`` (``torch.jit.trace``).
 """
 
 from __future__ import annotations
@@ -67,7 +67,7 @@ def export_metric(
         side: ``"left"`` or ``"right"`` (only ``siamese_unshared`` tells them apart).
 
     Raises:
-        ExportError: an unknown format, a metric without parameters, or onnx missing (named in the message).
+        ExportError: an unknown format or a metric without parameters (named in the message).
     """
     check_format(format)
     if not getattr(metric, "trainable", True):
@@ -82,10 +82,7 @@ def export_metric(
         if format == "torchscript":
             torch.jit.trace(module, example).save(str(path))
             return path
-        try:
-            import onnx  # noqa: F401  (the exporter needs it)
-        except ImportError:
-            raise ExportError("ONNX export needs the onnx package: pip install 'ssdm[export]'") from None
+        # the TorchScript-based exporter: torch alone, dynamic sizes by name (the dynamo one needs onnxscript)
         torch.onnx.export(
             module, (example,), str(path), input_names=["image"], output_names=["descriptors"],
             dynamic_axes={"image": {0: "batch", 2: "height", 3: "width"}, "descriptors": {0: "batch", 2: "height", 3: "width"}},

@@ -12,7 +12,8 @@ Calibration files read (:func:`read_calibration` tells them apart by content):
 * KITTI: ``P2:`` / ``P3:`` (object benchmark, ``calib/<id>.txt``) or ``P_rect_02:`` / ``P_rect_03:``
   (``calib_cam_to_cam.txt``), 3x4 rectified projections; ``B = (P2[0,3] - P3[0,3]) / f``;
 * an OAK-D-style JSON (stereodemo's ``stereodemo_calibration.json``): ``fx``, ``baseline_meters``, ``cx0``,
-  ``cx1``, ``cy`` (and optional ``width``, ``height``, ``left_image_rect_normalized``).
+  ``cx1``, ``cy``, and optionally ``left_image_rect_normalized`` ``[x0, y0, x1, y1]``, the part of the left
+  image inside the rectified view (``ssdm predict`` marks the rest invalid in the mask).
 
 Every reader fails in one line naming the file and what is missing.
 """
@@ -56,6 +57,8 @@ class StereoCalibration:
         cx, cy: the left camera's principal point in pixels (None: the image centre).
         doffs: ``cx_right - cx_left`` in pixels.
         source: where it came from (for messages).
+        valid_region: ``(x0, y0, x1, y1)`` of the left image that holds rectified pixels, as fractions of the
+            width and height (OAK-D's ``left_image_rect_normalized``); None: all of it.
     """
 
     focal: float
@@ -64,12 +67,22 @@ class StereoCalibration:
     cy: float | None = None
     doffs: float = 0.0
     source: str = "--focal/--baseline"
+    valid_region: tuple[float, float, float, float] | None = None
 
     def __post_init__(self) -> None:
         for name in ("focal", "baseline"):
             value = getattr(self, name)
             if not np.isfinite(value) or value <= 0:
                 raise CalibrationError(f"{self.source}: {name} must be > 0, got {value}")
+
+    def region_mask(self, height: int, width: int) -> np.ndarray:
+        """``(H, W)`` bool, True inside :attr:`valid_region` (everywhere without one)."""
+        mask = np.ones((height, width), dtype=bool)
+        if self.valid_region is not None:
+            x0, y0, x1, y1 = self.valid_region
+            xs, ys = (np.arange(width) + 0.5) / width, (np.arange(height) + 0.5) / height
+            mask &= ((ys >= y0) & (ys <= y1))[:, None] & ((xs >= x0) & (xs <= x1))[None, :]
+        return mask
 
     def camera_matrix(self, height: int, width: int) -> torch.Tensor:
         """``(3, 3)`` float64 intrinsics of the left camera (principal point defaults to the image centre)."""
@@ -155,9 +168,11 @@ def read_oakd_json(path: str | Path) -> StereoCalibration:
         raise CalibrationError(f"{path}: missing key(s) {', '.join(missing)} (an OAK-D JSON has fx, baseline_meters, cx0, cx1, cy)")
     try:
         cx0 = float(values["cx0"])
+        region = values.get("left_image_rect_normalized")
         return StereoCalibration(
             focal=float(values["fx"]), baseline=float(values["baseline_meters"]), cx=cx0, cy=float(values["cy"]),
             doffs=float(values.get("cx1", cx0)) - cx0, source=str(path),
+            valid_region=None if region is None else tuple(float(v) for v in region),
         )
     except (TypeError, ValueError) as err:
         if isinstance(err, CalibrationError):

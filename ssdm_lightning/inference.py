@@ -40,6 +40,8 @@ __all__ = [
     "cost_ratio",
     "validity_mask",
     "predict_pair",
+    "predict_volume",
+    "disparity_and_labels",
     "disparity",
     "load_weights",
     "default_max_disparity",
@@ -152,6 +154,34 @@ def _wta_labels(volume: torch.Tensor, lr_threshold: float) -> tuple[torch.Tensor
 
 
 @torch.no_grad()
+def disparity_and_labels(
+    volume: torch.Tensor,
+    left: torch.Tensor,
+    right: torch.Tensor,
+    config: PipelineConfig | None,
+    options: PredictOptions,
+    workspace: PipelineWorkspace | None = None,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The disparity of a similarity volume and its left-right labels (``CORRECT``, ``OCCLUSION``,
+    ``MISMATCH``), ``(B, H, W)`` float32 and uint8; arguments as :func:`predict_volume`."""
+    volume = volume.float()
+    if config is None:
+        disp, labels = _wta_labels(volume, options.lr_threshold)
+        if options.dense:
+            disp = fill_mismatches(fill_occlusions(disp, labels), labels)
+        return disp, labels
+    if options.dense:
+        config = dataclasses.replace(config, lr_check=True, fill_occlusions=True, fill_mismatches=True)
+    config = dataclasses.replace(config, lr_threshold=options.lr_threshold)
+    details: dict[str, Any] = {}
+    with torch.autocast(volume.device.type, enabled=False):
+        disp = run_pipeline(volume, None, left.float(), right.float(), config, workspace, details=details)
+    labels = details.get("labels")
+    if labels is None:  # a config stopped before the check: check the raw WTA instead
+        labels = _wta_labels(volume, options.lr_threshold)[1]
+    return disp, labels
+
+
 def predict_volume(
     volume: torch.Tensor,
     left: torch.Tensor,
@@ -173,21 +203,7 @@ def predict_volume(
     Returns:
         ``(disparity, mask)``, ``(B, H, W)`` float32 and bool.
     """
-    volume = volume.float()
-    if config is None:
-        disp, labels = _wta_labels(volume, options.lr_threshold)
-        if options.dense:
-            disp = fill_mismatches(fill_occlusions(disp, labels), labels)
-    else:
-        if options.dense:
-            config = dataclasses.replace(config, lr_check=True, fill_occlusions=True, fill_mismatches=True)
-        config = dataclasses.replace(config, lr_threshold=options.lr_threshold)
-        details: dict[str, Any] = {}
-        with torch.autocast(volume.device.type, enabled=False):
-            disp = run_pipeline(volume, None, left.float(), right.float(), config, workspace, details=details)
-        labels = details.get("labels")
-        if labels is None:  # a config stopped before the check: check the raw WTA instead
-            labels = _wta_labels(volume, options.lr_threshold)[1]
+    disp, labels = disparity_and_labels(volume, left, right, config, options, workspace)
     mask = validity_mask(labels, cost_ratio(volume, disp, kind), options.confidence_threshold)
     return disp, mask
 

@@ -238,6 +238,9 @@ class DisparityWriter(BasePredictionWriter):
         valid = np.isfinite(disparity) if valid is None else torch.as_tensor(valid).bool().cpu().numpy() & np.isfinite(disparity)
         mask = prediction.get("mask")
         mask = None if mask is None else torch.as_tensor(mask).bool().cpu().numpy()
+        region = getattr(self.calibration, "valid_region", None)
+        if mask is not None and region is not None:  # pixels outside the rectified view are never valid
+            mask = mask & self.calibration.region_mask(*mask.shape[1:])[None]
         cost = prediction.get("cost_volume") if self.save_cost_volume else None
         max_disp = prediction.get("max_disparity")
         seconds = prediction.get("seconds")

@@ -36,7 +36,7 @@ P3: 7.215377e+02 0 6.095593e+02 -3.395242e+02 0 7.215377e+02 1.72854e+02 2.19993
 R0_rect: 1 0 0 0 1 0 0 0 1
 """
 OAKD = {"width": 640, "height": 480, "baseline_meters": 0.075, "fx": 451.0, "fy": 451.0, "cx0": 299.0,
-        "cx1": 299.0, "cy": 255.0, "depth_range": [1.0, 5.0]}  # fmt: skip
+        "cx1": 299.0, "cy": 255.0, "depth_range": [1.0, 5.0], "left_image_rect_normalized": [0, 0.0417, 0.9547, 1]}  # fmt: skip
 
 
 @pytest.fixture
@@ -56,6 +56,9 @@ def test_readers_tell_formats_apart(calib_files):
     assert kitti.doffs == 0.0 and kitti.cy == pytest.approx(172.854)
     oakd = read_calibration(calib_files["oakd"])
     assert (oakd.focal, oakd.baseline, oakd.cx, oakd.doffs) == (451.0, 0.075, 299.0, 0.0)
+    region = oakd.region_mask(480, 640)  # outside the rectified view: the right 29 columns, the top 20 rows
+    assert region[20:, :611].all() and not region[:, 611:].any() and not region[:20].any()
+    assert mb.region_mask(80, 200).all()
 
 
 def test_hand_computed_point(calib_files):

@@ -60,9 +60,10 @@ def test_mask_keeps_right_pixels_and_dense_fills_the_left_border(synthetic):
     border = torch.zeros_like(mask)
     border[..., :16] = True
     assert mask[border].float().mean() < mask[~border].float().mean()  # the border is mostly invalid
-    # the fill changes pixels the mask rejects, never the valid ones
-    changed = dense.disparity != sparse.disparity
-    assert changed.any() and not (changed & mask & sparse.mask).any()
+    # the fills change the pixels the mask rejects (the median and bilateral filters after them also touch
+    # some neighbours)
+    changed = (dense.disparity - sparse.disparity).abs() > 1
+    assert changed[~mask].float().mean() > 3 * changed[mask].float().mean()
     assert torch.isfinite(dense.disparity).all()
 
 
@@ -81,10 +82,13 @@ def test_disparity_takes_paths_and_arrays_gray_colour_16_bit(tmp_path, synthetic
     sixteen = [im.astype(np.uint16) * 257 for im in (left8, right8)]
     paths = [_gray_png(tmp_path / "l.png", left8), _gray_png(tmp_path / "r.png", right8)]
     paths16 = [_gray_png(tmp_path / "l16.png", sixteen[0]), _gray_png(tmp_path / "r16.png", sixteen[1])]
-    for inputs in (colour, sixteen, paths, paths16):
+    for inputs in (sixteen, paths, paths16):
         d, m = disparity(*inputs, **kwargs)
         np.testing.assert_array_equal(d, ref)
         np.testing.assert_array_equal(m, ref_mask)
+    d, m = disparity(*colour, **kwargs)  # luma of equal channels: the gray image up to float rounding
+    np.testing.assert_allclose(d, ref, atol=1e-4)
+    assert (m == ref_mask).mean() > 0.99
     d, volume = disparity(left8, right8, "ad", None, 16, return_cost_volume=True)
     assert volume.shape == (17, 48, 96) and d.shape == (48, 96)
 
@@ -116,13 +120,14 @@ def test_predict_equals_disparity_call(tmp_path, monkeypatch, synthetic):
         "--data.right", "*/im1.png", "--data.max_disparity", "16", "--output_dir", str(out),
         "--trainer.accelerator", "cpu", "--trainer.enable_progress_bar", "false", "--trainer.logger", "false",
     ])  # fmt: skip
-    written, valid = read_pfm(out / "scene_a.pfm")
+    (pfm,) = out.rglob("scene_a.pfm")  # <dataset>/scene_a.pfm
+    written, valid = read_pfm(pfm)
     expected, mask = disparity(scene / "im0.png", scene / "im1.png", "mccnn_fst_kitti", "kitti2015", 16,
                                device="cpu", return_mask=True)
     assert valid.all()  # dense: every pixel has a value
     np.testing.assert_array_equal(written, expected)
-    np.testing.assert_array_equal(cv2.imread(str(out / "scene_a_mask.png"), cv2.IMREAD_UNCHANGED) == 255, mask)
-    assert (out / "color" / "scene_a.png").is_file()
+    np.testing.assert_array_equal(cv2.imread(str(pfm.with_name("scene_a_mask.png")), cv2.IMREAD_UNCHANGED) == 255, mask)
+    assert len(list((out / "color").rglob("scene_a.png"))) == 1
 
 
 def test_pretrained_sets_net_and_preset():
@@ -132,8 +137,11 @@ def test_pretrained_sets_net_and_preset():
         "--model.preset", "middlebury", "--data", "synthetic",
     ]  # fmt: skip
     assert expand_pretrained(["fit", "--model.pretrained=mccnn_fst_kitti"])[-2:] == ["--model.preset", "kitti"]
-    explicit = ["predict", "--model.pretrained", "mccnn_fst_mb", "--model.preset", "kitti"]
+    explicit = ["predict", "--model.net", "mccnn_fst", "--model.pretrained", "mccnn_fst_mb", "--model.preset", "kitti"]
     assert expand_pretrained(explicit) == explicit  # the user's own choice: the module then names the conflict
+    assert expand_pretrained(["fit", "--model.net", "mccnn_fst", "--model.pretrained", "mccnn_fst_mb"])[-2:] == [
+        "--model.preset", "middlebury"
+    ]
 
 
 def _error_line(capsys, argv, status=1) -> str:
@@ -202,3 +210,15 @@ def test_depth_and_point_cloud_from_predict(tmp_path, monkeypatch, capsys):
     assert "calibration file" in line and "no.txt" in line and "does not exist" in line
     line = _error_line(capsys, ["predict", "--model", "ad", *SYNTHETIC, "--focal", "0", "--baseline", "0.1"])
     assert "focal must be > 0, got 0.0" in line
+
+
+def test_docstring_examples_run():
+    """The examples in the docstrings (disparity() on Motorcycle, shipped in scikit-image) run as doctests."""
+    import doctest
+
+    import ssdm_lightning.geometry
+    import ssdm_lightning.inference
+
+    for module in (ssdm_lightning.inference, ssdm_lightning.geometry):
+        result = doctest.testmod(module)
+        assert result.attempted > 0 and result.failed == 0, module.__name__

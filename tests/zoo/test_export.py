@@ -46,7 +46,6 @@ def test_torchscript_tower_gives_the_same_wta(tmp_path, motorcycle):
 
 
 def test_onnx_tower_gives_the_same_wta(tmp_path, motorcycle):
-    pytest.importorskip("onnx")
     ort = pytest.importorskip("onnxruntime")
     left, right = motorcycle
     metric = zoo.pretrained("mccnn_fst_mb")
