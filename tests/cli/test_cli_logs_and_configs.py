@@ -49,7 +49,7 @@ def test_terminal_detection_and_durations():
 
 def test_no_bar_when_piped(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
-    cli = build_cli(["fit", "--data", "datamodules.SyntheticDataModule", "--trainer.logger", "false"], run=False)
+    cli = build_cli(["--data", "datamodules.SyntheticDataModule", "--trainer.logger", "false"], run=False)
     assert cli.trainer.progress_bar_callback is None  # pytest captures stdout: not a terminal
     assert any(isinstance(c, LineProgress) for c in cli.trainer.callbacks)
 
