@@ -34,12 +34,13 @@ from ssdm_lightning.inference import PredictOptions, cost_ratio, disparity_and_l
 from ssdm_lightning.pipeline import CORRECT, PipelineConfig  # noqa: E402
 
 
-def pairs(root: Path, oakd: int):
+def pairs(root: Path, oakd: int, kitti_pairs: bool = True):
     """(name, left, right, gt or None, weights, preset, max_disparity)."""
     kitti = root / "kitti2015" / "training"
     gt, valid = read_kitti_disparity(kitti / "disp_occ_0" / "000000_10.png")
-    yield ("kitti2015/000000_10", read_gray(kitti / "image_2" / "000000_10.png"),
-           read_gray(kitti / "image_3" / "000000_10.png"), np.where(valid, gt, np.nan), "mccnn_fst_kitti", "kitti2015", 228)
+    if kitti_pairs:
+        yield ("kitti2015/000000_10", read_gray(kitti / "image_2" / "000000_10.png"),
+               read_gray(kitti / "image_3" / "000000_10.png"), np.where(valid, gt, np.nan), "mccnn_fst_kitti", "kitti2015", 228)
     moto = load_motorcycle(64)
     yield ("motorcycle", moto.left, moto.right, np.where(moto.valid, moto.disparity, np.nan), "mccnn_fst_mb", "middlebury", 64)
     for left in sorted((root / "oakd").glob("*_left.png"))[:oakd]:
@@ -72,6 +73,7 @@ def main() -> None:
     parser.add_argument("--oakd", type=int, default=3, help="OAK-D pairs (of 12)")
     parser.add_argument("--thresholds", type=float, nargs="+", default=[0.7, 0.85, 0.95, 1.0])
     parser.add_argument("--figure", default=None, help="write the OAK-D side-by-side figure here")
+    parser.add_argument("--no-kitti", action="store_true", help="skip the KITTI 2015 pair (the slowest)")
     args = parser.parse_args()
     root = os.environ.get("SSDM_DATA_ROOT")
     if not root:
@@ -80,7 +82,7 @@ def main() -> None:
     header = "| pair | dense | LR-consistent % | " + " | ".join(f"mask % / bad-3 mask (t {t})" for t in args.thresholds)
     print(header + " | bad-3 all | bad-3 left border | SGBM valid % | s |")
     rows = []
-    for name, left, right, gt, weights, preset, ndisp in pairs(Path(root), args.oakd):
+    for name, left, right, gt, weights, preset, ndisp in pairs(Path(root), args.oakd, not args.no_kitti):
         metric = zoo.pretrained(weights)
         sample = pair_to_sample(StereoPair(name, left, right, ndisp))
         lt, rt = sample["left"][None], sample["right"][None]
