@@ -80,11 +80,11 @@ def test_unknown_config_lists_shipped_ones(capsys):
     assert "config file 'nope'" in err and "demo" in err and len(err.splitlines()) == 1
 
 
-@pytest.mark.slow
 def test_wheel_in_fresh_venv_runs_shipped_config(tmp_path):
     """`pip install .` (a wheel, not editable) carries configs/: `ssdm fit --config demo` resolves from any
     folder. The fresh venv borrows this environment's dependencies through a .pth line (the .pth files of that
-    folder, the editable install's among them, are not run), so only ssdm comes from the wheel."""
+    folder, the editable install's among them, are not run), so only ssdm comes from the wheel. About 16 s on
+    2 cores (a wheel build without isolation, no dependency downloads)."""
     wheels = tmp_path / "wheels"
     subprocess.run([sys.executable, "-m", "pip", "wheel", str(REPO), "--no-deps", "--no-build-isolation", "-q",
                     "-w", str(wheels)], check=True)  # fmt: skip
