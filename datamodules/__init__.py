@@ -9,7 +9,9 @@ from .base import StereoDataModule, summarize_pairs
 from .files import FileStereoDataModule
 from .folder import StereoFolderDataModule
 from .formats import (
+    ImageHeader,
     UnreadableFileError,
+    image_header,
     image_size,
     read_gray,
     read_image,
@@ -24,7 +26,7 @@ from .middlebury import MiddleburyDataModule
 from .mixture import MixtureDataModule, shared_images
 from .motorcycle import MotorcycleDataModule, load_motorcycle
 from .occlusion import occluded_from_disparity
-from .pairs import DatasetNotFoundError, LazyStereoPair, StereoPair, normalize_image, photometric_error, to_gray
+from .pairs import DataError, DatasetNotFoundError, LazyStereoPair, StereoPair, normalize_image, photometric_error, to_gray
 from .sampling import LineBatchSampler
 from .synthetic import SyntheticDataModule, make_synthetic_pair
 
@@ -79,7 +81,10 @@ __all__ = [
     "make_synthetic_pair",
     "LineBatchSampler",
     "DatasetNotFoundError",
+    "DataError",
     "UnreadableFileError",
+    "ImageHeader",
+    "image_header",
     "StereoPair",
     "LazyStereoPair",
     "normalize_image",

@@ -8,7 +8,7 @@ import lightning as L
 from torch.utils.data import DataLoader
 
 from .lines import LineTripletDataset, PairDataset, check_blocks
-from .pairs import StereoPair
+from .pairs import DataError, StereoPair
 from .sampling import LineBatchSampler
 
 __all__ = ["StereoDataModule", "summarize_pairs"]
@@ -27,6 +27,22 @@ def summarize_pairs(pairs: list, shown: int = 8) -> str:
         listed = ", ".join(leaves[:shown]) + (f", ... ({len(leaves) - shown} more)" if len(leaves) > shown else "")
         parts.append(f"{group or '.'} x{len(leaves)} ({listed})")
     return f"{len(pairs)} pair(s): " + "; ".join(parts)
+
+
+def _positive_int(name: str, value: object) -> None:
+    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+        raise DataError(f"{name} must be an int >= 1, got {value!r}")
+
+
+def check_settings(lines_per_batch: int, batches_per_epoch: int, max_disparity: int | None, block_height: int) -> None:
+    """Raise :class:`DataError` naming the first setting out of range (before any file is read)."""
+    _positive_int("lines_per_batch", lines_per_batch)
+    _positive_int("batches_per_epoch", batches_per_epoch)
+    _positive_int("block_height", block_height)
+    if max_disparity is not None:
+        _positive_int("max_disparity", max_disparity)
+    if lines_per_batch % block_height:
+        raise DataError(f"lines_per_batch {lines_per_batch} is not a multiple of block_height {block_height}")
 
 
 def _first(batch: list) -> dict:
@@ -64,6 +80,7 @@ class StereoDataModule(L.LightningDataModule):
         pairs_per_batch: int | None = 1,
     ) -> None:
         super().__init__()
+        check_settings(lines_per_batch, batches_per_epoch, max_disparity, block_height)
         self.strip_height = strip_height
         self.lines_per_batch = lines_per_batch
         self.batches_per_epoch = batches_per_epoch
@@ -86,9 +103,9 @@ class StereoDataModule(L.LightningDataModule):
             if self.max_disparity is not None:
                 for pair in pairs:
                     width = pair.shape[1]
-                    if not 0 <= self.max_disparity < width:
-                        raise ValueError(
-                            f"max_disparity {self.max_disparity} must be in [0, width) for {pair.name} "
+                    if not 1 <= self.max_disparity < width:
+                        raise DataError(
+                            f"max_disparity {self.max_disparity} must be in [1, width) for {pair.name} "
                             f"(width {width})"
                         )
                     pair.max_disparity = self.max_disparity

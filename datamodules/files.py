@@ -15,8 +15,8 @@ from typing import Callable, Sequence
 import numpy as np
 
 from .base import StereoDataModule
-from .formats import image_size, read_gray
-from .pairs import DatasetNotFoundError, GroundTruth, LazyStereoPair
+from .formats import ImageHeader, image_header, read_gray
+from .pairs import DataError, DatasetNotFoundError, GroundTruth, LazyStereoPair
 
 __all__ = ["FileStereoDataModule", "check_root", "raise_missing", "make_pair", "select_pairs", "pair_key"]
 
@@ -43,9 +43,9 @@ def raise_missing(missing: Sequence[Path | str], dataset: str, root: Path, layou
         )
 
 
-def _size(path: Path, dataset: str, root: Path, layout: str) -> tuple[int, int]:
+def _header(path: Path, dataset: str, root: Path, layout: str) -> ImageHeader:
     try:
-        return image_size(path)
+        return image_header(path)
     except FileNotFoundError:
         raise_missing([path], dataset, root, layout)
         raise  # pragma: no cover - raise_missing raised
@@ -64,35 +64,44 @@ def make_pair(
     layout: str,
     load_left: Callable[[], np.ndarray] | None = None,
     load_right: Callable[[], np.ndarray] | None = None,
+    gt_bit_depth: int | None = None,
 ) -> LazyStereoPair:
     """A :class:`LazyStereoPair` after checking its files' headers: both views and every GT file exist,
-    are complete and have one size, and ``0 <= max_disparity < width``.
+    are complete and have one size, and ``1 <= max_disparity < width``.
 
     Args:
         gt_files: the files ``load_gt`` reads (checked for size; may be empty without GT).
         load_left, load_right: default to gray decoding of ``left``/``right``.
+        gt_bit_depth: where set, every GT file must be a one-channel image of this bit depth (KITTI: 16).
     """
-    shape = _size(left, dataset, root, layout)
-    right_shape = _size(right, dataset, root, layout)
+    left_header = _header(left, dataset, root, layout)
+    shape = left_header[:2]
+    right_shape = _header(right, dataset, root, layout)[:2]
     if right_shape != shape:
-        raise ValueError(
+        raise DataError(
             f"{dataset}: {name}: left and right images differ in size: {left} is {shape[1]}x{shape[0]}, "
             f"{right} is {right_shape[1]}x{right_shape[0]} (width x height)"
         )
     for path in gt_files:
-        gt_shape = _size(path, dataset, root, layout)
+        gt_header = _header(path, dataset, root, layout)
+        gt_shape = gt_header[:2]
+        if gt_bit_depth is not None and (gt_header.bit_depth, gt_header.channels) != (gt_bit_depth, 1):
+            raise DataError(
+                f"{dataset}: {name}: ground truth {path} is a {gt_header.bit_depth}-bit {gt_header.channels}-channel "
+                f"image; expected a one-channel {gt_bit_depth}-bit PNG"
+            )
         if gt_shape != shape:
-            raise ValueError(
+            raise DataError(
                 f"{dataset}: {name}: ground truth {path} is {gt_shape[1]}x{gt_shape[0]}, its images "
                 f"{shape[1]}x{shape[0]} (width x height)"
             )
     if max_disparity is None:
-        raise ValueError(
+        raise DataError(
             f"{dataset}: {name}: no disparity range known (no calib.txt ndisp, no GT): set max_disparity"
         )
-    if not 0 <= max_disparity < shape[1]:
-        raise ValueError(
-            f"{dataset}: {name}: max_disparity {max_disparity} must be in [0, image width {shape[1]})"
+    if not 1 <= max_disparity < shape[1]:
+        raise DataError(
+            f"{dataset}: {name}: max_disparity {max_disparity} must be in [1, image width {shape[1]})"
         )
     return LazyStereoPair(
         name,
@@ -118,7 +127,7 @@ def select_pairs(pairs: list, names: Sequence[str], what: str) -> list:
         found = [p for p in pairs if wanted in (p.name, p.name.rsplit("/", 1)[-1], pair_key(p.name))]
         if not found:
             available = sorted({pair_key(p.name) for p in pairs})
-            raise ValueError(f"{what}: unknown name {wanted!r}; available: {available}")
+            raise DataError(f"{what}: unknown name {wanted!r}; available: {available}")
         chosen.extend(p for p in found if p not in chosen)
     return chosen
 
@@ -188,7 +197,7 @@ class FileStereoDataModule(StereoDataModule):
             labelled = select_pairs(labelled, self.val_names, f"{self.dataset} val_names")
         if self.num_val is not None:
             if not 1 <= self.num_val <= len(labelled):
-                raise ValueError(f"num_val must be in [1, {len(labelled)}], got {self.num_val}")
+                raise DataError(f"num_val must be in [1, {len(labelled)}], got {self.num_val}")
             chosen = np.random.default_rng(self.seed).choice(len(labelled), self.num_val, replace=False)
             labelled = [labelled[k] for k in sorted(chosen)]
         return labelled
@@ -218,4 +227,4 @@ class FileStereoDataModule(StereoDataModule):
             return self._validation()
         if split == "predict":
             return self.part("testing") or self._validation()
-        raise ValueError(f"unknown split {split!r}; valid: ['predict', 'test', 'train', 'val']")
+        raise DataError(f"unknown split {split!r}; valid: ['predict', 'test', 'train', 'val']")

@@ -11,7 +11,7 @@ import numpy as np
 
 from .files import FileStereoDataModule, check_root, make_pair, raise_missing
 from .formats import read_image, read_pfm
-from .pairs import DatasetNotFoundError, GroundTruth, LazyStereoPair
+from .pairs import DataError, DatasetNotFoundError, GroundTruth, LazyStereoPair
 
 __all__ = ["StereoFolderDataModule", "glob_key", "load_folder_gt"]
 
@@ -63,7 +63,7 @@ def load_folder_gt(disparity: str, scale: float | None, nonocc: str | None) -> G
     if disparity.lower().endswith(".pfm"):
         values, valid = read_pfm(disparity)
         if values.ndim != 2:
-            raise ValueError(f"{disparity}: a disparity PFM must be one-channel ('Pf')")
+            raise DataError(f"{disparity}: a disparity PFM must be one-channel ('Pf')")
     else:
         raw = read_image(disparity)
         raw = raw[..., 0] if raw.ndim == 3 else raw
@@ -146,7 +146,7 @@ class StereoFolderDataModule(FileStereoDataModule):
             return []
         root = check_root(self.root, self.dataset, self.layout)
         if self.max_disparity is None:
-            raise ValueError(f"{self.dataset}: max_disparity is required (a folder of pairs has no calibration)")
+            raise DataError(f"{self.dataset}: max_disparity is required (a folder of pairs has no calibration)")
         lefts = self._glob(root, self.left)
         if not lefts:
             raise_missing([root / self.left], self.dataset, root, self.layout)
@@ -168,7 +168,7 @@ class StereoFolderDataModule(FileStereoDataModule):
             matched[what] = files
         if self.disparity and not self.disparity.lower().endswith(".pfm") and self.disparity_scale is None:
             if any(not f.lower().endswith(".pfm") for f in matched["disparity"]):
-                raise ValueError(
+                raise DataError(
                     f"{self.dataset}: disparity_scale is required for PNG ground truth ({self.disparity!r}): "
                     "e.g. 256 for KITTI-style uint16 PNG"
                 )

@@ -3,8 +3,9 @@
 Disparity readers return ``(disparity, valid)``: ``disparity`` float32 with 0 where invalid and ``valid`` a
 bool mask, so that no caller has to know a format's own invalid marker (KITTI 0, PFM ``inf``).
 
-Header functions (:func:`image_size`) read a few bytes, not the pixels: the datamodules check thousands of files
-in ``setup`` with them (existence, size, truncation) before any training starts.
+Header functions (:func:`image_size`, :func:`image_header`) read a few bytes, not the pixels: the datamodules
+check thousands of files in ``setup`` with them (existence, size, channels, bit depth, truncation) before any
+training starts. PNG, JPEG, PGM/PPM and PFM headers are read; other formats are decoded.
 """
 
 from __future__ import annotations
@@ -13,10 +14,16 @@ import os
 import re
 from pathlib import Path
 
+from typing import NamedTuple
+
 import numpy as np
+
+from .pairs import DataError
 
 __all__ = [
     "UnreadableFileError",
+    "ImageHeader",
+    "image_header",
     "read_pfm",
     "write_pfm",
     "read_kitti_disparity",
@@ -30,9 +37,24 @@ PathLike = str | os.PathLike
 
 _PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 _PFM_HEADER = re.compile(rb"^(PF|Pf)\s+(\d+)\s+(\d+)\s+([-+0-9.eE]+)\s")
+# PGM (P5) / PPM (P6) header: magic, width, height, maxval, whitespace-separated, with optional "#" comments
+_PNM_TOKEN = re.compile(rb"\s*(?:#[^\n]*\n\s*)*(\S+)")
+# channels of each PNG colour type (gray, RGB, palette, gray + alpha, RGBA)
+_PNG_CHANNELS = {0: 1, 2: 3, 3: 1, 4: 2, 6: 4}
+# JPEG start-of-frame markers (baseline, progressive, ...): C0-CF except DHT C4, JPG C8, DAC CC
+_JPEG_SOF = set(range(0xC0, 0xD0)) - {0xC4, 0xC8, 0xCC}
 
 
-class UnreadableFileError(ValueError):
+class ImageHeader(NamedTuple):
+    """What an image file's header tells: ``(height, width, channels, bit_depth)`` (PFM: 32-bit float)."""
+
+    height: int
+    width: int
+    channels: int
+    bit_depth: int
+
+
+class UnreadableFileError(DataError):
     """A dataset file exists but cannot be decoded (truncated, corrupt, or of an unexpected kind)."""
 
 
@@ -159,24 +181,70 @@ def write_kitti_disparity(path: PathLike, disparity: np.ndarray, valid: np.ndarr
 # -- images -------------------------------------------------------------------------------------------
 
 
-def _png_size(path: PathLike) -> tuple[int, int]:
+def _png_header(path: PathLike) -> ImageHeader:
     with open(path, "rb") as f:
-        head = f.read(24)
+        head = f.read(26)
         size = os.fstat(f.fileno()).st_size
         f.seek(max(0, size - 64))
         tail = f.read()
-    if len(head) < 24 or head[:8] != _PNG_SIGNATURE or head[12:16] != b"IHDR":
+    if len(head) < 26 or head[:8] != _PNG_SIGNATURE or head[12:16] != b"IHDR":
         raise UnreadableFileError(f"{path}: not a PNG file (bad signature or header)")
     # the IEND chunk closes every complete PNG: its absence means a truncated download
     if b"IEND" not in tail:
         raise UnreadableFileError(f"{path}: truncated PNG (no IEND chunk at its end)")
     width = int.from_bytes(head[16:20], "big")
     height = int.from_bytes(head[20:24], "big")
-    return height, width
+    depth, colour = head[24], head[25]
+    if colour not in _PNG_CHANNELS or width == 0 or height == 0:
+        raise UnreadableFileError(f"{path}: bad PNG header ({width}x{height}, colour type {colour})")
+    return ImageHeader(height, width, _PNG_CHANNELS[colour], depth)
 
 
-def image_size(path: PathLike) -> tuple[int, int]:
-    """``(H, W)`` of an image or PFM from its header (PNG, PFM), else by decoding it.
+def _pnm_header(path: PathLike) -> ImageHeader:
+    with open(path, "rb") as f:
+        head = f.read(512)
+    tokens, end = [], 0
+    for _ in range(4):
+        match = _PNM_TOKEN.match(head, end)
+        if match is None:
+            break
+        tokens.append(match.group(1))
+        end = match.end()
+    if len(tokens) < 4 or not all(t.isdigit() for t in tokens[1:]) or end >= len(head):
+        raise UnreadableFileError(f"{path}: bad PGM/PPM header {head[:24]!r} (expected P5/P6 width height maxval)")
+    width, height, maxval = (int(t) for t in tokens[1:])
+    channels, depth = (1 if tokens[0] == b"P5" else 3), (8 if maxval < 256 else 16)
+    if width == 0 or height == 0 or not 0 < maxval < 65536:
+        raise UnreadableFileError(f"{path}: bad PGM/PPM header ({width}x{height}, maxval {maxval})")
+    expected = end + 1 + width * height * channels * depth // 8  # one whitespace byte, then the pixels
+    actual = os.path.getsize(path)
+    if actual < expected:
+        raise UnreadableFileError(f"{path}: truncated PGM/PPM: {actual} bytes, its header needs {expected}")
+    return ImageHeader(height, width, channels, depth)
+
+
+def _jpeg_header(path: PathLike) -> ImageHeader:
+    with open(path, "rb") as f:
+        data = f.read(1 << 16)
+        size = os.fstat(f.fileno()).st_size
+        f.seek(max(0, size - 64))
+        tail = f.read()
+    k = 2
+    while k + 9 < len(data):
+        if data[k] != 0xFF:
+            break
+        marker, length = data[k + 1], int.from_bytes(data[k + 2 : k + 4], "big")
+        if marker in _JPEG_SOF:
+            depth, height, width, channels = data[k + 4], *(int.from_bytes(data[j : j + 2], "big") for j in (k + 5, k + 7)), data[k + 9]
+            if b"\xff\xd9" not in tail:
+                raise UnreadableFileError(f"{path}: truncated JPEG (no end-of-image marker at its end)")
+            return ImageHeader(height, width, channels, depth)
+        k += 2 + length
+    raise UnreadableFileError(f"{path}: bad JPEG header (no frame header in its first 64 KiB)")
+
+
+def image_header(path: PathLike) -> ImageHeader:
+    """What the header of an image or PFM says (PNG, JPEG, PGM/PPM, PFM), else what decoding it gives.
 
     Raises:
         FileNotFoundError: the file is missing.
@@ -188,10 +256,32 @@ def image_size(path: PathLike) -> tuple[int, int]:
     with open(path, "rb") as f:
         magic = f.read(8)
     if magic == _PNG_SIGNATURE:
-        return _png_size(path)
+        return _png_header(path)
+    if not magic:
+        raise UnreadableFileError(f"{path}: empty file (0 bytes)")
+    if path.suffix.lower() == ".png":
+        raise UnreadableFileError(f"{path}: not a PNG file (its first bytes are {magic!r})")
     if magic[:2] in (b"PF", b"Pf"):
-        return _pfm_size(path)
-    return read_image(path).shape[:2]
+        height, width, channels, _, _ = _pfm_header(path, open(path, "rb").read(256))
+        _pfm_size(path)
+        return ImageHeader(height, width, channels, 32)
+    if magic[:2] in (b"P5", b"P6"):
+        return _pnm_header(path)
+    if magic[:3] == b"\xff\xd8\xff":
+        return _jpeg_header(path)
+    image = read_image(path)
+    return ImageHeader(image.shape[0], image.shape[1], 1 if image.ndim == 2 else image.shape[2], image.dtype.itemsize * 8)
+
+
+def image_size(path: PathLike) -> tuple[int, int]:
+    """``(H, W)`` of an image or PFM from its header (:func:`image_header`).
+
+    Raises:
+        FileNotFoundError: the file is missing.
+        UnreadableFileError: the header is malformed or the file is truncated.
+    """
+    header = image_header(path)
+    return header.height, header.width
 
 
 def read_image(path: PathLike) -> np.ndarray:

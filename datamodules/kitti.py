@@ -172,6 +172,7 @@ class _KittiDataModule(FileStereoDataModule):
                     dataset=self.dataset,
                     root=root,
                     layout=self.layout,
+                    gt_bit_depth=16,  # KITTI's GT is uint16 (d = v / 256); an 8-bit PNG is another format
                 )
             )
         raise_missing(missing, self.dataset, root, self.layout)

@@ -9,7 +9,7 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
-from .pairs import StereoPair, normalize_image
+from .pairs import DataError, StereoPair, normalize_image
 
 __all__ = ["LineTripletDataset", "PairDataset", "pair_to_sample", "check_blocks", "line_groups", "batch_lines", "pair_probabilities"]
 
@@ -36,12 +36,16 @@ def check_blocks(pairs: Sequence, strip_height: int, block_height: int) -> None:
     ``h // 2`` rows away inside the image, which needs a height of at least ``2 h + k - 1``.
     """
     if isinstance(block_height, bool) or not isinstance(block_height, int) or block_height < 1:
-        raise ValueError(f"block_height must be an int >= 1 (lines per block), got {block_height!r}")
+        raise DataError(f"block_height must be an int >= 1 (lines per block), got {block_height!r}")
     need = 2 * strip_height + block_height - 1
     for pair in pairs:
+        if pair.shape[1] < strip_height:
+            raise DataError(
+                f"{pair.name}: width {pair.shape[1]} is smaller than the metric's receptive field {strip_height}"
+            )
         if pair.shape[0] < need:
             what = f"blocks of {block_height} lines" if block_height > 1 else "single lines"
-            raise ValueError(
+            raise DataError(
                 f"{pair.name}: height {pair.shape[0]} is too small for {what} with strips of {strip_height} rows "
                 f"(need at least {need} rows: 2 x strip_height + block_height - 1); lower block_height"
             )
@@ -108,23 +112,23 @@ class LineTripletDataset(Dataset):
         pair_weights: Sequence[float] | None = None,
     ) -> None:
         if not pairs:
-            raise ValueError("LineTripletDataset needs at least one pair")
+            raise DataError("LineTripletDataset needs at least one pair")
         if strip_height < 1 or strip_height % 2 != 1:
-            raise ValueError(f"strip_height must be odd and >= 1, got {strip_height}")
+            raise DataError(f"strip_height must be odd and >= 1, got {strip_height}")
         if lines_per_batch < 1 or batches_per_epoch < 1:
-            raise ValueError(
+            raise DataError(
                 f"lines_per_batch and batches_per_epoch must be >= 1, got {lines_per_batch}, {batches_per_epoch}"
             )
         check_blocks(pairs, strip_height, block_height)
         if lines_per_batch % block_height:
-            raise ValueError(
+            raise DataError(
                 f"lines_per_batch {lines_per_batch} is not a multiple of block_height {block_height}"
             )
         blocks = lines_per_batch // block_height
         if pairs_per_batch is None:
             pairs_per_batch = min(8, blocks)
         if isinstance(pairs_per_batch, bool) or not isinstance(pairs_per_batch, int) or not 1 <= pairs_per_batch <= blocks:
-            raise ValueError(
+            raise DataError(
                 f"pairs_per_batch must be an int in [1, {blocks}] (the blocks per batch: lines_per_batch "
                 f"{lines_per_batch} / block_height {block_height}), got {pairs_per_batch!r}"
             )
@@ -138,7 +142,7 @@ class LineTripletDataset(Dataset):
         self.seed = seed
         self.epoch = 0
         if cache_size is not None and cache_size < 1:
-            raise ValueError(f"cache_size must be >= 1 or None, got {cache_size}")
+            raise DataError(f"cache_size must be >= 1 or None, got {cache_size}")
         self.cache_size = cache_size
         self._cache: OrderedDict[int, _Decoded] = OrderedDict()
 
@@ -224,11 +228,11 @@ def pair_probabilities(weights: Sequence[float], count: int) -> np.ndarray:
     """Sampling probabilities ``(count,)`` from non-negative weights; ``ValueError`` naming the fault."""
     w = np.asarray(list(weights), dtype=np.float64)
     if w.shape != (count,):
-        raise ValueError(f"pair_weights: expected {count} weights (one per pair), got {w.size}")
+        raise DataError(f"pair_weights: expected {count} weights (one per pair), got {w.size}")
     if not np.all(np.isfinite(w)) or np.any(w < 0):
-        raise ValueError(f"pair_weights must be finite and >= 0, got {w.tolist()}")
+        raise DataError(f"pair_weights must be finite and >= 0, got {w.tolist()}")
     if w.sum() <= 0:
-        raise ValueError("pair_weights are all zero: no pair could be drawn")
+        raise DataError("pair_weights are all zero: no pair could be drawn")
     return w / w.sum()
 
 

@@ -39,7 +39,7 @@ import numpy as np
 from .files import FileStereoDataModule, check_root, make_pair
 from .formats import UnreadableFileError, image_size, read_image, read_pfm
 from .occlusion import nonoccluded_from_disparity
-from .pairs import DatasetNotFoundError, GroundTruth, LazyStereoPair
+from .pairs import DataError, DatasetNotFoundError, GroundTruth, LazyStereoPair
 
 __all__ = ["MiddleburyDataModule", "read_calib", "MIDDLEBURY_FAMILIES"]
 
@@ -152,10 +152,10 @@ class MiddleburyDataModule(FileStereoDataModule):
             block_height=block_height, pairs_per_batch=pairs_per_batch,
         )
         if resolution not in ("Q", "H", "F"):
-            raise ValueError(f"resolution must be 'Q', 'H' or 'F', got {resolution!r}")
+            raise DataError(f"resolution must be 'Q', 'H' or 'F', got {resolution!r}")
         unknown = sorted(set(families or ()) - set(MIDDLEBURY_FAMILIES))
         if unknown:
-            raise ValueError(f"unknown Middlebury families {unknown}; valid: {list(MIDDLEBURY_FAMILIES)}")
+            raise DataError(f"unknown Middlebury families {unknown}; valid: {list(MIDDLEBURY_FAMILIES)}")
         self.resolution = resolution
         self.families = tuple(families) if families else MIDDLEBURY_FAMILIES
         self.legacy_disparity_scale = legacy_disparity_scale

@@ -31,7 +31,7 @@ from typing import Sequence
 import numpy as np
 
 from .base import StereoDataModule
-from .pairs import StereoPair
+from .pairs import DataError, StereoPair
 
 __all__ = ["MixtureDataModule", "shared_images", "thumbnail"]
 
@@ -114,19 +114,19 @@ class MixtureDataModule(StereoDataModule):
         super().__init__(strip_height, lines_per_batch, batches_per_epoch, max_disparity, num_workers, seed,
                          block_height=block_height, pairs_per_batch=pairs_per_batch)
         if not train:
-            raise ValueError("MixtureDataModule: train needs at least one datamodule")
+            raise DataError("MixtureDataModule: train needs at least one datamodule")
         for k, member in enumerate([*train, *(evaluate or [])]):
             if not isinstance(member, StereoDataModule):
                 raise TypeError(f"MixtureDataModule: member {k} is a {type(member).__name__}, not a StereoDataModule")
         if weights is not None:
             if len(weights) != len(train):
-                raise ValueError(f"MixtureDataModule: {len(weights)} weight(s) for {len(train)} train member(s)")
+                raise DataError(f"MixtureDataModule: {len(weights)} weight(s) for {len(train)} train member(s)")
             for k, w in enumerate(weights):
                 if isinstance(w, bool) or not isinstance(w, (int, float)) or not math.isfinite(w) or w < 0:
-                    raise ValueError(f"MixtureDataModule: weight {w!r} of member {k} ({_describe(train[k])}) "
+                    raise DataError(f"MixtureDataModule: weight {w!r} of member {k} ({_describe(train[k])}) "
                                      "must be a finite number >= 0")
             if not any(w > 0 for w in weights):
-                raise ValueError(f"MixtureDataModule: every weight is zero ({list(weights)}): no pair could be drawn")
+                raise DataError(f"MixtureDataModule: every weight is zero ({list(weights)}): no pair could be drawn")
         self.train = list(train)
         self.weights = None if weights is None else [float(w) for w in weights]
         self.evaluate = None if evaluate is None else list(evaluate)
@@ -147,7 +147,7 @@ class MixtureDataModule(StereoDataModule):
             for k, member in enumerate(self.train):
                 found = member.pairs("train")
                 if not found:
-                    raise ValueError(f"MixtureDataModule: train member {k} ({_describe(member)}) has no training pair")
+                    raise DataError(f"MixtureDataModule: train member {k} ({_describe(member)}) has no training pair")
                 pairs += found
                 members += [k] * len(found)
             if self.drop_shared and self.evaluate is not None:
@@ -161,7 +161,7 @@ class MixtureDataModule(StereoDataModule):
                 pairs, members = [pairs[k] for k in kept], [members[k] for k in kept]
                 for k in range(len(self.train)):
                     if k not in members:
-                        raise ValueError(f"MixtureDataModule: train member {k} ({_describe(self.train[k])}) has no "
+                        raise DataError(f"MixtureDataModule: train member {k} ({_describe(self.train[k])}) has no "
                                          "training pair left once the pairs showing evaluation images are dropped")
             self._members = members
             return pairs

@@ -8,10 +8,16 @@ from typing import Callable
 
 import numpy as np
 
-__all__ = ["StereoPair", "LazyStereoPair", "GroundTruth", "photometric_error", "to_gray", "normalize_image", "DatasetNotFoundError"]
+__all__ = ["StereoPair", "LazyStereoPair", "GroundTruth", "photometric_error", "to_gray", "normalize_image", "DatasetNotFoundError", "DataError"]
 
 # (disparity, valid, nonocc), each (H, W): what a ground-truth loader returns
 GroundTruth = tuple[np.ndarray, np.ndarray, np.ndarray]
+
+
+class DataError(ValueError):
+    """A dataset's file or setting that cannot be used (a size mismatch, a bad range, a file that does not
+    decode); the message names the file or the value and what was expected. The ``ssdm`` command prints it
+    as one line."""
 
 
 class DatasetNotFoundError(FileNotFoundError):
@@ -41,18 +47,18 @@ class StereoPair:
 
     def __post_init__(self) -> None:
         if self.left.shape != self.right.shape:
-            raise ValueError(
+            raise DataError(
                 f"{self.name}: left and right images differ in size: {self.left.shape} vs {self.right.shape}"
             )
         if self.left.ndim != 2:
-            raise ValueError(f"{self.name}: expected gray (H, W) images, got shape {self.left.shape}")
+            raise DataError(f"{self.name}: expected gray (H, W) images, got shape {self.left.shape}")
         width = self.left.shape[1]
         if not 0 <= self.max_disparity < width:
-            raise ValueError(f"{self.name}: max_disparity {self.max_disparity} must be in [0, width={width})")
+            raise DataError(f"{self.name}: max_disparity {self.max_disparity} must be in [0, width={width})")
         for field in ("disparity", "valid", "nonocc"):
             value = getattr(self, field)
             if value is not None and value.shape != self.left.shape:
-                raise ValueError(
+                raise DataError(
                     f"{self.name}: {field} has size {value.shape}, the images {self.left.shape}"
                 )
         if self.disparity is not None and self.valid is None:
@@ -113,7 +119,7 @@ class LazyStereoPair:
         self.load_gt = load_gt
         self.files = tuple(files)
         if not 0 <= max_disparity < self.shape[1]:
-            raise ValueError(f"{name}: max_disparity {max_disparity} must be in [0, width={self.shape[1]})")
+            raise DataError(f"{name}: max_disparity {max_disparity} must be in [0, width={self.shape[1]})")
 
     @property
     def has_gt(self) -> bool:
@@ -128,7 +134,7 @@ class LazyStereoPair:
             self.name, self.load_left(), self.load_right(), self.max_disparity, disparity, valid, nonocc
         )
         if pair.shape != self.shape:
-            raise ValueError(f"{self.name}: decoded size {pair.shape} differs from the header's {self.shape}")
+            raise DataError(f"{self.name}: decoded size {pair.shape} differs from the header's {self.shape}")
         return pair
 
     def _decoded(self) -> StereoPair:
@@ -157,7 +163,7 @@ def to_gray(image: np.ndarray) -> np.ndarray:
     if image.ndim == 3 and image.shape[2] in (3, 4):
         rgb = image[..., :3].astype(np.float32)
         return (0.299 * rgb[..., 0] + 0.587 * rgb[..., 1] + 0.114 * rgb[..., 2]).astype(np.float32)
-    raise ValueError(f"expected an (H, W) or (H, W, 3) image, got shape {image.shape}")
+    raise DataError(f"expected an (H, W) or (H, W, 3) image, got shape {image.shape}")
 
 
 def normalize_image(image: np.ndarray, eps: float = 1e-6) -> np.ndarray:
@@ -179,7 +185,7 @@ def photometric_error(pair: StereoPair, disparity: np.ndarray | float | None = N
     """
     pair = pair.load()
     if not pair.has_gt:
-        raise ValueError(f"{pair.name}: photometric_error needs ground truth (for the valid mask)")
+        raise DataError(f"{pair.name}: photometric_error needs ground truth (for the valid mask)")
     height, width = pair.shape
     d = pair.disparity if disparity is None else np.broadcast_to(np.float32(disparity), pair.shape)
     x = np.arange(width, dtype=np.float32)[None, :] - d

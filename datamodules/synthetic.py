@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from .base import StereoDataModule
-from .pairs import StereoPair
+from .pairs import DataError, StereoPair
 
 __all__ = ["make_synthetic_pair", "SyntheticDataModule"]
 
@@ -20,7 +20,7 @@ def make_synthetic_pair(
     are hidden in the right one are marked occluded (``nonocc`` False). Texture is smoothed noise in [0, 255].
     """
     if max_disparity < 2 or max_disparity >= width // 2:
-        raise ValueError(f"max_disparity must be in [2, width // 2 = {width // 2}), got {max_disparity}")
+        raise DataError(f"max_disparity must be in [2, width // 2 = {width // 2}), got {max_disparity}")
     rng = np.random.default_rng(seed)
     # texture wider than the image so that the right view has content at its left border too
     tex = rng.uniform(0, 255, size=(height, width + max_disparity)).astype(np.float32)
@@ -81,6 +81,8 @@ class SyntheticDataModule(StereoDataModule):
         self.width = width
         self.num_pairs = num_pairs
         self.scene_max_disparity = 16 if max_disparity is None else max_disparity
+        if not 2 <= self.scene_max_disparity < width // 2:
+            raise DataError(f"max_disparity must be in [2, width // 2 = {width // 2}), got {self.scene_max_disparity}")
 
     def load_pairs(self, split: str) -> list[StereoPair]:
         return [
