@@ -1,23 +1,174 @@
-"""Checkpointing that never loses the end of a run."""
+"""Checkpoints that survive any kill: atomic writes beside the target, safe loading, a save on Ctrl-C / SIGTERM.
+
+Lightning's own atomic save writes into the system's temp folder and moves the file into place; across
+filesystems (a run folder on ``/dev/shm`` or a network disk) the move is a copy that a kill can cut short, and
+the temp file is left behind. Here the temp file lies beside the target, is flushed and fsynced, and
+``os.replace`` renames it (atomic within one folder), so ``last.ckpt`` is always the old file or the new one.
+
+Every checkpoint a user passes is read with ``torch.load(weights_only=True)``: a file holding code (a pickle
+``__reduce__``) is refused, not run. The private Lightning methods this module relies on
+(``ModelCheckpoint._save_last_checkpoint``, ``_monitor_candidates``, ``_last_global_step_saved``) are used
+here only, and ``tests/training/test_checkpoint_faults.py`` breaks when they change.
+"""
 
 from __future__ import annotations
 
-import lightning as L
-from lightning.pytorch.callbacks import ModelCheckpoint
+import contextlib
+import os
+import tempfile
+from pathlib import Path
+from typing import Any, Callable, Optional
 
-__all__ = ["SSDMCheckpoint"]
+import lightning as L
+import torch
+from lightning.fabric.plugins.io.torch_io import TorchCheckpointIO
+from lightning.pytorch.callbacks import ModelCheckpoint
+from lightning.pytorch.utilities.exceptions import SIGTERMException
+
+from . import interrupts
+
+__all__ = [
+    "SSDMCheckpoint",
+    "AtomicCheckpointIO",
+    "CheckpointError",
+    "atomic_save",
+    "load_checkpoint",
+    "TEMP_SUFFIX",
+]
+
+# temp files of unfinished writes: ".last.ckpt.<random>.tmp" beside the target
+TEMP_SUFFIX = ".tmp"
+
+
+class CheckpointError(ValueError):
+    """A checkpoint file that cannot be used: truncated, corrupt, not a checkpoint, or holding code."""
+
+
+def atomic_save(obj: Any, path: str | os.PathLike) -> Path:
+    """``torch.save(obj)`` to ``path`` atomically: a temp file in the same folder, flushed and fsynced, then
+    renamed over ``path``. A kill at any point leaves ``path`` either as it was or complete; the temp file
+    is removed on any error (a SIGKILL can leave one ``.<name>.*.tmp``, never a partial ``path``)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, temp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=TEMP_SUFFIX, dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            torch.save(obj, f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(temp, path)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(temp)
+        raise
+    with contextlib.suppress(OSError):  # the rename itself reaches the disk with the folder's entry
+        folder = os.open(path.parent, os.O_RDONLY)
+        try:
+            os.fsync(folder)
+        finally:
+            os.close(folder)
+    return path
+
+
+def load_checkpoint(path: str | os.PathLike, map_location: Any = "cpu") -> dict:
+    """A checkpoint's dict, read with ``weights_only=True``.
+
+    Raises:
+        FileNotFoundError: ``path`` does not exist.
+        CheckpointError: one line naming ``path``: refused (it holds objects other than tensors and plain
+            values, which could run code), or not readable (empty, truncated, corrupt, not a dict).
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"checkpoint {str(path)!r} does not exist")
+    size = path.stat().st_size
+    if size == 0:
+        raise CheckpointError(f"checkpoint {str(path)!r} is empty (0 bytes): an interrupted copy?")
+    try:
+        state = torch.load(path, map_location=map_location, weights_only=True)
+    except Exception as error:  # any failure to read a user's file is the file's fault, said in one line
+        if "unsupported global" in str(error).lower():  # a pickled callable: what a crafted file runs
+            raise CheckpointError(
+                f"checkpoint {str(path)!r} refused: it holds objects other than tensors and plain values "
+                "(loading it could run code); only checkpoints written by ssdm are read"
+            ) from None
+        reason = (str(error).strip().splitlines() or [type(error).__name__])[0][:120]
+        raise CheckpointError(
+            f"checkpoint {str(path)!r} ({size} bytes) is not readable: truncated or corrupt ({reason})"
+        ) from None
+    if not isinstance(state, dict) or "state_dict" not in state:
+        raise CheckpointError(f"checkpoint {str(path)!r} is not an ssdm checkpoint (no state_dict)")
+    return state
+
+
+class AtomicCheckpointIO(TorchCheckpointIO):
+    """Lightning's checkpoint I/O with :func:`atomic_save` and :func:`load_checkpoint` (``weights_only``)."""
+
+    def save_checkpoint(self, checkpoint: dict[str, Any], path: Any, storage_options: Optional[Any] = None) -> None:
+        if storage_options is not None:
+            return super().save_checkpoint(checkpoint, path, storage_options)
+        atomic_save(checkpoint, path)
+
+    def load_checkpoint(
+        self, path: Any, map_location: Optional[Callable] = lambda storage, loc: storage, weights_only: Optional[bool] = None
+    ) -> dict[str, Any]:
+        return load_checkpoint(path, map_location)
 
 
 class SSDMCheckpoint(ModelCheckpoint):
-    """``ModelCheckpoint`` whose ``last.ckpt`` always holds the final step of a fit.
+    """``ModelCheckpoint`` whose ``last.ckpt`` always holds the final step of a fit, written atomically.
 
     Lightning's own saves every ``every_n_train_steps`` (or epochs), and at the end of training only when
-    nothing was saved at all, so the steps after the last multiple were lost. Writes are Lightning's atomic
-    ones (a temporary file moved into place), so a kill never leaves a half-written checkpoint.
+    nothing was saved at all, so the steps after the last multiple were lost. Here ``last.ckpt`` is also
+    written at the end of training, and when Ctrl-C or SIGTERM asks the run to stop: the signal is noted, the
+    step in progress finishes, ``last.ckpt`` is saved, and :class:`~ssdm_lightning.interrupts.StopRequested`
+    ends the run (the ``ssdm`` command exits 130 / 143). A run that fails (a non-finite loss) saves nothing:
+    the last good checkpoint stays.
     """
+
+    def setup(self, trainer: L.Trainer, pl_module: L.LightningModule, stage: str) -> None:
+        super().setup(trainer, pl_module, stage)
+        if type(trainer.strategy.checkpoint_io) is TorchCheckpointIO:
+            trainer.strategy.checkpoint_io = AtomicCheckpointIO()
+
+    def on_train_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
+        interrupts.defer(True)
+
+    def on_train_batch_end(self, trainer: L.Trainer, pl_module: L.LightningModule, outputs, batch, batch_idx: int) -> None:
+        super().on_train_batch_end(trainer, pl_module, outputs, batch, batch_idx)
+        self._stop_if_asked(trainer)
+
+    def on_validation_batch_end(self, trainer: L.Trainer, pl_module: L.LightningModule, outputs, batch, batch_idx: int,
+                                dataloader_idx: int = 0) -> None:
+        if trainer.training or trainer.state.fn == "fit":
+            self._stop_if_asked(trainer)
+
+    def _save_now(self, trainer: L.Trainer) -> str | None:
+        """Save ``last.ckpt`` at the current step (nothing before the first step); its path, or None."""
+        if not self.save_last or trainer.global_step == 0 or trainer.sanity_checking:
+            return None
+        if self._last_global_step_saved != trainer.global_step:
+            self._save_last_checkpoint(trainer, self._monitor_candidates(trainer))
+        return self.last_model_path or None
+
+    def _stop_if_asked(self, trainer: L.Trainer) -> None:
+        signum = interrupts.received()
+        if signum is None:
+            return
+        saved = self._save_now(trainer)
+        raise interrupts.StopRequested(signum, trainer.global_step, saved)
+
+    def on_exception(self, trainer: L.Trainer, pl_module: L.LightningModule, exception: BaseException) -> None:
+        # Lightning's own SIGTERM stop (between steps, where the weights are consistent) saves too
+        if isinstance(exception, SIGTERMException):
+            self._save_now(trainer)
 
     def on_train_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
         if self.save_last and not self._should_skip_saving_checkpoint(trainer):
             self._save_last_checkpoint(trainer, self._monitor_candidates(trainer))
         else:
             super().on_train_end(trainer, pl_module)
+
+    def teardown(self, trainer: L.Trainer, pl_module: L.LightningModule, stage: str) -> None:
+        interrupts.defer(False)
+        super().teardown(trainer, pl_module, stage)
