@@ -16,7 +16,18 @@ from .module import pair_images
 from .progress import say
 from .metrics import BadPixelRate, wta_disparity
 
-__all__ = ["WTAComparison", "evaluate_wta"]
+__all__ = ["WTAComparison", "evaluate_wta", "starting_point"]
+
+
+def starting_point(hparams, ckpt_path: str | None) -> str:
+    """The label of the network a fit starts from. Lightning restores a checkpoint's weights before
+    ``on_fit_start`` but its step only after, so ``global_step == 0`` cannot tell a fresh network from a
+    resumed one: the checkpoint path and ``pretrained`` can."""
+    if ckpt_path:
+        return f"{hparams.net} at resume ({Path(ckpt_path).name})"
+    if hparams.get("pretrained"):
+        return f"{hparams.net} pretrained ({hparams.pretrained})"
+    return f"{hparams.net} untrained"
 
 
 @torch.no_grad()
@@ -61,7 +72,7 @@ class WTAComparison(L.Callback):
         if trainer.global_rank != 0 or self._loader(trainer) is None:
             return
         hp = pl_module.hparams
-        self.results = {f"{hp.net} untrained" if trainer.global_step == 0 else f"{hp.net} at resume": evaluate_wta(
+        self.results = {starting_point(hp, trainer.ckpt_path): evaluate_wta(
             pl_module.metric, self._loader(trainer), hp.wta_threshold, pl_module.device)}
         for name in self.baselines:
             baseline = zoo.get_model(name, preset=hp.preset).to(pl_module.device)

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import inspect
 import logging
+import math
 from pathlib import Path
 
 import lightning as L
@@ -12,21 +14,41 @@ from torch import nn
 import zoo
 from datamodules.lines import batch_lines, line_groups
 
+from .checkpoint import load_checkpoint
 from .metrics import StereoMetrics, bad_pixel_rate, wta_disparity
 from .pipeline import PipelineWorkspace, load_pipeline_config, run_pipeline
 from .report import ResultsTable
-from .strategies import StrategyOutput, get_strategy, list_strategies
+from .strategies import STRATEGIES, StrategyOutput, get_strategy, list_strategies
 
 # zoo models whose similarity lies in [0, 1] like MC-CNN's (cos + 1) / 2
 UNIT_SIMILARITY_MODELS = ("mccnn_fst", "mccnn_acrt", "siamese_unshared")
 
-__all__ = ["SSDMModule", "CheckpointMismatchError", "ConfigurationError", "ARCHITECTURE_KEYS", "pair_images", "metric_from_checkpoint"]
+__all__ = [
+    "SSDMModule",
+    "CheckpointMismatchError",
+    "ConfigurationError",
+    "NonFiniteError",
+    "ARCHITECTURE_KEYS",
+    "STRATEGY_ARGUMENTS",
+    "pair_images",
+    "metric_from_checkpoint",
+]
 
 log = logging.getLogger(__name__)
 
 
 # the hyper-parameters that define the network: a checkpoint's weights fit only these
 ARCHITECTURE_KEYS = ("net", "preset")
+
+# the module's arguments that belong to one strategy or another, with their defaults
+STRATEGY_ARGUMENTS = {
+    "margin": 0.2,
+    "suppression_radius": 2,
+    "occlusion_length": 1,
+    "positive_offset": 1.0,
+    "negative_low": 4.0,
+    "negative_high": 10.0,
+}
 
 
 def pair_images(batch: dict) -> tuple[torch.Tensor, torch.Tensor, int]:
@@ -39,8 +61,12 @@ def pair_images(batch: dict) -> tuple[torch.Tensor, torch.Tensor, int]:
 
 
 def metric_from_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") -> zoo.StereoMetric:
-    """The trained zoo metric of an ``ssdm fit`` checkpoint, in eval mode, without Lightning's loop."""
-    state = torch.load(path, map_location=map_location, weights_only=False)
+    """The trained zoo metric of an ``ssdm fit`` checkpoint, in eval mode, without Lightning's loop.
+
+    The file is read with ``weights_only=True`` (:func:`~ssdm_lightning.checkpoint.load_checkpoint`): a
+    checkpoint holding code is refused with a :class:`~ssdm_lightning.checkpoint.CheckpointError`.
+    """
+    state = load_checkpoint(path, map_location=map_location)
     hp = state["hyper_parameters"]
     metric = zoo.get_model(hp["net"], preset=hp["preset"])
     prefix = "metric."
@@ -54,6 +80,24 @@ class ConfigurationError(ValueError):
 
 class CheckpointMismatchError(ConfigurationError):
     """A checkpoint whose architecture differs from the configured one."""
+
+
+class NonFiniteError(FloatingPointError):
+    """Training met a non-finite descriptor, similarity, loss or gradient; the weights were not updated."""
+
+
+def check_strategy_arguments(strategy: str, values: dict) -> None:
+    """Raise :class:`ConfigurationError` for an argument set away from its default that ``strategy`` does not
+    take (it would be ignored silently), naming the ones it takes."""
+    if strategy not in STRATEGIES:
+        raise ConfigurationError(f"unknown strategy {strategy!r}; valid: {', '.join(list_strategies())}")
+    accepted = set(inspect.signature(STRATEGIES[strategy].__init__).parameters) & set(STRATEGY_ARGUMENTS)
+    ignored = [k for k, default in STRATEGY_ARGUMENTS.items() if k not in accepted and values.get(k, default) != default]
+    if ignored:
+        raise ConfigurationError(
+            f"strategy {strategy!r} does not take {', '.join(f'model.{k}={values[k]!r}' for k in ignored)}; "
+            f"it takes: {', '.join(sorted(accepted)) or 'none of the strategy arguments'}"
+        )
 
 
 class SSDMModule(L.LightningModule):
@@ -100,9 +144,16 @@ class SSDMModule(L.LightningModule):
     ) -> None:
         super().__init__()
         self.save_hyperparameters()
-        if strategy not in list_strategies():
-            raise ValueError(f"unknown strategy {strategy!r}; valid: {', '.join(list_strategies())}")
-        self.metric = zoo.get_model(net, preset=preset)
+        check_strategy_arguments(strategy, dict(
+            margin=margin, suppression_radius=suppression_radius, occlusion_length=occlusion_length,
+            positive_offset=positive_offset, negative_low=negative_low, negative_high=negative_high,
+        ))
+        if isinstance(lr, bool) or not isinstance(lr, (int, float)) or not math.isfinite(lr) or lr <= 0:
+            raise ConfigurationError(f"model.lr must be a finite number > 0, got {lr!r}")
+        try:
+            self.metric = zoo.get_model(net, preset=preset)
+        except (ValueError, TypeError) as error:  # an unknown net or preset: the message lists the valid ones
+            raise ConfigurationError(f"model.net {net!r}, model.preset {preset!r}: {error}") from None
         self.strategy = get_strategy(
             strategy,
             margin=margin,
@@ -118,7 +169,10 @@ class SSDMModule(L.LightningModule):
         self.pipeline_workspace = PipelineWorkspace()  # scratch volumes reused over a loop of images
         if pipeline is not None:
             kind = "cosine01" if net in UNIT_SIMILARITY_MODELS else "negate"
-            self.pipeline_config = load_pipeline_config(pipeline, similarity=kind)
+            try:
+                self.pipeline_config = load_pipeline_config(pipeline, similarity=kind)
+            except (ValueError, OSError) as error:
+                raise ConfigurationError(f"model.pipeline {pipeline!r}: {error}") from None
         self.eval_metrics = nn.ModuleDict(
             {f"{stage}_{source}": StereoMetrics(stage, source) for stage in ("val", "test") for source in ("wta", "pipeline")}
         )
@@ -143,6 +197,11 @@ class SSDMModule(L.LightningModule):
             # weights are read here, not in __init__; a --ckpt_path checkpoint is restored after setup
             self.metric.load_state_dict(zoo.pretrained(self.hparams.pretrained).state_dict())
             self._pretrained_loaded = True
+        self.check_setup(stage)
+
+    def check_setup(self, stage: str) -> None:
+        """Raise :class:`ConfigurationError` for a configuration that cannot run ``stage`` (no file is read:
+        the CLI calls it before it writes a run folder)."""
         if stage == "fit" and not self.metric.trainable:
             raise ConfigurationError(
                 f"model {self.hparams.net!r} has no parameters to train; evaluate it with `ssdm test` instead"
@@ -169,7 +228,13 @@ class SSDMModule(L.LightningModule):
         return torch.optim.Adam(self.metric.parameters(), lr=self.hparams.lr)
 
     # -- training -------------------------------------------------------------------------------------
-    def _group_loss(self, group: dict) -> tuple[StrategyOutput, torch.Tensor]:
+    @staticmethod
+    def _non_finite(named: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        """One bool per quantity: holds a NaN or +inf (the bands' -inf marks cells outside the band, which the
+        strategies mask; a NaN similarity would be masked the same way and train to a silent loss of 0)."""
+        return {name: (torch.isnan(t) | torch.isposinf(t)).any() for name, t in named.items()}
+
+    def _group_loss(self, group: dict, checks: dict[str, torch.Tensor] | None = None) -> tuple[StrategyOutput, torch.Tensor]:
         """The strategy's output on one group of line blocks (one pair), and its ``S(r, +)`` band.
 
         With a strategy that selects its cells (all of this package's), the bands are computed without
@@ -196,9 +261,13 @@ class SSDMModule(L.LightningModule):
             disparity, valid = group["disparity"], group["valid"]
         pairs = {"ref_pos": ("ref", "pos"), "ref_neg": ("ref", "neg"), "neg_pos": ("neg", "pos")}
         names = list(pairs) if strategy.needs_negatives else ["ref_pos"]
+        if checks is not None:
+            checks.update(self._non_finite({f"descriptors ({k})": v.detach() for k, v in descriptors.items()}))
         if getattr(strategy, "selects", False):
             with torch.no_grad():
                 bands = [metric.similarity(descriptors[a], descriptors[b], max_disparity) for a, b in map(pairs.get, names)]
+            if checks is not None:
+                checks.update(self._non_finite({f"similarities ({n})": b for n, b in zip(names, bands)}))
             terms = strategy.select(*bands, disparity=disparity, valid=valid)
 
             def read(band: str, line: torch.Tensor, i: torch.Tensor, d: torch.Tensor) -> torch.Tensor:
@@ -207,6 +276,8 @@ class SSDMModule(L.LightningModule):
 
             return terms.loss(read), bands[0]
         bands = [metric.similarity(descriptors[a], descriptors[b], max_disparity) for a, b in map(pairs.get, names)]
+        if checks is not None:
+            checks.update(self._non_finite({f"similarities ({n})": b.detach() for n, b in zip(names, bands)}))
         bands += [None] * (3 - len(bands))
         return strategy(*bands, disparity=disparity, valid=valid), bands[0]
 
@@ -217,27 +288,58 @@ class SSDMModule(L.LightningModule):
         total = batch_lines(groups)
         loss = None
         diagnostics: dict[str, torch.Tensor] = {}
+        checked: list[tuple[dict, dict[str, torch.Tensor]]] = []
         for group in groups:
-            out, sim_ref_pos = self._group_loss(group)
+            checks: dict[str, torch.Tensor] = {}
+            out, sim_ref_pos = self._group_loss(group, checks)
+            checked.append((group, checks))
             share = group["rows"].numel() / total
             loss = out.loss * share if loss is None else loss + out.loss * share
             for name, value in out.diagnostics.items():
                 if isinstance(value, torch.Tensor) and value.dim() == 0:
                     diagnostics[name] = diagnostics.get(name, 0.0) + value.detach().float() * share
             last = (group, out, sim_ref_pos)
-        if not torch.isfinite(loss):
-            # stop before the optimizer step corrupts the weights
-            group = last[0]
-            raise FloatingPointError(
-                f"non-finite loss {loss.item()} at global step {self.global_step} (batch {batch_idx}, "
-                f"pair index {int(group.get('pair_index', -1))}, rows {group['rows'][:8].tolist()}...)"
-            )
+        self._stop_if_non_finite(loss, checked, batch_idx)
         self.log("train/loss", loss, prog_bar=True, batch_size=total)
         for name, value in diagnostics.items():
             self.log(f"train/{name}", value, batch_size=total)
         _, out, sim_ref_pos = last
         self.last_train_output = {"sim_ref_pos": sim_ref_pos.detach(), "diagnostics": out.diagnostics}
         return loss
+
+    def _stop_if_non_finite(self, loss: torch.Tensor, checked: list[tuple[dict, dict[str, torch.Tensor]]],
+                            batch_idx: int) -> None:
+        """Raise :class:`NonFiniteError` naming the step, the pair and the first non-finite quantity, before
+        the optimizer step could spread it into the weights (one device sync per step when all is finite)."""
+        flags = [flag for _, checks in checked for flag in checks.values()] + [~torch.isfinite(loss.detach())]
+        if not bool(torch.stack(flags).any()):
+            return
+        group, what = checked[-1][0], f"loss {loss.item()}"
+        for candidate, checks in checked:
+            bad = [name for name, flag in checks.items() if bool(flag)]
+            if bad:
+                group, what = candidate, bad[0]
+                break
+        raise NonFiniteError(
+            f"non-finite {what} at global step {self.global_step} (batch {batch_idx}, pair index "
+            f"{int(group.get('pair_index', -1))}, rows {group['rows'][:8].tolist()}...); training stopped before "
+            "the weights changed, the last checkpoint is kept: lower --model.lr"
+        )
+
+    def on_before_optimizer_step(self, optimizer: torch.optim.Optimizer) -> None:
+        # a NaN gradient would turn every weight to NaN in this step; with fp16's loss scaling an inf gradient
+        # is expected (the scaler skips that step), so only then is the check left to the scaler
+        if getattr(self.trainer.precision_plugin, "scaler", None) is not None:
+            return
+        grads = [p.grad.detach() for p in self.metric.parameters() if p.grad is not None]
+        if not grads:
+            return
+        norm = torch.linalg.vector_norm(torch.stack([torch.linalg.vector_norm(g.float()) for g in grads]))
+        if not bool(torch.isfinite(norm)):
+            raise NonFiniteError(
+                f"non-finite gradient norm {norm.item()} at global step {self.global_step}; training stopped "
+                "before the weights changed, the last checkpoint is kept: lower --model.lr"
+            )
 
     # -- evaluation -----------------------------------------------------------------------------------
     def forward(self, left: torch.Tensor, right: torch.Tensor, max_disparity: int) -> torch.Tensor:
