@@ -49,7 +49,7 @@ def newest_step(cwd: Path) -> int:
 
 def last_weights(cwd: Path) -> tuple[int, dict[str, torch.Tensor]]:
     last = max(cwd.glob("runs/ssdm/version_*/checkpoints/last.ckpt"), key=lambda p: p.stat().st_mtime)
-    state = torch.load(last, map_location="cpu", weights_only=False)
+    state = torch.load(last, map_location="cpu", weights_only=True)
     return state["global_step"], {k: v for k, v in state["state_dict"].items() if k.startswith("metric.")}
 
 

@@ -122,7 +122,7 @@ def train(row: str, data_root: Path, minutes: float, out: Path, precision: str =
     if proc.returncode != 0:
         raise RuntimeError(f"training {row} failed; see {out / f'{row}.log'}")
     ckpt = max((out / "runs" / row).glob("version_*/checkpoints/last.ckpt"), key=lambda p: p.stat().st_mtime)
-    state = torch.load(ckpt, map_location="cpu", weights_only=False)
+    state = torch.load(ckpt, map_location="cpu", weights_only=True)
     trained_on = [line.split("train: ", 1)[1] for line in proc.stdout.splitlines() if line.startswith("[ssdm] train: ")]
     return ckpt, {"steps": int(state["global_step"]), "seconds": round(time.time() - start, 1),
                   "hparams": {k: v for k, v in state["hyper_parameters"].items() if not k.startswith("_")},

@@ -16,23 +16,32 @@ import sys
 from pathlib import Path
 from typing import Optional, Sequence
 
-import torch
-
+from lightning.pytorch.callbacks import ModelCheckpoint
 from lightning.pytorch.cli import LightningArgumentParser, LightningCLI, SaveConfigCallback
+from lightning.pytorch.utilities.exceptions import SIGTERMException
 
 import datamodules
 import zoo
-from datamodules import DATAMODULES, DatasetNotFoundError, StereoDataModule
+from datamodules import DATAMODULES, DataError, DatasetNotFoundError, StereoDataModule
 
+from . import interrupts
 from .callbacks import SimilarityMatrixLogger
-from .checkpoint import SSDMCheckpoint
+from .checkpoint import CheckpointError, SSDMCheckpoint, load_checkpoint
 from .comparison import WTAComparison
-from .module import ARCHITECTURE_KEYS, ConfigurationError, SSDMModule
+from .module import ARCHITECTURE_KEYS, ConfigurationError, NonFiniteError, SSDMModule
 from .progress import LinesPerSecond, PrecisionCheck, RunInfo
 from .strategies import list_strategies
-from .writers import DisparityWriter
+from .writers import FORMATS, DisparityWriter
 
-__all__ = ["main", "build_cli", "find_last_checkpoint", "expand_short_forms", "SSDMCLI", "ShortFormError"]
+__all__ = [
+    "main",
+    "console_main",
+    "build_cli",
+    "find_last_checkpoint",
+    "expand_short_forms",
+    "SSDMCLI",
+    "ShortFormError",
+]
 
 SUBCOMMANDS = ("fit", "validate", "test", "predict")
 CHECKPOINT_KEYWORDS = ("last", "best", "hpc", "registry")
@@ -104,14 +113,17 @@ def expand_short_forms(argv: Sequence[str]) -> list[str]:
 
 
 def _check_paths(argv: Sequence[str]) -> None:
-    """Fail fast, in one line, on a config file or checkpoint that does not exist."""
+    """Fail fast, in one line, on a config file or checkpoint that does not exist, or an unknown output format."""
     for k, arg in enumerate(argv):
         option, eq, value = arg.partition("=")
-        if option not in ("--config", "-c", "--ckpt_path"):
+        if option not in ("--config", "-c", "--ckpt_path", "--output_format"):
             continue
         if not eq:
             value = argv[k + 1] if k + 1 < len(argv) else ""
-        if option == "--ckpt_path":
+        if option == "--output_format":
+            if value not in FORMATS:
+                raise ShortFormError(f"unknown --output_format {value!r}; valid: {', '.join(FORMATS)}")
+        elif option == "--ckpt_path":
             if value not in CHECKPOINT_KEYWORDS and not os.path.isfile(value):
                 raise ShortFormError(f"checkpoint {value!r} given to --ckpt_path does not exist")
         elif not value.lstrip().startswith(("{", "[")) and not os.path.isfile(value):
@@ -119,8 +131,12 @@ def _check_paths(argv: Sequence[str]) -> None:
 
 
 def _strip_height(net: str, preset: str) -> int:
-    """Training strips are as tall as the metric's receptive field."""
-    return zoo.get_model(net, preset=preset).receptive_field
+    """Training strips are as tall as the metric's receptive field (an unknown net or preset gets MC-CNN's 9
+    here: the module refuses it, in one line, when it is built)."""
+    try:
+        return zoo.get_model(net, preset=preset).receptive_field
+    except (ValueError, TypeError):
+        return 9
 
 
 NAMES_HELP = (
@@ -145,11 +161,50 @@ def find_last_checkpoint(runs_root: str | Path) -> Path:
     return max(candidates, key=lambda p: p.stat().st_mtime)
 
 
+def _newest_first(runs_root: Path) -> list[Path]:
+    """The checkpoints of the runs under ``runs_root``, the run with the newest checkpoint first; in a run
+    ``last.ckpt`` first, then the periodic ones, newest first (temp files of unfinished writes are skipped)."""
+    runs = []
+    for run in Path(runs_root).glob("version_*"):
+        files = [p for p in (run / "checkpoints").glob("*.ckpt") if not p.name.startswith(".")]
+        if files:
+            files.sort(key=lambda p: (p.name == "last.ckpt", p.stat().st_mtime, p.name), reverse=True)
+            runs.append((max(p.stat().st_mtime for p in files), files))
+    runs.sort(key=lambda item: item[0], reverse=True)
+    return [path for _, files in runs for path in files]
+
+
+def find_loadable_checkpoint(runs_root: str | Path) -> tuple[Path, dict, list[tuple[Path, str]]]:
+    """The newest checkpoint under ``runs_root`` that loads: ``(path, its dict, [(skipped path, why)])``.
+
+    A kill can leave the newest run without a readable ``last.ckpt`` (an interrupted copy, a full disk);
+    an older ``stepNNNNNN.ckpt`` of that run, or an earlier run's, is then the one to resume.
+
+    Raises:
+        LastCheckpointNotFoundError: naming the folder, when none loads.
+    """
+    skipped: list[tuple[Path, str]] = []
+    for path in _newest_first(Path(runs_root)):
+        try:
+            return path, load_checkpoint(path), skipped
+        except (CheckpointError, OSError) as error:
+            skipped.append((path, str(error)))
+    if skipped:
+        raise LastCheckpointNotFoundError(
+            f"--ckpt_path last: no checkpoint under {runs_root} loads ({len(skipped)} tried; the newest: {skipped[0][1]})"
+        )
+    raise LastCheckpointNotFoundError(f"--ckpt_path last: no run under {runs_root} has a checkpoint")
+
+
 class RunConfigSaver(SaveConfigCallback):
     """Saves the run's config; without a logger (no run folder of its own) as ``config-2.yaml``,
     ``config-3.yaml``... beside earlier ones instead of refusing to start."""
 
     def setup(self, trainer, pl_module, stage: str) -> None:
+        # the module's own checks first: a configuration it refuses leaves no run folder behind
+        check = getattr(pl_module, "check_setup", None)
+        if callable(check):
+            check(stage)
         if trainer.logger is None:
             folder = Path(trainer.log_dir or trainer.default_root_dir)
             name, k = self.config_filename, 1
@@ -189,15 +244,38 @@ class SSDMCLI(LightningCLI):
         config = self.config[self.config.subcommand]
         ckpt_path = config.get("ckpt_path")
         if ckpt_path == "last":
-            config["ckpt_path"] = ckpt_path = str(find_last_checkpoint(self._runs_root(config)))
-            print(f"[ssdm] --ckpt_path last: {ckpt_path}")
+            path, saved, skipped = find_loadable_checkpoint(self._runs_root(config))
+            config["ckpt_path"] = ckpt_path = str(path)
+            if skipped:
+                print(f"[ssdm] --ckpt_path last: {skipped[0][0]} does not load; using {ckpt_path}, the newest "
+                      f"checkpoint that does ({len(skipped)} skipped)")
+            else:
+                print(f"[ssdm] --ckpt_path last: {ckpt_path}")
+            hp = saved.get("hyper_parameters", {})
+            other = [k for k in ARCHITECTURE_KEYS if k in hp and config["model"].get(k) != hp[k]]
+            if other:
+                # "last" means the newest run; when that is another experiment, resuming it under this
+                # run's arguments would be a surprise: the user names it
+                raise ConfigurationError(
+                    f"--ckpt_path last: the newest checkpoint {ckpt_path} is "
+                    + ", ".join(f"{k}={hp[k]!r}" for k in other) + ", this run has "
+                    + ", ".join(f"{k}={config['model'].get(k)!r}" for k in other)
+                    + "; pass its path to --ckpt_path to use it anyway"
+                )
+            return
         if not ckpt_path or not Path(ckpt_path).is_file():
             return
-        saved = torch.load(ckpt_path, weights_only=True, map_location="cpu").get("hyper_parameters", {})
+        saved = load_checkpoint(ckpt_path).get("hyper_parameters", {})
         for key in ARCHITECTURE_KEYS:
             if key in saved and config["model"].get(key) != saved[key]:
                 print(f"[ssdm] {ckpt_path} holds model.{key}={saved[key]!r}; using it instead of {config['model'].get(key)!r}")
                 config["model"][key] = saved[key]
+
+    def _instantiate_trainer(self, config: dict, callbacks: list):
+        # --trainer.enable_checkpointing false: Lightning refuses a ModelCheckpoint among the callbacks
+        if config.get("enable_checkpointing") is False:
+            callbacks = [c for c in callbacks if not isinstance(c, ModelCheckpoint)]
+        return super()._instantiate_trainer(config, callbacks)
 
     def before_predict(self) -> None:
         config = self.config_init["predict"]
@@ -210,7 +288,8 @@ class SSDMCLI(LightningCLI):
         )
         if writer.save_cost_volume:
             self.model.hparams.keep_cost_volume = True
-        self.trainer.callbacks.append(writer)
+        # first, so that an existing output stops the run before the config saver writes a run folder
+        self.trainer.callbacks.insert(0, writer)
         print(f"[ssdm] predictions go to {Path(output_dir).resolve()}")
 
     def add_arguments_to_parser(self, parser: LightningArgumentParser) -> None:
@@ -240,7 +319,16 @@ class SSDMCLI(LightningCLI):
         )
 
 
-USER_ERRORS = (ConfigurationError, DatasetNotFoundError, LastCheckpointNotFoundError)
+# the user's input is at fault: one line naming it, exit status 1, no traceback (SSDM_DEBUG=1 shows it)
+USER_ERRORS = (
+    ConfigurationError,
+    DatasetNotFoundError,
+    LastCheckpointNotFoundError,
+    DataError,
+    CheckpointError,
+    NonFiniteError,
+    FileExistsError,
+)
 
 
 def build_cli(argv: Sequence[str], run: bool = True) -> SSDMCLI:
@@ -265,7 +353,11 @@ def build_cli(argv: Sequence[str], run: bool = True) -> SSDMCLI:
 
 
 def main(args: Sequence[str] | None = None) -> SSDMCLI:
-    """Run the ``ssdm`` command on ``args`` (default: ``sys.argv[1:]``); returns the finished CLI."""
+    """Run the ``ssdm`` command on ``args`` (default: ``sys.argv[1:]``); returns the finished CLI.
+
+    Raises:
+        SystemExit: 2 for a bad argument, 1 for a user error (one line ``ssdm: error: ...`` on stderr).
+    """
     argv = list(sys.argv[1:] if args is None else args)
     try:
         _check_paths(argv)
@@ -276,12 +368,44 @@ def main(args: Sequence[str] | None = None) -> SSDMCLI:
     try:
         return build_cli(argv)
     except USER_ERRORS as err:
-        # the user's input is at fault: one line naming it, no traceback wall (SSDM_DEBUG=1 shows it)
         if os.environ.get("SSDM_DEBUG"):
             raise
-        print(f"ssdm: error: {err}", file=sys.stderr)
+        print(f"ssdm: error: {_one_line(err)}", file=sys.stderr)
         raise SystemExit(1) from None
 
 
+def _one_line(error: BaseException) -> str:
+    """The message of ``error`` on one line (some name a layout on the following lines: kept, joined)."""
+    return " ".join(line.strip() for line in str(error).splitlines() if line.strip()) or type(error).__name__
+
+
+def console_main() -> int:
+    """The installed ``ssdm`` command: :func:`main` with exit statuses a script can trust.
+
+    0 on success (nothing printed beyond the run's own lines), 1 for a user error, 2 for a bad argument,
+    130 after Ctrl-C and 143 after SIGTERM (a fit saves ``last.ckpt`` at the step boundary first).
+    """
+    interrupts.install()
+    try:
+        main()
+    except SystemExit as exit_:
+        code = exit_.code
+        if isinstance(exit_, SIGTERMException) or interrupts.received() is not None:
+            # Lightning ends an interrupted run with exit(1) (Ctrl-C) or SIGTERMException (exit code None)
+            print(f"ssdm: interrupted ({'SIGTERM' if interrupts.exit_status() == 143 else 'Ctrl-C'})", file=sys.stderr)
+            return interrupts.exit_status(143 if isinstance(exit_, SIGTERMException) else 1)
+        if code is None or isinstance(code, int):
+            return code or 0
+        print(code, file=sys.stderr)  # a message given to exit()
+        return 1
+    except interrupts.StopRequested as stop:
+        print(f"ssdm: {stop}", file=sys.stderr)
+        return interrupts.EXIT_STATUS.get(stop.signum, 1)
+    except KeyboardInterrupt:
+        print("ssdm: interrupted", file=sys.stderr)
+        return interrupts.exit_status(130)
+    return 0
+
+
 if __name__ == "__main__":  # pragma: no cover
-    main()
+    sys.exit(console_main())

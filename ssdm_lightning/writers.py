@@ -76,6 +76,8 @@ class DisparityWriter(BasePredictionWriter):
     def check_output_dir(self) -> Path:
         """Resolve ``output_dir``; ValueError when it lies inside a forbidden root."""
         out = Path(self.output_dir).expanduser().resolve()
+        if out.exists() and not out.is_dir():
+            raise FileExistsError(f"output_dir {out} is a file, not a folder; give a folder for the predictions")
         for root in self.forbidden_roots:
             root_path = Path(root).expanduser().resolve()
             if out == root_path or root_path in out.parents:
@@ -91,6 +93,13 @@ class DisparityWriter(BasePredictionWriter):
         if root is not None and str(root) not in self.forbidden_roots:
             self.forbidden_roots.append(str(root))
         self.check_output_dir()
+        pairs = getattr(getattr(trainer, "datamodule", None), "pairs", None)
+        if stage == "predict" and not self.overwrite and callable(pairs):
+            # before any prediction (and before the run folder): the first output that exists stops the run
+            for pair in pairs("predict"):
+                for path in self.paths_for(pair.name, with_cost=self.save_cost_volume).values():
+                    if path.exists():
+                        raise FileExistsError(f"{path} exists; pass --overwrite true to replace it")
 
     def _format_for(self, name: str) -> str:
         if self.format != "auto":
