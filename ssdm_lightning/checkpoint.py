@@ -16,6 +16,7 @@ from __future__ import annotations
 import contextlib
 import os
 import tempfile
+import warnings
 from pathlib import Path
 from typing import Any, Callable, Optional
 
@@ -85,7 +86,9 @@ def load_checkpoint(path: str | os.PathLike, map_location: Any = "cpu") -> dict:
     if size == 0:
         raise CheckpointError(f"checkpoint {str(path)!r} is empty (0 bytes): an interrupted copy?")
     try:
-        state = torch.load(path, map_location=map_location, weights_only=True)
+        with warnings.catch_warnings():  # torch warns about pickle protocols on stderr: the error says it all
+            warnings.simplefilter("ignore")
+            state = torch.load(path, map_location=map_location, weights_only=True)
     except Exception as error:  # any failure to read a user's file is the file's fault, said in one line
         if "unsupported global" in str(error).lower():  # a pickled callable: what a crafted file runs
             raise CheckpointError(

@@ -277,7 +277,23 @@ class SSDMCLI(LightningCLI):
             callbacks = [c for c in callbacks if not isinstance(c, ModelCheckpoint)]
         return super()._instantiate_trainer(config, callbacks)
 
+    def _check_before_run(self, stage: str) -> None:
+        """The datamodule's checks (files, headers, settings) and the module's, before Lightning runs: it makes
+        the logger's run folder before it calls ``datamodule.setup``, so a refused input would leave one."""
+        self.datamodule.setup(stage)
+        self.model.check_setup(stage, self.datamodule)
+
+    def before_fit(self) -> None:
+        self._check_before_run("fit")
+
+    def before_validate(self) -> None:
+        self._check_before_run("validate")
+
+    def before_test(self) -> None:
+        self._check_before_run("test")
+
     def before_predict(self) -> None:
+        self._check_before_run("predict")
         config = self.config_init["predict"]
         output_dir = config.get("output_dir") or str(Path(self.trainer.log_dir) / "predictions")
         writer = DisparityWriter(
@@ -288,8 +304,8 @@ class SSDMCLI(LightningCLI):
         )
         if writer.save_cost_volume:
             self.model.hparams.keep_cost_volume = True
-        # first, so that an existing output stops the run before the config saver writes a run folder
-        self.trainer.callbacks.insert(0, writer)
+        writer.check_outputs(self.datamodule, "predict")  # an existing output stops the run before it starts
+        self.trainer.callbacks.append(writer)
         print(f"[ssdm] predictions go to {Path(output_dir).resolve()}")
 
     def add_arguments_to_parser(self, parser: LightningArgumentParser) -> None:
@@ -367,11 +383,24 @@ def main(args: Sequence[str] | None = None) -> SSDMCLI:
         raise SystemExit(2) from None
     try:
         return build_cli(argv)
-    except USER_ERRORS as err:
-        if os.environ.get("SSDM_DEBUG"):
+    except Exception as err:
+        user_error = _user_error(err)
+        if user_error is None or os.environ.get("SSDM_DEBUG"):
             raise
-        print(f"ssdm: error: {_one_line(err)}", file=sys.stderr)
+        print(f"ssdm: error: {_one_line(user_error)}", file=sys.stderr)
         raise SystemExit(1) from None
+
+
+def _user_error(error: BaseException | None) -> BaseException | None:
+    """The user error behind ``error``: itself, or the one it was raised from (jsonargparse re-raises an
+    error of a class's ``__init__`` inside its own "Does not validate against any of the Union subtypes")."""
+    seen: set[int] = set()
+    while error is not None and id(error) not in seen:
+        if isinstance(error, USER_ERRORS):
+            return error
+        seen.add(id(error))
+        error = error.__cause__ or error.__context__
+    return None
 
 
 def _one_line(error: BaseException) -> str:

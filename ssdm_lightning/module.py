@@ -199,14 +199,15 @@ class SSDMModule(L.LightningModule):
             self._pretrained_loaded = True
         self.check_setup(stage)
 
-    def check_setup(self, stage: str) -> None:
+    def check_setup(self, stage: str, datamodule=None) -> None:
         """Raise :class:`ConfigurationError` for a configuration that cannot run ``stage`` (no file is read:
-        the CLI calls it before it writes a run folder)."""
+        the CLI calls it before it writes a run folder); ``datamodule`` defaults to the trainer's."""
         if stage == "fit" and not self.metric.trainable:
             raise ConfigurationError(
                 f"model {self.hparams.net!r} has no parameters to train; evaluate it with `ssdm test` instead"
             )
-        datamodule = getattr(self.trainer, "datamodule", None) if self._trainer is not None else None
+        if datamodule is None and self._trainer is not None:
+            datamodule = getattr(self.trainer, "datamodule", None)
         strip = getattr(datamodule, "strip_height", None)
         if stage == "fit" and strip is not None and strip < self.metric.receptive_field:
             raise ConfigurationError(

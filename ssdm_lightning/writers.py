@@ -92,14 +92,19 @@ class DisparityWriter(BasePredictionWriter):
         root = getattr(getattr(trainer, "datamodule", None), "root", None)
         if root is not None and str(root) not in self.forbidden_roots:
             self.forbidden_roots.append(str(root))
+        self.check_outputs(getattr(trainer, "datamodule", None), stage)
+
+    def check_outputs(self, datamodule: Any, stage: str | None = "predict") -> None:
+        """Before any prediction: FileExistsError for ``output_dir`` that is a file, or, without ``overwrite``,
+        for the first output of the datamodule's predict pairs that exists."""
         self.check_output_dir()
-        pairs = getattr(getattr(trainer, "datamodule", None), "pairs", None)
-        if stage == "predict" and not self.overwrite and callable(pairs):
-            # before any prediction (and before the run folder): the first output that exists stops the run
-            for pair in pairs("predict"):
-                for path in self.paths_for(pair.name, with_cost=self.save_cost_volume).values():
-                    if path.exists():
-                        raise FileExistsError(f"{path} exists; pass --overwrite true to replace it")
+        pairs = getattr(datamodule, "pairs", None)
+        if stage != "predict" or self.overwrite or not callable(pairs):
+            return
+        for pair in pairs("predict"):
+            for path in self.paths_for(pair.name, with_cost=self.save_cost_volume).values():
+                if path.exists():
+                    raise FileExistsError(f"{path} exists; pass --overwrite true to replace it")
 
     def _format_for(self, name: str) -> str:
         if self.format != "auto":
