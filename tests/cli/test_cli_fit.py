@@ -56,7 +56,7 @@ def test_fit_then_test_reproduces_number(tmp_path, monkeypatch, capsys):
     assert (runs[1] / "test_results.csv").is_file() and (runs[1] / "test_results.json").is_file()
 
 
-def test_predict_writes_disparities_and_refuses_to_overwrite(tmp_path, monkeypatch):
+def test_predict_writes_disparities_and_refuses_to_overwrite(tmp_path, monkeypatch, capsys):
     from datamodules import make_synthetic_pair, read_pfm
 
     monkeypatch.chdir(tmp_path)
@@ -68,8 +68,11 @@ def test_predict_writes_disparities_and_refuses_to_overwrite(tmp_path, monkeypat
     disparity, valid = read_pfm(out / "synthetic" / "000.pfm")
     gt = make_synthetic_pair(48, 96, 16, 0)
     assert disparity.shape == gt.disparity.shape and valid.all()
-    with pytest.raises(FileExistsError, match="000"):
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as exit_info:
         main(args)
+    err = capsys.readouterr().err
+    assert exit_info.value.code == 1 and "000" in err and "exists" in err and len(err.strip().splitlines()) == 1
 
 
 def test_runs_without_logger_never_overwrite_config_or_tables(tmp_path, monkeypatch):

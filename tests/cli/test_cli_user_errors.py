@@ -1,0 +1,189 @@
+"""Bad inputs a user gives: each is one line ``ssdm: error: ...`` naming the file or value, exit status 1 (2
+for an argument the parser refuses), no traceback, and, where the headers or the arguments tell, no run folder.
+
+``BAD_INPUTS`` is the list the README's reliability section counts.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+import torch
+
+from datamodules import DataError, write_pfm
+from ssdm_lightning.cli import main
+
+
+def _folder(root: Path, fake_module) -> Path:
+    fake_module.make_folder(root, np.random.default_rng(0))
+    return root
+
+
+def _truncate(path: Path, keep: float = 0.5) -> None:
+    data = path.read_bytes()
+    path.write_bytes(data[: int(len(data) * keep)])
+
+
+def _garble_png_data(path: Path) -> None:
+    """Signature, IHDR and IEND intact, the compressed pixels replaced by noise: only decoding finds it."""
+    data = bytearray(path.read_bytes())
+    start, end = 33, len(data) - 12  # after IHDR, before IEND
+    data[start + 8 : end - 4] = np.random.default_rng(0).integers(0, 256, end - 4 - start - 8, dtype=np.uint8).tobytes()
+    path.write_bytes(bytes(data))
+
+
+def _crafted_pickle(path: Path) -> Path:
+    class Payload:
+        def __reduce__(self):
+            return (os.system, (f"touch {path.parent / 'pwned'}",))
+
+    torch.save({"state_dict": {}, "hyper_parameters": {}, "payload": Payload()}, path)  # what a .ckpt looks like
+    return path
+
+
+# (id, make(tmp, fake_module) -> argv, exit status, words the line must hold, refused before the run folder)
+FOLDER = ["--data", "stereo_folder", "--data.max_disparity", "8", "--data.lines_per_batch", "2",
+          "--data.batches_per_epoch", "1", "--trainer.max_steps", "1", "--trainer.accelerator", "cpu",
+          "--trainer.enable_progress_bar", "false", "--trainer.enable_model_summary", "false"]
+SYN = ["--data", "synthetic", "--data.lines_per_batch", "2", "--data.batches_per_epoch", "1",
+       "--trainer.max_steps", "1", "--trainer.accelerator", "cpu", "--trainer.enable_progress_bar", "false"]
+
+
+def folder_case(change, *extra: str):
+    def make(tmp: Path, fake_module) -> list[str]:
+        root = _folder(tmp / "pairs", fake_module)
+        change(root)
+        return ["fit", *FOLDER, "--data.root", str(root), "--data.disparity", "*/disp0.pfm", *extra]
+    return make
+
+
+def args_case(*argv: str):
+    return lambda tmp, fake_module: list(argv)
+
+
+def _resize(path: Path, height: int, width: int) -> None:
+    image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    cv2.imwrite(str(path), cv2.resize(image, (width, height), interpolation=cv2.INTER_NEAREST))
+
+
+def _small(root: Path) -> None:
+    for name in ("scene_a", "scene_b"):
+        for view in ("im0.png", "im1.png"):
+            _resize(root / name / view, 12, 64)
+        write_pfm(root / name / "disp0.pfm", np.ones((12, 64), np.float32))
+
+
+def _kitti_8bit(tmp: Path, fake_module) -> list[str]:
+    root = tmp / "kitti2015"
+    fake_module.make_kitti2015(root, np.random.default_rng(0))
+    gt = root / "training" / "disp_occ_0" / "000001_10.png"
+    cv2.imwrite(str(gt), (cv2.imread(str(gt), cv2.IMREAD_UNCHANGED) // 256).astype(np.uint8))
+    return ["fit", "--data", "kitti2015", "--data.root", str(root), *FOLDER[2:]]
+
+
+def _checkpoint_case(content):
+    def make(tmp: Path, fake_module) -> list[str]:
+        path = tmp / "model.ckpt"
+        content(path)
+        return ["test", *SYN, "--ckpt_path", str(path), "--trainer.logger", "false"]
+    return make
+
+
+def _truncated_checkpoint(path: Path) -> None:
+    torch.save({"state_dict": {"w": torch.zeros(1000)}, "hyper_parameters": {}}, path)
+    _truncate(path, 0.6)
+
+
+def _predict_existing(tmp: Path, fake_module) -> list[str]:
+    out = tmp / "out"
+    (out / "synthetic").mkdir(parents=True)
+    (out / "synthetic" / "001.pfm").write_bytes(b"earlier result")
+    return ["predict", "--model", "ad", *SYN, "--output_dir", str(out)]
+
+
+def _predict_into_file(tmp: Path, fake_module) -> list[str]:
+    (tmp / "out.txt").write_text("a file")
+    return ["predict", "--model", "ad", *SYN, "--output_dir", str(tmp / "out.txt")]
+
+
+def _newest_run_other_net(tmp: Path, fake_module) -> list[str]:
+    from ssdm_lightning.module import SSDMModule
+
+    folder = tmp / "runs" / "ssdm" / "version_0" / "checkpoints"
+    folder.mkdir(parents=True)
+    module = SSDMModule(net="l2_embedding")
+    torch.save({"state_dict": module.state_dict(), "hyper_parameters": dict(module.hparams)}, folder / "last.ckpt")
+    return ["test", *SYN, "--ckpt_path", "last"]
+
+
+BAD_INPUTS = [
+    ("truncated-left-png", folder_case(lambda r: _truncate(r / "scene_a" / "im0.png")), 1, ["scene_a/im0.png", "truncated PNG"], True),
+    ("garbage-png", folder_case(lambda r: (r / "scene_b" / "im1.png").write_bytes(os.urandom(300))), 1, ["scene_b/im1.png", "not a PNG"], True),
+    ("empty-png", folder_case(lambda r: (r / "scene_a" / "im1.png").write_bytes(b"")), 1, ["scene_a/im1.png", "empty file"], True),
+    ("png-garbage-pixels", folder_case(lambda r: _garble_png_data(r / "scene_a" / "im0.png")), 1, ["scene_a/im0.png", "cannot decode"], False),
+    ("left-right-size", folder_case(lambda r: _resize(r / "scene_a" / "im1.png", 40, 70)), 1, ["scene_a", "differ in size"], True),
+    ("gt-size", folder_case(lambda r: write_pfm(r / "scene_b" / "disp0.pfm", np.ones((5, 6), np.float32))), 1, ["disp0.pfm", "6x5"], True),
+    ("pfm-bad-header", folder_case(lambda r: (r / "scene_a" / "disp0.pfm").write_bytes(b"PX\n3 2\n-1\n" + bytes(24))), 1, ["disp0.pfm", "not a PFM"], True),
+    ("pfm-truncated", folder_case(lambda r: _truncate(r / "scene_a" / "disp0.pfm")), 1, ["disp0.pfm", "truncated PFM"], True),
+    ("pfm-zero-scale", folder_case(lambda r: (r / "scene_a" / "disp0.pfm").write_bytes(b"Pf\n3 2\n0\n" + bytes(24))), 1, ["disp0.pfm", "non-zero"], True),
+    ("missing-right", folder_case(lambda r: (r / "scene_b" / "im1.png").unlink()), 1, ["im1.png"], True),
+    ("smaller-than-receptive-field", folder_case(_small), 1, ["height 12", "too small"], True),
+    ("png-gt-without-scale", folder_case(lambda r: None, "--data.disparity", "*/disp0.png"), 1, ["disparity_scale"], True),
+    ("max-disparity-0", args_case("fit", *SYN, "--data.max_disparity", "0"), 1, ["max_disparity", "got 0"], True),
+    ("max-disparity-negative", folder_case(lambda r: None, "--data.max_disparity", "-4"), 1, ["max_disparity", "-4"], True),
+    ("max-disparity-too-wide", folder_case(lambda r: None, "--data.max_disparity", "5000"), 1, ["max_disparity 5000"], True),
+    ("lines-per-batch-0", args_case("fit", *SYN, "--data.lines_per_batch", "0"), 1, ["lines_per_batch", "got 0"], True),
+    ("batches-per-epoch-0", args_case("fit", *SYN, "--data.batches_per_epoch", "0"), 1, ["batches_per_epoch"], True),
+    ("block-height-0", args_case("fit", *SYN, "--data.block_height", "0"), 1, ["block_height"], True),
+    ("kitti-gt-8-bit", _kitti_8bit, 1, ["000001_10.png", "8-bit", "16-bit"], True),
+    ("strategy-mill", args_case("fit", *SYN, "--model.strategy", "mill"), 1, ["'mill'", "contrastive_dp", "mil_contrastive"], True),
+    ("strategy-short-mill", args_case("fit", "--strategy", "mill"), 2, ["'mill'", "contrastive_dp"], True),
+    ("strategy-extra-argument", args_case("fit", *SYN, "--strategy", "mil", "--model.occlusion_length", "5"), 1, ["occlusion_length=5", "margin"], True),
+    ("negative-lr", args_case("fit", *SYN, "--model.lr", "-0.1"), 1, ["model.lr", "-0.1"], True),
+    ("zero-lr", args_case("fit", *SYN, "--model.lr", "0"), 1, ["model.lr", "got 0"], True),
+    ("unknown-net", args_case("fit", *SYN, "--model.net", "resnet"), 1, ["'resnet'", "mccnn_fst"], True),
+    ("unknown-preset", args_case("fit", *SYN, "--model.preset", "eth3d"), 1, ["'eth3d'"], True),
+    ("unknown-pipeline", args_case("fit", *SYN, "--model.pipeline", "kitti2099"), 1, ["kitti2099", "kitti2015"], True),
+    ("unknown-pretrained", args_case("fit", *SYN, "--model.pretrained", "mccnn_nope"), 1, ["mccnn_nope"], True),
+    ("output-format", args_case("predict", *SYN, "--output_format", "png"), 2, ["'png'", "kitti_png", "pfm"], True),
+    ("garbage-checkpoint", _checkpoint_case(lambda p: p.write_bytes(os.urandom(2000))), 1, ["model.ckpt", "not readable"], True),
+    ("truncated-checkpoint", _checkpoint_case(_truncated_checkpoint), 1, ["model.ckpt", "truncated or corrupt"], True),
+    ("empty-checkpoint", _checkpoint_case(lambda p: p.write_bytes(b"")), 1, ["model.ckpt", "empty"], True),
+    ("crafted-pickle-checkpoint", _checkpoint_case(_crafted_pickle), 1, ["model.ckpt", "refused"], True),
+    ("missing-checkpoint", args_case("test", *SYN, "--ckpt_path", "nothing.ckpt"), 2, ["nothing.ckpt", "does not exist"], True),
+    ("last-of-another-net", _newest_run_other_net, 1, ["net='l2_embedding'", "pass its path"], True),
+    ("predict-existing-output", _predict_existing, 1, ["001.pfm exists", "--overwrite"], True),
+    ("predict-into-a-file", _predict_into_file, 1, ["out.txt", "is a file"], True),
+    ("untrainable-model", args_case("fit", *SYN, "--model", "ad"), 1, ["no parameters to train"], True),
+    ("missing-dataset-root", args_case("fit", "--data", "kitti2015", "--data.root", "/no/such/kitti", *SYN[2:]), 1, ["/no/such/kitti"], True),
+]
+
+
+@pytest.mark.parametrize("make, code, needles, before_run", [c[1:] for c in BAD_INPUTS], ids=[c[0] for c in BAD_INPUTS])
+def test_bad_input_is_one_line(make, code, needles, before_run, tmp_path, monkeypatch, capsys, fake_module):
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.delenv("SSDM_DEBUG", raising=False)
+    argv = make(tmp_path, fake_module)
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as exit_info:
+        main(argv)
+    err = capsys.readouterr().err.strip()
+    assert exit_info.value.code == code, err[-3000:]
+    assert err.startswith("ssdm: error: ") and len(err.splitlines()) == 1, err[-3000:]
+    for needle in needles:
+        assert needle in err
+    assert not (tmp_path / "pwned").exists()
+    if before_run:  # (a run folder made by the case itself holds checkpoints)
+        runs = [p for p in (tmp_path / "runs").glob("*/version_*") if not (p / "checkpoints").is_dir()]
+        assert not runs, f"a run folder was made before the error: {runs}"
+
+
+def test_debug_shows_the_traceback(tmp_path, monkeypatch, fake_module):
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setenv("SSDM_DEBUG", "1")
+    with pytest.raises(DataError, match="lines_per_batch"):
+        main(["fit", *SYN, "--data.lines_per_batch", "0"])
