@@ -1,0 +1,210 @@
+"""Fault injection: kills at random points (during saves too, on the run folder's filesystem and on another),
+corrupt and truncated checkpoints, a crafted pickle, and what ``--ckpt_path last`` does with them.
+
+``KILLS`` is the count the README's reliability section reports.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import os
+import random
+import signal
+import time
+from pathlib import Path
+
+import pytest
+import torch
+from lightning.pytorch.callbacks import ModelCheckpoint
+
+from ssdm_lightning.checkpoint import TEMP_SUFFIX, AtomicCheckpointIO, CheckpointError, atomic_save, load_checkpoint
+from ssdm_lightning.cli import find_loadable_checkpoint, main
+from ssdm_lightning.comparison import starting_point
+from ssdm_lightning.module import metric_from_checkpoint
+
+KILLS = 24  # per filesystem
+TRAINING_KILLS = 2
+
+SYN = ["--data", "synthetic", "--data.lines_per_batch", "2", "--data.batches_per_epoch", "3",
+       "--trainer.accelerator", "cpu", "--trainer.enable_progress_bar", "false", "--trainer.enable_model_summary", "false"]
+
+
+def _saver(folder: str) -> None:
+    """Overwrite ``last.ckpt`` with ever newer checkpoints of ~8 MB until killed."""
+    step = 0
+    while True:
+        step += 1
+        atomic_save({"state_dict": {"w": torch.full((2_000_000,), float(step))}, "global_step": step},
+                    Path(folder) / "last.ckpt")
+
+
+def _filesystems(tmp_path: Path) -> list[Path]:
+    folders = [tmp_path / "same"]
+    shm = Path("/dev/shm")
+    if shm.is_dir() and os.access(shm, os.W_OK):
+        folders.append(Path(__import__("tempfile").mkdtemp(dir=shm, prefix="ssdm-kill-")))
+    return folders
+
+
+def test_sigkill_during_saves_never_loses_or_corrupts_last_checkpoint(tmp_path):
+    """A process that does nothing but save is SIGKILLed at seeded random moments: every kill falls during a
+    save or between two, and ``last.ckpt`` afterwards always loads whole (the old or the new one)."""
+    context = multiprocessing.get_context("fork")
+    rng = random.Random(0)
+    survived = 0
+    for folder in _filesystems(tmp_path):
+        folder.mkdir(parents=True, exist_ok=True)
+        atomic_save({"state_dict": {"w": torch.zeros(1)}, "global_step": 0}, folder / "last.ckpt")
+        seen = 0
+        for _ in range(KILLS):
+            child = context.Process(target=_saver, args=(str(folder),))
+            child.start()
+            time.sleep(rng.uniform(0.02, 0.4))
+            os.kill(child.pid, signal.SIGKILL)
+            child.join()
+            state = load_checkpoint(folder / "last.ckpt")
+            step = state["global_step"]
+            assert step >= seen and bool((state["state_dict"]["w"] == float(step)).all())
+            seen = step
+            survived += 1
+            # a killed write leaves at most its own hidden temp file, never a partial last.ckpt
+            for temp in folder.glob(f".last.ckpt.*{TEMP_SUFFIX}"):
+                temp.unlink()
+        if folder.parent == Path("/dev/shm"):
+            import shutil
+
+            shutil.rmtree(folder)
+    assert survived >= KILLS
+
+
+def test_atomic_save_leaves_old_file_and_no_temp_on_failure(tmp_path, monkeypatch):
+    path = tmp_path / "last.ckpt"
+    atomic_save({"state_dict": {}, "global_step": 1}, path)
+
+    def fail(*args, **kwargs):
+        raise OSError("disk full")
+
+    monkeypatch.setattr(os, "replace", fail)
+    with pytest.raises(OSError, match="disk full"):
+        atomic_save({"state_dict": {}, "global_step": 2}, path)
+    assert load_checkpoint(path)["global_step"] == 1
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["last.ckpt"]
+
+
+def test_lightning_private_checkpoint_api_is_still_there():
+    """checkpoint.py relies on these; a Lightning release that renames them must fail here, not in a run."""
+    for name in ("_save_last_checkpoint", "_monitor_candidates", "_should_skip_saving_checkpoint"):
+        assert callable(getattr(ModelCheckpoint, name))
+    assert hasattr(ModelCheckpoint(), "_last_global_step_saved")
+    assert AtomicCheckpointIO().load_checkpoint  # the Lightning hook it overrides
+
+
+def _crafted(path: Path) -> Path:
+    class Payload:
+        def __reduce__(self):
+            return (os.system, (f"touch {path.parent / 'pwned'}",))
+
+    torch.save({"state_dict": {}, "hyper_parameters": {}, "payload": Payload()}, path)
+    return path
+
+
+def test_crafted_pickle_is_refused_by_every_loader(tmp_path):
+    path = _crafted(tmp_path / "evil.ckpt")
+    for load in (load_checkpoint, metric_from_checkpoint, AtomicCheckpointIO().load_checkpoint):
+        with pytest.raises(CheckpointError, match="evil.ckpt.*refused"):
+            load(path)
+    assert not (tmp_path / "pwned").exists()
+
+
+@pytest.mark.parametrize("content", [b"", b"garbage" * 100, None], ids=["empty", "garbage", "truncated"])
+def test_unreadable_checkpoint_is_one_line_naming_the_file(tmp_path, content):
+    path = tmp_path / "bad.ckpt"
+    if content is None:
+        torch.save({"state_dict": {"w": torch.zeros(5000)}}, path)
+        path.write_bytes(path.read_bytes()[:3000])
+    else:
+        path.write_bytes(content)
+    with pytest.raises(CheckpointError) as error:
+        load_checkpoint(path)
+    assert "bad.ckpt" in str(error.value) and len(str(error.value).splitlines()) == 1
+
+
+def _fake_run(root: Path, version: int, names: dict[str, int | None], mtime: float) -> None:
+    folder = root / f"version_{version}" / "checkpoints"
+    folder.mkdir(parents=True)
+    for name, step in names.items():
+        if step is None:
+            (folder / name).write_bytes(b"")  # what a kill during a cross-filesystem copy left
+        else:
+            torch.save({"state_dict": {}, "global_step": step, "hyper_parameters": {}}, folder / name)
+        os.utime(folder / name, (mtime + step if step else mtime, mtime + step if step else mtime))
+    os.utime(folder.parent, (mtime, mtime))
+
+
+def test_ckpt_path_last_falls_back_to_newest_checkpoint_that_loads(tmp_path):
+    root = tmp_path / "runs" / "ssdm"
+    _fake_run(root, 0, {"last.ckpt": 9, "step000009.ckpt": 9}, mtime=1_000)
+    _fake_run(root, 1, {"last.ckpt": None, "step000100.ckpt": 100, "step000200.ckpt": 200}, mtime=2_000)
+    path, state, skipped = find_loadable_checkpoint(root)
+    assert path.name == "step000200.ckpt" and state["global_step"] == 200
+    assert [p.name for p, _ in skipped] == ["last.ckpt"] and "empty" in skipped[0][1]
+
+
+def test_fit_resume_and_labels(tmp_path, monkeypatch, capsys):
+    """A fit with checkpointing off runs; a resumed fit is labelled "at resume", not "untrained"; and
+    ``--ckpt_path last`` says in one line which checkpoint it skipped."""
+    monkeypatch.chdir(tmp_path)
+    main(["fit", *SYN, "--trainer.max_steps", "2", "--trainer.enable_checkpointing", "false",
+          "--trainer.logger", "false"])
+    main(["fit", *SYN, "--trainer.max_steps", "2", "--checkpoint.every_n_train_steps", "1"])
+    (run,) = (tmp_path / "runs" / "ssdm").glob("version_*")
+    (run / "checkpoints" / "last.ckpt").write_bytes(b"")  # a kill during a copy; step000002.ckpt stays good
+    capsys.readouterr()
+    cli = main(["fit", *SYN, "--trainer.max_steps", "3", "--ckpt_path", "last"])
+    out = capsys.readouterr().out
+    assert "last.ckpt does not load; using" in out and "step000002.ckpt" in out
+    assert cli.trainer.global_step == 3
+    labels = list(cli.trainer.callbacks[[type(c).__name__ for c in cli.trainer.callbacks].index("WTAComparison")].results)
+    assert labels[0].startswith("mccnn_fst at resume") and not any("untrained" in k for k in labels)
+
+
+def test_starting_point_labels():
+    class HP(dict):
+        __getattr__ = dict.__getitem__
+
+    assert starting_point(HP(net="mccnn_fst", pretrained=None), None) == "mccnn_fst untrained"
+    assert starting_point(HP(net="mccnn_fst", pretrained="mccnn_fst_mb"), None) == "mccnn_fst pretrained (mccnn_fst_mb)"
+    assert starting_point(HP(net="mccnn_fst", pretrained=None), "/r/last.ckpt") == "mccnn_fst at resume (last.ckpt)"
+
+
+def test_sigkill_of_training_runs_then_resume_from_what_is_left(tmp_path):
+    """The installed command trains with a checkpoint every step and is SIGKILLed at a seeded random moment,
+    twice (the second run resuming the first); what is left always loads and resumes."""
+    import shutil
+    import subprocess
+    import sys
+
+    ssdm = shutil.which("ssdm", path=str(Path(sys.executable).parent))
+    if ssdm is None:
+        pytest.skip("the ssdm console script is not installed in this environment")
+    rng = random.Random(1)
+    args = ["fit", *SYN, "--trainer.max_steps", "100000", "--data.batches_per_epoch", "100000",
+            "--trainer.limit_val_batches", "0", "--checkpoint.every_n_train_steps", "1"]
+    steps = []
+    for kill in range(TRAINING_KILLS):
+        extra = ["--ckpt_path", "last"] if kill else []
+        process = subprocess.Popen([ssdm, *args, *extra], cwd=tmp_path, stdout=subprocess.DEVNULL,
+                                   stderr=subprocess.PIPE, text=True)
+        try:
+            deadline = time.monotonic() + 240
+            target = f"version_{kill}/checkpoints/step000001.ckpt" if not kill else f"version_{kill}/checkpoints/last.ckpt"
+            while not (tmp_path / "runs" / "ssdm" / target).exists() and time.monotonic() < deadline:
+                assert process.poll() is None, process.stderr.read()[-3000:]
+                time.sleep(0.05)
+            time.sleep(rng.uniform(0.0, 1.0))
+        finally:
+            process.kill()
+            process.wait()
+        path, state, skipped = find_loadable_checkpoint(tmp_path / "runs" / "ssdm")
+        steps.append(state["global_step"])
+    assert steps[0] >= 1 and steps[1] > steps[0]
