@@ -1,0 +1,103 @@
+"""The installed ``ssdm`` console script, run as a user's shell runs it: exit statuses and stderr.
+
+0 on success with nothing beyond the run's own lines, 1 for a user error, 2 for a bad argument, 130 after
+Ctrl-C and 143 after SIGTERM, each interrupted fit leaving a ``last.ckpt`` that loads.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from ssdm_lightning.checkpoint import TEMP_SUFFIX, load_checkpoint
+
+QUICK = ["--data", "synthetic", "--data.lines_per_batch", "2", "--data.batches_per_epoch", "2",
+         "--trainer.accelerator", "cpu", "--trainer.enable_progress_bar", "false",
+         "--trainer.enable_model_summary", "false"]
+
+
+@pytest.fixture(scope="module")
+def ssdm() -> str:
+    """The console script of the environment running the tests (the entry point itself, not ``python -m``)."""
+    found = shutil.which("ssdm", path=str(Path(sys.executable).parent))
+    if found is None:
+        pytest.skip("the ssdm console script is not installed in this environment (pip install -e .)")
+    return found
+
+
+def _run(ssdm: str, args: list[str], cwd: Path, timeout: float = 300) -> subprocess.CompletedProcess:
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    env.pop("SSDM_DEBUG", None)
+    return subprocess.run([ssdm, *args], cwd=cwd, capture_output=True, text=True, timeout=timeout, env=env)
+
+
+def test_success_exits_0_and_prints_no_object(ssdm, tmp_path):
+    done = _run(ssdm, ["test", "--model", "ad", *QUICK, "--trainer.logger", "false"], tmp_path)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert "SSDMCLI object" not in done.stderr + done.stdout
+    assert "Traceback" not in done.stderr
+
+
+@pytest.mark.parametrize(
+    "args, code, needle",
+    [
+        (["fit", *QUICK, "--model.strategy", "mill"], 1, "unknown strategy 'mill'; valid: contrastive"),
+        (["fit", *QUICK, "--model.lr", "-1"], 1, "model.lr must be a finite number > 0, got -1"),
+        (["fit", "--strategy", "mill"], 2, "unknown strategy 'mill'"),
+        (["fit", *QUICK, "--output_format", "png"], 2, "unknown --output_format 'png'"),
+    ],
+)
+def test_errors_exit_1_or_2_with_one_line(ssdm, tmp_path, args, code, needle):
+    done = _run(ssdm, args, tmp_path)
+    assert done.returncode == code, done.stderr[-2000:]
+    err = done.stderr.strip()
+    assert err.startswith("ssdm: error: ") and needle in err and len(err.splitlines()) == 1, err[-2000:]
+    assert not (tmp_path / "runs").exists()  # refused before a run folder was made
+
+
+def test_jsonargparse_bad_argument_exits_2(ssdm, tmp_path):
+    done = _run(ssdm, ["fit", *QUICK, "--model.no_such_key", "1"], tmp_path)
+    assert done.returncode == 2 and "no_such_key" in done.stderr and "Traceback" not in done.stderr
+
+
+def _checkpoints(root: Path) -> list[Path]:
+    return sorted(root.glob("runs/ssdm/version_*/checkpoints/*"))
+
+
+@pytest.mark.parametrize("signum, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)], ids=["ctrl-c", "sigterm"])
+def test_signal_saves_last_checkpoint_and_exits_128_plus_signal(ssdm, tmp_path, signum, code):
+    """The step in progress finishes, last.ckpt is written at it (atomically, no temp file left), and the
+    status says which signal ended the run."""
+    args = ["fit", *QUICK, "--trainer.max_steps", "100000", "--data.batches_per_epoch", "100000",
+            "--trainer.limit_val_batches", "0", "--similarity_logger.every_n_steps", "100000",
+            "--checkpoint.every_n_train_steps", "2"]
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    process = subprocess.Popen([ssdm, *args], cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                               text=True, env=env)
+    try:
+        # training runs once the periodic checkpoint of step 2 is there
+        deadline = time.monotonic() + 240
+        while not list(tmp_path.glob("runs/ssdm/version_*/checkpoints/step000002.ckpt")) and time.monotonic() < deadline:
+            if process.poll() is not None:
+                break
+            time.sleep(0.2)
+        time.sleep(0.5)
+        process.send_signal(signum)
+        out, err = process.communicate(timeout=120)
+    finally:
+        if process.poll() is None:
+            process.kill()
+    assert process.returncode == code, err[-3000:]
+    assert "Traceback" not in err
+    last = tmp_path / "runs" / "ssdm" / "version_0" / "checkpoints" / "last.ckpt"
+    state = load_checkpoint(last)
+    assert state["global_step"] >= 1
+    assert f"at step {state['global_step']}; checkpoint saved: " in err and "version_0/checkpoints/last.ckpt" in err
+    assert not [p for p in _checkpoints(tmp_path) if p.name.endswith(TEMP_SUFFIX)]
