@@ -57,8 +57,10 @@ def test_success_exits_0_and_prints_no_object(ssdm, tmp_path):
 def test_errors_exit_1_or_2_with_one_line(ssdm, tmp_path, args, code, needle):
     done = _run(ssdm, args, tmp_path)
     assert done.returncode == code, done.stderr[-2000:]
-    err = done.stderr.strip()
-    assert err.startswith("ssdm: error: ") and needle in err and len(err.splitlines()) == 1, err[-2000:]
+    # Lightning's own info lines ("Seed set to 0") may come first; the error is the one line of ssdm's, last
+    lines = done.stderr.strip().splitlines()
+    assert lines[-1].startswith("ssdm: error: ") and needle in lines[-1], done.stderr[-2000:]
+    assert sum(line.startswith("ssdm:") for line in lines) == 1 and "Traceback" not in done.stderr
     assert not (tmp_path / "runs").exists()  # refused before a run folder was made
 
 
