@@ -15,7 +15,7 @@ import pytest
 import torch
 
 from datamodules import DataError, write_pfm
-from ssdm_lightning.cli import main
+from ssdm_lightning.cli import _user_error, main
 
 
 def _folder(root: Path, fake_module) -> Path:
@@ -185,5 +185,7 @@ def test_bad_input_is_one_line(make, code, needles, before_run, tmp_path, monkey
 def test_debug_shows_the_traceback(tmp_path, monkeypatch, fake_module):
     monkeypatch.chdir(tmp_path)
     monkeypatch.setenv("SSDM_DEBUG", "1")
-    with pytest.raises(DataError, match="lines_per_batch"):
+    # the traceback of the whole chain: jsonargparse's Union error raised from the DataError
+    with pytest.raises(ValueError, match="lines_per_batch must be an int >= 1, got 0") as error:
         main(["fit", *SYN, "--data.lines_per_batch", "0"])
+    assert isinstance(_user_error(error.value), DataError)
