@@ -218,9 +218,9 @@ def test_corrupt_png_body_is_named_when_decoded(fresh_root):
 
 
 def test_max_disparity_not_below_width(fake_root):
-    with pytest.raises(ValueError, match=r"max_disparity 228 must be in \[0, image width 80\)"):
+    with pytest.raises(ValueError, match=r"max_disparity 228 must be in \[1, image width 80\)"):
         Kitti2012DataModule(str(fake_root / "kitti2012")).setup("fit")
-    with pytest.raises(ValueError, match=r"max_disparity 80 must be in \[0, image width 80\)"):
+    with pytest.raises(ValueError, match=r"max_disparity 80 must be in \[1, image width 80\)"):
         Kitti2015DataModule(str(fake_root / "kitti2015"), max_disparity=80).setup("fit")
 
 
