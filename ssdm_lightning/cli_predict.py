@@ -127,6 +127,10 @@ def install_predict_writer(cli: Any) -> DisparityWriter:
             writer.check_names([pair.name for pair in datamodule.pairs("predict")])
     except ValueError as err:
         raise ConfigurationError(str(err)) from None
+    try:
+        writer.check_outputs(datamodule, "predict")  # an existing output stops the run before it starts
+    except ValueError as err:
+        raise ConfigurationError(str(err)) from None
     model.predict_options = options
     if writer.save_cost_volume:
         model.hparams.keep_cost_volume = True
