@@ -30,6 +30,7 @@ from .checkpoint import CheckpointError, SSDMCheckpoint, load_checkpoint
 from .cli_predict import add_predict_arguments, expand_pretrained, install_predict_writer
 from .comparison import WTAComparison
 from .config_files import describe_shipped, resolve_config_args
+from .parser_errors import OneLineErrorParser
 from .module import ARCHITECTURE_KEYS, ConfigurationError, NonFiniteError, SSDMModule
 from .progress import LineProgress, LinesPerSecond, PrecisionCheck, RunInfo, is_terminal
 from .strategies import list_strategies
@@ -94,6 +95,7 @@ def expand_short_forms(argv: Sequence[str]) -> list[str]:
     """
     out: list[str] = []
     args = list(argv)
+    data_options: list[str] = []  # `--data.KEY VALUE` seen before a `--data NAME`: applied after it
     k = 0
     while k < len(args):
         arg = args[k]
@@ -108,10 +110,25 @@ def expand_short_forms(argv: Sequence[str]) -> list[str]:
                 out += [option, value]
             else:
                 out += _translate(option, value)
+            if option == "--data":
+                # jsonargparse refuses (or drops) a key given before the class it belongs to is chosen;
+                # a user writing `--data.root DIR --data stereo_folder` means stereo_folder's root
+                out += data_options
+                data_options = []
+        elif option.startswith("--data.") and "--data" in _options_after(args, k):
+            data_options.append(arg)
+            if not eq and k + 1 < len(args):
+                data_options.append(args[k + 1])
+                k += 1
         else:
             out.append(arg)
         k += 1
     return out
+
+
+def _options_after(args: Sequence[str], k: int) -> set[str]:
+    """The option names (before any ``=``) in ``args[k + 1:]``."""
+    return {a.partition("=")[0] for a in args[k + 1:] if a.startswith("--")}
 
 
 def _check_paths(argv: Sequence[str]) -> None:
@@ -354,6 +371,7 @@ def build_cli(argv: Sequence[str], run: bool = True) -> SSDMCLI:
         },
         args=list(argv),
         run=run,
+        parser_class=OneLineErrorParser,
     )
 
 

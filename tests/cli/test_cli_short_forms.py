@@ -28,6 +28,22 @@ def test_short_forms_translate_to_config_keys():
     ]
 
 
+def test_data_keys_before_the_data_name_apply_to_it():
+    # `--data.root DIR --data stereo_folder`: jsonargparse would refuse root for the default class
+    assert expand_short_forms(["fit", "--data.root", "d", "--data.left=*.png", "--data", "stereo_folder", "--x", "1"]) == [
+        "fit", "--data", "datamodules.folder.StereoFolderDataModule", "--data.root", "d", "--data.left=*.png", "--x", "1"]
+    # after the name they stay where they are
+    assert expand_short_forms(["--data", "motorcycle", "--data.seed", "3"])[2:] == ["--data.seed", "3"]
+
+
+def test_data_root_before_data_name_reaches_the_datamodule(capsys, monkeypatch):
+    monkeypatch.chdir(REPO)
+    with pytest.raises(SystemExit) as exit_info:
+        main(["fit", "--data.root", "/no/such/pairs", "--data", "stereo_folder", "--print_config"])
+    assert exit_info.value.code == 0
+    assert "root: /no/such/pairs" in capsys.readouterr().out
+
+
 def test_yaml_values_keep_lightning_meaning():
     argv = ["fit", "--model", "configs/model/x.yaml", "--data=d.yml"]
     assert expand_short_forms(argv) == ["fit", "--model", "configs/model/x.yaml", "--data", "d.yml"]
@@ -59,6 +75,12 @@ def test_unknown_name_lists_valid_ones(option, valid):
         (["fit", "--data", "nope"], "unknown dataset 'nope'"),
         (["fit", "--config", "no/such/config.yaml"], "config file 'no/such/config.yaml'"),
         (["test", "--config", "configs/demo.yaml", "--ckpt_path", "missing.ckpt"], "checkpoint 'missing.ckpt'"),
+        # values jsonargparse refuses: one line naming the key, not its 90-line usage and nested report
+        (["fit", "--data", "motorcycle", "--trainer.max_steps", "abc"], "--trainer.max_steps: Expected a <class 'int'>"),
+        (["fit", "--data", "motorcycle", "--model.lr", "x"], "--model.lr: Expected a <class 'float'>"),
+        (["fit", "--data", "motorcycle", "--data.bogus", "3"],
+         "--data.bogus: not an argument of MotorcycleDataModule; valid: strip_height, lines_per_batch"),
+        (["fit", "--data", "motorcycle", "--trainer.max_stepz", "3"], "unrecognized arguments: --trainer.max_stepz"),
     ],
 )
 def test_bad_input_is_one_line_and_exit_2(argv, needle, capsys, monkeypatch):

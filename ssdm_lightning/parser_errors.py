@@ -1,0 +1,67 @@
+"""One line for a bad argument: the parser behind ``ssdm`` prints ``ssdm: error: ...`` and exits 2.
+
+jsonargparse's own ``error`` prints the whole usage (about 90 lines) and a nested, indented report (a
+value that fails a ``Union`` lists every member it tried). A user needs the key, what is wrong with it and,
+for an option the class does not take, the ones it does.
+"""
+
+from __future__ import annotations
+
+import importlib
+import inspect
+import os
+import re
+import sys
+
+from lightning.pytorch.cli import LightningArgumentParser
+
+_KEY = re.compile(r'^Parser key "([^"]+)":\s*(.*)$', re.S)
+_CLASS_PROBLEM = re.compile(r"Problem with given class_path '([^']+)':\s*\n\s*(.+)")
+_NOT_ACCEPTED = re.compile(r"Option '([^']+)' is not accepted")
+
+
+def _init_arguments(class_path: str) -> list[str]:
+    """The ``__init__`` arguments of ``class_path`` (empty where it cannot be imported)."""
+    module, _, name = class_path.rpartition(".")
+    try:
+        cls = getattr(importlib.import_module(module), name)
+        params = inspect.signature(cls.__init__).parameters.values()
+    except (ImportError, AttributeError, ValueError, TypeError):
+        return []
+    return [p.name for p in params if p.name != "self" and p.kind not in (p.VAR_POSITIONAL, p.VAR_KEYWORD)]
+
+
+def condense_parser_error(message: str) -> str:
+    """jsonargparse's error ``message`` as one line: ``--key: reason`` (valid options listed where known).
+
+    >>> condense_parser_error('Parser key "trainer.max_steps":\\n  Expected a <class \\'int\\'>. Got value: abc')
+    "--trainer.max_steps: Expected a <class 'int'>. Got value: abc"
+    """
+    match = _KEY.match(message.strip())
+    if not match:
+        return " ".join(line.strip() for line in message.splitlines() if line.strip())
+    key, rest = match.groups()
+    problem = _CLASS_PROBLEM.search(rest)
+    if problem:
+        class_path, reason = problem.group(1), problem.group(2).strip()
+        option = _NOT_ACCEPTED.search(reason)
+        if option:
+            valid = _init_arguments(class_path)
+            listed = f"; valid: {', '.join(valid)}" if valid else ""
+            return f"--{key}.{option.group(1)}: not an argument of {class_path.rpartition('.')[2]}{listed}"
+        return f"--{key} ({class_path.rpartition('.')[2]}): {reason}"
+    first = next((line.strip() for line in rest.splitlines() if line.strip()), "invalid value")
+    return f"--{key}: {first}"
+
+
+class OneLineErrorParser(LightningArgumentParser):
+    """LightningArgumentParser whose errors are one ``ssdm: error:`` line and exit status 2
+    (``SSDM_DEBUG=1`` keeps jsonargparse's full report)."""
+
+    def error(self, message: str, ex: Exception | None = None):
+        # jsonargparse parses some values tentatively with exit_on_error off: those must still raise
+        if not self.exit_on_error or os.environ.get("SSDM_DEBUG") or os.environ.get("JSONARGPARSE_DEBUG"):
+            return super().error(message, ex)
+        prog = self.prog.replace(" [options]", "")
+        print(f"ssdm: error: {condense_parser_error(message)} (`{prog} --help` lists the options)", file=sys.stderr)
+        raise SystemExit(2)
