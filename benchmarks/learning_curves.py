@@ -115,24 +115,19 @@ def train(run: dict, data_root: str | None, minutes: float, every: float, out: P
 
 def evaluate(path: Path, tests: list[str], data_root: str | None) -> list[dict]:
     import torch
+    from reproduce import test_set  # the test sets' datamodules and roots, as in the reproduction tables
 
-    import datamodules
     import zoo
     from ssdm_lightning.comparison import evaluate_wta
 
     saved = torch.load(path, weights_only=True)
+    metric = zoo.get_model(saved["net"], preset=saved["preset"])
     sets = {}
     for name in tests:
-        kwargs = {}
-        registry = {"kitti2012": "kitti2012", "kitti2015": "kitti2015", "middlebury_v2": "middlebury", "motorcycle": "motorcycle"}[name]
-        if name in ("kitti2012", "kitti2015"):
-            kwargs["root"] = str(Path(data_root) / name)
-        elif name == "middlebury_v2":
-            kwargs["root"] = str(Path(data_root) / "middlebury" / "v2")
-        module = datamodules.get_datamodule(registry, **kwargs)
-        module.setup("test")
+        module = test_set(name, Path(data_root), metric.receptive_field)
+        if module is None:
+            raise SystemExit(f"learning_curves.py: test set {name} is missing under {data_root}")
         sets[name] = module.test_dataloader()
-    metric = zoo.get_model(saved["net"], preset=saved["preset"])
     points = []
     for snap in saved["snapshots"]:
         metric.load_state_dict(snap["state"])

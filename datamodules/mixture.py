@@ -178,15 +178,14 @@ class MixtureDataModule(StereoDataModule):
 
     def pair_weights(self) -> list[float] | None:
         self.pairs("train")
-        if self.weights is None:
-            counts = np.bincount(self._members, minlength=len(self.train))
-            return [1.0 / counts[k] for k in self._members]
         counts = np.bincount(self._members, minlength=len(self.train))
-        return [self.weights[k] / counts[k] for k in self._members]
+        weights = self.weights or [1.0] * len(self.train)
+        return [weights[k] / counts[k] for k in self._members]
 
     def setup(self, stage: str | None = None) -> None:
         super().setup(stage)
-        if (stage or "fit") in ("fit", "test", "validate") and self.evaluate is not None:
+        # drop_shared already left out every pair showing a val or test image: nothing to look for again
+        if (stage or "fit") in ("fit", "test", "validate") and self.evaluate is not None and not self.drop_shared:
             split = "test" if stage == "test" else "val"
             self.shared = shared_images(self.pairs("train"), self.pairs(split))
             for test_name, train_name in self.shared:

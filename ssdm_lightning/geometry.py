@@ -107,14 +107,20 @@ def _numbers(text: str, path: Path, key: str) -> list[float]:
         raise CalibrationError(f"{path}: {key} is not a list of numbers: {text.strip()!r}") from None
 
 
+def _key_values(text: str, separator: str) -> dict[str, str]:
+    """``key<separator>value`` lines as a dict (other lines skipped; keys and values stripped)."""
+    values = {}
+    for line in text.splitlines():
+        key, sep, value = line.partition(separator)
+        if sep:
+            values[key.strip()] = value.strip()
+    return values
+
+
 def read_middlebury_calib(path: str | Path) -> StereoCalibration:
     """Middlebury ``calib.txt`` (``cam0``, ``cam1``, ``doffs``, ``baseline`` in mm)."""
     path = Path(path)
-    values = {}
-    for line in _read_text(path, "Middlebury").splitlines():
-        key, sep, value = line.partition("=")
-        if sep:
-            values[key.strip()] = value.strip()
+    values = _key_values(_read_text(path, "Middlebury"), "=")
     missing = [k for k in ("cam0", "baseline") if k not in values]
     if missing:
         raise CalibrationError(f"{path}: missing key(s) {', '.join(missing)} (a Middlebury calib.txt has cam0, doffs, baseline)")
@@ -132,11 +138,7 @@ def read_middlebury_calib(path: str | Path) -> StereoCalibration:
 def read_kitti_calib(path: str | Path) -> StereoCalibration:
     """KITTI rectified projections ``P2``/``P3`` (or ``P_rect_02``/``P_rect_03``) of the colour cameras."""
     path = Path(path)
-    values = {}
-    for line in _read_text(path, "KITTI").splitlines():
-        key, sep, value = line.partition(":")
-        if sep:
-            values[key.strip()] = value
+    values = _key_values(_read_text(path, "KITTI"), ":")
     for left_key, right_key in (("P2", "P3"), ("P_rect_02", "P_rect_03")):
         if left_key in values and right_key in values:
             break
