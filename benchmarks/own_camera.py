@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import platform
 import time
 from pathlib import Path
 
@@ -27,6 +26,7 @@ from bench_mask import sgbm  # the same SGBM settings as the mask benchmark
 
 from datamodules.formats import read_gray
 from ssdm_lightning import disparity
+from ssdm_lightning.hardware import cpu_description
 from ssdm_lightning.writers import colorize_disparity
 
 
@@ -38,6 +38,7 @@ def main() -> None:
     parser.add_argument("--max-disparity", type=int, default=96)
     parser.add_argument("--pipeline", default="middlebury")
     parser.add_argument("--figure", default=None)
+    parser.add_argument("--figure-rows", type=int, default=2, help="pairs drawn in the figure (the first ones)")
     parser.add_argument("--data-root", default=os.environ.get("SSDM_DATA_ROOT"))
     args = parser.parse_args()
     if not args.data_root:
@@ -46,7 +47,7 @@ def main() -> None:
     names = args.pairs or sorted(p.name[: -len("_left.png")] for p in folder.glob("*_left.png"))
     if not names:
         raise SystemExit(f"own_camera.py: no *_left.png under {folder}")
-    print(f"# {platform.processor() or platform.machine()}, {os.cpu_count()} cores, torch {torch.__version__}; "
+    print(f"# {cpu_description()}, {os.cpu_count()} cores, torch {torch.__version__}; "
           f"trained {args.weights}, shipped {args.baseline}, pipeline {args.pipeline}, D {args.max_disparity}")
     print("| pair | trained: valid % | shipped: valid % | SGBM valid % | trained vs shipped, mean abs diff px | s |")
     print("|---|---|---|---|---|---|")
@@ -66,10 +67,10 @@ def main() -> None:
         share = (100 * mask.mean(), 100 * mask_ship.mean(), 100 * (d_sgbm >= 0).mean())
         shares.append(share)
         print(f"| {name} | {share[0]:.1f} | {share[1]:.1f} | {share[2]:.1f} | {diff:.2f} | {seconds:.1f} |", flush=True)
-        if args.figure:
+        if args.figure and len(rows) < args.figure_rows:
             import cv2
 
-            top = args.max_disparity
+            top = max(8.0, float(np.percentile(d, 99)))  # the scene's own range, not the search range
             gray = cv2.cvtColor(np.clip(left, 0, 255).astype(np.uint8), cv2.COLOR_GRAY2BGR)
             rows.append(np.hstack([gray, colorize_disparity(d, np.ones_like(mask), top),
                                    colorize_disparity(d, mask, top), colorize_disparity(d_ship, mask_ship, top),

@@ -56,7 +56,8 @@ ROWS = {
     "kitti_disjoint_mil": ("MIL", ("kitti2012", "kitti2015")),
     "kitti_disjoint_contrastive": ("CONTRASTIVE", ("kitti2012", "kitti2015")),
     "kitti_disjoint_mil_contrastive": ("MIL-CONTRASTIVE", ("kitti2012", "kitti2015")),
-    "kitti_disjoint_contrastive_dp": ("CONTRASTIVE-DP", ("kitti2012", "kitti2015")),
+    # the row behind the shipped mccnn_fst_kitti: its model card also gives the indoor sets
+    "kitti_disjoint_contrastive_dp": ("CONTRASTIVE-DP", ("kitti2012", "kitti2015", "middlebury_v2", "motorcycle")),
     "middlebury_disjoint_contrastive_dp": ("CONTRASTIVE-DP (indoor, unseen)", ("middlebury_v2", "motorcycle")),
 }
 # the shipped weights each training row may be exported as
@@ -97,14 +98,21 @@ def row_root(row: str, data_root: Path) -> Path:
 
 
 def training_images(row: str, data_root: Path) -> list[str]:
-    """Every training pair's name of a row, from its config (no training)."""
+    """Every training pair of a row, from its config (no training): its left image's path under ``data_root``
+    (pair names alone repeat across the members of a mixture), else its name."""
     from ssdm_lightning.cli import build_cli
 
     config = REPO / "configs" / "experiments" / f"{row}.yaml"
     cli = build_cli(["--config", str(config), "--data.root", str(row_root(row, data_root)), "--trainer.logger", "false"],
                     run=False)
     cli.datamodule.setup("fit")
-    return [p.name for p in cli.datamodule.pairs("train")]
+    root = data_root.resolve()
+    images = []
+    for pair in cli.datamodule.pairs("train"):
+        files = getattr(pair, "files", ())
+        left = Path(files[0]).resolve() if files else None
+        images.append(str(left.relative_to(root)) if left is not None and left.is_relative_to(root) else pair.name)
+    return images
 
 
 def train(row: str, data_root: Path, minutes: float, out: Path, precision: str = "32", seed: int = 0) -> tuple[Path, dict]:
