@@ -58,7 +58,9 @@ ROWS = {
     "kitti_disjoint_mil_contrastive": ("MIL-CONTRASTIVE", ("kitti2012", "kitti2015")),
     # the row behind the shipped mccnn_fst_kitti: its model card also gives the indoor sets
     "kitti_disjoint_contrastive_dp": ("CONTRASTIVE-DP", ("kitti2012", "kitti2015", "middlebury_v2", "motorcycle")),
-    "middlebury_disjoint_contrastive_dp": ("CONTRASTIVE-DP (indoor, unseen)", ("middlebury_v2", "motorcycle")),
+    # KITTI too: the one labelled set that neither Middlebury network saw, to compare them on
+    "middlebury_disjoint_contrastive_dp": ("CONTRASTIVE-DP (indoor, unseen)",
+                                           ("middlebury_v2", "motorcycle", "kitti2012", "kitti2015")),
 }
 # the shipped weights each training row may be exported as
 EXPORTS = {"kitti2012_contrastive_dp": "mccnn_fst_kitti", "kitti_disjoint_contrastive_dp": "mccnn_fst_kitti",
