@@ -14,7 +14,6 @@ from __future__ import annotations
 import argparse
 import os
 import platform
-import sys
 import time
 from pathlib import Path
 
@@ -22,10 +21,8 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a checkout without installing
-
-from datamodules import Kitti2015DataModule  # noqa: E402
-from zoo import MCCNNFst  # noqa: E402
+from datamodules import Kitti2015DataModule
+from zoo import MCCNNFst
 
 
 def _timed(fn, repeats: int, sync=lambda: None) -> float:

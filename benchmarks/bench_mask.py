@@ -23,15 +23,13 @@ from pathlib import Path
 import numpy as np
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-import zoo  # noqa: E402
-from datamodules import load_motorcycle, read_kitti_disparity  # noqa: E402
-from datamodules.formats import read_gray  # noqa: E402
-from datamodules.lines import pair_to_sample  # noqa: E402
-from datamodules.pairs import StereoPair  # noqa: E402
-from ssdm_lightning.inference import PredictOptions, cost_ratio, disparity_and_labels, validity_mask  # noqa: E402
-from ssdm_lightning.pipeline import CORRECT, PipelineConfig  # noqa: E402
+import zoo
+from datamodules import load_motorcycle, read_kitti_disparity
+from datamodules.formats import read_gray
+from datamodules.lines import pair_to_sample
+from datamodules.pairs import StereoPair
+from ssdm_lightning.inference import PredictOptions, cost_ratio, disparity_and_labels, validity_mask
+from ssdm_lightning.pipeline import CORRECT, PipelineConfig
 
 
 def pairs(root: Path, oakd: int, kitti_pairs: bool = True):

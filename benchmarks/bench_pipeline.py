@@ -31,11 +31,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from datamodules.pairs import normalize_image  # noqa: E402
-from ssdm_lightning.metrics import bad_pixel_rate, wta_disparity  # noqa: E402
-from ssdm_lightning.pipeline import PipelineConfig, PipelineWorkspace, run_pipeline  # noqa: E402
+from datamodules.pairs import normalize_image
+from ssdm_lightning.metrics import bad_pixel_rate, wta_disparity
+from ssdm_lightning.pipeline import PipelineConfig, PipelineWorkspace, run_pipeline
 
 
 def load_metric(spec: str, preset: str):

@@ -113,7 +113,6 @@ def main() -> None:
     args = parser.parse_args()
     if not args.data_root or not Path(args.data_root).is_dir():
         sys.exit("disjoint.py: set SSDM_DATA_ROOT (or --data-root) to the folder of real data")
-    sys.path.insert(0, str(REPO))
     from datamodules import summarize_pairs
     from ssdm_lightning.cli import build_cli
 

@@ -201,7 +201,6 @@ def main() -> None:
     if not data_root:
         sys.exit("learning_curves: set SSDM_DATA_ROOT (the folder of the real datasets)")
     args.out.mkdir(parents=True, exist_ok=True)
-    sys.path.insert(0, str(REPO))
     from ssdm_lightning.hardware import cpu_description
 
     curves = {}

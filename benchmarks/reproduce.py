@@ -30,12 +30,10 @@ import numpy as np
 import torch
 
 REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
-
-import datamodules  # noqa: E402
-import zoo  # noqa: E402
-from ssdm_lightning.comparison import evaluate_wta  # noqa: E402
-from ssdm_lightning.module import metric_from_checkpoint  # noqa: E402
+import datamodules
+import zoo
+from ssdm_lightning.comparison import evaluate_wta
+from ssdm_lightning.module import metric_from_checkpoint
 
 # training rows: experiment YAML -> (table label, the test sets it is evaluated on)
 KITTI_TESTS = ("kitti2012", "kitti2015", "middlebury_v2", "motorcycle")
@@ -153,6 +151,19 @@ def earlier_run(row: str, run: Path) -> tuple[Path, dict, str]:
     kept = {k: facts[k] for k in ("steps", "seconds", "hparams", "trained_on")}
     kept.update(minutes=facts.get("minutes", earlier["minutes_per_row"]), from_run=str(run))
     return ckpts[-1], kept, earlier["machine"]
+
+
+def strategy_label(strategy: str | dict) -> str:
+    """The strategy of a row's hyper-parameters as a name (``contrastive_dp``), its arguments away from the
+    defaults after it; a checkpoint keeps ``class_path`` / ``init_args`` (earlier ones, a name)."""
+    from ssdm_lightning.strategies import build_strategy, strategy_config, strategy_name
+
+    if isinstance(strategy, str):
+        return strategy
+    built = build_strategy(strategy)
+    defaults = strategy_config(type(built)())["init_args"]
+    changed = {k: v for k, v in strategy_config(built)["init_args"].items() if defaults.get(k) != v}
+    return strategy_name(built) + "".join(f", {k}={v}" for k, v in changed.items())
 
 
 def baseline_header(entry: dict) -> list[str]:
@@ -368,7 +379,7 @@ def main() -> None:
             torch.save(metric_from_checkpoint(ckpts[row]).state_dict(), target / f"{name}.pt")
             entry = results["rows"][row]
             card = [f"# {name}", "", f"MC-CNN fst ({entry['hparams']['preset']} preset) trained by ssdm's "
-                    f"`{entry['hparams']['strategy']}` strategy, without ground truth, for {entry['steps']} steps "
+                    f"`{strategy_label(entry['hparams']['strategy'])}` strategy, without ground truth, for {entry['steps']} steps "
                     f"({entry['minutes']:g} min on {results['machine']}), lr {entry['hparams']['lr']}, seed 0.",
                     "", f"Trained on: {'; '.join(entry['trained_on']) or row}.", "",
                     f"Every training image ({len(images := training_images(row, data_root))}): {', '.join(images)}.", "",

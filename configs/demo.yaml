@@ -13,10 +13,12 @@ trainer:
 model:
   net: mccnn_fst
   preset: kitti
-  strategy: contrastive_dp
-  margin: 0.2
-  suppression_radius: 2
-  occlusion_length: 1
+  strategy:
+    class_path: ssdm_lightning.strategies.ContrastiveDP
+    init_args:
+      margin: 0.2
+      suppression_radius: 2
+      occlusion_length: 1
   # the paper's 1e-4 needs GPU-days; 1e-3 learns within the demo's few minutes
   lr: 0.001
 similarity_logger:

@@ -7,6 +7,7 @@ import logging
 import lightning as L
 from torch.utils.data import DataLoader
 
+from .lightning_compat import epoch_batches_done
 from .lines import LineTripletDataset, PairDataset, check_blocks
 from .pairs import DataError, StereoPair
 from .sampling import LineBatchSampler
@@ -140,13 +141,12 @@ class StereoDataModule(L.LightningDataModule):
         sampler = LineBatchSampler(self.batches_per_epoch, rank, world)
         if trainer is not None:
             sampler.set_epoch(trainer.current_epoch)
-            epoch_loop = trainer.fit_loop.epoch_loop
-            done = epoch_loop.batch_progress.current.ready
-            if epoch_loop.restarting and done < sampler.num_samples:
+            restarting, done = epoch_batches_done(trainer)
+            if restarting and done < sampler.num_samples:
                 # batches of this epoch already trained before the checkpoint ("ready" counts the one whose
                 # on_train_batch_end saved it; "completed" is incremented only after that hook)
                 sampler.resume_at(done)
-            elif epoch_loop.restarting:
+            elif restarting:
                 # a checkpoint of an epoch's last batch: Lightning goes on with the next epoch, from its first
                 # batch, without setting the sampler's epoch (it would replay this epoch's keys)
                 sampler.set_epoch(trainer.current_epoch + 1)

@@ -6,9 +6,8 @@ the temp file is left behind. Here the temp file lies beside the target, is flus
 ``os.replace`` renames it (atomic within one folder), so ``last.ckpt`` is always the old file or the new one.
 
 Every checkpoint a user passes is read with ``torch.load(weights_only=True)``: a file holding code (a pickle
-``__reduce__``) is refused, not run. The private Lightning methods this module relies on
-(``ModelCheckpoint._save_last_checkpoint``, ``_monitor_candidates``, ``_last_global_step_saved``) are used
-here only, and ``tests/training/test_checkpoint_faults.py`` breaks when they change.
+``__reduce__``) is refused, not run. The saves at a step boundary reach ``ModelCheckpoint``'s internals
+through :mod:`datamodules.lightning_compat`, the one module that holds ssdm's uses of Lightning internals.
 """
 
 from __future__ import annotations
@@ -25,6 +24,8 @@ import torch
 from lightning.fabric.plugins.io.torch_io import TorchCheckpointIO
 from lightning.pytorch.callbacks import ModelCheckpoint
 from lightning.pytorch.utilities.exceptions import SIGTERMException
+
+from datamodules.lightning_compat import last_saved_step, save_last_checkpoint, should_skip_saving_checkpoint
 
 from . import interrupts
 
@@ -150,8 +151,8 @@ class SSDMCheckpoint(ModelCheckpoint):
         """Save ``last.ckpt`` at the current step (nothing before the first step); its path, or None."""
         if not self.save_last or trainer.global_step == 0 or trainer.sanity_checking:
             return None
-        if self._last_global_step_saved != trainer.global_step:
-            self._save_last_checkpoint(trainer, self._monitor_candidates(trainer))
+        if last_saved_step(self) != trainer.global_step:
+            save_last_checkpoint(self, trainer)
         return self.last_model_path or None
 
     def _stop_if_asked(self, trainer: L.Trainer) -> None:
@@ -167,8 +168,8 @@ class SSDMCheckpoint(ModelCheckpoint):
             self._save_now(trainer)
 
     def on_train_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
-        if self.save_last and not self._should_skip_saving_checkpoint(trainer):
-            self._save_last_checkpoint(trainer, self._monitor_candidates(trainer))
+        if self.save_last and not should_skip_saving_checkpoint(self, trainer):
+            save_last_checkpoint(self, trainer)
         else:
             super().on_train_end(trainer, pl_module)
 

@@ -4,8 +4,8 @@ Short forms, translated before LightningCLI parses (a value ending in ``.yaml``/
 meaning of a config file):
 
 - ``--model NAME`` -> ``--model.net NAME`` (a zoo model);
-- ``--strategy NAME`` -> ``--model.strategy NAME`` (a learning strategy; Lightning's distributed strategy
-  stays ``--trainer.strategy``);
+- ``--strategy NAME`` -> ``--model.strategy <its class path>`` (a learning strategy, whose arguments then
+  follow as ``--model.strategy.margin 0.3``; Lightning's distributed strategy stays ``--trainer.strategy``);
 - ``--data NAME`` -> ``--data <its DataModule class>``.
 """
 
@@ -23,6 +23,7 @@ from lightning.pytorch.utilities.exceptions import SIGTERMException
 import datamodules
 import zoo
 from datamodules import DATAMODULES, DataError, DatasetNotFoundError, StereoDataModule
+from datamodules.lightning_compat import CLIInternals
 
 from . import interrupts
 from .callbacks import SimilarityMatrixLogger
@@ -33,7 +34,7 @@ from .config_files import describe_shipped, resolve_config_args
 from .parser_errors import OneLineErrorParser
 from .module import ARCHITECTURE_KEYS, ConfigurationError, NonFiniteError, SSDMModule
 from .progress import LineProgress, LinesPerSecond, PrecisionCheck, RunInfo, is_terminal
-from .strategies import list_strategies
+from .strategies import STRATEGIES, StrategyArgumentError, list_strategies, strategy_class_path
 from .writers import FORMATS, DisparityWriter
 
 __all__ = [
@@ -74,7 +75,8 @@ def _translate(option: str, value: str) -> list[str]:
                 f"unknown strategy {value!r} for --strategy; valid: {', '.join(list_strategies())} "
                 "(Lightning's distributed strategy is --trainer.strategy)"
             )
-        return ["--model.strategy", value]
+        # the class, not the name: `--model.strategy.margin 0.3` may follow (a name takes no arguments)
+        return ["--model.strategy", strategy_class_path(STRATEGIES[value])]
     if option == "--data":
         if value in DATAMODULES:
             return ["--data", _datamodule_class_path(value)]
@@ -107,7 +109,8 @@ def expand_short_forms(argv: Sequence[str]) -> list[str]:
                 value = args[k + 1]
                 k += 1
             if _is_config_value(value):
-                out += [option, value]
+                # a strategy file holds the strategy's class_path / init_args (configs/strategy/*.yaml)
+                out += ["--model.strategy" if option == "--strategy" else option, value]
             else:
                 out += _translate(option, value)
             if option == "--data":
@@ -237,7 +240,7 @@ class RunConfigSaver(SaveConfigCallback):
         super().setup(trainer, pl_module, stage)
 
 
-class SSDMCLI(LightningCLI):
+class SSDMCLI(CLIInternals, LightningCLI):
     """LightningCLI with ssdm's run folders, checkpoints and short forms.
 
     ``--ckpt_path last`` means the ``last.ckpt`` of the newest earlier run (each run has its own folder, so
@@ -247,6 +250,7 @@ class SSDMCLI(LightningCLI):
     def parse_arguments(self, parser: LightningArgumentParser, args) -> None:
         # main() passes sys.argv, translated, as args: Lightning's warning about both being given is moot
         self.config = parser.parse_args(args)
+        self.resolve_ckpt_path()
 
     def _runs_root(self, config) -> Path:
         """Where this configuration's runs live (the logger's save_dir/name, else default_root_dir)."""
@@ -257,7 +261,7 @@ class SSDMCLI(LightningCLI):
             return Path(init_args.get("save_dir")) / (init_args.get("name") or "lightning_logs")
         return Path(trainer.get("default_root_dir") or "runs")
 
-    def _parse_ckpt_path(self) -> None:
+    def resolve_ckpt_path(self) -> None:
         """``--ckpt_path last`` becomes the newest run's ``last.ckpt``; from a checkpoint only the architecture
         (``net``, ``preset``) is taken, so that ``--model.pipeline`` and the like keep the user's values
         (Lightning's own version replaced every model argument with the checkpoint's)."""
@@ -293,11 +297,11 @@ class SSDMCLI(LightningCLI):
                 print(f"[ssdm] {ckpt_path} holds model.{key}={saved[key]!r}; using it instead of {config['model'].get(key)!r}")
                 config["model"][key] = saved[key]
 
-    def _instantiate_trainer(self, config: dict, callbacks: list):
+    def filter_trainer_callbacks(self, config: dict, callbacks: list) -> list:
         # --trainer.enable_checkpointing false: Lightning refuses a ModelCheckpoint among the callbacks
         if config.get("enable_checkpointing") is False:
-            callbacks = [c for c in callbacks if not isinstance(c, ModelCheckpoint)]
-        return super()._instantiate_trainer(config, callbacks)
+            return [c for c in callbacks if not isinstance(c, ModelCheckpoint)]
+        return callbacks
 
     def _check_before_run(self, stage: str) -> None:
         """The datamodule's checks (files, headers, settings) and the module's, before Lightning runs: it makes
@@ -348,6 +352,7 @@ USER_ERRORS = (
     CheckpointError,
     NonFiniteError,
     FileExistsError,
+    StrategyArgumentError,
 )
 
 
@@ -401,7 +406,9 @@ def main(args: Sequence[str] | None = None) -> SSDMCLI | None:
         user_error = _user_error(err)
         if user_error is None or os.environ.get("SSDM_DEBUG"):
             raise
-        print(f"ssdm: error: {_one_line(user_error)}", file=sys.stderr)
+        # jsonargparse builds the strategy before the module: its errors get the key they belong to here
+        where = "model.strategy: " if isinstance(user_error, StrategyArgumentError) else ""
+        print(f"ssdm: error: {where}{_one_line(user_error)}", file=sys.stderr)
         raise SystemExit(1) from None
 
 

@@ -31,6 +31,8 @@ from typing import Any, Union
 import numpy as np
 import torch
 
+import zoo
+
 from .pipeline import CORRECT, PipelineConfig, PipelineWorkspace, fill_mismatches, fill_occlusions, lr_check, run_pipeline
 from .pipeline.volume import SIMILARITY_KINDS, right_volume_from_left
 
@@ -45,21 +47,22 @@ __all__ = [
     "disparity",
     "load_weights",
     "default_max_disparity",
-    "UNIT_SIMILARITY_MODELS",
     "similarity_kind",
 ]
-
-# zoo models whose similarity lies in [0, 1] like MC-CNN's (cos + 1) / 2 (the pipeline's "cosine01")
-UNIT_SIMILARITY_MODELS = ("mccnn_fst", "mccnn_acrt", "siamese_unshared")
 
 # the cost (offset + scale * similarity) of a perfect match, per similarity kind: -1 for -cos; 0 for the
 # negated costs of the zoo's other metrics (distances and counts)
 _PERFECT_COST = {"cosine01": -1.0, "negate": 0.0}
 
 
-def similarity_kind(net: str) -> str:
-    """How ``net``'s similarity becomes a cost (a key of ``SIMILARITY_KINDS``)."""
-    return "cosine01" if net in UNIT_SIMILARITY_MODELS else "negate"
+def similarity_kind(net: str | zoo.StereoMetric) -> str:
+    """How a metric's similarity becomes a cost (a key of ``SIMILARITY_KINDS``): its class's
+    ``similarity_kind``; ``net`` is a metric or a zoo name."""
+    if isinstance(net, zoo.StereoMetric):
+        return net.similarity_kind
+    if net not in zoo.MODELS:
+        raise ValueError(f"unknown model {net!r}; valid: {', '.join(zoo.list_models())}")
+    return zoo.MODELS[net].similarity_kind
 
 
 @dataclass
@@ -265,8 +268,6 @@ def _gray(image: ImageLike, name: str) -> np.ndarray:
 def load_weights(weights: str | Path) -> tuple[torch.nn.Module, str]:
     """A metric in eval mode and its zoo name, from a shipped name (``zoo.list_pretrained()``), a zoo model
     without parameters (``"ad"``, ``"census"``) or an ``ssdm fit`` checkpoint file."""
-    import zoo
-
     text = str(weights)
     if text in zoo.PRETRAINED:
         return zoo.pretrained(text), zoo.PRETRAINED[text][0]
@@ -344,8 +345,8 @@ def disparity(
     width = left_gray.shape[1]
     if max_disparity is None:
         max_disparity = default_max_disparity(pipeline, width)
-    metric, net = load_weights(weights)
-    kind = similarity_kind(net)
+    metric, _ = load_weights(weights)
+    kind = similarity_kind(metric)
     config = None if pipeline is None else load_pipeline_config(pipeline, similarity=kind)
     options = PredictOptions(dense=dense, confidence_threshold=confidence_threshold)
     sample = pair_to_sample(StereoPair("pair", left_gray, right_gray, int(max_disparity)))

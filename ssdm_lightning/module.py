@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import inspect
 import logging
 import math
 from pathlib import Path
@@ -18,10 +17,7 @@ from .checkpoint import load_checkpoint
 from .metrics import StereoMetrics, bad_pixel_rate, wta_disparity
 from .pipeline import PipelineWorkspace, load_pipeline_config, run_pipeline
 from .report import ResultsTable
-from .strategies import STRATEGIES, StrategyOutput, get_strategy, list_strategies
-
-# zoo models whose similarity lies in [0, 1] like MC-CNN's (cos + 1) / 2
-UNIT_SIMILARITY_MODELS = ("mccnn_fst", "mccnn_acrt", "siamese_unshared")
+from .strategies import Strategy, StrategyOutput, build_strategy, strategy_config, strategy_name
 
 __all__ = [
     "SSDMModule",
@@ -29,7 +25,6 @@ __all__ = [
     "ConfigurationError",
     "NonFiniteError",
     "ARCHITECTURE_KEYS",
-    "STRATEGY_ARGUMENTS",
     "pair_images",
     "metric_from_checkpoint",
 ]
@@ -39,17 +34,6 @@ log = logging.getLogger(__name__)
 
 # the hyper-parameters that define the network: a checkpoint's weights fit only these
 ARCHITECTURE_KEYS = ("net", "preset")
-
-# the module's arguments that belong to one strategy or another, with their defaults
-STRATEGY_ARGUMENTS = {
-    "margin": 0.2,
-    "suppression_radius": 2,
-    "occlusion_length": 1,
-    "positive_offset": 1.0,
-    "negative_low": 4.0,
-    "negative_high": 10.0,
-}
-
 
 def pair_images(batch: dict) -> tuple[torch.Tensor, torch.Tensor, int]:
     """``(left, right, max_disparity)`` of a whole-pair batch, images as ``(B, 1, H, W)``
@@ -86,33 +70,16 @@ class NonFiniteError(FloatingPointError):
     """Training met a non-finite descriptor, similarity, loss or gradient; the weights were not updated."""
 
 
-def check_strategy_arguments(strategy: str, values: dict) -> None:
-    """Raise :class:`ConfigurationError` for an argument set away from its default that ``strategy`` does not
-    take (it would be ignored silently), naming the ones it takes."""
-    if strategy not in STRATEGIES:
-        raise ConfigurationError(f"unknown strategy {strategy!r}; valid: {', '.join(list_strategies())}")
-    accepted = set(inspect.signature(STRATEGIES[strategy].__init__).parameters) & set(STRATEGY_ARGUMENTS)
-    ignored = [k for k, default in STRATEGY_ARGUMENTS.items() if k not in accepted and values.get(k, default) != default]
-    if ignored:
-        raise ConfigurationError(
-            f"strategy {strategy!r} does not take {', '.join(f'model.{k}={values[k]!r}' for k in ignored)}; "
-            f"it takes: {', '.join(sorted(accepted)) or 'none of the strategy arguments'}"
-        )
-
-
 class SSDMModule(L.LightningModule):
     """A deep patch-similarity metric learned by a (semi-)supervised strategy.
 
     Args:
         net: zoo model name (``zoo.list_models()``).
         preset: ``"kitti"`` or ``"middlebury"`` (MC-CNN's layer counts and patch sizes).
-        strategy: learning strategy (a loss, not Lightning's ``--trainer.strategy``):
-            ``ssdm_lightning.strategies.list_strategies()``.
-        margin: hinge margin mu (0.2).
-        suppression_radius: t_sup, cells around a maximum or a path left out of the second best (2).
-        occlusion_length: t_occ, horizontal/vertical path runs longer than this are occlusions (1).
-        positive_offset, negative_low, negative_high: the supervised baseline's sampling offsets
-            (MC-CNN KITTI 1 / 4 / 10).
+        strategy: learning strategy (a loss, not Lightning's ``--trainer.strategy``): an object
+            (``ContrastiveDP(margin=0.3)``; in a config ``class_path`` / ``init_args``) or a short name
+            (``ssdm_lightning.strategies.list_strategies()``). Its arguments (margin mu, t_sup, t_occ, the
+            supervised offsets) are its own; the hyper-parameters keep it as ``class_path`` / ``init_args``.
         lr: Adam learning rate (1e-4 in the paper).
         wta_threshold: a pixel is wrong when off by more than this (3 px).
         pipeline: MC-CNN post-processing after the metric: a preset (``kitti2012``, ``kitti2015``,
@@ -128,13 +95,7 @@ class SSDMModule(L.LightningModule):
         self,
         net: str = "mccnn_fst",
         preset: str = "kitti",
-        strategy: str = "contrastive_dp",
-        margin: float = 0.2,
-        suppression_radius: int = 2,
-        occlusion_length: int = 1,
-        positive_offset: float = 1.0,
-        negative_low: float = 4.0,
-        negative_high: float = 10.0,
+        strategy: Strategy | str = "contrastive_dp",
         lr: float = 1e-4,
         wta_threshold: float = 3.0,
         pipeline: str | None = None,
@@ -143,34 +104,26 @@ class SSDMModule(L.LightningModule):
         pretrained: str | None = None,
     ) -> None:
         super().__init__()
-        self.save_hyperparameters()
-        check_strategy_arguments(strategy, dict(
-            margin=margin, suppression_radius=suppression_radius, occlusion_length=occlusion_length,
-            positive_offset=positive_offset, negative_low=negative_low, negative_high=negative_high,
-        ))
+        try:
+            self.strategy = build_strategy(strategy)
+        except (ValueError, TypeError) as error:  # an unknown name or argument: the message lists the valid ones
+            raise ConfigurationError(f"model.strategy: {error}") from None
+        # the strategy as plain values (a checkpoint is read with weights_only=True), whatever form it came in
+        self.save_hyperparameters(ignore=["strategy"])
+        self.save_hyperparameters({**self.hparams, "strategy": strategy_config(self.strategy)})
         if isinstance(lr, bool) or not isinstance(lr, (int, float)) or not math.isfinite(lr) or lr <= 0:
             raise ConfigurationError(f"model.lr must be a finite number > 0, got {lr!r}")
         try:
             self.metric = zoo.get_model(net, preset=preset)
         except (ValueError, TypeError) as error:  # an unknown net or preset: the message lists the valid ones
             raise ConfigurationError(f"model.net {net!r}, model.preset {preset!r}: {error}") from None
-        self.strategy = get_strategy(
-            strategy,
-            margin=margin,
-            suppression_radius=suppression_radius,
-            occlusion_length=occlusion_length,
-            positive_offset=positive_offset,
-            negative_low=negative_low,
-            negative_high=negative_high,
-        )
         self.wta_threshold = wta_threshold
         # similarities in [0, 1] become MC-CNN's -cos cost; others (minus a distance or a count) are negated
         self.pipeline_config = None
         self.pipeline_workspace = PipelineWorkspace()  # scratch volumes reused over a loop of images
         if pipeline is not None:
-            kind = "cosine01" if net in UNIT_SIMILARITY_MODELS else "negate"
             try:
-                self.pipeline_config = load_pipeline_config(pipeline, similarity=kind)
+                self.pipeline_config = load_pipeline_config(pipeline, similarity=self.metric.similarity_kind)
             except (ValueError, OSError) as error:
                 raise ConfigurationError(f"model.pipeline {pipeline!r}: {error}") from None
         self.eval_metrics = nn.ModuleDict(
@@ -206,14 +159,21 @@ class SSDMModule(L.LightningModule):
             raise ConfigurationError(
                 f"model {self.hparams.net!r} has no parameters to train; evaluate it with `ssdm test` instead"
             )
-        if datamodule is None and self._trainer is not None:
-            datamodule = getattr(self.trainer, "datamodule", None)
+        if datamodule is None:
+            datamodule = getattr(self._attached_trainer(), "datamodule", None)
         strip = getattr(datamodule, "strip_height", None)
         if stage == "fit" and strip is not None and strip < self.metric.receptive_field:
             raise ConfigurationError(
                 f"data.strip_height {strip} is shorter than the receptive field {self.metric.receptive_field} of "
                 f"{self.hparams.net} (preset {self.hparams.preset})"
             )
+
+    def _attached_trainer(self) -> L.Trainer | None:
+        """The trainer, or None where the module runs without one (``self.trainer`` raises then)."""
+        try:
+            return self.trainer
+        except RuntimeError:
+            return None
 
     def on_load_checkpoint(self, checkpoint: dict) -> None:
         # a checkpoint of another architecture fails here, in one sentence, before any weight is loaded
@@ -257,7 +217,7 @@ class SSDMModule(L.LightningModule):
         if strategy.needs_ground_truth:
             if "disparity" not in group:
                 raise ConfigurationError(
-                    f"strategy {self.hparams.strategy!r} needs ground truth, but the training pairs have none"
+                    f"strategy {strategy_name(strategy)!r} needs ground truth, but the training pairs have none"
                 )
             disparity, valid = group["disparity"], group["valid"]
         pairs = {"ref_pos": ("ref", "pos"), "ref_neg": ("ref", "neg"), "neg_pos": ("neg", "pos")}
@@ -404,7 +364,7 @@ class SSDMModule(L.LightningModule):
 
     def on_test_epoch_start(self) -> None:
         columns = ["wta_error"] + (["pipeline_error"] if self.pipeline_config is not None else [])
-        self.results = ResultsTable(columns, title=f"{self.hparams.net} ({self.hparams.strategy})")
+        self.results = ResultsTable(columns, title=f"{self.hparams.net} ({strategy_name(self.strategy)})")
 
     def test_step(self, batch: dict, batch_idx: int) -> dict:
         return self._evaluate(batch, "test")
@@ -412,7 +372,8 @@ class SSDMModule(L.LightningModule):
     def on_test_epoch_end(self) -> None:
         self.pipeline_workspace.clear()
         self._log_metrics("test")
-        log_dir = self.trainer.log_dir if self._trainer is not None else None  # a collective under DDP
+        trainer = self._attached_trainer()
+        log_dir = trainer.log_dir if trainer is not None else None  # a collective under DDP
         if self.trainer.global_rank != 0 or not self.results.rows:
             return
         print(self.results.format(), flush=True)
@@ -430,12 +391,12 @@ class SSDMModule(L.LightningModule):
 
     def predict_step(self, batch: dict, batch_idx: int) -> dict:
         # one code path with ssdm_lightning.disparity(): the same numbers from Python and from `ssdm predict`
-        from .inference import PredictOptions, predict_pair, similarity_kind
+        from .inference import PredictOptions, predict_pair
 
         left, right, max_disparity = pair_images(batch)
         options = getattr(self, "predict_options", None) or PredictOptions()
         result = predict_pair(
-            self.metric, left, right, max_disparity, self.pipeline_config, options, similarity_kind(self.hparams.net),
+            self.metric, left, right, max_disparity, self.pipeline_config, options, self.metric.similarity_kind,
             self.pipeline_workspace, keep_volume=self.hparams.keep_cost_volume,
         )  # fmt: skip
         out = {

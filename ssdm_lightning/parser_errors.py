@@ -18,6 +18,19 @@ from lightning.pytorch.cli import LightningArgumentParser
 _KEY = re.compile(r'^Parser key "([^"]+)":\s*(.*)$', re.S)
 _CLASS_PROBLEM = re.compile(r"Problem with given class_path '([^']+)':\s*\n\s*(.+)")
 _NOT_ACCEPTED = re.compile(r"Option '([^']+)' is not accepted")
+# arguments that SSDMModule took until 0.1.0 and that belong to the strategy now (--model.strategy.margin)
+_STRATEGY_KEYS = ("margin", "suppression_radius", "occlusion_length", "positive_offset", "negative_low", "negative_high")
+_MOVED = re.compile(r"(?:--model\.|Group 'model' does not accept option ')(" + "|".join(_STRATEGY_KEYS) + r")\b")
+
+
+def _moved_hint(message: str) -> str:
+    """Where a strategy argument given to the model (an older config) belongs now, or ""."""
+    match = _MOVED.search(message)
+    if not match:
+        return ""
+    key = match.group(1)
+    return (f"; {key} is an argument of the strategy now: --model.strategy.{key} (in a config: "
+            f"model.strategy.init_args.{key}, with model.strategy.class_path, see configs/strategy/)")
 
 
 def _init_arguments(class_path: str) -> list[str]:
@@ -39,7 +52,7 @@ def condense_parser_error(message: str) -> str:
     """
     match = _KEY.match(message.strip())
     if not match:
-        return " ".join(line.strip() for line in message.splitlines() if line.strip())
+        return " ".join(line.strip() for line in message.splitlines() if line.strip()) + _moved_hint(message)
     key, rest = match.groups()
     problem = _CLASS_PROBLEM.search(rest)
     if problem:

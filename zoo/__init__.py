@@ -9,7 +9,7 @@ from .embedding import L2Embedding, SiameseUnshared
 from .handcrafted import AbsoluteDifference, Census
 from .mccnn import MCCNNAcrt, MCCNNFst
 from .pretrained import PRETRAINED, list_pretrained, model_card, pretrained
-from .similarity import band_similarity, band_to_dense, dense_to_band
+from .similarity import band_similarity, band_to_dense
 
 __all__ = [
     "StereoMetric",
@@ -21,7 +21,6 @@ __all__ = [
     "Census",
     "band_similarity",
     "band_to_dense",
-    "dense_to_band",
     "get_model",
     "list_models",
     "MODELS",

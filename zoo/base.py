@@ -32,12 +32,16 @@ class StereoMetric(nn.Module):
         band_metric: how descriptors compare: ``"dot"``, ``"l1"`` or ``"l2"`` (see ``band_similarity``), or
             ``"head"`` for a learned head that overrides ``similarity`` (``mccnn_acrt``).
         trainable: False for the parameter-free baselines.
+        similarity_kind: the units of the similarity, which say how it becomes a matching cost: ``"cosine01"``
+            for MC-CNN's ``(cos + 1) / 2`` in [0, 1] (the cost is ``-cos``), ``"negate"`` for minus a distance
+            or a count (the cost is the distance).
     """
 
     in_channels: int = 1
     receptive_field: int = 1
     band_metric: str = "dot"
     trainable: bool = True
+    similarity_kind: str = "negate"
     #: rows embedded and compared at a time when gradients are off (0: whole images). Valid because every
     #: metric of the zoo is row-local: a row's descriptor depends only on rows within receptive_field // 2.
     row_chunk: int = 64

@@ -112,6 +112,7 @@ class MCCNNFst(TowerMetric):
     """
 
     band_metric = "dot"
+    similarity_kind = "cosine01"
 
     def _embed(self, image: torch.Tensor, side: str, pad_height: bool) -> torch.Tensor:
         return l2_normalize(self.tower(image, pad_height))
@@ -151,6 +152,7 @@ class MCCNNAcrt(StereoMetric):
     """
 
     band_metric = "head"  # a learned head, not one of band_similarity's metrics
+    similarity_kind = "cosine01"  # the head ends in a sigmoid: [0, 1] like fst's
 
     def __init__(
         self,

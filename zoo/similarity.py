@@ -21,7 +21,6 @@ import torch.nn.functional as F
 __all__ = [
     "band_similarity",
     "band_to_dense",
-    "dense_to_band",
     "check_max_disparity",
     "band_dot_into",
     "pair_similarity",
@@ -250,16 +249,3 @@ def band_to_dense(band: torch.Tensor) -> torch.Tensor:
     inside = (d >= 0) & (d < n_disp)
     dense = torch.gather(band, 2, d.clamp(0, n_disp - 1).expand(batch, width, width))
     return dense.masked_fill(~inside, float("-inf"))
-
-
-def dense_to_band(dense: torch.Tensor, max_disparity: int) -> torch.Tensor:
-    """Inverse of :func:`band_to_dense`: ``(B, W, W)`` -> ``(B, W, D+1)``."""
-    if dense.dim() != 3 or dense.shape[1] != dense.shape[2]:
-        raise ValueError(f"expected a square (B, W, W) matrix, got {tuple(dense.shape)}")
-    batch, width, _ = dense.shape
-    check_max_disparity(max_disparity, width)
-    i = torch.arange(width, device=dense.device)[:, None]
-    d = torch.arange(max_disparity + 1, device=dense.device)[None, :]
-    j = i - d
-    band = torch.gather(dense, 2, j.clamp(min=0).expand(batch, width, max_disparity + 1))
-    return band.masked_fill(j < 0, float("-inf"))

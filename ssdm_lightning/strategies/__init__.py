@@ -1,10 +1,18 @@
-"""Learning strategies: each a loss object over banded similarity matrices, selected by name."""
+"""Learning strategies: each a loss object over banded similarity matrices, built by name or injected.
+
+A strategy is given to :class:`~ssdm_lightning.module.SSDMModule` as an object (``ContrastiveDP(margin=0.3)``;
+in a config ``class_path`` / ``init_args``, on the command line ``--model.strategy ContrastiveDP
+--model.strategy.margin 0.3``) or by its short name (``"contrastive_dp"``).
+"""
 
 from __future__ import annotations
 
+import importlib
 import inspect
+from collections.abc import Mapping
 from typing import Any
 
+from ._common import StrategyArgumentError
 from .base import Strategy, StrategyOutput
 from .contrastive import Contrastive, contrastive_loss, contrastive_terms
 from .contrastive_dp import ContrastiveDP, contrastive_dp_loss, contrastive_dp_terms, occluded_cells
@@ -17,9 +25,14 @@ from .terms import BANDS, HingeTerms, TermSet
 __all__ = [
     "Strategy",
     "StrategyOutput",
+    "StrategyArgumentError",
     "STRATEGIES",
     "get_strategy",
     "list_strategies",
+    "build_strategy",
+    "strategy_config",
+    "strategy_class_path",
+    "strategy_name",
     "Contrastive",
     "contrastive_loss",
     "MIL",
@@ -58,11 +71,79 @@ def list_strategies() -> list[str]:
     return sorted(STRATEGIES)
 
 
+def _accepted(cls: type) -> list[str]:
+    """The keyword arguments of ``cls.__init__``."""
+    params = inspect.signature(cls.__init__).parameters.values()
+    return [p.name for p in params if p.name != "self" and p.kind not in (p.VAR_POSITIONAL, p.VAR_KEYWORD)]
+
+
 def get_strategy(name: str, **kwargs: Any) -> Strategy:
-    """Build a strategy by name. Keyword arguments its constructor does not take are ignored, so one set
-    of hyper-parameters (margin, suppression_radius, occlusion_length, ...) serves every strategy."""
+    """Build a strategy by name, e.g. ``get_strategy("contrastive_dp", margin=0.3)``.
+
+    Raises:
+        ValueError: an unknown name, or an argument the strategy does not take (listing the valid ones).
+    """
     if name not in STRATEGIES:
         raise ValueError(f"unknown strategy {name!r}; valid: {', '.join(list_strategies())}")
     cls = STRATEGIES[name]
-    accepted = inspect.signature(cls.__init__).parameters
-    return cls(**{k: v for k, v in kwargs.items() if k in accepted})
+    unknown = sorted(set(kwargs) - set(_accepted(cls)))
+    if unknown:
+        raise ValueError(
+            f"strategy {name!r} ({cls.__name__}) does not take {', '.join(unknown)}; "
+            f"valid: {', '.join(_accepted(cls)) or 'no arguments'}"
+        )
+    return cls(**kwargs)
+
+
+def strategy_class_path(cls: type) -> str:
+    """``ssdm_lightning.strategies.NAME`` for this package's strategies, else the class's own module path."""
+    if STRATEGIES.get(strategy_name(cls)) is cls:
+        return f"{__name__}.{cls.__qualname__}"
+    return f"{cls.__module__}.{cls.__qualname__}"
+
+
+def strategy_name(strategy: Strategy | type[Strategy]) -> str:
+    """The registry name of a strategy (``"contrastive_dp"``), else its class name."""
+    cls = strategy if isinstance(strategy, type) else type(strategy)
+    return next((name for name, known in STRATEGIES.items() if known is cls), cls.__name__)
+
+
+def strategy_config(strategy: Strategy) -> dict[str, Any]:
+    """``{"class_path": ..., "init_args": {...}}`` of a strategy object: plain values that a checkpoint and a
+    YAML hold and :func:`build_strategy` turns back into an equal strategy (each ``__init__`` argument is
+    kept as an attribute of the same name)."""
+    cls = type(strategy)
+    missing = [name for name in _accepted(cls) if not hasattr(strategy, name)]
+    if missing:
+        raise TypeError(f"{cls.__name__} keeps no attribute for its argument(s) {', '.join(missing)}")
+    return {"class_path": strategy_class_path(cls), "init_args": {name: getattr(strategy, name) for name in _accepted(cls)}}
+
+
+def build_strategy(value: Strategy | str | Mapping[str, Any]) -> Strategy:
+    """A strategy from an object (returned as is), a registry name, or a ``class_path`` / ``init_args``
+    mapping (:func:`strategy_config`'s form, as a checkpoint or a config holds it).
+
+    Raises:
+        ValueError: an unknown name or class, an argument the class does not take, or a bad value.
+    """
+    if isinstance(value, Strategy):
+        return value
+    if isinstance(value, str):
+        return get_strategy(value)
+    if not isinstance(value, Mapping) or "class_path" not in value:
+        raise ValueError(f"a strategy is a name ({', '.join(list_strategies())}), a Strategy or a "
+                         f"{{class_path, init_args}} mapping, got {value!r}")
+    path = str(value["class_path"])
+    module, _, name = path.rpartition(".")
+    try:
+        cls = getattr(importlib.import_module(module or __name__), name)
+    except (ImportError, AttributeError):
+        raise ValueError(f"strategy class {path!r} cannot be imported; valid: "
+                         f"{', '.join(strategy_class_path(c) for c in STRATEGIES.values())}") from None
+    if not (isinstance(cls, type) and issubclass(cls, Strategy)):
+        raise ValueError(f"{path!r} is not a Strategy")
+    args = dict(value.get("init_args") or {})
+    unknown = sorted(set(args) - set(_accepted(cls)))
+    if unknown:
+        raise ValueError(f"{cls.__name__} does not take {', '.join(unknown)}; valid: {', '.join(_accepted(cls))}")
+    return cls(**args)

@@ -5,12 +5,16 @@ from __future__ import annotations
 import torch
 
 
+class StrategyArgumentError(ValueError):
+    """A strategy argument out of range (the ``ssdm`` command reports it in one line, exit status 1)."""
+
+
 def check_margin(margin: float) -> float:
     """Raise ``ValueError`` unless ``margin`` is a finite number >= 0; return it as float."""
     if isinstance(margin, bool) or not isinstance(margin, (int, float)):
         raise TypeError(f"margin must be a number, got {type(margin).__name__}")
     if not margin >= 0 or margin == float("inf"):
-        raise ValueError(f"margin must be finite and >= 0, got {margin}")
+        raise StrategyArgumentError(f"margin must be finite and >= 0, got {margin}")
     return float(margin)
 
 
@@ -19,7 +23,7 @@ def check_int(name: str, value: int, minimum: int) -> int:
     if isinstance(value, bool) or not isinstance(value, int):
         raise TypeError(f"{name} must be an int, got {type(value).__name__}")
     if value < minimum:
-        raise ValueError(f"{name} must be >= {minimum}, got {value}")
+        raise StrategyArgumentError(f"{name} must be >= {minimum}, got {value}")
     return value
 
 

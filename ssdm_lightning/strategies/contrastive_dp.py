@@ -7,7 +7,7 @@ import torch
 import torch.nn.functional as F
 
 from ._band import box_neighbourhood, check_band, column_band, column_index
-from ._common import check_int, check_margin, hinge_sum
+from ._common import StrategyArgumentError, check_int, check_margin, hinge_sum
 from ._maxima import band_maxima
 from .base import Strategy, StrategyOutput
 from .dp import BACKENDS, max_mean_path, solve_max_mean_path
@@ -197,7 +197,7 @@ class ContrastiveDP(Strategy):
         # t_occ = 0 would drop every path cell
         self.occlusion_length = check_int("occlusion_length", occlusion_length, 1)
         if backend not in BACKENDS:
-            raise ValueError(f"unknown backend {backend!r}; valid: {', '.join(BACKENDS)}")
+            raise StrategyArgumentError(f"unknown backend {backend!r}; valid: {', '.join(BACKENDS)}")
         self.backend = backend
 
     selects = True

@@ -5,7 +5,7 @@ from __future__ import annotations
 import torch
 
 from ._band import check_band
-from ._common import check_margin, hinge_mean
+from ._common import StrategyArgumentError, check_margin, hinge_mean
 from .base import Strategy, StrategyOutput
 from .terms import HingeTerms, TermSet, mean_weights
 
@@ -153,20 +153,17 @@ class Supervised(Strategy):
     ) -> None:
         super().__init__()
         if not positive_offset >= 0:
-            raise ValueError(f"positive_offset must be >= 0, got {positive_offset}")
+            raise StrategyArgumentError(f"positive_offset must be >= 0, got {positive_offset}")
         if not 0 <= negative_low <= negative_high:
-            raise ValueError(f"expected 0 <= negative_low <= negative_high, got {negative_low}, {negative_high}")
+            raise StrategyArgumentError(
+                f"expected 0 <= negative_low <= negative_high, got {negative_low}, {negative_high}"
+            )
         self.positive_offset = float(positive_offset)
         self.negative_low = float(negative_low)
         self.negative_high = float(negative_high)
         self.margin = check_margin(margin)
         self.seed = seed
         self._generators: dict[str, torch.Generator] = {}
-
-    def manual_seed(self, seed: int) -> None:
-        """Restart the sampling from ``seed`` (on every device)."""
-        self.seed = seed
-        self._generators.clear()
 
     def _generator(self, device: torch.device) -> torch.Generator | None:
         if self.seed is None:

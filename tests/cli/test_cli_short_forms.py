@@ -20,7 +20,7 @@ def test_short_forms_translate_to_config_keys():
         "--model.net",
         "mccnn_fst",
         "--model.strategy",
-        "contrastive_dp",
+        "ssdm_lightning.strategies.ContrastiveDP",
         "--data",
         "datamodules.motorcycle.MotorcycleDataModule",
         "--trainer.max_steps",
@@ -117,12 +117,36 @@ def test_full_configs_parse(path, capsys, monkeypatch):
     assert "model:" in capsys.readouterr().out
 
 
-@pytest.mark.parametrize("path", _configs("model") + _configs("strategy"), ids=lambda p: p.name)
-def test_model_and_strategy_fragments_parse(path, capsys, monkeypatch):
+@pytest.mark.parametrize("path", _configs("model"), ids=lambda p: p.name)
+def test_model_fragments_parse(path, capsys, monkeypatch):
     monkeypatch.chdir(REPO)
     with pytest.raises(SystemExit) as exit_info:
         main(["fit", "--config", "configs/demo.yaml", "--model", str(path), "--print_config"])
     assert exit_info.value.code == 0
+
+
+@pytest.mark.parametrize("path", _configs("strategy"), ids=lambda p: p.name)
+def test_strategy_file_sets_the_strategy_and_its_arguments(path, capsys, monkeypatch):
+    import yaml
+
+    monkeypatch.chdir(REPO)
+    with pytest.raises(SystemExit) as exit_info:
+        main(["fit", "--config", "configs/demo.yaml", "--strategy", str(path), "--print_config"])
+    assert exit_info.value.code == 0
+    printed = yaml.safe_load(capsys.readouterr().out)["model"]["strategy"]
+    spec = yaml.safe_load(path.read_text())
+    assert printed["class_path"] == spec["class_path"]
+    assert {k: printed["init_args"][k] for k in spec["init_args"]} == spec["init_args"]
+
+
+def test_strategy_arguments_follow_the_short_name(capsys, monkeypatch):
+    import yaml
+
+    monkeypatch.chdir(REPO)
+    with pytest.raises(SystemExit):
+        main(["fit", "--config", "configs/demo.yaml", "--strategy", "mil", "--model.strategy.margin", "0.3", "--print_config"])
+    assert yaml.safe_load(capsys.readouterr().out)["model"]["strategy"] == {
+        "class_path": "ssdm_lightning.strategies.MIL", "init_args": {"margin": 0.3}}
 
 
 @pytest.mark.parametrize("path", _configs("data"), ids=lambda p: p.name)

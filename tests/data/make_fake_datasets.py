@@ -112,7 +112,6 @@ def make_kitti2015(root: Path, rng: np.random.Generator) -> None:
 
 
 def _write_pfm(path: Path, data: np.ndarray, valid: np.ndarray, little_endian: bool) -> None:
-    sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
     from datamodules.formats import write_pfm
 
     path.parent.mkdir(parents=True, exist_ok=True)

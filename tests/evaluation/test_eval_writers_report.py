@@ -77,7 +77,7 @@ def test_refuses_dataset_root(tmp_path):
     DisparityWriter(str(tmp_path / "elsewhere"), forbidden_roots=[str(root)]).check_output_dir()
 
 
-def test_bad_inputs(tmp_path):
+def test_unknown_format_escaping_name_and_name_count_mismatch_are_refused(tmp_path):
     with pytest.raises(ValueError, match="kitti_png"):
         DisparityWriter(str(tmp_path), format="png")
     with pytest.raises(ValueError, match=r"\.\."):

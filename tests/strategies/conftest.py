@@ -1,10 +1,7 @@
-import sys
-from pathlib import Path
+"""Helpers of the strategy tests: random banded similarities (the brute-force references are in _bruteforce.py)."""
 
 import pytest
 import torch
-
-sys.path.insert(0, str(Path(__file__).parent))  # the brute-force helpers next to the tests
 
 
 def random_band(batch: int, width: int, max_disp: int, seed: int, holes: float = 0.0, dtype=torch.float64):

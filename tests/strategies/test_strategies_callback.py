@@ -1,3 +1,5 @@
+from pathlib import Path
+
 import lightning as L
 import pytest
 import torch
@@ -39,6 +41,7 @@ def run(tmp_path, strategy, logger):
         accelerator="cpu", default_root_dir=tmp_path,
     )
     trainer.fit(ToyModule(strategy))
+    return trainer
 
 
 def read_events(path):
@@ -61,8 +64,12 @@ def test_logs_image_and_occluded_share(tmp_path, strategy):
     assert len(shares) == 3 and all(0.0 <= v <= 1.0 for v in shares)
 
 
-def test_no_tensorboard_is_a_no_op(tmp_path):
-    run(tmp_path, "contrastive_dp", CSVLogger(tmp_path))  # must not fail
+def test_without_tensorboard_training_runs_and_nothing_is_logged(tmp_path):
+    logger = CSVLogger(tmp_path)
+    trainer = run(tmp_path, "contrastive_dp", logger)
+    assert trainer.global_step == 3
+    logged = [p.read_text() for p in Path(logger.log_dir).glob("*.csv")]
+    assert not any("similarity" in text for text in logged)
 
 
 def test_image_colours():
@@ -77,6 +84,6 @@ def test_image_colours():
     assert img[:, 0, 5].tolist() == [0.0, 0.0, 0.0]  # outside the band: black
 
 
-def test_argument_checks():
+def test_every_n_steps_below_1_is_refused():
     with pytest.raises(ValueError, match="every_n_steps"):
         SimilarityMatrixLogger(every_n_steps=0)

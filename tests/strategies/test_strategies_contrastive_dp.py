@@ -80,7 +80,7 @@ def test_narrow_band_all_masked_is_finite():
     assert torch.isfinite(out.loss) and torch.isfinite(s.grad).all()
 
 
-def test_argument_checks():
+def test_out_of_range_arguments_are_refused_naming_the_argument():
     with pytest.raises(ValueError, match="margin"):
         ContrastiveDP(margin=-0.1)
     with pytest.raises(ValueError, match="suppression_radius"):
@@ -91,6 +91,9 @@ def test_argument_checks():
         ContrastiveDP(backend="gpu")
 
 
-def test_get_strategy_passes_hyper_parameters():
-    s = get_strategy("contrastive_dp", margin=0.3, suppression_radius=1, occlusion_length=2, positive_offset=1.0)
-    assert (s.margin, s.suppression_radius, s.occlusion_length) == (0.3, 1, 2)
+def test_get_strategy_passes_hyper_parameters_and_refuses_others():
+    s = get_strategy("contrastive_dp", margin=0.3, suppression_radius=1, occlusion_length=2, backend="torch")
+    assert (s.margin, s.suppression_radius, s.occlusion_length, s.backend) == (0.3, 1, 2, "torch")
+    # an argument of another strategy is an error naming the valid ones, never dropped without a word
+    with pytest.raises(ValueError, match="positive_offset; valid: margin, suppression_radius, occlusion_length, backend"):
+        get_strategy("contrastive_dp", positive_offset=1.0)

@@ -1,3 +1,5 @@
+import inspect
+
 import pytest
 import torch
 from conftest import random_band
@@ -105,13 +107,19 @@ def perfect(batch=2, width=30, max_disp=8, true_d=3):
     return s.masked_fill(torch.arange(width)[:, None] < torch.arange(max_disp + 1)[None], NEG)
 
 
+def strategy_taking(name: str, **kwargs):
+    """``get_strategy(name, ...)`` with those of ``kwargs`` that its class takes (get_strategy refuses others)."""
+    accepted = inspect.signature(STRATEGIES[name].__init__).parameters
+    return get_strategy(name, **{k: v for k, v in kwargs.items() if k in accepted})
+
+
 @pytest.mark.parametrize("name", sorted(STRATEGIES))
 def test_perfect_metric_gives_zero_loss(name):
     s = perfect()
     neg = const_like(s, 0.0)
     disparity = torch.full(s.shape[:2], 3.0, dtype=torch.float64)
     valid = torch.ones(s.shape[:2], dtype=torch.bool)
-    out = get_strategy(name, seed=0)(s, neg, neg, disparity=disparity, valid=valid)
+    out = strategy_taking(name, seed=0)(s, neg, neg, disparity=disparity, valid=valid)
     assert float(out.loss) == 0.0
 
 
@@ -120,7 +128,7 @@ def test_narrow_band_is_finite(name):
     s, n1, n2 = (random_band(2, 3, 2, seed=k).requires_grad_(True) for k in (1, 2, 3))
     disparity = torch.full((2, 3), 1.0, dtype=torch.float64)
     valid = torch.ones(2, 3, dtype=torch.bool)
-    out = get_strategy(name, suppression_radius=2)(s, n1, n2, disparity=disparity, valid=valid)
+    out = strategy_taking(name, suppression_radius=2)(s, n1, n2, disparity=disparity, valid=valid)
     out.loss.backward()
     assert torch.isfinite(out.loss)
     for x in (s, n1, n2):
@@ -130,7 +138,7 @@ def test_narrow_band_is_finite(name):
             assert torch.isfinite(value)
 
 
-def test_registry():
+def test_registry_lists_the_names_and_refuses_an_unknown_one_listing_them():
     assert list_strategies() == ["contrastive", "contrastive_dp", "mil", "mil_contrastive", "supervised"]
     with pytest.raises(ValueError, match="contrastive_dp") as err:
         get_strategy("contrastive-dp")
@@ -140,8 +148,8 @@ def test_registry():
 
 
 @pytest.mark.parametrize("name", sorted(STRATEGIES))
-def test_hyper_parameters_and_checks(name):
-    s = get_strategy(name, margin=0.3, suppression_radius=1, occlusion_length=2)
+def test_hyper_parameters_are_kept_and_out_of_range_ones_refused(name):
+    s = strategy_taking(name, margin=0.3, suppression_radius=1, occlusion_length=2)
     assert s.margin == 0.3
     with pytest.raises(ValueError, match="margin"):
         get_strategy(name, margin=-1.0)

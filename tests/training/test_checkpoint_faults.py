@@ -15,7 +15,6 @@ from pathlib import Path
 
 import pytest
 import torch
-from lightning.pytorch.callbacks import ModelCheckpoint
 
 from ssdm_lightning.checkpoint import TEMP_SUFFIX, AtomicCheckpointIO, CheckpointError, atomic_save, load_checkpoint
 from ssdm_lightning.cli import find_loadable_checkpoint, main
@@ -89,14 +88,6 @@ def test_atomic_save_leaves_old_file_and_no_temp_on_failure(tmp_path, monkeypatc
         atomic_save({"state_dict": {}, "global_step": 2}, path)
     assert load_checkpoint(path)["global_step"] == 1
     assert sorted(p.name for p in tmp_path.iterdir()) == ["last.ckpt"]
-
-
-def test_lightning_private_checkpoint_api_is_still_there():
-    """checkpoint.py relies on these; a Lightning release that renames them must fail here, not in a run."""
-    for name in ("_save_last_checkpoint", "_monitor_candidates", "_should_skip_saving_checkpoint"):
-        assert callable(getattr(ModelCheckpoint, name))
-    assert hasattr(ModelCheckpoint(), "_last_global_step_saved")
-    assert AtomicCheckpointIO().load_checkpoint  # the Lightning hook it overrides
 
 
 def _crafted(path: Path) -> Path:

@@ -214,7 +214,7 @@ def test_parameter_free_baselines(device: torch.device) -> None:
 
 
 @pytest.mark.parametrize("name", MODELS)
-def test_bad_input(name: str) -> None:
+def test_bad_shapes_disparities_and_sides_are_refused_naming_the_value(name: str) -> None:
     model = zoo.get_model(name)
     rf = model.receptive_field
     strip = torch.randn(2, 1, rf, WIDTH)
@@ -248,7 +248,7 @@ def test_bad_input(name: str) -> None:
         model.similarity(ref, ref, WIDTH)
 
 
-def test_registry() -> None:
+def test_registry_lists_every_model_and_an_unknown_name_lists_them() -> None:
     assert set(zoo.list_models()) == {"mccnn_fst", "mccnn_acrt", "l2_embedding", "siamese_unshared", "ad", "census"}
     with pytest.raises(ValueError) as err:
         zoo.get_model("mccnn_bogus")
@@ -282,3 +282,18 @@ def test_import_zoo_loads_no_lightning() -> None:
     root = Path(__file__).resolve().parents[2]  # python -c puts the working directory on sys.path
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=root)
     assert out.stdout.strip() == "False"
+
+
+@pytest.mark.parametrize("name", MODELS)
+def test_similarity_kind_says_the_units_of_the_similarity(name: str) -> None:
+    # "cosine01": a similarity in [0, 1], MC-CNN's (cos + 1) / 2 (the pipeline's cost is -cos); "negate": minus
+    # a distance or a count, <= 0 (the cost is the distance)
+    model = zoo.get_model(name).double()
+    strip = torch.randn(2, 1, model.receptive_field, WIDTH, generator=torch.Generator().manual_seed(5), dtype=torch.float64)
+    band = model.line_similarity(strip, strip.flip(0), 4)
+    finite = band[torch.isfinite(band)]
+    if model.similarity_kind == "cosine01":
+        assert name in ("mccnn_fst", "mccnn_acrt", "siamese_unshared")
+        assert finite.min() >= 0 and finite.max() <= 1
+    else:
+        assert model.similarity_kind == "negate" and finite.max() <= 0
