@@ -13,6 +13,7 @@ import zoo
 
 from .module import pair_images
 from .progress import say
+from .strategies import strategy_name
 from .metrics import BadPixelRate, wta_disparity
 
 __all__ = ["WTAComparison", "evaluate_wta", "starting_point"]
@@ -83,7 +84,8 @@ class WTAComparison(L.Callback):
         if trainer.global_rank != 0 or self._loader(trainer) is None:
             return
         hp = pl_module.hparams
-        self.results[f"{hp.net} trained ({hp.strategy}, {trainer.global_step} steps)"] = evaluate_wta(
+        strategy = strategy_name(pl_module.strategy) if hasattr(pl_module, "strategy") else hp.get("strategy")
+        self.results[f"{hp.net} trained ({strategy}, {trainer.global_step} steps)"] = evaluate_wta(
             pl_module.metric, self._loader(trainer), hp.wta_threshold, pl_module.device
         )
         # None, not NaN, where nothing was measured: NaN is not JSON and strict readers reject it

@@ -7,6 +7,8 @@ from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any
 
+from ..accelerator import BACKENDS
+
 __all__ = ["PipelineConfig", "STEPS", "PRESETS", "load_pipeline_config"]
 
 # Steps in the order they run; ``stop_after`` names one (MC-CNN's ``sm_terminate``). "cost" is the WTA
@@ -81,8 +83,8 @@ class PipelineConfig:
             raise ValueError(f"median_size must be odd and positive, got {self.median_size}")
         if self.blur_sigma <= 0:
             raise ValueError(f"blur_sigma must be > 0, got {self.blur_sigma}")
-        if self.backend not in ("auto", "torch", "numba"):
-            raise ValueError(f"unknown backend {self.backend!r}; valid: auto, numba, torch")
+        if self.backend not in BACKENDS:  # numba's presence is checked where it runs (check_backend)
+            raise ValueError(f"unknown backend {self.backend!r}; valid: {', '.join(BACKENDS)}")
         if self.disparity_chunk < 1:
             raise ValueError(f"disparity_chunk must be >= 1, got {self.disparity_chunk}")
 
@@ -121,9 +123,6 @@ class PipelineConfig:
         if base not in PRESETS:
             raise ValueError(f"unknown pipeline preset {name!r}; valid: {', '.join(sorted(PRESETS))}")
         return cls.from_dict({**PRESETS[base], **overrides})
-
-    def to_dict(self) -> dict[str, Any]:
-        return dataclasses.asdict(self)
 
 
 # MC-CNN fst (jzbontar/mc-cnn main.lua; REFERENCE.md): aggregation off (L1 0, iterations 0 / 0). MC-CNN ran

@@ -17,59 +17,24 @@ from __future__ import annotations
 
 import functools
 from types import SimpleNamespace
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
-if TYPE_CHECKING:
-    import torch
+from ..accelerator import follow_torch_threads, numba_module
 
-__all__ = ["BACKENDS", "numba_kernels", "numba_available", "ready_kernels", "set_kernel_threads", "use_numba"]
-
-BACKENDS = ("auto", "torch", "numba")
-
-
-def numba_available() -> bool:
-    """Whether the compiled kernels can be used (numba importable)."""
-    return numba_kernels() is not None
-
-
-def use_numba(device: torch.device, backend: str) -> bool:
-    """Whether ``backend`` (one of :data:`BACKENDS`) means the compiled kernels for a tensor on ``device``:
-    ``"auto"`` takes them on CPU when numba is importable; ``"numba"`` on CUDA copies to the CPU."""
-    if backend == "numba":
-        return True
-    return backend == "auto" and device.type == "cpu" and numba_available()
+__all__ = ["numba_kernels", "ready_kernels"]
 
 
 def ready_kernels() -> Any:
-    """The compiled kernels, their thread count set to torch's (:func:`set_kernel_threads`)."""
-    import torch
-
-    set_kernel_threads(torch.get_num_threads())
+    """The compiled kernels, numba's thread count set to torch's (:func:`~ssdm_lightning.accelerator.follow_torch_threads`)."""
+    follow_torch_threads()
     return numba_kernels()
-
-
-def set_kernel_threads(threads: int) -> None:
-    """Use at most ``threads`` numba threads (the pipeline follows ``torch.get_num_threads()``).
-
-    Launching numba's OpenMP thread pool resets the process's OpenMP thread count, which torch reads as its
-    own: torch's setting is put back after it."""
-    kernels = numba_kernels()
-    if kernels is not None:
-        import numba
-        import torch
-
-        torch_threads = torch.get_num_threads()
-        numba.set_num_threads(max(1, min(int(threads), numba.config.NUMBA_NUM_THREADS)))
-        if torch.get_num_threads() != torch_threads:
-            torch.set_num_threads(torch_threads)
 
 
 @functools.lru_cache(maxsize=1)
 def numba_kernels() -> Any:
     """The compiled kernels as a namespace, or None without numba."""
-    try:
-        import numba  # optional accelerator: imported only when asked for
-    except ImportError:
+    numba = numba_module()  # optional accelerator: imported only when asked for
+    if numba is None:
         return None
     import numpy as np
 

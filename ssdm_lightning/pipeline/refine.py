@@ -10,7 +10,8 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from .kernels import ready_kernels, use_numba
+from ..accelerator import use_numba
+from .kernels import ready_kernels
 from .volume import check_volume
 
 __all__ = [

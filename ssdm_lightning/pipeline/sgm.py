@@ -19,7 +19,8 @@ from collections.abc import Sequence
 import numpy as np
 import torch
 
-from .kernels import BACKENDS, numba_available, ready_kernels, use_numba
+from ..accelerator import BACKENDS, check_backend, use_numba
+from .kernels import ready_kernels
 from .volume import SIMILARITY_KINDS, check_image, check_volume, cost_from_similarity, right_volume_from_left
 
 __all__ = ["sgm", "sgm_from_similarity", "use_numba", "DIRECTIONS", "BACKENDS"]
@@ -95,10 +96,7 @@ def _check_sgm_args(cost, ref_image, other_image, sign, directions, backend) -> 
     unknown = [r for r in directions if tuple(r) not in DIRECTIONS]
     if unknown or not directions:
         raise ValueError(f"directions must be a non-empty subset of {DIRECTIONS}, got {list(directions)}")
-    if backend not in BACKENDS:
-        raise ValueError(f"unknown SGM backend {backend!r}; valid: {', '.join(BACKENDS)}")
-    if backend == "numba" and not numba_available():
-        raise ValueError("backend 'numba' needs numba (pip install 'ssdm[fast]'); use backend='torch'")
+    check_backend(backend, "SGM backend")
     return signs
 
 

@@ -16,7 +16,8 @@ from ._common import StrategyArgumentError
 from .base import Strategy, StrategyOutput
 from .contrastive import Contrastive, contrastive_loss, contrastive_terms
 from .contrastive_dp import ContrastiveDP, contrastive_dp_loss, contrastive_dp_terms, occluded_cells
-from .dp import MaxMeanPath, max_mean_path, numba_available, path_rows, solve_max_mean_path
+from ..accelerator import numba_available
+from .dp import MaxMeanPath, max_mean_path, path_rows, solve_max_mean_path
 from .mil import MIL, mil_loss, mil_terms
 from .mil_contrastive import MILContrastive
 from .supervised import Supervised, supervised_loss, supervised_terms

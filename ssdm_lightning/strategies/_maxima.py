@@ -17,7 +17,7 @@ from typing import Any
 import torch
 
 from ._band import column_band
-from .dp import numba_available
+from ..accelerator import use_numba
 
 __all__ = ["band_maxima", "NOTHING"]
 
@@ -84,9 +84,7 @@ def band_maxima(
     batch, width, n_disp = band.shape
     full = lambda v: torch.as_tensor(v, device=band.device).expand(batch, width)  # noqa: E731
     row_lo, row_hi, col_lo, col_hi = (full(v) for v in (row_lo, row_hi, col_lo, col_hi))
-    if backend == "auto":
-        backend = "numba" if band.device.type == "cpu" and numba_available() else "torch"
-    if backend == "numba":
+    if use_numba(band.device, backend):
         import numpy as np
 
         src = band.detach().to("cpu").contiguous().numpy()

@@ -10,7 +10,8 @@ from ._band import box_neighbourhood, check_band, column_band, column_index
 from ._common import StrategyArgumentError, check_int, check_margin, hinge_sum
 from ._maxima import band_maxima
 from .base import Strategy, StrategyOutput
-from .dp import BACKENDS, max_mean_path, solve_max_mean_path
+from ..accelerator import BACKENDS
+from .dp import max_mean_path, solve_max_mean_path
 from .terms import HingeTerms, TermSet, mean_weights, single
 
 __all__ = ["ContrastiveDP", "contrastive_dp_loss", "contrastive_dp_terms", "occluded_cells"]

@@ -28,11 +28,12 @@ from typing import Any
 
 import torch
 
+from ..accelerator import BACKENDS, numba_available  # noqa: F401 (re-exported: dp's API before accelerator.py)
+from ..accelerator import NEEDS_NUMBA, check_backend, follow_torch_threads, numba_module, use_numba
 from ._band import check_band
 
 __all__ = ["max_mean_path", "solve_max_mean_path", "MaxMeanPath", "BACKENDS", "numba_available", "path_rows"]
 
-BACKENDS = ("auto", "torch", "numba")
 # move codes, in tie-breaking order (first wins): start here, diagonal, down, right
 _START, _DIAG, _DOWN, _RIGHT = 0, 1, 2, 3
 _MAX_ITER = 100
@@ -211,16 +212,10 @@ def _solve_torch(sim: torch.Tensor) -> MaxMeanPath:
 
 
 # -- numba backend -------------------------------------------------------------------------------------
-def numba_available() -> bool:
-    """Whether the numba accelerator can be used (numba importable)."""
-    return _numba_kernel() is not None
-
-
 @functools.lru_cache(maxsize=1)
 def _numba_kernel() -> Any:
-    try:
-        import numba  # optional accelerator: imported only when asked for
-    except ImportError:
+    numba = numba_module()  # optional accelerator: imported only when asked for
+    if numba is None:
         return None
     import numpy as np
 
@@ -369,7 +364,8 @@ def _numba_kernel() -> Any:
 def _solve_numba(sim: torch.Tensor, want_mask: bool = True, want_rows: bool = False) -> MaxMeanPath:
     solve = _numba_kernel()
     if solve is None:
-        raise ValueError("backend 'numba' needs numba (pip install 'ssdm[fast]'); use backend='torch'")
+        raise ValueError(NEEDS_NUMBA)
+    follow_torch_threads()
     import numpy as np
 
     # float32 bands are read as they are (each value widened to float64 in the kernel, exactly): no copy
@@ -418,11 +414,8 @@ def solve_max_mean_path(
         :class:`MaxMeanPath` (mask ``(B, W, D+1)`` on the input's device).
     """
     check_band(similarity, "similarity")
-    if backend not in BACKENDS:
-        raise ValueError(f"unknown backend {backend!r}; valid: {', '.join(BACKENDS)}")
-    if backend == "auto":
-        backend = "numba" if numba_available() else "torch"
-    if backend == "numba":
+    check_backend(backend)
+    if use_numba(similarity.device, backend, auto_on_cuda=True):
         return _solve_numba(similarity, want_mask, want_rows)
     result = _solve_torch(similarity)
     if want_rows:

@@ -39,7 +39,7 @@ def test_fit_then_test_reproduces_number(tmp_path, monkeypatch, capsys):
     assert (run / "config.yaml").is_file()
     comparison = json.loads((run / "comparison.json").read_text())
     assert any("untrained" in k for k in comparison) and any(k.startswith("ad ") for k in comparison)
-    trained = [v for k, v in comparison.items() if "trained (" in k][0]
+    trained = comparison["mccnn_fst trained (contrastive_dp, 3 steps)"]  # the strategy by its short name
     out = capsys.readouterr().out
     assert "logs:" in out and "checkpoints:" in out
 

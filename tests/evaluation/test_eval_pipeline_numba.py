@@ -19,7 +19,7 @@ from ssdm_lightning.pipeline import (
     run_pipeline,
     sgm,
 )
-from ssdm_lightning.pipeline.kernels import numba_available
+from ssdm_lightning.accelerator import numba_available
 from ssdm_lightning.pipeline.sgm import DIRECTIONS, aggregate_similarity, sgm_from_similarity
 
 from test_eval_pipeline import _sgm_reference, _synthetic  # the same folder (pytest puts it on sys.path)
@@ -132,7 +132,7 @@ def test_run_pipeline_backends_agree(preset, given_right):
 
 
 def test_backend_is_checked():
-    with pytest.raises(ValueError, match="auto, numba, torch"):
+    with pytest.raises(ValueError, match="auto, torch, numba"):
         PipelineConfig(backend="cuda")
     sim, ref, oth = _similarity(batch=1)
     with pytest.raises(ValueError, match="valid: auto, torch, numba"):
