@@ -16,6 +16,7 @@ import sys
 from pathlib import Path
 from typing import Sequence
 
+from jsonargparse import dict_to_namespace
 from lightning.pytorch.callbacks import ModelCheckpoint
 from lightning.pytorch.cli import LightningArgumentParser, LightningCLI, SaveConfigCallback
 from lightning.pytorch.utilities.exceptions import SIGTERMException
@@ -155,13 +156,29 @@ def _check_paths(argv: Sequence[str]) -> None:
             )
 
 
-def _strip_height(net: str, preset: str) -> int:
+def _plain(value):
+    """An injected class as jsonargparse holds it (a Namespace with class_path / init_args) as a dict."""
+    return value.as_dict() if hasattr(value, "as_dict") else value
+
+
+def _strip_height(net, preset: str) -> int:
     """Training strips are as tall as the metric's receptive field (an unknown net or preset gets MC-CNN's 9
     here: the module refuses it, in one line, when it is built)."""
     try:
-        return zoo.get_model(net, preset=preset).receptive_field
+        return zoo.build_metric(_plain(net), preset).receptive_field
     except (ValueError, TypeError):
         return 9
+
+
+def _architecture(model) -> dict:
+    """``net`` and ``preset`` of a model config as a checkpoint holds them (the net by its name where it is
+    the preset's model, see ``zoo.metric_spec``), to compare with a checkpoint's."""
+    net, preset = _plain(model.get("net")), model.get("preset")
+    try:
+        net = zoo.metric_spec(zoo.build_metric(net, preset))
+    except (ValueError, TypeError):
+        pass  # the module refuses it when it is built
+    return {"net": net, "preset": preset}
 
 
 NAMES_HELP = (
@@ -278,24 +295,27 @@ class SSDMCLI(CLIInternals, LightningCLI):
             else:
                 print(f"[ssdm] --ckpt_path last: {ckpt_path}")
             hp = saved.get("hyper_parameters", {})
-            other = [k for k in ARCHITECTURE_KEYS if k in hp and config["model"].get(k) != hp[k]]
+            ours = _architecture(config["model"])
+            other = [k for k in ARCHITECTURE_KEYS if k in hp and ours[k] != hp[k]]
             if other:
                 # "last" means the newest run; when that is another experiment, resuming it under this
                 # run's arguments would be a surprise: the user names it
                 raise ConfigurationError(
                     f"--ckpt_path last: the newest checkpoint {ckpt_path} is "
                     + ", ".join(f"{k}={hp[k]!r}" for k in other) + ", this run has "
-                    + ", ".join(f"{k}={config['model'].get(k)!r}" for k in other)
+                    + ", ".join(f"{k}={ours[k]!r}" for k in other)
                     + "; pass its path to --ckpt_path to use it anyway"
                 )
             return
         if not ckpt_path or not Path(ckpt_path).is_file():
             return
         saved = load_checkpoint(ckpt_path).get("hyper_parameters", {})
+        ours = _architecture(config["model"])
         for key in ARCHITECTURE_KEYS:
-            if key in saved and config["model"].get(key) != saved[key]:
-                print(f"[ssdm] {ckpt_path} holds model.{key}={saved[key]!r}; using it instead of {config['model'].get(key)!r}")
-                config["model"][key] = saved[key]
+            if key in saved and ours[key] != saved[key]:
+                print(f"[ssdm] {ckpt_path} holds model.{key}={saved[key]!r}; using it instead of {ours[key]!r}")
+                value = saved[key]
+                config["model"][key] = dict_to_namespace(value) if isinstance(value, dict) else value
 
     def filter_trainer_callbacks(self, config: dict, callbacks: list) -> list:
         # --trainer.enable_checkpointing false: Lightning refuses a ModelCheckpoint among the callbacks

@@ -80,10 +80,10 @@ def _check_trained(model: Any, config: Any) -> None:
     if not model.metric.trainable or model.hparams.pretrained is not None or config.get("ckpt_path"):
         return
     if config.get("allow_untrained"):
-        print(f"[ssdm] predicting with an untrained {model.hparams.net} (--allow_untrained true)")
+        print(f"[ssdm] predicting with an untrained {model.net_name} (--allow_untrained true)")
         return
     raise ConfigurationError(
-        f"model.net {model.hparams.net!r} has no trained weights: give --model.pretrained NAME "
+        f"model.net {model.net_name!r} has no trained weights: give --model.pretrained NAME "
         f"({', '.join(zoo.list_pretrained())}) or --ckpt_path FILE, or --allow_untrained true to predict with "
         "random weights"
     )

@@ -23,11 +23,12 @@ def starting_point(hparams, ckpt_path: str | None) -> str:
     """The label of the network a fit starts from. Lightning restores a checkpoint's weights before
     ``on_fit_start`` but its step only after, so ``global_step == 0`` cannot tell a fresh network from a
     resumed one: the checkpoint path and ``pretrained`` can."""
+    net = zoo.metric_name(hparams.net)
     if ckpt_path:
-        return f"{hparams.net} at resume ({Path(ckpt_path).name})"
+        return f"{net} at resume ({Path(ckpt_path).name})"
     if hparams.get("pretrained"):
-        return f"{hparams.net} pretrained ({hparams.pretrained})"
-    return f"{hparams.net} untrained"
+        return f"{net} pretrained ({hparams.pretrained})"
+    return f"{net} untrained"
 
 
 @torch.no_grad()
@@ -85,7 +86,7 @@ class WTAComparison(L.Callback):
             return
         hp = pl_module.hparams
         strategy = strategy_name(pl_module.strategy) if hasattr(pl_module, "strategy") else hp.get("strategy")
-        self.results[f"{hp.net} trained ({strategy}, {trainer.global_step} steps)"] = evaluate_wta(
+        self.results[f"{zoo.metric_name(hp.net)} trained ({strategy}, {trainer.global_step} steps)"] = evaluate_wta(
             pl_module.metric, self._loader(trainer), hp.wta_threshold, pl_module.device
         )
         # None, not NaN, where nothing was measured: NaN is not JSON and strict readers reject it

@@ -284,8 +284,8 @@ def load_weights(weights: str | Path) -> tuple[torch.nn.Module, str]:
             raise FileNotFoundError(f"checkpoint {text!r} does not exist")
         from .module import metric_from_checkpoint
 
-        state = torch.load(text, map_location="cpu", weights_only=False)
-        return metric_from_checkpoint(text), state["hyper_parameters"]["net"]
+        metric = metric_from_checkpoint(text)  # weights_only: a checkpoint holding code is refused, not run
+        return metric, zoo.metric_name(metric)
     valid = zoo.list_pretrained() + [m for m in zoo.list_models() if not zoo.get_model(m).trainable]
     raise ValueError(f"unknown weights {text!r}; valid: {', '.join(valid)} or a .ckpt file")
 

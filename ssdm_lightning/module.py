@@ -52,7 +52,7 @@ def metric_from_checkpoint(path: str | Path, map_location: str | torch.device = 
     """
     state = load_checkpoint(path, map_location=map_location)
     hp = state["hyper_parameters"]
-    metric = zoo.get_model(hp["net"], preset=hp["preset"])
+    metric = zoo.build_metric(hp["net"], hp["preset"])
     prefix = "metric."
     metric.load_state_dict({k[len(prefix):]: v for k, v in state["state_dict"].items() if k.startswith(prefix)})
     return metric.eval()
@@ -93,7 +93,7 @@ class SSDMModule(L.LightningModule):
 
     def __init__(
         self,
-        net: str = "mccnn_fst",
+        net: str | zoo.StereoMetric = "mccnn_fst",
         preset: str = "kitti",
         strategy: Strategy | str = "contrastive_dp",
         lr: float = 1e-4,
@@ -108,15 +108,23 @@ class SSDMModule(L.LightningModule):
             self.strategy = build_strategy(strategy)
         except (ValueError, TypeError) as error:  # an unknown name or argument: the message lists the valid ones
             raise ConfigurationError(f"model.strategy: {error}") from None
-        # the strategy as plain values (a checkpoint is read with weights_only=True), whatever form it came in
-        self.save_hyperparameters(ignore=["strategy"])
-        self.save_hyperparameters({**self.hparams, "strategy": strategy_config(self.strategy)})
-        if isinstance(lr, bool) or not isinstance(lr, (int, float)) or not math.isfinite(lr) or lr <= 0:
-            raise ConfigurationError(f"model.lr must be a finite number > 0, got {lr!r}")
         try:
-            self.metric = zoo.get_model(net, preset=preset)
+            self.metric = zoo.build_metric(net, preset)
         except (ValueError, TypeError) as error:  # an unknown net or preset: the message lists the valid ones
             raise ConfigurationError(f"model.net {net!r}, model.preset {preset!r}: {error}") from None
+        if getattr(self.metric, "preset", preset) != preset:  # an injected net carries its own
+            raise ConfigurationError(
+                f"model.net ({type(self.metric).__name__}) has preset {self.metric.preset!r} but model.preset is "
+                f"{preset!r}; set --model.preset {self.metric.preset}"
+            )
+        # net and strategy as plain values (a checkpoint is read with weights_only=True), whatever form they
+        # came in: the net by its name where it is the preset's model (zoo.metric_spec)
+        self.save_hyperparameters(ignore=["net", "strategy"])
+        self.save_hyperparameters(
+            {**self.hparams, "net": zoo.metric_spec(self.metric), "strategy": strategy_config(self.strategy)}
+        )
+        if isinstance(lr, bool) or not isinstance(lr, (int, float)) or not math.isfinite(lr) or lr <= 0:
+            raise ConfigurationError(f"model.lr must be a finite number > 0, got {lr!r}")
         self.wta_threshold = wta_threshold
         # similarities in [0, 1] become MC-CNN's -cos cost; others (minus a distance or a count) are negated
         self.pipeline_config = None
@@ -135,7 +143,7 @@ class SSDMModule(L.LightningModule):
                     f"unknown pretrained metric {pretrained!r}; valid: {', '.join(zoo.list_pretrained())}"
                 )
             model_name, kwargs, _, _ = zoo.PRETRAINED[pretrained]
-            if (model_name, kwargs.get("preset")) != (net, preset):
+            if (model_name, kwargs.get("preset")) != (self.hparams.net, preset):
                 raise ConfigurationError(
                     f"pretrained {pretrained!r} is {model_name} with preset {kwargs.get('preset')!r}; "
                     f"set --model.net {model_name} --model.preset {kwargs.get('preset')}"
@@ -143,6 +151,11 @@ class SSDMModule(L.LightningModule):
         self._pretrained_loaded = False
         self.results = ResultsTable()
         self.last_train_output: dict = {}
+
+    @property
+    def net_name(self) -> str:
+        """The metric's zoo name (``"mccnn_fst"``), also for an injected net with other settings."""
+        return zoo.metric_name(self.metric)
 
     # -- set-up checks --------------------------------------------------------------------------------
     def setup(self, stage: str) -> None:
@@ -157,7 +170,7 @@ class SSDMModule(L.LightningModule):
         the CLI calls it before it writes a run folder); ``datamodule`` defaults to the trainer's."""
         if stage == "fit" and not self.metric.trainable:
             raise ConfigurationError(
-                f"model {self.hparams.net!r} has no parameters to train; evaluate it with `ssdm test` instead"
+                f"model {self.net_name!r} has no parameters to train; evaluate it with `ssdm test` instead"
             )
         if datamodule is None:
             datamodule = getattr(self._attached_trainer(), "datamodule", None)
@@ -165,7 +178,7 @@ class SSDMModule(L.LightningModule):
         if stage == "fit" and strip is not None and strip < self.metric.receptive_field:
             raise ConfigurationError(
                 f"data.strip_height {strip} is shorter than the receptive field {self.metric.receptive_field} of "
-                f"{self.hparams.net} (preset {self.hparams.preset})"
+                f"{self.net_name} (preset {self.hparams.preset})"
             )
 
     def _attached_trainer(self) -> L.Trainer | None:
@@ -180,9 +193,10 @@ class SSDMModule(L.LightningModule):
         saved = checkpoint.get("hyper_parameters", {})
         for key in ARCHITECTURE_KEYS:
             if key in saved and saved[key] != self.hparams[key]:
+                fix = (f"pass --model.{key} {saved[key]}" if isinstance(saved[key], str)
+                       else f"give model.{key} the checkpoint's class_path / init_args")
                 raise CheckpointMismatchError(
-                    f"checkpoint was trained with {key}={saved[key]!r}, but this run has {key}={self.hparams[key]!r}; "
-                    f"pass --model.{key} {saved[key]}"
+                    f"checkpoint was trained with {key}={saved[key]!r}, but this run has {key}={self.hparams[key]!r}; {fix}"
                 )
 
     def configure_optimizers(self) -> torch.optim.Optimizer:
@@ -364,7 +378,7 @@ class SSDMModule(L.LightningModule):
 
     def on_test_epoch_start(self) -> None:
         columns = ["wta_error"] + (["pipeline_error"] if self.pipeline_config is not None else [])
-        self.results = ResultsTable(columns, title=f"{self.hparams.net} ({strategy_name(self.strategy)})")
+        self.results = ResultsTable(columns, title=f"{self.net_name} ({strategy_name(self.strategy)})")
 
     def test_step(self, batch: dict, batch_idx: int) -> dict:
         return self._evaluate(batch, "test")

@@ -45,7 +45,7 @@ class SiameseUnshared(StereoMetric):
     ) -> None:
         super().__init__()
         layers = check_preset(preset) if num_layers is None else num_layers
-        self.in_channels = in_channels
+        self.preset, self.features, self.num_layers, self.in_channels = preset, features, layers, in_channels
         self.tower_left = ConvTower(in_channels, layers, features)
         self.tower_right = ConvTower(in_channels, layers, features)
         self.receptive_field = self.tower_left.receptive_field

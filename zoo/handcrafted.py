@@ -66,7 +66,7 @@ class AbsoluteDifference(StereoMetric):
 
     def __init__(self, preset: str = "kitti", window: int | None = None, in_channels: int = 1) -> None:
         super().__init__()
-        self.window = _check_window(preset, window)
+        self.preset, self.window = preset, _check_window(preset, window)
         self.receptive_field = self.window
         self.in_channels = in_channels
 
@@ -123,7 +123,7 @@ class Census(StereoMetric):
 
     def __init__(self, preset: str = "kitti", window: int | None = None, in_channels: int = 1) -> None:
         super().__init__()
-        self.window = _check_window(preset, window)
+        self.preset, self.window = preset, _check_window(preset, window)
         if self.window < 3:
             raise ValueError(f"census needs a window of at least 3, got {self.window}")
         self.receptive_field = self.window

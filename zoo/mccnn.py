@@ -99,7 +99,8 @@ class TowerMetric(StereoMetric):
     ) -> None:
         super().__init__()
         layers = check_preset(preset) if num_layers is None else num_layers
-        self.in_channels = in_channels
+        # every argument kept under its name, resolved (zoo.metric_config reads them back)
+        self.preset, self.features, self.num_layers, self.in_channels = preset, features, layers, in_channels
         self.tower = ConvTower(in_channels, layers, features)
         self.receptive_field = self.tower.receptive_field
 
@@ -175,6 +176,7 @@ class MCCNNAcrt(StereoMetric):
             raise ValueError(f"pairs_per_chunk must be >= 1, got {pairs_per_chunk}")
         self.in_channels = in_channels
         self.pairs_per_chunk = pairs_per_chunk
+        self.preset, self.features, self.fc_units, self.num_layers, self.fc_layers = preset, features, fc_units, layers, hidden
         self.tower = ConvTower(in_channels, layers, features, final_relu=True)
         self.receptive_field = self.tower.receptive_field
         self.fc = nn.ModuleList(

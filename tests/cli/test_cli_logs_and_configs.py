@@ -108,3 +108,14 @@ def test_wheel_in_fresh_venv_runs_shipped_config(tmp_path):
     where = subprocess.run([str(python), "-c", "import ssdm_lightning; print(ssdm_lightning.__file__)"], cwd=tmp_path,
                            env=env, capture_output=True, text=True).stdout  # fmt: skip
     assert where.startswith(site)  # the wheel's copy, not the checkout
+
+
+def test_experiment_grid_is_what_its_templates_generate(load_script, tmp_path):
+    experiments = load_script(REPO / "benchmarks" / "experiments.py")
+    assert experiments.stale() == [], "run python benchmarks/experiments.py --write"
+    assert len(experiments.grid()) == 14  # KITTI 2012 / 2015 x 5 strategies, disjoint KITTI x 4
+    # an edit by hand is found
+    for name, text in experiments.grid().items():
+        (tmp_path / name).write_text(text)
+    (tmp_path / "kitti2012_mil.yaml").write_text(experiments.grid()["kitti2012_mil.yaml"].replace("lr: 0.001", "lr: 0.01"))
+    assert experiments.stale(tmp_path) == ["kitti2012_mil.yaml"]

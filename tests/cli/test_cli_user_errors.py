@@ -146,6 +146,8 @@ BAD_INPUTS = [
     ("strategy-argument-of-the-model", args_case("fit", *SYN, "--model.margin", "0.3"), 2, ["--model.margin", "--model.strategy.margin"], True),
     ("strategy-margin-negative", args_case("fit", *SYN, "--strategy", "mil", "--model.strategy.margin", "-1"), 1, ["model.strategy", "margin", "-1"], True),
     ("strategy-unknown-backend", args_case("fit", *SYN, "--strategy", "contrastive_dp", "--model.strategy.backend", "gpu"), 1, ["model.strategy", "'gpu'", "numba"], True),
+    ("net-extra-argument", args_case("fit", *SYN, "--model.net", "MCCNNFst", "--model.net.window", "5"), 2, ["--model.net.window", "not an argument of MCCNNFst", "valid: preset, features, num_layers"], True),
+    ("net-preset-other-than-model", args_case("fit", *SYN, "--model.net", "MCCNNFst", "--model.net.preset", "middlebury"), 1, ["preset 'middlebury'", "model.preset is 'kitti'", "--model.preset middlebury"], True),
     ("negative-lr", args_case("fit", *SYN, "--model.lr", "-0.1"), 1, ["model.lr", "-0.1"], True),
     ("zero-lr", args_case("fit", *SYN, "--model.lr", "0"), 1, ["model.lr", "got 0"], True),
     ("unknown-net", args_case("fit", *SYN, "--model.net", "resnet"), 1, ["'resnet'", "mccnn_fst"], True),

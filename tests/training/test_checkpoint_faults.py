@@ -101,9 +101,11 @@ def _crafted(path: Path) -> Path:
 
 def test_crafted_pickle_is_refused_by_every_loader(tmp_path):
     path = _crafted(tmp_path / "evil.ckpt")
-    for load in (load_checkpoint, metric_from_checkpoint, AtomicCheckpointIO().load_checkpoint):
+    from ssdm_lightning.inference import load_weights  # ssdm export and ssdm_lightning.disparity()
+
+    for load in (load_checkpoint, metric_from_checkpoint, AtomicCheckpointIO().load_checkpoint, load_weights):
         with pytest.raises(CheckpointError, match="evil.ckpt.*refused"):
-            load(path)
+            load(str(path))
     assert not (tmp_path / "pwned").exists()
 
 
