@@ -84,9 +84,10 @@ def test_signal_saves_last_checkpoint_and_exits_128_plus_signal(ssdm, tmp_path, 
     process = subprocess.Popen([ssdm, *args], cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                                text=True, env=env)
     try:
-        # training runs once the periodic checkpoint of step 2 is there
+        # training runs once a periodic checkpoint is there (step 2 or later: each replaces the one before,
+        # so waiting for step000002.ckpt itself could miss its tenth of a second and wait out the deadline)
         deadline = time.monotonic() + 240
-        while not list(tmp_path.glob("runs/ssdm/version_*/checkpoints/step000002.ckpt")) and time.monotonic() < deadline:
+        while not list(tmp_path.glob("runs/ssdm/version_*/checkpoints/step*.ckpt")) and time.monotonic() < deadline:
             if process.poll() is not None:
                 break
             time.sleep(0.2)
