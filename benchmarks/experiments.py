@@ -18,14 +18,12 @@ EXPERIMENTS = Path(__file__).resolve().parents[1] / "configs" / "experiments"
 
 STRATEGIES = ("mil", "contrastive", "mil_contrastive", "contrastive_dp")
 
-TRANSDUCTIVE = '''\
-# One row of the results tables (benchmarks/reproduce.py): MC-CNN fst (KITTI preset) trained by {strategy} on
-# {title} as ../shared/data holds it (its 2 training pairs: the same images for every strategy and the supervised baseline), WTA error on
-# the training pairs with GT. Run alone: ssdm fit --config configs/experiments/{row}.yaml --data.root DIR
+# what every row shares: the budget (reproduce.py's --minutes overrides max_time), the network and the lr
+RUN = '''\
 seed_everything: 0
 trainer:
-  max_time: "00:00:04:00"
-  max_steps: 100000
+  max_time: "00:00:{minutes:02d}:00"
+  max_steps: {max_steps}
   val_check_interval: 1.0
   num_sanity_val_steps: 0
   log_every_n_steps: 10
@@ -34,7 +32,13 @@ model:
   preset: kitti
   strategy: {strategy}
   lr: 0.001
-data:
+'''
+
+TRANSDUCTIVE = '''\
+# One row of the results tables (benchmarks/reproduce.py): MC-CNN fst (KITTI preset) trained by {strategy} on
+# {title} as ../shared/data holds it (its 2 training pairs: the same images for every strategy and the supervised baseline), WTA error on
+# the training pairs with GT. Run alone: ssdm fit --config configs/experiments/{row}.yaml --data.root DIR
+{run}data:
   class_path: datamodules.{datamodule}
   init_args:
     root: data/{dataset}
@@ -53,19 +57,7 @@ DISJOINT = '''\
 # every unlabelled driving pair of ../shared/data (configs/data/mixture_driving.yaml: 45 KITTI object frames, 4 libelas
 # urban pairs, the KITTI 2012 / 2015 testing pairs) and tested on the four labelled KITTI 2012 / 2015 training pairs,
 # which it never sees. Run alone: ssdm fit --config configs/experiments/{row}.yaml --data.root DIR
-seed_everything: 0
-trainer:
-  max_time: "00:00:08:00"
-  max_steps: 1000000
-  val_check_interval: 1.0
-  num_sanity_val_steps: 0
-  log_every_n_steps: 10
-model:
-  net: mccnn_fst
-  preset: kitti
-  strategy: {strategy}
-  lr: 0.001
-data: ../data/mixture_driving.yaml
+{run}data: ../data/mixture_driving.yaml
 '''
 
 KITTI = {"kitti2012": ("KITTI 2012", "Kitti2012DataModule"), "kitti2015": ("KITTI 2015", "Kitti2015DataModule")}
@@ -77,11 +69,13 @@ def grid() -> dict[str, str]:
     for dataset, (title, datamodule) in KITTI.items():
         for strategy in STRATEGIES + ("supervised",):
             row = f"{dataset}_{strategy}"
+            run = RUN.format(minutes=4, max_steps=100000, strategy=strategy)
             files[f"{row}.yaml"] = TRANSDUCTIVE.format(strategy=strategy, title=title, row=row, dataset=dataset,
-                                                       datamodule=datamodule)
+                                                       datamodule=datamodule, run=run)
     for strategy in STRATEGIES:
         row = f"kitti_disjoint_{strategy}"
-        files[f"{row}.yaml"] = DISJOINT.format(strategy=strategy, row=row)
+        run = RUN.format(minutes=8, max_steps=1000000, strategy=strategy)
+        files[f"{row}.yaml"] = DISJOINT.format(strategy=strategy, row=row, run=run)
     return files
 
 

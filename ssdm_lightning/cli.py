@@ -16,6 +16,7 @@ import sys
 from pathlib import Path
 from typing import Sequence
 
+import torch
 from jsonargparse import dict_to_namespace
 from lightning.pytorch.callbacks import ModelCheckpoint
 from lightning.pytorch.cli import LightningArgumentParser, LightningCLI, SaveConfigCallback
@@ -165,7 +166,8 @@ def _strip_height(net, preset: str) -> int:
     """Training strips are as tall as the metric's receptive field (an unknown net or preset gets MC-CNN's 9
     here: the module refuses it, in one line, when it is built)."""
     try:
-        return zoo.build_metric(_plain(net), preset).receptive_field
+        with torch.device("meta"):  # the architecture only: no weights allocated, no random draws
+            return zoo.build_metric(_plain(net), preset).receptive_field
     except (ValueError, TypeError):
         return 9
 
@@ -175,7 +177,8 @@ def _architecture(model) -> dict:
     the preset's model, see ``zoo.metric_spec``), to compare with a checkpoint's."""
     net, preset = _plain(model.get("net")), model.get("preset")
     try:
-        net = zoo.metric_spec(zoo.build_metric(net, preset))
+        with torch.device("meta"):  # the architecture only: no weights allocated, no random draws
+            net = zoo.metric_spec(zoo.build_metric(net, preset))
     except (ValueError, TypeError):
         pass  # the module refuses it when it is built
     return {"net": net, "preset": preset}

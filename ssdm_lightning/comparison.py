@@ -85,8 +85,8 @@ class WTAComparison(L.Callback):
         if trainer.global_rank != 0 or self._loader(trainer) is None:
             return
         hp = pl_module.hparams
-        strategy = strategy_name(pl_module.strategy) if hasattr(pl_module, "strategy") else hp.get("strategy")
-        self.results[f"{zoo.metric_name(hp.net)} trained ({strategy}, {trainer.global_step} steps)"] = evaluate_wta(
+        label = f"{zoo.metric_name(hp.net)} trained ({strategy_name(pl_module.strategy)}, {trainer.global_step} steps)"
+        self.results[label] = evaluate_wta(
             pl_module.metric, self._loader(trainer), hp.wta_threshold, pl_module.device
         )
         # None, not NaN, where nothing was measured: NaN is not JSON and strict readers reject it

@@ -8,12 +8,13 @@ for an option the class does not take, the ones it does.
 from __future__ import annotations
 
 import importlib
-import inspect
 import os
 import re
 import sys
 
 from lightning.pytorch.cli import LightningArgumentParser
+
+from zoo.registry import init_arguments
 
 _KEY = re.compile(r'^Parser key "([^"]+)":\s*(.*)$', re.S)
 _CLASS_PROBLEM = re.compile(r"Problem with given class_path '([^']+)':\s*\n\s*(.+)")
@@ -37,11 +38,9 @@ def _init_arguments(class_path: str) -> list[str]:
     """The ``__init__`` arguments of ``class_path`` (empty where it cannot be imported)."""
     module, _, name = class_path.rpartition(".")
     try:
-        cls = getattr(importlib.import_module(module), name)
-        params = inspect.signature(cls.__init__).parameters.values()
+        return init_arguments(getattr(importlib.import_module(module), name))
     except (ImportError, AttributeError, ValueError, TypeError):
         return []
-    return [p.name for p in params if p.name != "self" and p.kind not in (p.VAR_POSITIONAL, p.VAR_KEYWORD)]
 
 
 def condense_parser_error(message: str) -> str:

@@ -7,10 +7,10 @@ in a config ``class_path`` / ``init_args``, on the command line ``--model.strate
 
 from __future__ import annotations
 
-import importlib
-import inspect
 from collections.abc import Mapping
 from typing import Any
+
+from zoo.registry import build_from_config, check_arguments, class_path, object_config, registered_name
 
 from ._common import StrategyArgumentError
 from .base import Strategy, StrategyOutput
@@ -72,12 +72,6 @@ def list_strategies() -> list[str]:
     return sorted(STRATEGIES)
 
 
-def _accepted(cls: type) -> list[str]:
-    """The keyword arguments of ``cls.__init__``."""
-    params = inspect.signature(cls.__init__).parameters.values()
-    return [p.name for p in params if p.name != "self" and p.kind not in (p.VAR_POSITIONAL, p.VAR_KEYWORD)]
-
-
 def get_strategy(name: str, **kwargs: Any) -> Strategy:
     """Build a strategy by name, e.g. ``get_strategy("contrastive_dp", margin=0.3)``.
 
@@ -87,37 +81,25 @@ def get_strategy(name: str, **kwargs: Any) -> Strategy:
     if name not in STRATEGIES:
         raise ValueError(f"unknown strategy {name!r}; valid: {', '.join(list_strategies())}")
     cls = STRATEGIES[name]
-    unknown = sorted(set(kwargs) - set(_accepted(cls)))
-    if unknown:
-        raise ValueError(
-            f"strategy {name!r} ({cls.__name__}) does not take {', '.join(unknown)}; "
-            f"valid: {', '.join(_accepted(cls)) or 'no arguments'}"
-        )
+    check_arguments(cls, kwargs, f"strategy {name!r}")
     return cls(**kwargs)
 
 
 def strategy_class_path(cls: type) -> str:
     """``ssdm_lightning.strategies.NAME`` for this package's strategies, else the class's own module path."""
-    if STRATEGIES.get(strategy_name(cls)) is cls:
-        return f"{__name__}.{cls.__qualname__}"
-    return f"{cls.__module__}.{cls.__qualname__}"
+    return class_path(STRATEGIES, cls, __name__)
 
 
 def strategy_name(strategy: Strategy | type[Strategy]) -> str:
     """The registry name of a strategy (``"contrastive_dp"``), else its class name."""
-    cls = strategy if isinstance(strategy, type) else type(strategy)
-    return next((name for name, known in STRATEGIES.items() if known is cls), cls.__name__)
+    return registered_name(STRATEGIES, strategy if isinstance(strategy, type) else type(strategy))
 
 
 def strategy_config(strategy: Strategy) -> dict[str, Any]:
     """``{"class_path": ..., "init_args": {...}}`` of a strategy object: plain values that a checkpoint and a
     YAML hold and :func:`build_strategy` turns back into an equal strategy (each ``__init__`` argument is
     kept as an attribute of the same name)."""
-    cls = type(strategy)
-    missing = [name for name in _accepted(cls) if not hasattr(strategy, name)]
-    if missing:
-        raise TypeError(f"{cls.__name__} keeps no attribute for its argument(s) {', '.join(missing)}")
-    return {"class_path": strategy_class_path(cls), "init_args": {name: getattr(strategy, name) for name in _accepted(cls)}}
+    return object_config(strategy, STRATEGIES, __name__)
 
 
 def build_strategy(value: Strategy | str | Mapping[str, Any]) -> Strategy:
@@ -134,17 +116,4 @@ def build_strategy(value: Strategy | str | Mapping[str, Any]) -> Strategy:
     if not isinstance(value, Mapping) or "class_path" not in value:
         raise ValueError(f"a strategy is a name ({', '.join(list_strategies())}), a Strategy or a "
                          f"{{class_path, init_args}} mapping, got {value!r}")
-    path = str(value["class_path"])
-    module, _, name = path.rpartition(".")
-    try:
-        cls = getattr(importlib.import_module(module or __name__), name)
-    except (ImportError, AttributeError):
-        raise ValueError(f"strategy class {path!r} cannot be imported; valid: "
-                         f"{', '.join(strategy_class_path(c) for c in STRATEGIES.values())}") from None
-    if not (isinstance(cls, type) and issubclass(cls, Strategy)):
-        raise ValueError(f"{path!r} is not a Strategy")
-    args = dict(value.get("init_args") or {})
-    unknown = sorted(set(args) - set(_accepted(cls)))
-    if unknown:
-        raise ValueError(f"{cls.__name__} does not take {', '.join(unknown)}; valid: {', '.join(_accepted(cls))}")
-    return cls(**args)
+    return build_from_config(value, Strategy, STRATEGIES, __name__, "strategy")

@@ -117,14 +117,6 @@ def test_full_configs_parse(path, capsys, monkeypatch):
     assert "model:" in capsys.readouterr().out
 
 
-@pytest.mark.parametrize("path", _configs("model"), ids=lambda p: p.name)
-def test_model_fragments_parse(path, capsys, monkeypatch):
-    monkeypatch.chdir(REPO)
-    with pytest.raises(SystemExit) as exit_info:
-        main(["fit", "--config", "configs/demo.yaml", "--model", str(path), "--print_config"])
-    assert exit_info.value.code == 0
-
-
 @pytest.mark.parametrize("path", _configs("strategy"), ids=lambda p: p.name)
 def test_strategy_file_sets_the_strategy_and_its_arguments(path, capsys, monkeypatch):
     import yaml
@@ -149,11 +141,12 @@ def test_strategy_arguments_follow_the_short_name(capsys, monkeypatch):
         "class_path": "ssdm_lightning.strategies.MIL", "init_args": {"margin": 0.3}}
 
 
-@pytest.mark.parametrize("path", _configs("data"), ids=lambda p: p.name)
-def test_data_fragments_parse(path, capsys, monkeypatch):
+@pytest.mark.parametrize("group, path", [("--model", p) for p in _configs("model")] + [("--data", p) for p in _configs("data")],
+                         ids=lambda v: v if isinstance(v, str) else v.name)
+def test_model_and_data_fragments_parse(group, path, capsys, monkeypatch):
     monkeypatch.chdir(REPO)
     with pytest.raises(SystemExit) as exit_info:
-        main(["fit", "--config", "configs/demo.yaml", "--data", str(path), "--print_config"])
+        main(["fit", "--config", "configs/demo.yaml", group, str(path), "--print_config"])
     assert exit_info.value.code == 0
 
 

@@ -1,0 +1,75 @@
+"""Registries of classes by short name, and their objects as plain ``class_path`` / ``init_args`` values.
+
+One implementation for the zoo's metrics (:data:`zoo.MODELS`) and the learning strategies
+(``ssdm_lightning.strategies.STRATEGIES``): the form a checkpoint, a YAML and LightningCLI's injection share.
+Each class keeps every ``__init__`` argument as an attribute of the same name, so an object's config is read
+back from it. Imports nothing beyond the standard library (``zoo`` stands alone).
+"""
+
+from __future__ import annotations
+
+import importlib
+import inspect
+from collections.abc import Mapping
+from typing import Any
+
+__all__ = ["init_arguments", "registered_name", "class_path", "object_config", "check_arguments", "build_from_config"]
+
+
+def init_arguments(cls: type) -> list[str]:
+    """The keyword arguments of ``cls.__init__``, in order."""
+    params = inspect.signature(cls.__init__).parameters.values()
+    return [p.name for p in params if p.name != "self" and p.kind not in (p.VAR_POSITIONAL, p.VAR_KEYWORD)]
+
+
+def registered_name(registry: Mapping[str, type], cls: type) -> str:
+    """The name ``cls`` is registered under, else its class name."""
+    return next((name for name, known in registry.items() if known is cls), cls.__name__)
+
+
+def class_path(registry: Mapping[str, type], cls: type, package: str) -> str:
+    """``<package>.<Class>`` for a registered class (the package exports it), else its own module path."""
+    if registry.get(registered_name(registry, cls)) is cls:
+        return f"{package}.{cls.__qualname__}"
+    return f"{cls.__module__}.{cls.__qualname__}"
+
+
+def object_config(obj: Any, registry: Mapping[str, type], package: str) -> dict[str, Any]:
+    """``{"class_path": ..., "init_args": {...}}`` of ``obj``, read from its attributes."""
+    cls = type(obj)
+    missing = [name for name in init_arguments(cls) if not hasattr(obj, name)]
+    if missing:
+        raise TypeError(f"{cls.__name__} keeps no attribute for its argument(s) {', '.join(missing)}")
+    return {"class_path": class_path(registry, cls, package),
+            "init_args": {name: getattr(obj, name) for name in init_arguments(cls)}}
+
+
+def check_arguments(cls: type, args: Mapping[str, Any], what: str | None = None) -> None:
+    """``ValueError`` naming the arguments of ``args`` that ``cls`` does not take, and the ones it does."""
+    unknown = sorted(set(args) - set(init_arguments(cls)))
+    if unknown:
+        who = f"{what} ({cls.__name__})" if what else cls.__name__
+        raise ValueError(f"{who} does not take {', '.join(unknown)}; "
+                         f"valid: {', '.join(init_arguments(cls)) or 'no arguments'}")
+
+
+def build_from_config(config: Mapping[str, Any], base: type, registry: Mapping[str, type], package: str,
+                      what: str) -> Any:
+    """The object of a ``class_path`` / ``init_args`` mapping, its class a subclass of ``base``.
+
+    Raises:
+        ValueError: a class that cannot be imported (the registered ones listed), is not a ``base``, or an
+            argument it does not take.
+    """
+    path = str(config["class_path"])
+    module, _, name = path.rpartition(".")
+    try:
+        cls = getattr(importlib.import_module(module or package), name)
+    except (ImportError, AttributeError):
+        raise ValueError(f"{what} class {path!r} cannot be imported; valid: "
+                         f"{', '.join(class_path(registry, c, package) for c in registry.values())}") from None
+    if not (isinstance(cls, type) and issubclass(cls, base)):
+        raise ValueError(f"{path!r} is not a {base.__name__}")
+    args = dict(config.get("init_args") or {})
+    check_arguments(cls, args)
+    return cls(**args)
