@@ -20,13 +20,13 @@ from .formats import (
     write_kitti_disparity,
     write_pfm,
 )
-from .kitti import Kitti2012DataModule, Kitti2012ExtDataModule, Kitti2015DataModule, Kitti2015ExtDataModule
+from .kitti import KittiDataModule, Kitti2012DataModule, Kitti2012ExtDataModule, Kitti2015DataModule, Kitti2015ExtDataModule
 from .lines import LineTripletDataset, PairDataset, pair_to_sample
 from .middlebury import MiddleburyDataModule
 from .mixture import MixtureDataModule, shared_images
 from .motorcycle import MotorcycleDataModule, load_motorcycle
 from .occlusion import occluded_from_disparity
-from .pairs import DataError, DatasetNotFoundError, LazyStereoPair, StereoPair, normalize_image, photometric_error, to_gray
+from .pairs import DataError, DatasetNotFoundError, LazyStereoPair, check_max_disparity, StereoPair, normalize_image, photometric_error, to_gray
 from .sampling import LineBatchSampler
 from .synthetic import SyntheticDataModule, make_synthetic_pair
 
@@ -63,6 +63,7 @@ __all__ = [
     "StereoDataModule",
     "FileStereoDataModule",
     "summarize_pairs",
+    "KittiDataModule",
     "Kitti2012DataModule",
     "Kitti2015DataModule",
     "Kitti2012ExtDataModule",
@@ -82,6 +83,7 @@ __all__ = [
     "LineBatchSampler",
     "DatasetNotFoundError",
     "DataError",
+    "check_max_disparity",
     "UnreadableFileError",
     "ImageHeader",
     "image_header",

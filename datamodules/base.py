@@ -9,7 +9,7 @@ from torch.utils.data import DataLoader
 
 from .lightning_compat import epoch_batches_done
 from .lines import LineTripletDataset, PairDataset, check_blocks
-from .pairs import DataError, StereoPair
+from .pairs import DataError, StereoPair, check_max_disparity
 from .sampling import LineBatchSampler
 
 __all__ = ["StereoDataModule", "summarize_pairs"]
@@ -41,7 +41,7 @@ def check_settings(lines_per_batch: int, batches_per_epoch: int, max_disparity: 
     _positive_int("batches_per_epoch", batches_per_epoch)
     _positive_int("block_height", block_height)
     if max_disparity is not None:
-        _positive_int("max_disparity", max_disparity)
+        check_max_disparity(max_disparity)
     if lines_per_batch % block_height:
         raise DataError(f"lines_per_batch {lines_per_batch} is not a multiple of block_height {block_height}")
 
@@ -103,13 +103,7 @@ class StereoDataModule(L.LightningDataModule):
             pairs = self.load_pairs(split)
             if self.max_disparity is not None:
                 for pair in pairs:
-                    width = pair.shape[1]
-                    if not 1 <= self.max_disparity < width:
-                        raise DataError(
-                            f"max_disparity {self.max_disparity} must be in [1, width) for {pair.name} "
-                            f"(width {width})"
-                        )
-                    pair.max_disparity = self.max_disparity
+                    pair.max_disparity = check_max_disparity(self.max_disparity, pair.shape[1], pair.name)
             self._pairs[split] = pairs
             log.info("%s %s: %s", type(self).__name__, split, summarize_pairs(pairs))
             log.debug("%s %s pairs: %s", type(self).__name__, split, ", ".join(p.name for p in pairs))

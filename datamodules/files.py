@@ -16,7 +16,7 @@ import numpy as np
 
 from .base import StereoDataModule
 from .formats import ImageHeader, image_header, read_gray
-from .pairs import DataError, DatasetNotFoundError, GroundTruth, LazyStereoPair
+from .pairs import DataError, DatasetNotFoundError, GroundTruth, LazyStereoPair, check_max_disparity
 
 __all__ = ["FileStereoDataModule", "check_root", "raise_missing", "make_pair", "select_pairs", "pair_key"]
 
@@ -99,14 +99,10 @@ def make_pair(
         raise DataError(
             f"{dataset}: {name}: no disparity range known (no calib.txt ndisp, no GT): set max_disparity"
         )
-    if not 1 <= max_disparity < shape[1]:
-        raise DataError(
-            f"{dataset}: {name}: max_disparity {max_disparity} must be in [1, image width {shape[1]})"
-        )
     return LazyStereoPair(
         name,
         shape,
-        max_disparity,
+        check_max_disparity(max_disparity, shape[1], f"{dataset}: {name}"),
         load_left or partial(read_gray, str(left)),
         load_right or partial(read_gray, str(right)),
         load_gt,

@@ -22,6 +22,7 @@ import re
 from dataclasses import dataclass
 from functools import partial
 from pathlib import Path
+from typing import Literal
 
 
 from .files import FileStereoDataModule, check_root, make_pair, raise_missing
@@ -29,6 +30,8 @@ from .formats import read_kitti_disparity
 from .pairs import GroundTruth, LazyStereoPair
 
 __all__ = [
+    "KittiDataModule",
+    "kitti_layout",
     "Kitti2012DataModule",
     "Kitti2015DataModule",
     "Kitti2012ExtDataModule",
@@ -102,10 +105,63 @@ def _frames(folder: Path) -> dict[tuple[str, int], Path]:
     return found
 
 
-class _KittiDataModule(FileStereoDataModule):
-    """Shared by KITTI 2012 and 2015. See the module docstring for the layout and GT semantics."""
+KittiRelease = Literal["kitti2012", "kitti2015"]  # the keys of KITTI_LAYOUTS, for a config's type check
 
-    kitti: KittiLayout
+
+def kitti_layout(release: str) -> KittiLayout:
+    """The :class:`KittiLayout` of ``release``; ``ValueError`` listing the valid names otherwise."""
+    if release not in KITTI_LAYOUTS:
+        raise ValueError(f"unknown KITTI release {release!r}; valid: {sorted(KITTI_LAYOUTS)}")
+    return KITTI_LAYOUTS[release]
+
+
+class KittiDataModule(FileStereoDataModule):
+    """KITTI 2012 or 2015 stereo, one class over the release's :class:`KittiLayout`. See :mod:`datamodules.kitti`
+    for the layouts and the GT semantics.
+
+    Args:
+        root: the folder holding ``training/`` and ``testing/``.
+        release: ``"kitti2012"`` (gray ``image_0/1``, else ``colored_0/1``; ``disp_noc``/``disp_occ`` GT) or
+            ``"kitti2015"`` (colour ``image_2/3`` converted to luma; ``disp_noc_0``/``disp_occ_0`` GT).
+        use_test_images: also train on ``testing/`` (the paper trained on 194 + 195 images for 2012,
+            200 + 200 for 2015).
+        use_multiview: also train on the multi-view frames ``NNNNNN_XX.png`` (XX != 10) with both views.
+        val_names: validation scenes (e.g. ``["000000", "000042"]``); default all training pairs with GT.
+        num_val: a random subset of that many validation scenes (seeded by ``seed``; MC-CNN used 40).
+        train_on_val: keep the validation scenes in training (transductive, as the paper).
+        max_disparity: disparity range; None: the release's (228 for 2012, 230 for 2015, the paper's).
+        See :class:`~datamodules.base.StereoDataModule` for the rest.
+
+    ``Kitti2012DataModule`` and the other three registered names are this class with the release (and, for
+    ``_ext``, ``use_multiview``) set, so their configs show their own defaults.
+    """
+
+    def __init__(
+        self,
+        root: str,
+        release: KittiRelease = "kitti2012",
+        use_test_images: bool = False,
+        use_multiview: bool = False,
+        val_names: list[str] | None = None,
+        num_val: int | None = None,
+        train_on_val: bool = True,
+        max_disparity: int | None = None,
+        strip_height: int = 9,
+        lines_per_batch: int = 32,
+        batches_per_epoch: int = 100,
+        num_workers: int = 0,
+        seed: int = 0,
+        block_height: int = 1,
+        pairs_per_batch: int | None = 1,
+    ) -> None:
+        self.kitti = kitti_layout(release)
+        super().__init__(
+            root, use_test_images, use_multiview, val_names, num_val, train_on_val,
+            self.kitti.default_max_disparity if max_disparity is None else max_disparity,
+            strip_height, lines_per_batch, batches_per_epoch, num_workers, seed,
+            block_height=block_height, pairs_per_batch=pairs_per_batch,
+        )
+        self.release = release
 
     @property
     def dataset(self) -> str:  # type: ignore[override]
@@ -217,130 +273,35 @@ class _KittiDataModule(FileStereoDataModule):
         return pairs
 
 
-class Kitti2012DataModule(_KittiDataModule):
-    """KITTI 2012 stereo (gray; ``disp_noc``/``disp_occ`` GT). See :mod:`datamodules.kitti`.
-
-    Args:
-        root: the folder holding ``training/`` and ``testing/``.
-        use_test_images: also train on ``testing/`` (the paper trained on 194 + 195 images).
-        use_multiview: also train on the multi-view frames ``NNNNNN_XX.png`` (XX != 10) with both views.
-        val_names: validation scenes (e.g. ``["000000", "000042"]``); default all training pairs with GT.
-        num_val: a random subset of that many validation scenes (seeded by ``seed``; MC-CNN used 40).
-        train_on_val: keep the validation scenes in training (transductive, as the paper).
-        max_disparity: disparity range (228, the paper's).
-        See :class:`~datamodules.base.StereoDataModule` for the rest.
-    """
-
-    kitti = KITTI_LAYOUTS["kitti2012"]
+# The registered names: the release fixed, and the defaults a config shows (``--print_config``) set here.
+# ``**kwargs`` are KittiDataModule's other arguments; jsonargparse follows them into its signature.
+class Kitti2012DataModule(KittiDataModule):
+    """``kitti2012``: :class:`KittiDataModule` over KITTI 2012 (``max_disparity`` 228)."""
 
     def __init__(
-        self,
-        root: str,
-        use_test_images: bool = False,
-        use_multiview: bool = False,
-        val_names: list[str] | None = None,
-        num_val: int | None = None,
-        train_on_val: bool = True,
-        max_disparity: int | None = 228,
-        strip_height: int = 9,
-        lines_per_batch: int = 32,
-        batches_per_epoch: int = 100,
-        num_workers: int = 0,
-        seed: int = 0,
-        block_height: int = 1,
-        pairs_per_batch: int | None = 1,
+        self, root: str, max_disparity: int | None = KITTI_LAYOUTS["kitti2012"].default_max_disparity, **kwargs
     ) -> None:
-        super().__init__(
-            root, use_test_images, use_multiview, val_names, num_val, train_on_val,
-            self.kitti.default_max_disparity if max_disparity is None else max_disparity,
-            strip_height, lines_per_batch, batches_per_epoch, num_workers, seed,
-            block_height=block_height, pairs_per_batch=pairs_per_batch,
-        )
+        super().__init__(root, release="kitti2012", max_disparity=max_disparity, **kwargs)
 
 
-class Kitti2015DataModule(_KittiDataModule):
-    """KITTI 2015 stereo (colour converted to luma; ``disp_noc_0``/``disp_occ_0`` GT).
-
-    Args: as :class:`Kitti2012DataModule`; ``max_disparity`` defaults to 230 and the paper trained on
-    200 + 200 images.
-    """
-
-    kitti = KITTI_LAYOUTS["kitti2015"]
+class Kitti2015DataModule(KittiDataModule):
+    """``kitti2015``: :class:`KittiDataModule` over KITTI 2015 (``max_disparity`` 230)."""
 
     def __init__(
-        self,
-        root: str,
-        use_test_images: bool = False,
-        use_multiview: bool = False,
-        val_names: list[str] | None = None,
-        num_val: int | None = None,
-        train_on_val: bool = True,
-        max_disparity: int | None = 230,
-        strip_height: int = 9,
-        lines_per_batch: int = 32,
-        batches_per_epoch: int = 100,
-        num_workers: int = 0,
-        seed: int = 0,
-        block_height: int = 1,
-        pairs_per_batch: int | None = 1,
+        self, root: str, max_disparity: int | None = KITTI_LAYOUTS["kitti2015"].default_max_disparity, **kwargs
     ) -> None:
-        super().__init__(
-            root, use_test_images, use_multiview, val_names, num_val, train_on_val,
-            self.kitti.default_max_disparity if max_disparity is None else max_disparity,
-            strip_height, lines_per_batch, batches_per_epoch, num_workers, seed,
-            block_height=block_height, pairs_per_batch=pairs_per_batch,
-        )
+        super().__init__(root, release="kitti2015", max_disparity=max_disparity, **kwargs)
 
 
 class Kitti2012ExtDataModule(Kitti2012DataModule):
     """``kitti2012_ext``: :class:`Kitti2012DataModule` with the multi-view frames on by default."""
 
-    def __init__(
-        self,
-        root: str,
-        use_test_images: bool = False,
-        use_multiview: bool = True,
-        val_names: list[str] | None = None,
-        num_val: int | None = None,
-        train_on_val: bool = True,
-        max_disparity: int | None = 228,
-        strip_height: int = 9,
-        lines_per_batch: int = 32,
-        batches_per_epoch: int = 100,
-        num_workers: int = 0,
-        seed: int = 0,
-        block_height: int = 1,
-        pairs_per_batch: int | None = 1,
-    ) -> None:
-        super().__init__(
-            root, use_test_images, use_multiview, val_names, num_val, train_on_val, max_disparity,
-            strip_height, lines_per_batch, batches_per_epoch, num_workers, seed,
-            block_height=block_height, pairs_per_batch=pairs_per_batch,
-        )
+    def __init__(self, root: str, use_multiview: bool = True, **kwargs) -> None:
+        super().__init__(root, use_multiview=use_multiview, **kwargs)
 
 
 class Kitti2015ExtDataModule(Kitti2015DataModule):
     """``kitti2015_ext``: :class:`Kitti2015DataModule` with the multi-view frames on by default."""
 
-    def __init__(
-        self,
-        root: str,
-        use_test_images: bool = False,
-        use_multiview: bool = True,
-        val_names: list[str] | None = None,
-        num_val: int | None = None,
-        train_on_val: bool = True,
-        max_disparity: int | None = 230,
-        strip_height: int = 9,
-        lines_per_batch: int = 32,
-        batches_per_epoch: int = 100,
-        num_workers: int = 0,
-        seed: int = 0,
-        block_height: int = 1,
-        pairs_per_batch: int | None = 1,
-    ) -> None:
-        super().__init__(
-            root, use_test_images, use_multiview, val_names, num_val, train_on_val, max_disparity,
-            strip_height, lines_per_batch, batches_per_epoch, num_workers, seed,
-            block_height=block_height, pairs_per_batch=pairs_per_batch,
-        )
+    def __init__(self, root: str, use_multiview: bool = True, **kwargs) -> None:
+        super().__init__(root, use_multiview=use_multiview, **kwargs)

@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
+import numbers
 from collections import OrderedDict
 from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
 
-__all__ = ["StereoPair", "LazyStereoPair", "GroundTruth", "photometric_error", "to_gray", "normalize_image", "DatasetNotFoundError", "DataError"]
+__all__ = ["check_max_disparity", "StereoPair", "LazyStereoPair", "GroundTruth", "photometric_error", "to_gray", "normalize_image", "DatasetNotFoundError", "DataError"]
 
 # (disparity, valid, nonocc), each (H, W): what a ground-truth loader returns
 GroundTruth = tuple[np.ndarray, np.ndarray, np.ndarray]
@@ -24,6 +25,28 @@ class DatasetNotFoundError(FileNotFoundError):
     """A dataset root or one of its files is missing; the message names the root, the file and the layout."""
 
 
+def check_max_disparity(max_disparity: object, width: int | None = None, where: str | None = None) -> int:
+    """``max_disparity`` as an int, after the one range check every dataset and pair shares.
+
+    An integer >= 1 and, where the image ``width`` is known, below it: disparities 0..max_disparity are
+    searched, and a left pixel at x matches x - d in the right image. Called on a setting before any file is
+    read (no width), and on each pair once its size is known.
+
+    Raises:
+        DataError: ``"<where>: max_disparity 228 must be in [1, image width 80)"``; without a width,
+            ``"max_disparity must be an int >= 1, got 0"``.
+    """
+    prefix = f"{where}: " if where else ""
+    if isinstance(max_disparity, bool) or not isinstance(max_disparity, numbers.Integral):
+        raise DataError(f"{prefix}max_disparity must be an int >= 1, got {max_disparity!r}")
+    value = int(max_disparity)
+    if width is None and value < 1:
+        raise DataError(f"{prefix}max_disparity must be an int >= 1, got {value!r}")
+    if width is not None and not 1 <= value < width:
+        raise DataError(f"{prefix}max_disparity {value} must be in [1, image width {width})")
+    return value
+
+
 @dataclass
 class StereoPair:
     """One rectified pair, gray, with optional ground truth aligned to the left image (x_right = x_left - d).
@@ -31,7 +54,7 @@ class StereoPair:
     Attributes:
         name: identifies the pair in logs and tables (e.g. ``"kitti2015/training/000000_10"``).
         left, right: ``(H, W)`` float32 gray images, raw intensities in [0, 255].
-        max_disparity: largest disparity searched, ``< W``.
+        max_disparity: largest disparity searched, in ``[1, W)``.
         disparity: ``(H, W)`` float32 ground truth, 0 where invalid; None without GT.
         valid: ``(H, W)`` bool, where GT exists.
         nonocc: ``(H, W)`` bool, valid and non-occluded (equals ``valid`` where the dataset has no mask).
@@ -52,9 +75,7 @@ class StereoPair:
             )
         if self.left.ndim != 2:
             raise DataError(f"{self.name}: expected gray (H, W) images, got shape {self.left.shape}")
-        width = self.left.shape[1]
-        if not 0 <= self.max_disparity < width:
-            raise DataError(f"{self.name}: max_disparity {self.max_disparity} must be in [0, width={width})")
+        self.max_disparity = check_max_disparity(self.max_disparity, self.left.shape[1], self.name)
         for field in ("disparity", "valid", "nonocc"):
             value = getattr(self, field)
             if value is not None and value.shape != self.left.shape:
@@ -95,7 +116,7 @@ class LazyStereoPair:
     Args:
         name: as :attr:`StereoPair.name`.
         shape: ``(H, W)`` read from the headers.
-        max_disparity: largest disparity searched, ``< W``.
+        max_disparity: largest disparity searched, in ``[1, W)``.
         load_left, load_right: picklable callables returning ``(H, W)`` float32 gray images.
         load_gt: picklable callable returning ``(disparity, valid, nonocc)``, or None without GT.
         files: the paths behind the pair, for messages.
@@ -113,13 +134,11 @@ class LazyStereoPair:
     ) -> None:
         self.name = name
         self.shape = tuple(shape)
-        self.max_disparity = max_disparity
+        self.max_disparity = check_max_disparity(max_disparity, self.shape[1], name)
         self.load_left = load_left
         self.load_right = load_right
         self.load_gt = load_gt
         self.files = tuple(files)
-        if not 0 <= max_disparity < self.shape[1]:
-            raise DataError(f"{name}: max_disparity {max_disparity} must be in [0, width={self.shape[1]})")
 
     @property
     def has_gt(self) -> bool:

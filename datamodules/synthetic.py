@@ -5,9 +5,16 @@ from __future__ import annotations
 import numpy as np
 
 from .base import StereoDataModule
-from .pairs import DataError, StereoPair
+from .pairs import DataError, StereoPair, check_max_disparity
 
 __all__ = ["make_synthetic_pair", "SyntheticDataModule"]
+
+
+def _check_scene_disparity(max_disparity: int, width: int) -> None:
+    """The generator's own bound, tighter than :func:`~datamodules.pairs.check_max_disparity`'s: a scene needs
+    two disparity layers (>= 2) and room for the nearer rectangle's shift (< width // 2)."""
+    if check_max_disparity(max_disparity) < 2 or max_disparity >= width // 2:
+        raise DataError(f"max_disparity must be in [2, width // 2 = {width // 2}), got {max_disparity}")
 
 
 def make_synthetic_pair(
@@ -19,8 +26,7 @@ def make_synthetic_pair(
     ``R(y, x - d(y, x)) = L(y, x)``, nearer layers last, so occlusions are real. Pixels of the left image that
     are hidden in the right one are marked occluded (``nonocc`` False). Texture is smoothed noise in [0, 255].
     """
-    if max_disparity < 2 or max_disparity >= width // 2:
-        raise DataError(f"max_disparity must be in [2, width // 2 = {width // 2}), got {max_disparity}")
+    _check_scene_disparity(max_disparity, width)
     rng = np.random.default_rng(seed)
     # texture wider than the image so that the right view has content at its left border too
     tex = rng.uniform(0, 255, size=(height, width + max_disparity)).astype(np.float32)
@@ -81,8 +87,7 @@ class SyntheticDataModule(StereoDataModule):
         self.width = width
         self.num_pairs = num_pairs
         self.scene_max_disparity = 16 if max_disparity is None else max_disparity
-        if not 2 <= self.scene_max_disparity < width // 2:
-            raise DataError(f"max_disparity must be in [2, width // 2 = {width // 2}), got {self.scene_max_disparity}")
+        _check_scene_disparity(self.scene_max_disparity, width)
 
     def load_pairs(self, split: str) -> list[StereoPair]:
         return [

@@ -12,9 +12,8 @@ import os
 import re
 import sys
 
+from jsonargparse import ArgumentParser
 from lightning.pytorch.cli import LightningArgumentParser
-
-from zoo.registry import init_arguments
 
 _KEY = re.compile(r'^Parser key "([^"]+)":\s*(.*)$', re.S)
 _CLASS_PROBLEM = re.compile(r"Problem with given class_path '([^']+)':\s*\n\s*(.+)")
@@ -35,12 +34,32 @@ def _moved_hint(message: str) -> str:
 
 
 def _init_arguments(class_path: str) -> list[str]:
-    """The ``__init__`` arguments of ``class_path`` (empty where it cannot be imported)."""
+    """The arguments the parser accepts for ``class_path`` (empty where it cannot be imported).
+
+    Resolved as jsonargparse resolves them, so a subclass's ``**kwargs`` passed on to its parent's
+    ``__init__`` (``Kitti2015DataModule``) list the parent's arguments too.
+    """
     module, _, name = class_path.rpartition(".")
     try:
-        return init_arguments(getattr(importlib.import_module(module), name))
+        cls = getattr(importlib.import_module(module), name)
+        parser = ArgumentParser(exit_on_error=False)
+        parser.add_class_arguments(cls, "init_args", fail_untyped=False)
+        return list(vars(parser.get_defaults()["init_args"]))
     except (ImportError, AttributeError, ValueError, TypeError):
         return []
+
+
+def _reason(lines: list[str]) -> str:
+    """The first reason of a nested report; a failed ``Union`` as its member types and the value given."""
+    if not lines:
+        return "invalid value"
+    if lines[0].startswith("Does not validate against any of the Union subtypes"):
+        subtypes = next((line for line in lines if line.startswith("Subtypes: ")), "")
+        given = next((line for line in lines if line.startswith("Given value: ")), "")
+        names = re.findall(r"<class '(?:[\w.]+\.)?(\w+)'>", subtypes)
+        if names and given:
+            return f"expected {' or '.join(n.replace('NoneType', 'null') for n in names)}, got {given[13:]!r}"
+    return lines[0]
 
 
 def condense_parser_error(message: str) -> str:
@@ -61,6 +80,10 @@ def condense_parser_error(message: str) -> str:
             valid = _init_arguments(class_path)
             listed = f"; valid: {', '.join(valid)}" if valid else ""
             return f"--{key}.{option.group(1)}: not an argument of {class_path.rpartition('.')[2]}{listed}"
+        nested = _KEY.match(reason)
+        if nested:  # a value of one of the class's arguments: name that argument and the first reason given
+            inner = [line.strip() for line in problem.string[problem.end(2):].strip().splitlines()]
+            return f"--{key}.{nested.group(1)}: {_reason(inner)}"
         return f"--{key} ({class_path.rpartition('.')[2]}): {reason}"
     first = next((line.strip() for line in rest.splitlines() if line.strip()), "invalid value")
     return f"--{key}: {first}"

@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
+import yaml
 
 import zoo
 from ssdm_lightning.cli import ShortFormError, build_cli, expand_short_forms, main
@@ -43,6 +44,19 @@ def test_data_root_before_data_name_reaches_the_datamodule(capsys, monkeypatch):
     assert exit_info.value.code == 0
     assert "root: /no/such/pairs" in capsys.readouterr().out
 
+
+
+@pytest.mark.parametrize("name, max_disparity, multiview", [
+    ("kitti2012", 228, False), ("kitti2015", 230, False), ("kitti2012_ext", 228, True), ("kitti2015_ext", 230, True)])
+def test_kitti_names_print_their_own_defaults(name, max_disparity, multiview, capsys, monkeypatch):
+    # one KittiDataModule behind the four names; each config still shows its range and multi-view default
+    monkeypatch.chdir(REPO)
+    with pytest.raises(SystemExit) as exit_info:
+        main(["fit", "--data", name, "--data.root", "/k", "--print_config"])
+    assert exit_info.value.code == 0
+    data = yaml.safe_load(capsys.readouterr().out)["data"]["init_args"]
+    assert (data["max_disparity"], data["use_multiview"], data["root"]) == (max_disparity, multiview, "/k")
+    assert "release" not in data and {"use_test_images", "val_names", "num_val", "seed", "pairs_per_batch"} <= set(data)
 
 def test_yaml_values_keep_lightning_meaning():
     argv = ["fit", "--model", "configs/model/x.yaml", "--data=d.yml"]

@@ -13,12 +13,17 @@ import torch
 
 import datamodules as dm
 from datamodules import (
+    DataError,
     DatasetNotFoundError,
     Kitti2012DataModule,
     Kitti2015DataModule,
+    KittiDataModule,
+    LazyStereoPair,
     MiddleburyDataModule,
+    StereoPair,
     StereoFolderDataModule,
     UnreadableFileError,
+    check_max_disparity,
     photometric_error,
 )
 
@@ -68,6 +73,34 @@ def test_import_does_not_load_ssdm_lightning():
 
 
 # -- KITTI ------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("release, named", [("kitti2012", Kitti2012DataModule), ("kitti2015", Kitti2015DataModule)])
+def test_kitti_one_class_over_the_release_layout(fake_root, release, named):
+    # the registered names are KittiDataModule with the release set: same pairs, files and range
+    root = str(fake_root / release)
+    generic, registered = KittiDataModule(root, release=release, **KITTI), named(root, **KITTI)
+    assert isinstance(registered, KittiDataModule) and registered.release == release
+    assert [(p.name, p.files) for p in generic.pairs("train")] == [(p.name, p.files) for p in registered.pairs("train")]
+    assert generic.dataset == registered.dataset == release and generic.layout == registered.layout
+    assert KittiDataModule(root, release=release).max_disparity == named(root).max_disparity  # 228 / 230
+    with pytest.raises(ValueError, match=r"unknown KITTI release 'kitti2016'; valid: \['kitti2012', 'kitti2015'\]"):
+        KittiDataModule(root, release="kitti2016")
+
+
+def test_max_disparity_has_one_range_check():
+    assert check_max_disparity(np.int64(5), 10) == 5 and type(check_max_disparity(np.int64(5))) is int
+    for bad, width, message in [(0, None, "must be an int >= 1, got 0"), (True, None, "got True"),
+                                (2.5, 10, "got 2.5"), (10, 10, r"p: max_disparity 10 must be in \[1, image width 10\)"),
+                                (0, 10, r"max_disparity 0 must be in \[1, image width 10\)")]:
+        with pytest.raises(DataError, match=message):
+            check_max_disparity(bad, width, "p" if width else None)
+    # every pair goes through it: in-memory, lazy, and a datamodule's override
+    image = np.zeros((4, 10), np.float32)
+    with pytest.raises(DataError, match=r"mem: max_disparity 10 must be in \[1, image width 10\)"):
+        StereoPair("mem", image, image, 10)
+    with pytest.raises(DataError, match=r"lazy: max_disparity 0 must be in \[1, image width 10\)"):
+        LazyStereoPair("lazy", (4, 10), 0, lambda: image, lambda: image)
 
 
 def test_kitti2012_pairs_gt_and_gray_fallback(fake_root):
