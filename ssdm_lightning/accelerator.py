@@ -50,8 +50,13 @@ def check_backend(backend: str, what: str = "backend") -> str:
 
 
 def use_numba(device: torch.device, backend: str, auto_on_cuda: bool = False) -> bool:
-    """Whether ``backend`` means the compiled kernels for a tensor on ``device`` (see the module docstring)."""
-    if backend == "numba":
+    """Whether ``backend`` means the compiled kernels for a tensor on ``device`` (see the module docstring).
+
+    Raises:
+        ValueError: an unknown backend, or ``"numba"`` without numba (:func:`check_backend`), so that every
+            compiled path refuses them alike.
+    """
+    if check_backend(backend) == "numba":
         return True
     return backend == "auto" and (auto_on_cuda or device.type == "cpu") and numba_available()
 

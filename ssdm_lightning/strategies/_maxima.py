@@ -17,7 +17,7 @@ from typing import Any
 import torch
 
 from ._band import column_band
-from ..accelerator import use_numba
+from ..accelerator import check_backend, numba_module, use_numba
 
 __all__ = ["band_maxima", "NOTHING"]
 
@@ -32,7 +32,7 @@ def _torch_maxima(band: torch.Tensor, lo: torch.Tensor, hi: torch.Tensor) -> tup
 
 @functools.lru_cache(maxsize=1)
 def _numba_maxima() -> Any:
-    import numba  # optional accelerator
+    numba = numba_module()  # optional accelerator: imported only when asked for
     import numpy as np
 
     @numba.njit(parallel=True, cache=True)
@@ -81,6 +81,7 @@ def band_maxima(
     Returns:
         ``row_value``, ``row_d``, ``col_value``, ``col_d``, each ``(B, W)`` (values in the band's dtype).
     """
+    check_backend(backend)
     batch, width, n_disp = band.shape
     full = lambda v: torch.as_tensor(v, device=band.device).expand(batch, width)  # noqa: E731
     row_lo, row_hi, col_lo, col_hi = (full(v) for v in (row_lo, row_hi, col_lo, col_hi))
@@ -97,8 +98,6 @@ def band_maxima(
         dev = band.device
         return (torch.from_numpy(row_v).to(dev), torch.from_numpy(row_d).to(dev),
                 torch.from_numpy(col_v).to(dev), torch.from_numpy(col_d).to(dev))
-    if backend != "torch":
-        raise ValueError(f"unknown backend {backend!r}; valid: auto, torch, numba")
     row_v, row_d = _torch_maxima(band, row_lo, row_hi)
     col_v, col_d = _torch_maxima(column_band(band), col_lo, col_hi)
     return row_v, row_d, col_v, col_d
