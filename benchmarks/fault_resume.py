@@ -96,8 +96,8 @@ def main() -> None:
 
     print(f"machine: {platform.machine()} {os.cpu_count()} cores, python {platform.python_version()}, "
           f"torch {torch.__version__}")
-    print(f"| kills at steps | kills survived | steps lost beyond interval | final step | max |w - w_ref| "
-          f"| time faulty / straight |")
+    print("| kills at steps | kills survived | steps lost beyond interval | final step | max |w - w_ref| "
+          "| time faulty / straight |")
     print(f"| {targets} | {survived} / {opts.kills} | {sum(lost)} | {final_step} / {opts.steps} | {diff:.3g} "
           f"| {faulty_seconds / straight_seconds:.2f} |")
 
