@@ -17,6 +17,7 @@ from .checkpoint import load_checkpoint
 from .metrics import StereoMetrics, bad_pixel_rate, wta_disparity
 from .pipeline import PipelineWorkspace, load_pipeline_config, run_pipeline
 from .report import ResultsTable
+from .schedule import budget_fraction, check_lr_drop, scheduled_lr
 from .strategies import Strategy, StrategyOutput, build_strategy, strategy_config, strategy_name
 
 __all__ = [
@@ -89,6 +90,9 @@ class SSDMModule(L.LightningModule):
         keep_cost_volume: ``predict`` also returns the similarity volume (for ``--save_cost_volume``).
         pretrained: start from shipped weights (``zoo.list_pretrained()``, e.g. ``mccnn_fst_kitti``); they are
             loaded in ``setup``, before a checkpoint given with ``--ckpt_path`` (which then wins).
+        lr_drop_at: lower the learning rate once this share of the training budget (``max_time`` or
+            ``max_steps``, whichever is nearer its end) is spent, e.g. 0.8; None keeps it constant.
+        lr_drop_factor: the learning rate after the drop is ``lr * lr_drop_factor``.
     """
 
     def __init__(
@@ -102,6 +106,8 @@ class SSDMModule(L.LightningModule):
         pipeline_in_validation: bool = False,
         keep_cost_volume: bool = False,
         pretrained: str | None = None,
+        lr_drop_at: float | None = None,
+        lr_drop_factor: float = 0.1,
     ) -> None:
         super().__init__()
         try:
@@ -125,6 +131,10 @@ class SSDMModule(L.LightningModule):
         )
         if isinstance(lr, bool) or not isinstance(lr, (int, float)) or not math.isfinite(lr) or lr <= 0:
             raise ConfigurationError(f"model.lr must be a finite number > 0, got {lr!r}")
+        try:
+            check_lr_drop(lr_drop_at, lr_drop_factor)
+        except ValueError as error:
+            raise ConfigurationError(str(error)) from None
         self.wta_threshold = wta_threshold
         # similarities in [0, 1] become MC-CNN's -cos cost; others (minus a distance or a count) are negated
         self.pipeline_config = None
@@ -201,6 +211,17 @@ class SSDMModule(L.LightningModule):
 
     def configure_optimizers(self) -> torch.optim.Optimizer:
         return torch.optim.Adam(self.metric.parameters(), lr=self.hparams.lr)
+
+    def on_train_batch_start(self, batch, batch_idx: int) -> None:
+        if self.hparams.get("lr_drop_at") is None:  # (a checkpoint from before the schedule has no key)
+            return
+        # from the share of the budget spent, at every step: a resumed run takes up the same rate
+        lr = scheduled_lr(self.hparams.lr, budget_fraction(self.trainer), self.hparams.lr_drop_at,
+                          self.hparams.lr_drop_factor)
+        for optimizer in self.trainer.optimizers:
+            for group in optimizer.param_groups:
+                group["lr"] = lr
+        self.log("train/lr", lr, on_step=True, on_epoch=False)
 
     # -- training -------------------------------------------------------------------------------------
     @staticmethod
