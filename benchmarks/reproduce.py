@@ -25,6 +25,7 @@ import sys
 import time
 from datetime import datetime
 from pathlib import Path
+from typing import Sequence
 
 import numpy as np
 import torch
@@ -115,8 +116,10 @@ def training_images(row: str, data_root: Path) -> list[str]:
     return images
 
 
-def train(row: str, data_root: Path, minutes: float, out: Path, precision: str = "32", seed: int = 0) -> tuple[Path, dict]:
-    """``ssdm fit`` of one experiment YAML for the budget; returns its last checkpoint and facts."""
+def train(row: str, data_root: Path, minutes: float, out: Path, precision: str = "32", seed: int = 0,
+          settings: Sequence[str] = ()) -> tuple[Path, dict]:
+    """``ssdm fit`` of one experiment YAML for the budget (``settings``: ``KEY=VALUE`` given to it as
+    ``--KEY VALUE``, after the YAML); returns its last checkpoint and facts."""
     config = REPO / "configs" / "experiments" / f"{row}.yaml"
     budget = time.strftime("%H:%M:%S", time.gmtime(minutes * 60))
     args = [sys.executable, "-m", "ssdm_lightning.cli", "fit", "--config", str(config),
@@ -124,6 +127,9 @@ def train(row: str, data_root: Path, minutes: float, out: Path, precision: str =
             "--trainer.precision", precision, "--seed_everything", str(seed), "--data.seed", str(seed),
             "--trainer.enable_progress_bar", "false", "--trainer.logger.init_args.save_dir", str(out / "runs"),
             "--trainer.logger.init_args.name", row]
+    for setting in settings:
+        key, _, value = setting.partition("=")
+        args += [f"--{key}", value]
     start = time.time()
     proc = subprocess.run(args, cwd=out, env=dict(os.environ, PYTHONPATH=str(REPO)), capture_output=True, text=True)
     (out / f"{row}.log").write_text(proc.stdout + proc.stderr)
@@ -247,6 +253,8 @@ def main() -> None:
     parser.add_argument("--precision", default="auto",
                         help="trainer precision: auto (bf16-mixed on a CPU with native bf16, else 32), 32, bf16-mixed")
     parser.add_argument("--seed", type=int, default=0, help="seed_everything and the line sampler's seed")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                        help="a setting for every trained row, after its YAML (model.lr_drop_at=0.8); repeatable")
     opts = parser.parse_args()
     if not opts.data_root or not Path(opts.data_root).is_dir():
         sys.exit("reproduce.py: set SSDM_DATA_ROOT (or --data-root) to the folder of real data, e.g. ../shared/data")
@@ -276,7 +284,7 @@ def main() -> None:
             print(f"{row}: checkpoint of {runs[0]} ({facts['steps']} steps)", flush=True)
         else:
             print(f"training {row} for {opts.minutes} min ...", flush=True)
-            ckpts[row], facts = train(row, data_root, opts.minutes, out, precision, opts.seed)
+            ckpts[row], facts = train(row, data_root, opts.minutes, out, precision, opts.seed, opts.set)
             facts["minutes"] = opts.minutes
             print(f"  {facts['steps']} steps in {facts['seconds']} s", flush=True)
         results["rows"][row] = facts
