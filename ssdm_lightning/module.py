@@ -399,7 +399,9 @@ class SSDMModule(L.LightningModule):
 
     def on_test_epoch_start(self) -> None:
         columns = ["wta_error"] + (["pipeline_error"] if self.pipeline_config is not None else [])
-        self.results = ResultsTable(columns, title=f"{self.net_name} ({strategy_name(self.strategy)})")
+        # a parameter-free baseline (ad, census) was trained by no strategy: its name alone
+        title = f"{self.net_name} ({strategy_name(self.strategy)})" if self.metric.trainable else self.net_name
+        self.results = ResultsTable(columns, title=title)
 
     def test_step(self, batch: dict, batch_idx: int) -> dict:
         return self._evaluate(batch, "test")
@@ -422,7 +424,9 @@ class SSDMModule(L.LightningModule):
                 stem = f"test_results-{k}"
             csv_path = self.results.write_csv(folder / f"{stem}.csv")
             self.results.write_json(folder / f"{stem}.json")
-            print(f"[ssdm] test table written to {csv_path} and .json", flush=True)
+            # Lightning's own table (and TensorBoard) shows the same rates as fractions of the pixels
+            print(f"[ssdm] test table written to {csv_path} and .json; the logged test/* error rates are "
+                  f"fractions (0.0337 = 3.37 %), EPE in px", flush=True)
 
     def predict_step(self, batch: dict, batch_idx: int) -> dict:
         # one code path with ssdm_lightning.disparity(): the same numbers from Python and from `ssdm predict`

@@ -123,3 +123,16 @@ def test_writer_in_trainer_predict(tmp_path):
     trainer.predict(_Module(), DataLoader(data, batch_size=1, collate_fn=collate), return_predictions=False)
     disp, valid = read_pfm(tmp_path / "pred" / "pair1.pfm")
     assert valid.all() and np.all(disp == 2.5)
+
+
+@pytest.mark.parametrize("argv, title", [(["--model", "ad"], "ad"), (["--model", "mccnn_fst", "--strategy", "mil"], "mccnn_fst (mil)")])
+def test_ssdm_test_titles_its_table_and_names_the_logged_units(argv, title, tmp_path, monkeypatch, capsys):
+    # a baseline no strategy trained is titled by its name alone; the logged rates are said to be fractions
+    from ssdm_lightning.cli import main
+
+    monkeypatch.chdir(tmp_path)
+    main(["test", *argv, "--data", "synthetic", "--data.num_pairs", "1", "--trainer.logger", "false",
+          "--trainer.enable_progress_bar", "false"])
+    out = capsys.readouterr().out.splitlines()
+    assert title in out and "name           wta_error (%)" in out[out.index(title) + 1]
+    assert any("the logged test/* error rates are fractions" in line for line in out)
