@@ -137,29 +137,12 @@ class KittiDataModule(FileStereoDataModule):
     """
 
     def __init__(
-        self,
-        root: str,
-        release: KittiRelease = "kitti2012",
-        use_test_images: bool = False,
-        use_multiview: bool = False,
-        val_names: list[str] | None = None,
-        num_val: int | None = None,
-        train_on_val: bool = True,
-        max_disparity: int | None = None,
-        strip_height: int = 9,
-        lines_per_batch: int = 32,
-        batches_per_epoch: int = 100,
-        num_workers: int = 0,
-        seed: int = 0,
-        block_height: int = 1,
-        pairs_per_batch: int | None = 1,
+        self, root: str, release: KittiRelease = "kitti2012", max_disparity: int | None = None, **kwargs
     ) -> None:
+        # **kwargs: FileStereoDataModule's other arguments (jsonargparse follows them into its signature)
         self.kitti = kitti_layout(release)
         super().__init__(
-            root, use_test_images, use_multiview, val_names, num_val, train_on_val,
-            self.kitti.default_max_disparity if max_disparity is None else max_disparity,
-            strip_height, lines_per_batch, batches_per_epoch, num_workers, seed,
-            block_height=block_height, pairs_per_batch=pairs_per_batch,
+            root, max_disparity=self.kitti.default_max_disparity if max_disparity is None else max_disparity, **kwargs
         )
         self.release = release
 
