@@ -188,13 +188,13 @@ class StereoMetric(nn.Module):
             )
         feats = self.embed(strips, side, pad_height=False)  # (G, F, k + h - rf, W)
         if feats.shape[2] == 1:
-            # squeeze's backward is a view, so the gradient keeps the channels-last layout the convolutions
-            # run fastest on (select's backward would build a fresh NCHW tensor)
+            # squeeze's backward is a view, so the gradient keeps the layout the convolutions ran in
+            # (select's backward would build a fresh NCHW tensor)
             return feats.squeeze(2)
         first = (feats.shape[2] - block_height) // 2  # strips taller than k + rf - 1: the centre k rows
         feats = feats[:, :, first : first + block_height]
         blocks, channels, _, width = feats.shape
-        # (G, F, k, W) -> (G, k, F, W) -> (G k, F, W): a view of channels-last maps
+        # (G, F, k, W) -> (G, k, F, W) -> (G k, F, W): a view of channels-last maps, a copy of NCHW ones
         return feats.permute(0, 2, 1, 3).reshape(blocks * block_height, channels, width)
 
     def cost_volume(self, left: torch.Tensor, right: torch.Tensor, max_disparity: int) -> torch.Tensor:

@@ -10,7 +10,7 @@ from torch.utils.checkpoint import checkpoint
 from .base import StereoMetric
 from .similarity import band_dot_into, band_dtype, band_similarity, check_max_disparity, pair_similarity
 
-__all__ = ["l2_normalize", "ConvTower", "MCCNNFst", "MCCNNAcrt", "PRESETS", "ACRT_PRESETS", "check_preset"]
+__all__ = ["l2_normalize", "tower_memory_format", "ConvTower", "MCCNNFst", "MCCNNAcrt", "PRESETS", "ACRT_PRESETS", "check_preset"]
 
 # Conv layers per preset, from the MC-CNN paper (fst: KITTI 4 conv layers -> 9x9, Middlebury 5 -> 11x11).
 PRESETS = {"kitti": 4, "middlebury": 5}
@@ -33,12 +33,26 @@ def l2_normalize(feats: torch.Tensor, eps: float = 1e-8) -> torch.Tensor:
     return feats.div_(torch.linalg.vector_norm(feats, dim=1, keepdim=True).clamp_min_(eps))
 
 
+def tower_memory_format(weight: torch.Tensor) -> torch.memory_format:
+    """Layout of a tower's activations: NCHW while autograd records a float32 tower, else channels-last.
+
+    Measured with ``benchmarks/bench_train.py`` and ``bench_zoo.py`` (AMD EPYC, 2 cores, float32,
+    2026-12-18): oneDNN's convolution backward runs at 55-75 GFLOP/s on channels-last maps and 85-100 on
+    NCHW, which made training steps 17-25% faster in NCHW, while a forward pass alone (inference, the
+    cost volume and its banded similarity) is 20-35% faster channels-last. Under autocast (bf16) the
+    towers stay channels-last, the layout oneDNN's AMX kernels take, where the 10x of the README was measured.
+    """
+    recording = torch.is_grad_enabled() and weight.requires_grad
+    if recording and not torch.is_autocast_enabled(weight.device.type):
+        return torch.contiguous_format
+    return torch.channels_last
+
+
 class ConvTower(nn.Module):
     """3x3 convolutions with ReLU between them (and after the last one only if ``final_relu``).
 
-    Width is always zero-padded per layer; height only for whole images (see :mod:`zoo.base`). Activations
-    are kept channels-last, which is what the CPU convolution kernels (oneDNN) run fastest on; the values
-    are the same as with the default layout.
+    Width is always zero-padded per layer; height only for whole images (see :mod:`zoo.base`). The layout of
+    the activations follows :func:`tower_memory_format`; the values are the same in either (up to rounding).
 
     Args:
         in_channels: input channels.
@@ -73,11 +87,12 @@ class ConvTower(nn.Module):
         half = self.kernel_size // 2
         # conv2d's own zero padding is the same as F.pad with zeros, without the extra copy per layer
         padding = (half, half) if pad_height else (0, half)
-        x = image.contiguous(memory_format=torch.channels_last)
+        layout = tower_memory_format(self.convs[0].weight)
+        x = image.contiguous(memory_format=layout)
         last = len(self.convs) - 1
         for k, conv in enumerate(self.convs):
-            # a 1-channel input is ambiguous about its layout and conv2d then answers NCHW: insist
-            x = F.conv2d(x, conv.weight, conv.bias, padding=padding).contiguous(memory_format=torch.channels_last)
+            # a 1-channel input is ambiguous about its layout and conv2d may answer the other one: insist
+            x = F.conv2d(x, conv.weight, conv.bias, padding=padding).contiguous(memory_format=layout)
             if k < last or self.final_relu:
                 # in place: conv2d's backward needs its input, not its output, so autograd allows it
                 x = F.relu(x, inplace=True)

@@ -297,3 +297,18 @@ def test_similarity_kind_says_the_units_of_the_similarity(name: str) -> None:
         assert finite.min() >= 0 and finite.max() <= 1
     else:
         assert model.similarity_kind == "negate" and finite.max() <= 0
+
+
+def test_tower_layout_follows_autograd_and_keeps_the_values(device: torch.device) -> None:
+    """NCHW while a float32 tower is trained (faster backward), channels-last otherwise: same descriptors."""
+    tower = zoo.mccnn.ConvTower(1, 3, 8).to(device)
+    image = torch.randn(2, 1, 11, 17, device=device)
+    trained = tower(image, pad_height=False)
+    assert trained.requires_grad and trained.is_contiguous()
+    with torch.no_grad():
+        inferred = tower(image, pad_height=False)
+    assert inferred.is_contiguous(memory_format=torch.channels_last) and not inferred.is_contiguous()
+    torch.testing.assert_close(trained.detach(), inferred, rtol=1e-5, atol=1e-6)
+    assert zoo.mccnn.tower_memory_format(tower.convs[0].weight.detach()) == torch.channels_last
+    with torch.autocast(device.type, dtype=torch.bfloat16):
+        assert zoo.mccnn.tower_memory_format(tower.convs[0].weight) == torch.channels_last
