@@ -159,6 +159,20 @@ def earlier_run(row: str, run: Path) -> tuple[Path, dict, str]:
     return ckpts[-1], kept, earlier["machine"]
 
 
+def lr_drop_settings(hparams: dict) -> list[str]:
+    """The ``--set`` settings that give a row's learning-rate drop (none for a constant rate)."""
+    if hparams.get("lr_drop_at") is None:
+        return []
+    return [f"model.lr_drop_at={hparams['lr_drop_at']:g}", f"model.lr_drop_factor={hparams.get('lr_drop_factor', 0.1):g}"]
+
+
+def lr_text(hparams: dict) -> str:
+    """``0.001`` or ``0.001, x0.1 from 0.8 of the budget``."""
+    if hparams.get("lr_drop_at") is None:
+        return f"{hparams['lr']}"
+    return f"{hparams['lr']}, x{hparams.get('lr_drop_factor', 0.1):g} from {hparams['lr_drop_at']:g} of the budget"
+
+
 def strategy_label(strategy: str | dict) -> str:
     """The strategy of a row's hyper-parameters as a name (``contrastive_dp``), its arguments away from the
     defaults after it; a checkpoint keeps ``class_path`` / ``init_args`` (earlier ones, a name)."""
@@ -386,9 +400,10 @@ def main() -> None:
             target = REPO / "zoo" / "weights"
             torch.save(metric_from_checkpoint(ckpts[row]).state_dict(), target / f"{name}.pt")
             entry = results["rows"][row]
+            settings = lr_drop_settings(entry["hparams"])
             card = [f"# {name}", "", f"MC-CNN fst ({entry['hparams']['preset']} preset) trained by ssdm's "
                     f"`{strategy_label(entry['hparams']['strategy'])}` strategy, without ground truth, for {entry['steps']} steps "
-                    f"({entry['minutes']:g} min on {results['machine']}), lr {entry['hparams']['lr']}, seed 0.",
+                    f"({entry['minutes']:g} min on {results['machine']}), lr {lr_text(entry['hparams'])}, seed 0.",
                     "", f"Trained on: {'; '.join(entry['trained_on']) or row}.", "",
                     f"Every training image ({len(images := training_images(row, data_root))}): {', '.join(images)}.", "",
                     f"Precision: {entry.get('precision', '32')}; block height, lines per batch and pairs per batch as "
@@ -402,7 +417,7 @@ def main() -> None:
                      "A test pair that is also a training pair was seen without its GT (transductive, as the "
                      "paper's own evaluation on its training images)."),
                      "", f"Reproduce: `SSDM_DATA_ROOT=../shared/data python benchmarks/reproduce.py --rows {row} "
-                     f"--minutes {entry['minutes']:g} --export-weights`."]
+                     f"--minutes {entry['minutes']:g}{''.join(f' --set {s}' for s in settings)} --export-weights`."]
             (target / f"{name}.md").write_text("\n".join(card) + "\n")
             print("exported", target / f"{name}.pt")
     print("results in", out)
