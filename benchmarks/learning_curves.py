@@ -101,10 +101,10 @@ def train(run: dict, data_root: str | None, minutes: float, every: float, out: P
             "--trainer.limit_val_batches", "0", "--trainer.num_sanity_val_steps", "0",
             "--trainer.enable_progress_bar", "false", "--trainer.logger", "false",
             "--checkpoint.every_n_train_steps", "100000000"]  # no periodic save inside the timed steps
-    if data_root and "kitti" in Path(run["config"]).stem:
-        argv += ["--data.root", str(Path(data_root) / Path(run["config"]).stem.split("_")[0])]
-    elif data_root and "middlebury" in Path(run["config"]).stem:
-        argv += ["--data.root", str(Path(data_root) / "middlebury")]
+    if data_root and Path(run["config"]).parent.name == "experiments":
+        from reproduce import row_root  # the data root of a mixture row, else its dataset's folder
+
+        argv += ["--data.root", str(row_root(Path(run["config"]).stem, Path(data_root)))]
     path = out / f"{run['label']}.pt"
     env = dict(os.environ, PYTHONPATH=run["checkout"])
     cmd = [sys.executable, "-c", TRAIN_SNIPPET, str(path), str(minutes), str(every), json.dumps(argv)]
