@@ -426,7 +426,7 @@ class SSDMModule(L.LightningModule):
             self.results.write_json(folder / f"{stem}.json")
             # Lightning's own table (and TensorBoard) shows the same rates as fractions of the pixels
             print(f"[ssdm] test table written to {csv_path} and .json; the logged test/* error rates are "
-                  f"fractions (0.0337 = 3.37 %), EPE in px", flush=True)
+                  "fractions (0.05 means 5 %), EPE in px", flush=True)
 
     def predict_step(self, batch: dict, batch_idx: int) -> dict:
         # one code path with ssdm_lightning.disparity(): the same numbers from Python and from `ssdm predict`
