@@ -160,17 +160,18 @@ def earlier_run(row: str, run: Path) -> tuple[Path, dict, str]:
 
 
 def lr_drop_settings(hparams: dict) -> list[str]:
-    """The ``--set`` settings that give a row's learning-rate drop (none for a constant rate)."""
+    """The ``--set`` settings that give a row's learning-rate drop (none for a constant rate); a checkpoint
+    with ``lr_drop_at`` also holds ``lr_drop_factor`` (both came in one release)."""
     if hparams.get("lr_drop_at") is None:
         return []
-    return [f"model.lr_drop_at={hparams['lr_drop_at']:g}", f"model.lr_drop_factor={hparams.get('lr_drop_factor', 0.1):g}"]
+    return [f"model.lr_drop_at={hparams['lr_drop_at']:g}", f"model.lr_drop_factor={hparams['lr_drop_factor']:g}"]
 
 
 def lr_text(hparams: dict) -> str:
     """``0.001`` or ``0.001, x0.1 from 0.8 of the budget``."""
     if hparams.get("lr_drop_at") is None:
         return f"{hparams['lr']}"
-    return f"{hparams['lr']}, x{hparams.get('lr_drop_factor', 0.1):g} from {hparams['lr_drop_at']:g} of the budget"
+    return f"{hparams['lr']}, x{hparams['lr_drop_factor']:g} from {hparams['lr_drop_at']:g} of the budget"
 
 
 def strategy_label(strategy: str | dict) -> str:

@@ -10,7 +10,9 @@ from torch.utils.checkpoint import checkpoint
 from .base import StereoMetric
 from .similarity import band_dot_into, band_dtype, band_similarity, check_max_disparity, pair_similarity
 
-__all__ = ["l2_normalize", "tower_memory_format", "ConvTower", "MCCNNFst", "MCCNNAcrt", "PRESETS", "ACRT_PRESETS", "check_preset"]
+__all__ = [
+    "l2_normalize", "tower_memory_format", "ConvTower", "MCCNNFst", "MCCNNAcrt", "PRESETS", "ACRT_PRESETS", "check_preset",
+]
 
 # Conv layers per preset, from the MC-CNN paper (fst: KITTI 4 conv layers -> 9x9, Middlebury 5 -> 11x11).
 PRESETS = {"kitti": 4, "middlebury": 5}
@@ -37,10 +39,11 @@ def tower_memory_format(weight: torch.Tensor) -> torch.memory_format:
     """Layout of a tower's activations: NCHW while autograd records a float32 tower, else channels-last.
 
     Measured with ``benchmarks/bench_train.py`` and ``bench_zoo.py`` (AMD EPYC, 2 cores, float32,
-    2026-12-18): oneDNN's convolution backward runs at 55-75 GFLOP/s on channels-last maps and 85-100 on
-    NCHW, which made training steps 17-25% faster in NCHW, while a forward pass alone (inference, the
-    cost volume and its banded similarity) is 20-35% faster channels-last. Under autocast (bf16) the
-    towers stay channels-last, the layout oneDNN's AMX kernels take, where the 10x of the README was measured.
+    2026-12-18): oneDNN's convolution backward ran at 48-74 GFLOP/s on channels-last maps and 82-99 on
+    NCHW, which made training steps 17-25% faster in NCHW, while the forward convolutions ran 15-30%
+    faster channels-last, and a KITTI pair's cost volume with its banded similarity 1.2-1.6x faster.
+    Under autocast (bf16) the towers stay channels-last, the layout oneDNN's AMX kernels take, where the
+    10x of the README was measured.
     """
     recording = torch.is_grad_enabled() and weight.requires_grad
     if recording and not torch.is_autocast_enabled(weight.device.type):
