@@ -9,7 +9,10 @@ members, gives the training pairs and the test pairs); ``--weights`` an ``ssdm f
 ``pretrained:NAME``. Every number is bad-3 % on the non-occluded GT pixels (all GT pixels for KITTI, whose
 ``disp_noc`` is absent here), the mean over the test pairs and per pair. The pipeline is MC-CNN fst's
 post-processing preset of each pair's dataset (``kitti2012``, ``kitti2015``, ``middlebury``); SGBM as in
-``bench_pipeline.py`` (blockSize 5, P1 8·25, P2 32·25; invalid outputs count as errors). Writes
+``bench_pipeline.py`` (blockSize 5, P1 8·25, P2 32·25; invalid outputs count as errors). The last columns
+split the trained WTA and the AD 9x9 errors: the part within 5 px of a GT depth edge
+(:func:`ssdm_lightning.metrics.discontinuity_band`), where a window that straddles two depths errs whatever
+its metric, in points of the same bad-3 %. Writes
 ``disjoint.json`` and ``disjoint.md`` into ``--out`` (a new folder).
 """
 
@@ -53,7 +56,7 @@ def score(metric, datamodule, bench) -> dict:
     """Per test pair: WTA, pipeline, AD 9x9, Census 9x9 and SGBM bad-3 % on the pair's non-occluded GT pixels."""
     import zoo
     from datamodules.pairs import normalize_image
-    from ssdm_lightning.metrics import wta_disparity
+    from ssdm_lightning.metrics import discontinuity_band, wta_disparity
     from ssdm_lightning.pipeline import PipelineWorkspace, load_pipeline_config, run_pipeline
 
     baselines = {"ad": zoo.get_model("ad", preset="kitti"), "census": zoo.get_model("census", preset="kitti")}
@@ -65,18 +68,26 @@ def score(metric, datamodule, bench) -> dict:
         gt = pair.disparity
         d = pair.max_disparity
 
-        def error(disparity: np.ndarray) -> float:
-            return 100.0 * float((np.abs(disparity - gt)[mask] > 3.0).mean())
+        # the share of the errors made within 5 px of a GT depth edge, where any window fattens the foreground
+        band = discontinuity_band(torch.from_numpy(gt)[None], torch.from_numpy(pair.valid)[None])[0].numpy()
+
+        def error(disparity: np.ndarray, where: np.ndarray | None = None) -> float:
+            bad = (np.abs(disparity - gt) > 3.0) & mask
+            return 100.0 * float((bad if where is None else bad & where).sum() / mask.sum())
 
         left = torch.from_numpy(normalize_image(pair.left))[None, None]
         right = torch.from_numpy(normalize_image(pair.right))[None, None]
         with torch.inference_mode():
             volume = metric.cost_volume(left, right, d)
-            row = {"wta": error(wta_disparity(volume)[0].numpy())}
+            wta = wta_disparity(volume)[0].numpy()
+            row = {"wta": error(wta), "wta_edges": error(wta, band)}
             config = load_pipeline_config(pipeline_preset(pair.name), similarity="cosine01")
             row["pipeline"] = error(run_pipeline(volume, None, left, right, config, workspace)[0].numpy())
             for name, base in baselines.items():
-                row[f"{name}_9x9"] = error(wta_disparity(base.cost_volume(left, right, d))[0].numpy())
+                base_wta = wta_disparity(base.cost_volume(left, right, d))[0].numpy()
+                row[f"{name}_9x9"] = error(base_wta)
+                if name == "ad":
+                    row["ad_9x9_edges"] = error(base_wta, band)
         row["sgbm"] = error(bench.sgbm(pair.left, pair.right, d))
         rows[pair.name] = row
         print(f"  {pair.name}: " + ", ".join(f"{k} {v:.2f}" for k, v in row.items()), flush=True)
@@ -85,8 +96,9 @@ def score(metric, datamodule, bench) -> dict:
 
 
 def table(result: dict) -> str:
-    columns = ["wta", "pipeline", "ad_9x9", "census_9x9", "sgbm"]
-    heads = ["trained WTA", "trained + pipeline", "AD 9x9", "Census 9x9", "OpenCV SGBM", "WTA / AD"]
+    columns = ["wta", "pipeline", "ad_9x9", "census_9x9", "sgbm", "wta_edges", "ad_9x9_edges"]
+    heads = ["trained WTA", "trained + pipeline", "AD 9x9", "Census 9x9", "OpenCV SGBM",
+             "of the WTA: within 5 px of a GT edge", "of AD 9x9: within 5 px of a GT edge", "WTA / AD"]
     rows = result["pairs"]
     mean = {c: float(np.mean([r[c] for r in rows.values()])) for c in columns}
     lines = [f"**{result['title']}**", "",

@@ -33,6 +33,7 @@ __all__ = [
     "end_point_error",
     "d1_error",
     "wta_disparity",
+    "discontinuity_band",
     "BadPixelRate",
     "EndPointError",
     "D1Error",
@@ -154,6 +155,39 @@ def wta_disparity(volume: torch.Tensor) -> torch.Tensor:
         raise ValueError(f"expected a (B, D+1, H, W) similarity volume, got {shape}")
     clean = torch.nan_to_num(volume.float(), nan=float("-inf"), posinf=float("inf"), neginf=float("-inf"))
     return clean.argmax(dim=1).float()
+
+
+def discontinuity_band(gt: torch.Tensor, valid: torch.Tensor, radius: int = 5, jump: float = 1.0) -> torch.Tensor:
+    """Pixels within ``radius`` of a depth discontinuity of the ground truth: where a window-based WTA fattens
+    foreground edges, whichever metric it ranks.
+
+    A discontinuity is a valid pixel whose right or lower valid neighbour differs by more than ``jump`` px
+    (both pixels of the pair are marked); the band is every pixel within Chebyshev distance ``radius`` of
+    one (a ``(2 radius + 1)``-square dilation: ``radius`` 5 is the half-width of an 11x11 patch).
+
+    Args:
+        gt: ``(B, H, W)`` disparities.
+        valid: ``(B, H, W)`` bool, where ``gt`` holds a disparity.
+        radius: half-width of the band, in pixels (>= 0).
+        jump: disparity step, in pixels, that counts as a discontinuity.
+
+    Returns:
+        ``(B, H, W)`` bool.
+    """
+    if radius < 0:
+        raise ValueError(f"radius must be >= 0, got {radius}")
+    if gt.dim() != 3 or valid.shape != gt.shape:
+        raise ValueError(f"expected (B, H, W) gt and valid of the same shape, got {tuple(gt.shape)} and {tuple(valid.shape)}")
+    g = gt.float()
+    edge = torch.zeros_like(valid, dtype=torch.bool)
+    across = ((g[:, :, 1:] - g[:, :, :-1]).abs() > jump) & valid[:, :, 1:] & valid[:, :, :-1]
+    down = ((g[:, 1:] - g[:, :-1]).abs() > jump) & valid[:, 1:] & valid[:, :-1]
+    edge[:, :, 1:] |= across
+    edge[:, :, :-1] |= across
+    edge[:, 1:] |= down
+    edge[:, :-1] |= down
+    size = 2 * radius + 1
+    return torch.nn.functional.max_pool2d(edge[:, None].float(), size, stride=1, padding=radius)[:, 0] > 0
 
 
 # -- accumulating metrics --------------------------------------------------------------------------------

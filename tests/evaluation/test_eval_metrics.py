@@ -16,6 +16,7 @@ from ssdm_lightning.metrics import (
     StereoMetrics,
     bad_pixel_rate,
     d1_error,
+    discontinuity_band,
     end_point_error,
     wta_disparity,
 )
@@ -143,3 +144,40 @@ def test_wta_disparity_ignores_inf_and_nan():
     vol[0, 3, 0, 1] = float("nan")
     vol[0, 1, 0, 1] = 0.5
     assert wta_disparity(vol).tolist() == [[[0.0, 1.0, 2.0]]]
+
+
+def _band_bruteforce(gt: np.ndarray, valid: np.ndarray, radius: int, jump: float) -> np.ndarray:
+    b, h, w = gt.shape
+    edge = np.zeros_like(valid)
+    for k in range(b):
+        for y in range(h):
+            for x in range(w):
+                for dy, dx in ((0, 1), (1, 0)):
+                    yy, xx = y + dy, x + dx
+                    if yy < h and xx < w and valid[k, y, x] and valid[k, yy, xx] and abs(gt[k, y, x] - gt[k, yy, xx]) > jump:
+                        edge[k, y, x] = edge[k, yy, xx] = True
+    band = np.zeros_like(valid)
+    for k, y, x in zip(*np.nonzero(edge)):
+        band[k, max(0, y - radius):y + radius + 1, max(0, x - radius):x + radius + 1] = True
+    return band
+
+
+@pytest.mark.parametrize("radius", [0, 1, 3])
+def test_discontinuity_band_matches_bruteforce(radius):
+    g = torch.Generator().manual_seed(radius)
+    gt = torch.randint(0, 4, (2, 9, 11), generator=g).float() * 1.5  # steps of 1.5 px: some jumps, some not
+    valid = torch.rand(2, 9, 11, generator=g) > 0.2
+    band = discontinuity_band(gt, valid, radius=radius, jump=2.0)
+    assert band.dtype == torch.bool
+    assert np.array_equal(band.numpy(), _band_bruteforce(gt.numpy(), valid.numpy(), radius, 2.0))
+
+
+def test_discontinuity_band_of_a_step_and_of_a_plane():
+    gt = torch.zeros(1, 5, 12)
+    gt[..., 6:] = 10.0  # one vertical step between x=5 and x=6
+    band = discontinuity_band(gt, torch.ones_like(gt, dtype=torch.bool), radius=2)
+    assert band[0, 0].nonzero().flatten().tolist() == [3, 4, 5, 6, 7, 8]
+    slope = torch.arange(12.0).expand(1, 5, 12) * 0.5  # a slanted plane: no discontinuity
+    assert not discontinuity_band(slope, torch.ones_like(slope, dtype=torch.bool)).any()
+    with pytest.raises(ValueError, match="radius"):
+        discontinuity_band(gt, torch.ones_like(gt, dtype=torch.bool), radius=-1)
