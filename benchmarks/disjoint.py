@@ -10,7 +10,7 @@ members, gives the training pairs and the test pairs); ``--weights`` an ``ssdm f
 ``disp_noc`` is absent here), the mean over the test pairs and per pair. The pipeline is MC-CNN fst's
 post-processing preset of each pair's dataset (``kitti2012``, ``kitti2015``, ``middlebury``); SGBM as in
 ``bench_pipeline.py`` (blockSize 5, P1 8·25, P2 32·25; invalid outputs count as errors). The last columns
-split the trained WTA and the AD 9x9 errors: the part within 5 px of a GT depth edge
+split the trained WTA and the AD 9x9 errors (``disjoint.json`` holds Census's too): the part within 5 px of a GT depth edge
 (:func:`ssdm_lightning.metrics.discontinuity_band`), where a window that straddles two depths errs whatever
 its metric, in points of the same bad-3 %. Writes
 ``disjoint.json`` and ``disjoint.md`` into ``--out`` (a new folder).
@@ -85,9 +85,7 @@ def score(metric, datamodule, bench) -> dict:
             row["pipeline"] = error(run_pipeline(volume, None, left, right, config, workspace)[0].numpy())
             for name, base in baselines.items():
                 base_wta = wta_disparity(base.cost_volume(left, right, d))[0].numpy()
-                row[f"{name}_9x9"] = error(base_wta)
-                if name == "ad":
-                    row["ad_9x9_edges"] = error(base_wta, band)
+                row[f"{name}_9x9"], row[f"{name}_9x9_edges"] = error(base_wta), error(base_wta, band)
         row["sgbm"] = error(bench.sgbm(pair.left, pair.right, d))
         rows[pair.name] = row
         print(f"  {pair.name}: " + ", ".join(f"{k} {v:.2f}" for k, v in row.items()), flush=True)
