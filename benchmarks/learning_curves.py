@@ -121,7 +121,7 @@ def evaluate(path: Path, tests: list[str], data_root: str | None) -> list[dict]:
     from ssdm_lightning.comparison import evaluate_wta
 
     saved = torch.load(path, weights_only=True)
-    metric = zoo.get_model(saved["net"], preset=saved["preset"])
+    metric = zoo.build_metric(saved["net"], preset=saved["preset"])  # a name or an injected net's config
     sets = {}
     for name in tests:
         module = test_set(name, Path(data_root), metric.receptive_field)

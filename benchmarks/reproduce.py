@@ -143,6 +143,16 @@ def train(row: str, data_root: Path, minutes: float, out: Path, precision: str =
                   "trained_on": trained_on[:1], "precision": precision, "seed": seed}
 
 
+def architecture_label(net, preset: str) -> str:
+    """How a model card names the architecture of a checkpoint's ``net`` (a zoo name or an injected config)."""
+    with torch.device("meta"):  # only its settings are read: no weights allocated
+        metric = zoo.build_metric(net, preset)
+    name, skip = zoo.metric_name(metric), getattr(metric, "skip_layer", 0)
+    if skip:
+        return f"`mccnn_fst_skip`: MC-CNN fst with a {2 * skip + 1}x{2 * skip + 1} skip descriptor (skip_layer {skip},"
+    return "MC-CNN fst (" if name == "mccnn_fst" else f"`{name}` ("
+
+
 def earlier_run(row: str, run: Path) -> tuple[Path, dict, str]:
     """The last checkpoint, the facts and the machine of ``row`` in an earlier reproduce.py folder ``run``."""
     ckpts = sorted((run / "runs" / row).glob("version_*/checkpoints/last.ckpt"), key=lambda p: p.stat().st_mtime)
@@ -318,7 +328,8 @@ def main() -> None:
                 sets[name] = cache[name, rf]
         preset = results["rows"][row]["hparams"]["preset"]
         torch.manual_seed(0)
-        untrained = zoo.get_model("mccnn_fst", preset=preset).eval()
+        # the trained row's own architecture at its seed-0 initialisation (a skip net has more maps)
+        untrained = zoo.build_metric(results["rows"][row]["hparams"]["net"], preset).eval()
         entry = results["rows"][row]
         entry["label"] = label
         entry["tested_on"] = {name: [p.name for p in dm.pairs("test")] for name, dm in sets.items()}
@@ -402,7 +413,7 @@ def main() -> None:
             torch.save(metric_from_checkpoint(ckpts[row]).state_dict(), target / f"{name}.pt")
             entry = results["rows"][row]
             settings = lr_drop_settings(entry["hparams"])
-            card = [f"# {name}", "", f"MC-CNN fst ({entry['hparams']['preset']} preset) trained by ssdm's "
+            card = [f"# {name}", "", f"{architecture_label(entry['hparams']['net'], entry['hparams']['preset'])} {entry['hparams']['preset']} preset) trained by ssdm's "
                     f"`{strategy_label(entry['hparams']['strategy'])}` strategy, without ground truth, for {entry['steps']} steps "
                     f"({entry['minutes']:g} min on {results['machine']}), lr {lr_text(entry['hparams'])}, seed 0.",
                     "", f"Trained on: {'; '.join(entry['trained_on']) or row}.", "",

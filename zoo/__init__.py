@@ -10,7 +10,7 @@ import torch
 from .base import StereoMetric
 from .embedding import L2Embedding, SiameseUnshared
 from .handcrafted import AbsoluteDifference, Census
-from .mccnn import MCCNNAcrt, MCCNNFst
+from .mccnn import MCCNNAcrt, MCCNNFst, MCCNNFstSkip
 from .pretrained import PRETRAINED, list_pretrained, model_card, pretrained
 from .registry import build_from_config, object_config, registered_name
 from .similarity import band_similarity, band_to_dense
@@ -18,6 +18,7 @@ from .similarity import band_similarity, band_to_dense
 __all__ = [
     "StereoMetric",
     "MCCNNFst",
+    "MCCNNFstSkip",
     "MCCNNAcrt",
     "L2Embedding",
     "SiameseUnshared",
@@ -40,6 +41,7 @@ __all__ = [
 
 MODELS: dict[str, type[StereoMetric]] = {
     "mccnn_fst": MCCNNFst,
+    "mccnn_fst_skip": MCCNNFstSkip,
     "mccnn_acrt": MCCNNAcrt,
     "l2_embedding": L2Embedding,
     "siamese_unshared": SiameseUnshared,

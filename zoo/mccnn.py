@@ -11,7 +11,7 @@ from .base import StereoMetric
 from .similarity import band_dot_into, band_dtype, band_similarity, check_max_disparity, pair_similarity
 
 __all__ = [
-    "l2_normalize", "tower_memory_format", "ConvTower", "MCCNNFst", "MCCNNAcrt", "PRESETS", "ACRT_PRESETS", "check_preset",
+    "l2_normalize", "tower_memory_format", "ConvTower", "MCCNNFst", "MCCNNFstSkip", "MCCNNAcrt", "PRESETS", "ACRT_PRESETS", "check_preset",
 ]
 
 # Conv layers per preset, from the MC-CNN paper (fst: KITTI 4 conv layers -> 9x9, Middlebury 5 -> 11x11).
@@ -87,19 +87,37 @@ class ConvTower(nn.Module):
 
     def forward(self, image: torch.Tensor, pad_height: bool = True) -> torch.Tensor:
         """``(B, C, H, W)`` -> ``(B, F, H, W)`` (or ``H - receptive_field + 1`` rows without height padding)."""
+        return self.forward_tapped(image, pad_height)[0]
+
+    def forward_tapped(
+        self, image: torch.Tensor, pad_height: bool = True, tap: int = 0
+    ) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """The output and the activation after conv ``tap`` (its ReLU included; None for ``tap`` 0).
+
+        ``(B, C, H, W)`` -> ``(B, F, H', W)``, ``(B, F, H', W)``: without height padding the tapped map is
+        cropped to the output's rows, so both describe the same pixels (the tap with a smaller patch).
+        """
+        if not 0 <= tap < len(self.convs):
+            raise ValueError(f"tap must be in [0, {len(self.convs) - 1}] (a conv before the last), got {tap}")
         half = self.kernel_size // 2
         # conv2d's own zero padding is the same as F.pad with zeros, without the extra copy per layer
         padding = (half, half) if pad_height else (0, half)
         layout = tower_memory_format(self.convs[0].weight)
         x = image.contiguous(memory_format=layout)
         last = len(self.convs) - 1
+        tapped = None
         for k, conv in enumerate(self.convs):
             # a 1-channel input is ambiguous about its layout and conv2d may answer the other one: insist
             x = F.conv2d(x, conv.weight, conv.bias, padding=padding).contiguous(memory_format=layout)
             if k < last or self.final_relu:
-                # in place: conv2d's backward needs its input, not its output, so autograd allows it
-                x = F.relu(x, inplace=True)
-        return x
+                # out of place at the tap only: the tapped map is read after the next conv
+                x = F.relu(x, inplace=k + 1 != tap)
+            if k + 1 == tap:
+                tapped = x
+        if tapped is not None and not pad_height:
+            crop = (len(self.convs) - tap) * half  # rows the remaining convs take off each side
+            tapped = tapped[:, :, crop : tapped.shape[2] - crop]
+        return x, tapped
 
 
 class TowerMetric(StereoMetric):
@@ -127,14 +145,43 @@ class MCCNNFst(TowerMetric):
     """MC-CNN fst: a conv tower, L2-normalised descriptors, similarity ``(cos + 1) / 2`` in [0, 1].
 
     The (cos + 1) / 2 scale is the paper's code's, so that its margin 0.2 keeps its meaning. Arguments as
-    :class:`TowerMetric`.
+    :class:`TowerMetric`, and:
+
+    Args:
+        skip_layer: 0 (MC-CNN's descriptor), or a conv ``j`` before the last whose activations, seen through
+            a 1x1 conv of ``skip_features`` maps, are appended to the descriptor before the normalisation.
+            They see a ``2 j + 1`` patch, so the network can weigh, pixel by pixel, a small patch against the
+            whole one (near a depth edge the whole patch also sees the other surface).
+        skip_features: maps of that 1x1 conv.
     """
 
     band_metric = "dot"
     similarity_kind = "cosine01"
 
+    def __init__(
+        self,
+        preset: str = "kitti",
+        features: int = 64,
+        num_layers: int | None = None,
+        in_channels: int = 1,
+        skip_layer: int = 0,
+        skip_features: int = 32,
+    ) -> None:
+        super().__init__(preset, features, num_layers, in_channels)
+        if isinstance(skip_layer, bool) or not isinstance(skip_layer, int) or not 0 <= skip_layer < self.num_layers:
+            raise ValueError(f"skip_layer must be an int in [0, {self.num_layers - 1}] (0: none), got {skip_layer!r}")
+        if isinstance(skip_features, bool) or not isinstance(skip_features, int) or skip_features < 1:
+            raise ValueError(f"skip_features must be an int >= 1, got {skip_features!r}")
+        self.skip_layer, self.skip_features = skip_layer, skip_features
+        # no module at all without a skip, so MC-CNN's state dict (and the shipped weights) stay as they are
+        self.skip = nn.Conv2d(features, skip_features, 1) if skip_layer else None
+
     def _embed(self, image: torch.Tensor, side: str, pad_height: bool) -> torch.Tensor:
-        return l2_normalize(self.tower(image, pad_height))
+        if self.skip is None:
+            return l2_normalize(self.tower(image, pad_height))
+        feats, tapped = self.tower.forward_tapped(image, pad_height, self.skip_layer)
+        small = F.conv2d(tapped, self.skip.weight, self.skip.bias)
+        return l2_normalize(torch.cat([feats, small.contiguous(memory_format=tower_memory_format(self.skip.weight))], dim=1))
 
     def similarity(self, ref: torch.Tensor, pos: torch.Tensor, max_disparity: int) -> torch.Tensor:
         # (cos + 1) / 2 == 0.5 * cos + 0.5 bit for bit (scaling by 0.5 is exact), fused into the product
@@ -145,6 +192,28 @@ class MCCNNFst(TowerMetric):
 
     def pair_similarity(self, ref: torch.Tensor, pos: torch.Tensor) -> torch.Tensor:
         return pair_similarity(ref, pos, "dot", scale=0.5, offset=0.5)
+
+
+class MCCNNFstSkip(MCCNNFst):
+    """MC-CNN fst with a small-patch skip: :class:`MCCNNFst` with ``skip_layer`` 2 by default.
+
+    The descriptor is the tower's 64 maps and 32 maps read after the second conv (a 5x5 patch), normalised
+    together, so the cosine weighs the two patches pixel by pixel. Registered under its own name so that a
+    checkpoint, a config and the shipped weights say which of the two architectures they hold.
+    """
+
+    def __init__(
+        self,
+        preset: str = "kitti",
+        features: int = 64,
+        num_layers: int | None = None,
+        in_channels: int = 1,
+        skip_layer: int = 2,
+        skip_features: int = 32,
+    ) -> None:
+        if isinstance(skip_layer, int) and not isinstance(skip_layer, bool) and skip_layer < 1:
+            raise ValueError(f"skip_layer must be >= 1 for mccnn_fst_skip (mccnn_fst has none), got {skip_layer}")
+        super().__init__(preset, features, num_layers, in_channels, skip_layer, skip_features)
 
 
 class MCCNNAcrt(StereoMetric):

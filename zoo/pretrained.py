@@ -13,7 +13,7 @@ __all__ = ["PRETRAINED", "pretrained", "list_pretrained", "model_card"]
 # name -> (zoo model, its constructor arguments, weights file, model card) inside zoo/weights/
 PRETRAINED: dict[str, tuple[str, dict, str, str]] = {
     "mccnn_fst_kitti": ("mccnn_fst", {"preset": "kitti"}, "mccnn_fst_kitti.pt", "mccnn_fst_kitti.md"),
-    "mccnn_fst_mb": ("mccnn_fst", {"preset": "middlebury"}, "mccnn_fst_mb.pt", "mccnn_fst_mb.md"),
+    "mccnn_fst_mb": ("mccnn_fst_skip", {"preset": "middlebury"}, "mccnn_fst_mb.pt", "mccnn_fst_mb.md"),
 }
 
 

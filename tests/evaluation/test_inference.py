@@ -133,7 +133,7 @@ def test_predict_equals_disparity_call(tmp_path, monkeypatch, synthetic):
 def test_pretrained_sets_net_and_preset():
     argv = ["predict", "--config", "x.yaml", "--model.pretrained", "mccnn_fst_mb", "--data", "synthetic"]
     assert expand_pretrained(argv) == [
-        "predict", "--config", "x.yaml", "--model.pretrained", "mccnn_fst_mb", "--model.net", "mccnn_fst",
+        "predict", "--config", "x.yaml", "--model.pretrained", "mccnn_fst_mb", "--model.net", "mccnn_fst_skip",
         "--model.preset", "middlebury", "--data", "synthetic",
     ]  # fmt: skip
     assert expand_pretrained(["fit", "--model.pretrained=mccnn_fst_kitti"])[-2:] == ["--model.preset", "kitti"]

@@ -166,7 +166,7 @@ def test_starting_point_labels():
         __getattr__ = dict.__getitem__
 
     assert starting_point(HP(net="mccnn_fst", pretrained=None), None) == "mccnn_fst untrained"
-    assert starting_point(HP(net="mccnn_fst", pretrained="mccnn_fst_mb"), None) == "mccnn_fst pretrained (mccnn_fst_mb)"
+    assert starting_point(HP(net="mccnn_fst_skip", pretrained="mccnn_fst_mb"), None) == "mccnn_fst_skip pretrained (mccnn_fst_mb)"
     assert starting_point(HP(net="mccnn_fst", pretrained=None), "/r/last.ckpt") == "mccnn_fst at resume (last.ckpt)"
 
 

@@ -249,7 +249,7 @@ def test_bad_shapes_disparities_and_sides_are_refused_naming_the_value(name: str
 
 
 def test_registry_lists_every_model_and_an_unknown_name_lists_them() -> None:
-    assert set(zoo.list_models()) == {"mccnn_fst", "mccnn_acrt", "l2_embedding", "siamese_unshared", "ad", "census"}
+    assert set(zoo.list_models()) == {"mccnn_fst", "mccnn_fst_skip", "mccnn_acrt", "l2_embedding", "siamese_unshared", "ad", "census"}
     with pytest.raises(ValueError) as err:
         zoo.get_model("mccnn_bogus")
     for name in zoo.list_models():
@@ -312,3 +312,42 @@ def test_tower_layout_follows_autograd_and_keeps_the_values(device: torch.device
     assert zoo.mccnn.tower_memory_format(tower.convs[0].weight.detach()) == torch.channels_last
     with torch.autocast(device.type, dtype=torch.bfloat16):
         assert zoo.mccnn.tower_memory_format(tower.convs[0].weight) == torch.channels_last
+
+
+def test_skip_descriptor_appends_the_small_patch_and_keeps_strips_and_whole_images_equal(device: torch.device) -> None:
+    torch.manual_seed(0)
+    model = zoo.MCCNNFst(preset="kitti", features=8, skip_layer=2, skip_features=3).to(device, torch.float64)
+    left, right = images(device, height=HEIGHT + 4)
+    feats = model.embed(left)
+    assert feats.shape == (1, 8 + 3, HEIGHT + 4, WIDTH)
+    # by hand: the whole tower, and the first two convs (with their ReLUs) through the 1x1 conv, normalised
+    x, convs = left, model.tower.convs
+    for k, conv in enumerate(convs):
+        x = torch.nn.functional.conv2d(x, conv.weight, conv.bias, padding=1)
+        x = x if k == len(convs) - 1 else x.relu()
+        if k == 1:
+            small = torch.nn.functional.conv2d(x, model.skip.weight, model.skip.bias)
+    expected = torch.nn.functional.normalize(torch.cat([x, small], dim=1), dim=1)
+    torch.testing.assert_close(feats, expected)
+    # a strip gives the rows of the whole image, so training sees the descriptor inference uses
+    half = model.receptive_field // 2
+    torch.testing.assert_close(model.embed_lines(left[:, :, 6 - half : 6 + half + 1]), feats[:, :, 6])
+    band = model.line_similarity(left[:, :, :9], right[:, :, :9], DISP)
+    band[torch.isfinite(band)].sum().backward()
+    for pname, p in model.named_parameters():
+        assert p.grad is not None and p.grad.abs().sum() > 0, pname
+
+
+def test_skip_descriptor_is_off_by_default_and_its_bad_values_are_refused() -> None:
+    plain = zoo.MCCNNFst(preset="middlebury")
+    assert plain.skip is None and all(not k.startswith("skip") for k in plain.state_dict())
+    assert zoo.metric_spec(plain) == "mccnn_fst"
+    skipped = zoo.MCCNNFst(preset="middlebury", skip_layer=2)
+    assert zoo.metric_config(skipped)["init_args"]["skip_layer"] == 2
+    rebuilt = zoo.build_metric(zoo.metric_spec(skipped))
+    assert rebuilt.skip_layer == 2 and rebuilt.state_dict().keys() == skipped.state_dict().keys()
+    for bad in (5, -1, 1.0, True):
+        with pytest.raises(ValueError, match=r"skip_layer must be an int in \[0, 4\]"):
+            zoo.MCCNNFst(preset="middlebury", skip_layer=bad)
+    with pytest.raises(ValueError, match="skip_features must be an int >= 1"):
+        zoo.MCCNNFst(skip_layer=1, skip_features=0)
