@@ -143,10 +143,8 @@ def train(row: str, data_root: Path, minutes: float, out: Path, precision: str =
                   "trained_on": trained_on[:1], "precision": precision, "seed": seed}
 
 
-def architecture_label(net, preset: str) -> str:
-    """How a model card names the architecture of a checkpoint's ``net`` (a zoo name or an injected config)."""
-    with torch.device("meta"):  # only its settings are read: no weights allocated
-        metric = zoo.build_metric(net, preset)
+def architecture_label(metric: zoo.StereoMetric) -> str:
+    """How a model card names a trained metric's architecture, up to the opening of its bracket."""
     name, skip = zoo.metric_name(metric), getattr(metric, "skip_layer", 0)
     if skip:
         return f"`mccnn_fst_skip`: MC-CNN fst with a {2 * skip + 1}x{2 * skip + 1} skip descriptor (skip_layer {skip},"
@@ -329,7 +327,7 @@ def main() -> None:
         preset = results["rows"][row]["hparams"]["preset"]
         torch.manual_seed(0)
         # the trained row's own architecture at its seed-0 initialisation (a skip net has more maps)
-        untrained = zoo.build_metric(results["rows"][row]["hparams"]["net"], preset).eval()
+        untrained = zoo.build_metric(zoo.metric_spec(trained), preset).eval()
         entry = results["rows"][row]
         entry["label"] = label
         entry["tested_on"] = {name: [p.name for p in dm.pairs("test")] for name, dm in sets.items()}
@@ -410,10 +408,11 @@ def main() -> None:
             chosen[name] = row
         for name, row in chosen.items():
             target = REPO / "zoo" / "weights"
-            torch.save(metric_from_checkpoint(ckpts[row]).state_dict(), target / f"{name}.pt")
+            exported = metric_from_checkpoint(ckpts[row])
+            torch.save(exported.state_dict(), target / f"{name}.pt")
             entry = results["rows"][row]
             settings = lr_drop_settings(entry["hparams"])
-            card = [f"# {name}", "", f"{architecture_label(entry['hparams']['net'], entry['hparams']['preset'])} {entry['hparams']['preset']} preset) trained by ssdm's "
+            card = [f"# {name}", "", f"{architecture_label(exported)} {entry['hparams']['preset']} preset) trained by ssdm's "
                     f"`{strategy_label(entry['hparams']['strategy'])}` strategy, without ground truth, for {entry['steps']} steps "
                     f"({entry['minutes']:g} min on {results['machine']}), lr {lr_text(entry['hparams'])}, seed 0.",
                     "", f"Trained on: {'; '.join(entry['trained_on']) or row}.", "",

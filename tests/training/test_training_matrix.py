@@ -15,7 +15,7 @@ TRAINABLE = [name for name in zoo.list_models() if zoo.get_model(name).trainable
 
 
 def test_the_zoo_has_trainable_and_fixed_models():
-    assert set(TRAINABLE) == {"mccnn_fst", "mccnn_acrt", "l2_embedding", "siamese_unshared"}
+    assert set(TRAINABLE) == {"mccnn_fst", "mccnn_fst_skip", "mccnn_acrt", "l2_embedding", "siamese_unshared"}
 
 
 @pytest.mark.parametrize("strategy", list_strategies())

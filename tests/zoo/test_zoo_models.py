@@ -293,7 +293,7 @@ def test_similarity_kind_says_the_units_of_the_similarity(name: str) -> None:
     band = model.line_similarity(strip, strip.flip(0), 4)
     finite = band[torch.isfinite(band)]
     if model.similarity_kind == "cosine01":
-        assert name in ("mccnn_fst", "mccnn_acrt", "siamese_unshared")
+        assert name in ("mccnn_fst", "mccnn_fst_skip", "mccnn_acrt", "siamese_unshared")
         assert finite.min() >= 0 and finite.max() <= 1
     else:
         assert model.similarity_kind == "negate" and finite.max() <= 0
