@@ -144,11 +144,12 @@ def train(row: str, data_root: Path, minutes: float, out: Path, precision: str =
 
 
 def architecture_label(metric: zoo.StereoMetric) -> str:
-    """How a model card names a trained metric's architecture, up to the opening of its bracket."""
-    name, skip = zoo.metric_name(metric), getattr(metric, "skip_layer", 0)
+    """How a model card names a trained metric's architecture and preset."""
+    name, skip, preset = zoo.metric_name(metric), getattr(metric, "skip_layer", 0), metric.preset
     if skip:
-        return f"`mccnn_fst_skip`: MC-CNN fst with a {2 * skip + 1}x{2 * skip + 1} skip descriptor (skip_layer {skip},"
-    return "MC-CNN fst (" if name == "mccnn_fst" else f"`{name}` ("
+        side = 2 * skip + 1
+        return f"`mccnn_fst_skip`: MC-CNN fst with a {side}x{side} skip descriptor (skip_layer {skip}, {preset} preset)"
+    return f"MC-CNN fst ({preset} preset)" if name == "mccnn_fst" else f"`{name}` ({preset} preset)"
 
 
 def earlier_run(row: str, run: Path) -> tuple[Path, dict, str]:
@@ -412,7 +413,7 @@ def main() -> None:
             torch.save(exported.state_dict(), target / f"{name}.pt")
             entry = results["rows"][row]
             settings = lr_drop_settings(entry["hparams"])
-            card = [f"# {name}", "", f"{architecture_label(exported)} {entry['hparams']['preset']} preset) trained by ssdm's "
+            card = [f"# {name}", "", f"{architecture_label(exported)} trained by ssdm's "
                     f"`{strategy_label(entry['hparams']['strategy'])}` strategy, without ground truth, for {entry['steps']} steps "
                     f"({entry['minutes']:g} min on {results['machine']}), lr {lr_text(entry['hparams'])}, seed 0.",
                     "", f"Trained on: {'; '.join(entry['trained_on']) or row}.", "",

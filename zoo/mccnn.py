@@ -110,8 +110,9 @@ class ConvTower(nn.Module):
             # a 1-channel input is ambiguous about its layout and conv2d may answer the other one: insist
             x = F.conv2d(x, conv.weight, conv.bias, padding=padding).contiguous(memory_format=layout)
             if k < last or self.final_relu:
-                # out of place at the tap only: the tapped map is read after the next conv
-                x = F.relu(x, inplace=k + 1 != tap)
+                # in place: conv2d's backward needs its input, not its output, so autograd allows it (the
+                # tapped map is never written again: the next ReLU works on the next conv's output)
+                x = F.relu(x, inplace=True)
             if k + 1 == tap:
                 tapped = x
         if tapped is not None and not pad_height:
@@ -157,6 +158,8 @@ class MCCNNFst(TowerMetric):
 
     band_metric = "dot"
     similarity_kind = "cosine01"
+    #: the smallest ``skip_layer`` the class takes (0: no skip)
+    min_skip_layer = 0
 
     def __init__(
         self,
@@ -168,8 +171,10 @@ class MCCNNFst(TowerMetric):
         skip_features: int = 32,
     ) -> None:
         super().__init__(preset, features, num_layers, in_channels)
-        if isinstance(skip_layer, bool) or not isinstance(skip_layer, int) or not 0 <= skip_layer < self.num_layers:
-            raise ValueError(f"skip_layer must be an int in [0, {self.num_layers - 1}] (0: none), got {skip_layer!r}")
+        low = self.min_skip_layer
+        if isinstance(skip_layer, bool) or not isinstance(skip_layer, int) or not low <= skip_layer < self.num_layers:
+            none = " (0: none)" if low == 0 else ""
+            raise ValueError(f"skip_layer must be an int in [{low}, {self.num_layers - 1}]{none}, got {skip_layer!r}")
         if isinstance(skip_features, bool) or not isinstance(skip_features, int) or skip_features < 1:
             raise ValueError(f"skip_features must be an int >= 1, got {skip_features!r}")
         self.skip_layer, self.skip_features = skip_layer, skip_features
@@ -199,8 +204,11 @@ class MCCNNFstSkip(MCCNNFst):
 
     The descriptor is the tower's 64 maps and 32 maps read after the second conv (a 5x5 patch), normalised
     together, so the cosine weighs the two patches pixel by pixel. Registered under its own name so that a
-    checkpoint, a config and the shipped weights say which of the two architectures they hold.
+    checkpoint, a config and the shipped weights say which of the two architectures they hold (the signature
+    is repeated only for its default: the registry reads a class's arguments from its ``__init__``).
     """
+
+    min_skip_layer = 1
 
     def __init__(
         self,
@@ -211,8 +219,6 @@ class MCCNNFstSkip(MCCNNFst):
         skip_layer: int = 2,
         skip_features: int = 32,
     ) -> None:
-        if isinstance(skip_layer, int) and not isinstance(skip_layer, bool) and skip_layer < 1:
-            raise ValueError(f"skip_layer must be >= 1 for mccnn_fst_skip (mccnn_fst has none), got {skip_layer}")
         super().__init__(preset, features, num_layers, in_channels, skip_layer, skip_features)
 
 
