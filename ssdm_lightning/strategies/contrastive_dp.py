@@ -11,10 +11,10 @@ from ._common import StrategyArgumentError, check_int, check_margin, hinge_sum
 from ._maxima import band_maxima
 from .base import Strategy, StrategyOutput
 from ..accelerator import BACKENDS
-from .dp import max_mean_path, solve_max_mean_path
+from .dp import max_mean_path, path_rows, solve_max_mean_path
 from .terms import HingeTerms, TermSet, mean_weights, single
 
-__all__ = ["ContrastiveDP", "contrastive_dp_loss", "contrastive_dp_terms", "occluded_cells"]
+__all__ = ["ContrastiveDP", "contrastive_dp_loss", "contrastive_dp_terms", "foreground_edge_rows", "occluded_cells"]
 
 _FAR = 1 << 30  # a column or row index beyond any image
 
@@ -56,12 +56,41 @@ def occluded_cells(path: torch.Tensor, occlusion_length: int) -> torch.Tensor:
     return path & crowded
 
 
+def foreground_edge_rows(d_min: torch.Tensor, edge_radius: int, edge_jump: int = 2) -> torch.Tensor:
+    """Rows of a path on the foreground side of one of its depth jumps: those whose disparity exceeds the
+    lowest disparity the path takes within ``edge_radius`` rows either way by ``edge_jump`` or more.
+
+    Near a depth edge a window that straddles it matches at the foreground's disparity, and the path, found
+    with the same metric, follows it: its matches just inside the high-disparity side of a jump are often
+    background pixels labelled with the foreground's disparity (on the disjoint Middlebury row's test pairs,
+    19-63% of them with radius 5 and jump 2, against 0.2-3.7% for the other kept matches:
+    ``benchmarks/dp_labels.py``). Training on them teaches the metric its own fattened edges.
+
+    Args:
+        d_min: int ``(B, W)``, each dense row's lowest path disparity, ``-1`` where the path does not pass
+            (:func:`~ssdm_lightning.strategies.dp.path_rows`).
+        edge_radius: rows either way (0: no row).
+        edge_jump: the disparity step, >= 1.
+
+    Returns:
+        bool ``(B, W)``.
+    """
+    d_min = d_min.long()
+    has = d_min >= 0
+    if edge_radius == 0:
+        return torch.zeros_like(has)
+    lowest = _window_min(torch.where(has, d_min, _FAR), edge_radius)
+    return has & (d_min - lowest >= edge_jump)
+
+
 def contrastive_dp_loss(
     sim: torch.Tensor,
     path: torch.Tensor,
     margin: float = 0.2,
     suppression_radius: int = 2,
     occlusion_length: int = 1,
+    edge_radius: int = 0,
+    edge_jump: int = 2,
 ) -> StrategyOutput:
     """CONTRASTIVE-DP loss for a given path.
 
@@ -69,11 +98,13 @@ def contrastive_dp_loss(
     ``max(0, mu - S_ij + max_l S~_lj)``, where ``S~`` is ``S`` with a ``(2 t_sup + 1)^2`` box around every
     path cell (dense coordinates) set to ``-inf``. A row or column whose ``S~`` maximum is ``-inf`` gives no
     term. Both sums are divided by the number of kept cells of the whole batch (the original code divided
-    the gradients by the number of comparisons); no kept cell gives loss 0.
+    the gradients by the number of comparisons); no kept cell gives loss 0. With ``edge_radius`` > 0 the
+    cells of :func:`foreground_edge_rows` are not kept either (they still bound the negatives' boxes).
 
     Args:
         sim: S(r, +) ``(B, W, D+1)``.
         path: bool ``(B, W, D+1)`` (e.g. :func:`max_mean_path` of ``sim``).
+        edge_radius, edge_jump: see :func:`foreground_edge_rows` (0: the paper's rule).
 
     Returns:
         loss and diagnostics ``path``, ``kept`` (bool ``(B, W, D+1)``), ``occluded_share``, ``loss_rows``,
@@ -86,6 +117,8 @@ def contrastive_dp_loss(
     path = path.to(sim.device)
     occluded = occluded_cells(path, occlusion_length)
     kept = path & ~occluded
+    if edge_radius:
+        kept &= ~foreground_edge_rows(path_rows(path)[0], edge_radius, edge_jump)[:, :, None]
     masked = sim.masked_fill(box_neighbourhood(path, suppression_radius), float("-inf"))
     row_neg = masked.amax(dim=2)[:, :, None].expand(batch, width, n_disp)
     j = column_index(width, n_disp, sim.device).clamp(min=0)
@@ -113,6 +146,8 @@ def contrastive_dp_terms(
     suppression_radius: int = 2,
     occlusion_length: int = 1,
     backend: str = "auto",
+    edge_radius: int = 0,
+    edge_jump: int = 2,
 ) -> HingeTerms:
     """The cells :func:`contrastive_dp_loss` reads on the max-mean path of ``sim``, found from the path's
     rows alone (no ``(B, W, D+1)`` mask or neighbourhood is built).
@@ -158,6 +193,8 @@ def contrastive_dp_terms(
         (i_hi - i_lo + 1)[line, col] > occlusion_length
     )
     kept = ~occluded
+    if edge_radius:
+        kept &= ~foreground_edge_rows(d_min, edge_radius, edge_jump)[line, row]
     n_path, n_kept = len(line), int(kept.sum())
     line_k, i_k, d_k, j_k = line[kept], row[kept], d[kept], col[kept]
     by_row = torch.isfinite(row_v[line_k, i_k])
@@ -172,7 +209,7 @@ def contrastive_dp_terms(
     ]
     path_values = sim[line, row, d]
     diagnostics = {
-        "occluded_share": torch.tensor((n_path - n_kept) / max(n_path, 1), dtype=sim.dtype, device=dev),
+        "occluded_share": torch.tensor(int(occluded.sum()) / max(n_path, 1), dtype=sim.dtype, device=dev),
         "path_similarity": path_values.sum() / max(n_path, 1),
     }
     return HingeTerms(sets, diagnostics)
@@ -187,10 +224,19 @@ class ContrastiveDP(Strategy):
         suppression_radius: t_sup >= 0 (dense pixels).
         occlusion_length: t_occ >= 1 (see :func:`occluded_cells`).
         backend: DP backend, see :func:`max_mean_path`.
+        edge_radius: also drop the matches on the foreground side of the path's depth jumps, within this many
+            pixels (:func:`foreground_edge_rows`; 0, the default, is the paper's rule).
+        edge_jump: the smallest disparity step counted as a depth jump (>= 1).
     """
 
     def __init__(
-        self, margin: float = 0.2, suppression_radius: int = 2, occlusion_length: int = 1, backend: str = "auto"
+        self,
+        margin: float = 0.2,
+        suppression_radius: int = 2,
+        occlusion_length: int = 1,
+        backend: str = "auto",
+        edge_radius: int = 0,
+        edge_jump: int = 2,
     ) -> None:
         super().__init__()
         self.margin = check_margin(margin)
@@ -200,17 +246,21 @@ class ContrastiveDP(Strategy):
         if backend not in BACKENDS:
             raise StrategyArgumentError(f"unknown backend {backend!r}; valid: {', '.join(BACKENDS)}")
         self.backend = backend
+        self.edge_radius = check_int("edge_radius", edge_radius, 0)
+        self.edge_jump = check_int("edge_jump", edge_jump, 1)
 
     selects = True
 
     def select(self, sim_ref_pos, sim_ref_neg=None, sim_neg_pos=None, disparity=None, valid=None) -> HingeTerms:
         return contrastive_dp_terms(
-            sim_ref_pos, self.margin, self.suppression_radius, self.occlusion_length, self.backend
+            sim_ref_pos, self.margin, self.suppression_radius, self.occlusion_length, self.backend,
+            self.edge_radius, self.edge_jump,
         )
 
     def forward(self, sim_ref_pos, sim_ref_neg=None, sim_neg_pos=None, disparity=None, valid=None) -> StrategyOutput:
         check_band(sim_ref_pos)
         path = max_mean_path(sim_ref_pos.detach(), backend=self.backend)
         return contrastive_dp_loss(
-            sim_ref_pos, path, self.margin, self.suppression_radius, self.occlusion_length
+            sim_ref_pos, path, self.margin, self.suppression_radius, self.occlusion_length,
+            self.edge_radius, self.edge_jump,
         )

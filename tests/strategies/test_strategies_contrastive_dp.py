@@ -2,7 +2,12 @@ import pytest
 import torch
 from conftest import random_band
 
+import numpy as np
+
 from ssdm_lightning.strategies import ContrastiveDP, contrastive_dp_loss, get_strategy, max_mean_path, occluded_cells
+from ssdm_lightning.strategies.contrastive_dp import foreground_edge_rows
+from ssdm_lightning.strategies.dp import path_rows
+from ssdm_lightning.strategies._common import StrategyArgumentError
 
 NEG = float("-inf")
 
@@ -97,3 +102,50 @@ def test_get_strategy_passes_hyper_parameters_and_refuses_others():
     # an argument of another strategy is an error naming the valid ones, never dropped without a word
     with pytest.raises(ValueError, match="positive_offset; valid: margin, suppression_radius, occlusion_length, backend"):
         get_strategy("contrastive_dp", positive_offset=1.0)
+
+
+@pytest.mark.parametrize("radius, jump", [(0, 2), (1, 1), (3, 2), (5, 4)])
+def test_foreground_edge_rows_against_a_loop(radius, jump):
+    rng = np.random.default_rng(radius * 10 + jump)
+    d_min = rng.integers(-1, 9, size=(3, 30))
+    d_min[1, :7] = -1  # rows before the path's start
+    got = foreground_edge_rows(torch.from_numpy(d_min), radius, jump).numpy()
+    want = np.zeros_like(got)
+    for b in range(3):
+        for i in range(30):
+            near = [d_min[b, k] for k in range(max(0, i - radius), min(30, i + radius + 1)) if d_min[b, k] >= 0]
+            want[b, i] = d_min[b, i] >= 0 and d_min[b, i] - min(near) >= jump
+    assert np.array_equal(got, want)
+
+
+def step_band(width=40, low=1, high=5, edge=20):
+    """A line whose true disparity steps from ``low`` to ``high`` at dense row ``edge``: 1 there, 0 elsewhere."""
+    s = torch.zeros(1, width, high + 2, dtype=torch.float64)
+    i = torch.arange(width)
+    s[0, i, torch.where(i < edge, low, high)] = 1.0
+    return s.masked_fill(i[:, None] < torch.arange(high + 2)[None], NEG)
+
+
+def test_edge_radius_drops_the_foreground_side_of_a_jump():
+    s = step_band()
+    path = max_mean_path(s)
+    d_min = path_rows(path)[0][0].long()
+    plain = contrastive_dp_loss(s, path).diagnostics["kept"]
+    kept = contrastive_dp_loss(s, path, edge_radius=3, edge_jump=2).diagnostics["kept"]
+    dropped = (plain & ~kept).any(dim=2)[0]
+    # every dropped row is a kept foreground match (d = 5) with a disparity <= 3 on the path within 3 rows
+    rows = torch.nonzero(dropped)[:, 0].tolist()
+    assert rows and all(int(d_min[i]) == 5 for i in rows)
+    for i in range(40):
+        near = d_min[max(0, i - 3): i + 4]
+        expected = bool(plain[0, i].any()) and int(d_min[i]) - int(near[near >= 0].min()) >= 2
+        assert bool(dropped[i]) == expected
+    # the background side keeps its matches; a jump below edge_jump drops nothing
+    assert not (plain & ~kept)[0, :20].any()
+    assert torch.equal(contrastive_dp_loss(s, path, edge_radius=3, edge_jump=5).diagnostics["kept"], plain)
+
+
+@pytest.mark.parametrize("kwargs", [{"edge_radius": -1}, {"edge_jump": 0}])
+def test_bad_edge_arguments_are_refused(kwargs):
+    with pytest.raises(StrategyArgumentError, match=next(iter(kwargs))):
+        ContrastiveDP(**kwargs)

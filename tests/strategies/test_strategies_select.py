@@ -60,8 +60,8 @@ def test_selected_cells_give_the_forward_loss_and_gradients(name, width, max_dis
 
 
 @pytest.mark.parametrize("backend", BACKENDS)
-@pytest.mark.parametrize("radius, occlusion", [(0, 1), (2, 1), (1, 3), (4, 2)])
-def test_contrastive_dp_cells_with_holes_and_blocked_lines(backend, radius, occlusion):
+@pytest.mark.parametrize("radius, occlusion, edge", [(0, 1, 0), (2, 1, 0), (1, 3, 0), (4, 2, 0), (2, 1, 3), (0, 2, 1)])
+def test_contrastive_dp_cells_with_holes_and_blocked_lines(backend, radius, occlusion, edge):
     metric = zoo.get_model("mccnn_fst")
     ref, pos, _ = _descriptors(3, 5, 25, seed=radius * 7 + occlusion)
     with torch.no_grad():
@@ -69,7 +69,7 @@ def test_contrastive_dp_cells_with_holes_and_blocked_lines(backend, radius, occl
     band = band.clone()
     band[0, 10:12, 2:5] = float("-inf")  # a hole the path must go around
     band[2, 7, :] = float("-inf")  # a row nothing can cross: no path in this line
-    strategy = ContrastiveDP(0.3, radius, occlusion, backend=backend)
+    strategy = ContrastiveDP(0.3, radius, occlusion, backend=backend, edge_radius=edge, edge_jump=1)
     dense = strategy(band.clone().requires_grad_())
     terms = strategy.select(band)
     values = lambda b, line, i, d: band[line, i, d]  # noqa: E731
