@@ -12,8 +12,10 @@ post-processing preset of each pair's dataset (``kitti2012``, ``kitti2015``, ``m
 ``bench_pipeline.py`` (blockSize 5, P1 8·25, P2 32·25; invalid outputs count as errors). The last columns
 split the trained WTA and the AD 9x9 errors (``disjoint.json`` holds Census's too): the part within 5 px of a GT depth edge
 (:func:`ssdm_lightning.metrics.discontinuity_band`), where a window that straddles two depths errs whatever
-its metric, in points of the same bad-3 %. Writes
-``disjoint.json`` and ``disjoint.md`` into ``--out`` (a new folder).
+its metric, in points of the same bad-3 %. ``--asw`` adds the WTA of every metric after adaptive support
+weights (:func:`ssdm_lightning.pipeline.adaptive_support`, the pipeline's defaults: radius 8, colour 0.2,
+distance 17.5), which do not straddle depth edges the way a fixed window does, and the pipeline run on the
+trained metric's aggregated volume. Writes ``disjoint.json`` and ``disjoint.md`` into ``--out`` (a new folder).
 """
 
 from __future__ import annotations
@@ -52,12 +54,12 @@ def load_metric(weights: str):
     return metric_from_checkpoint(weights)
 
 
-def score(metric, datamodule, bench) -> dict:
+def score(metric, datamodule, bench, asw: bool = False) -> dict:
     """Per test pair: WTA, pipeline, AD 9x9, Census 9x9 and SGBM bad-3 % on the pair's non-occluded GT pixels."""
     import zoo
     from datamodules.pairs import normalize_image
     from ssdm_lightning.metrics import discontinuity_band, wta_disparity
-    from ssdm_lightning.pipeline import PipelineWorkspace, load_pipeline_config, run_pipeline
+    from ssdm_lightning.pipeline import PipelineConfig, PipelineWorkspace, adaptive_support, load_pipeline_config, run_pipeline
 
     baselines = {"ad": zoo.get_model("ad", preset="kitti"), "census": zoo.get_model("census", preset="kitti")}
     workspace = PipelineWorkspace()
@@ -83,9 +85,20 @@ def score(metric, datamodule, bench) -> dict:
             row = {"wta": error(wta), "wta_edges": error(wta, band)}
             config = load_pipeline_config(pipeline_preset(pair.name), similarity="cosine01")
             row["pipeline"] = error(run_pipeline(volume, None, left, right, config, workspace)[0].numpy())
+            support = PipelineConfig()  # the pipeline's adaptive-support defaults
+            support = (support.asw_radius, support.asw_gamma_color, support.asw_gamma_distance)
+            if asw:
+                aggregated = wta_disparity(adaptive_support(volume, left, right, *support))[0].numpy()
+                row["wta_asw"], row["wta_asw_edges"] = error(aggregated), error(aggregated, band)
+                config_asw = load_pipeline_config(pipeline_preset(pair.name), similarity="cosine01", asw=True)
+                row["pipeline_asw"] = error(run_pipeline(volume, None, left, right, config_asw, workspace)[0].numpy())
             for name, base in baselines.items():
-                base_wta = wta_disparity(base.cost_volume(left, right, d))[0].numpy()
+                base_volume = base.cost_volume(left, right, d)
+                base_wta = wta_disparity(base_volume)[0].numpy()
                 row[f"{name}_9x9"], row[f"{name}_9x9_edges"] = error(base_wta), error(base_wta, band)
+                if asw:
+                    base_wta = wta_disparity(adaptive_support(base_volume, left, right, *support))[0].numpy()
+                    row[f"{name}_9x9_asw"], row[f"{name}_9x9_asw_edges"] = error(base_wta), error(base_wta, band)
         row["sgbm"] = error(bench.sgbm(pair.left, pair.right, d))
         rows[pair.name] = row
         print(f"  {pair.name}: " + ", ".join(f"{k} {v:.2f}" for k, v in row.items()), flush=True)
@@ -96,8 +109,14 @@ def score(metric, datamodule, bench) -> dict:
 def table(result: dict) -> str:
     columns = ["wta", "pipeline", "ad_9x9", "census_9x9", "sgbm", "wta_edges", "ad_9x9_edges"]
     heads = ["trained WTA", "trained + pipeline", "AD 9x9", "Census 9x9", "OpenCV SGBM",
-             "of the WTA: within 5 px of a GT edge", "of AD 9x9: within 5 px of a GT edge", "WTA / AD"]
+             "of the WTA: within 5 px of a GT edge", "of AD 9x9: within 5 px of a GT edge"]
+    ratios = [("wta", "ad_9x9", "WTA / AD")]
     rows = result["pairs"]
+    if all("wta_asw" in r for r in rows.values()):  # disjoint.py --asw
+        columns += ["wta_asw", "ad_9x9_asw", "census_9x9_asw", "pipeline_asw", "wta_asw_edges"]
+        heads += ["trained WTA after ASW", "AD 9x9 after ASW", "Census 9x9 after ASW", "trained + ASW + pipeline",
+                  "of the WTA after ASW: within 5 px of a GT edge"]
+        ratios += [("wta_asw", "ad_9x9", "WTA after ASW / AD"), ("wta_asw", "ad_9x9_asw", "/ AD after ASW")]
     mean = {c: float(np.mean([r[c] for r in rows.values()])) for c in columns}
     lines = [f"**{result['title']}**", "",
              f"Trained on {result['training']}.", f"Tested on {', '.join(rows)}.", ""]
@@ -106,9 +125,10 @@ def table(result: dict) -> str:
                   + "; ".join(f"{a} (= {b})" for a, b in result["dropped"]) + ".", ""]
     lines += ["Training images that are also test images: "
               + ("; ".join(f"{a} (= {b})" for a, b in result["shared"]) if result["shared"] else "none") + ".", ""]
+    heads += [head for _, _, head in ratios]
     lines += ["| pair | " + " | ".join(heads) + " |", "|---" * (len(heads) + 1) + "|"]
     for name, r in [*rows.items(), ("mean", mean)]:
-        cells = [f"{r[c]:.2f}" for c in columns] + [f"{r['wta'] / r['ad_9x9']:.2f}"]
+        cells = [f"{r[c]:.2f}" for c in columns] + [f"{r[a] / r[b]:.2f}" for a, b, _ in ratios]
         lines.append(f"| {name} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
@@ -120,6 +140,8 @@ def main() -> None:
     parser.add_argument("--data-root", default=os.environ.get("SSDM_DATA_ROOT"))
     parser.add_argument("--title", default=None)
     parser.add_argument("--out", type=Path, default=Path("runs/disjoint"))
+    parser.add_argument("--asw", action="store_true",
+                        help="also every metric's WTA after adaptive support weights, and the pipeline after them")
     args = parser.parse_args()
     if not args.data_root or not Path(args.data_root).is_dir():
         sys.exit("disjoint.py: set SSDM_DATA_ROOT (or --data-root) to the folder of real data")
@@ -137,7 +159,7 @@ def main() -> None:
         "config": args.config, "weights": args.weights,
         "training": summarize_pairs(datamodule.pairs("train"), shown=60),
         "dropped": getattr(datamodule, "dropped", []), "shared": getattr(datamodule, "shared", []),
-        "pairs": score(metric, datamodule, _bench_pipeline()),
+        "pairs": score(metric, datamodule, _bench_pipeline(), asw=args.asw),
     }
     out = args.out / datetime.now().strftime("%Y%m%d-%H%M%S")
     out.mkdir(parents=True, exist_ok=False)

@@ -1,9 +1,9 @@
 """MC-CNN's stereo post-processing on similarity volumes ``(B, D+1, H, W)``: cross-based cost aggregation,
-semi-global matching, left-right check, sub-pixel, median and bilateral refinement (vectorised torch,
+semi-global matching, adaptive support weights (optional, before all of them), left-right check, sub-pixel, median and bilateral refinement (vectorised torch,
 CPU and CUDA; compiled numba kernels on CPU when numba is installed, :mod:`.kernels`). Entry point:
 :func:`run_pipeline` with a :class:`PipelineConfig`."""
 
-from .aggregation import cbca, cross
+from .aggregation import adaptive_support, cbca, cross
 from .config import PRESETS, STEPS, PipelineConfig, load_pipeline_config
 from .refine import (
     CORRECT,
@@ -31,6 +31,7 @@ __all__ = [
     "cost_from_similarity",
     "right_volume_from_left",
     "SIMILARITY_KINDS",
+    "adaptive_support",
     "cross",
     "cbca",
     "sgm",

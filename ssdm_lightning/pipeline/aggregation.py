@@ -1,4 +1,5 @@
-"""Cross-based cost aggregation (Zhang et al. 2009, as MC-CNN's ``cross`` and ``cbca``), vectorised.
+"""Cost aggregation, vectorised: cross-based (Zhang et al. 2009, as MC-CNN's ``cross`` and ``cbca``) and
+adaptive support weights (Yoon & Kweon 2006, :func:`adaptive_support`).
 
 A pixel's cross has four arms; an arm grows while the intensity differs from the centre's by less than
 ``tau1`` and the distance stays below ``l1`` (the first neighbour always joins, as in MC-CNN). The support
@@ -10,11 +11,13 @@ image keep their cost.
 
 from __future__ import annotations
 
+import math
+
 import torch
 
-from .volume import check_volume
+from .volume import check_image, check_volume
 
-__all__ = ["cross", "cbca"]
+__all__ = ["adaptive_support", "cross", "cbca"]
 
 
 def _shifted(image: torch.Tensor, k: int, dim: int) -> torch.Tensor:
@@ -118,3 +121,91 @@ def cbca(
         mean = (total / count.clamp(min=1)).to(cost.dtype)
         out[:, d0 : d0 + dc] = torch.where(inside & (count > 0), mean, cost[:, d0 : d0 + dc])
     return out
+
+
+def _support_weights(padded: torch.Tensor, radius: int, y0: int, y1: int, dy: int, dx: int, gamma_color: float) -> torch.Tensor:
+    """``exp(-|I(p) - I(p + (dy, dx))| / gamma_color)`` for the pixels ``p`` of rows ``y0 .. y1 - 1``:
+    ``(B, y1 - y0, W)``, 0 where ``p + (dy, dx)`` leaves the image (``padded``: ``(B, H + 2r, W + 2r)``,
+    NaN around the image)."""
+    width = padded.shape[2] - 2 * radius
+    centre = padded[:, radius + y0 : radius + y1, radius : radius + width]
+    neighbour = padded[:, radius + y0 + dy : radius + y1 + dy, radius + dx : radius + dx + width]
+    return torch.exp(-(centre - neighbour).abs() / gamma_color).nan_to_num(0.0)
+
+
+def adaptive_support(
+    volume: torch.Tensor,
+    ref_image: torch.Tensor,
+    other_image: torch.Tensor,
+    radius: int = 8,
+    gamma_color: float = 0.2,
+    gamma_distance: float = 17.5,
+    sign: int = -1,
+) -> torch.Tensor:
+    """Adaptive-support-weight aggregation (Yoon & Kweon 2006) of a similarity or cost volume.
+
+    Every cell ``(p, d)`` becomes the weighted mean of the cells ``(q, d)`` with ``q`` in the
+    ``(2 radius + 1)^2`` window around ``p``. A neighbour's weight is
+    ``exp(-|p - q| / gamma_distance) * w_ref(p, q) * w_other(p', q')`` with
+    ``w(p, q) = exp(-|I(p) - I(q)| / gamma_color)`` in each image and ``p' = p + sign * d`` the match: a
+    neighbour of another colour in either image, most likely on another surface, hardly counts. So the
+    window does not straddle a depth edge the way a fixed one does (it fattens the foreground less).
+
+    Args:
+        volume: ``(B, D+1, H, W)``, ``-inf`` at cells whose match leaves the other image (those neither
+            count nor change).
+        ref_image, other_image: ``(B, 1, H, W)`` gray (MC-CNN-normalised: ``gamma_color`` is in those units;
+            0.2 is about 10 gray levels for a typical image).
+        radius: window half-side, >= 0 (0 returns the volume unchanged).
+        gamma_color, gamma_distance: > 0.
+        sign: -1 for the left view (match at ``x - d``), +1 for the right view (match at ``x + d``).
+
+    Returns:
+        ``(B, D+1, H, W)`` in the volume's dtype.
+    """
+    check_volume(volume, "volume")
+    check_image(ref_image, volume, "ref_image")
+    check_image(other_image, volume, "other_image")
+    batch, ndisp, height, width = volume.shape
+    if sign not in (-1, 1):
+        raise ValueError(f"sign must be -1 (left view) or +1 (right view), got {sign}")
+    if isinstance(radius, bool) or not isinstance(radius, int) or radius < 0:
+        raise ValueError(f"radius must be an int >= 0, got {radius!r}")
+    if not gamma_color > 0 or not gamma_distance > 0:
+        raise ValueError(f"gamma_color and gamma_distance must be > 0, got {gamma_color}, {gamma_distance}")
+    if radius == 0:
+        return volume.clone()
+    dtype = torch.float64 if volume.dtype == torch.float64 else torch.float32
+    valid = torch.isfinite(volume)
+    # contiguous: a metric's volume is a permuted band, and passes over mixed layouts are several times slower
+    vol = torch.where(valid, volume, 0.0).to(dtype).contiguous()
+    # the other image's weights at the match x + sign * d of every cell are a strided view of one
+    # (B, rows, W + D) image, no per-disparity copy; for the left view that view runs through the
+    # disparities backwards, so the volume is flipped along d once and the result flipped back
+    if sign < 0:
+        vol = vol.flip(1)
+    padded = torch.nn.functional.pad(vol, (radius,) * 4)  # a neighbour outside the image has weight 0 anyway
+    del vol
+    nan_pad = lambda image: torch.nn.functional.pad(image.to(dtype)[:, 0], (radius,) * 4, value=float("nan"))  # noqa: E731
+    ref, other = nan_pad(ref_image), nan_pad(other_image)
+    pad_d = (0, ndisp - 1) if sign > 0 else (ndisp - 1, 0)
+    # whole-volume passes: chunks of rows small enough for the cache were 2x slower on 2 CPU threads
+    shape = (batch, ndisp, height, width)
+    num = padded.new_zeros(shape)
+    den = padded.new_zeros(shape)
+    weight = padded.new_empty(shape)
+    for dy in range(-radius, radius + 1):
+        for dx in range(-radius, radius + 1):
+            spatial = math.exp(-math.hypot(dy, dx) / gamma_distance)
+            w_ref = _support_weights(ref, radius, 0, height, dy, dx, gamma_color).mul_(spatial)[:, None]
+            w_other = torch.nn.functional.pad(_support_weights(other, radius, 0, height, dy, dx, gamma_color), pad_d)
+            strides = (w_other.stride(0), w_other.stride(2), w_other.stride(1), w_other.stride(2))
+            torch.mul(w_other.as_strided(shape, strides), w_ref, out=weight)
+            neighbour = padded[:, :, radius + dy : radius + height + dy, radius + dx : radius + dx + width]
+            num.addcmul_(weight, neighbour)
+            den.add_(weight)
+    out = num.div_(den.clamp_(min=1e-30))
+    del weight, den, padded
+    if sign < 0:
+        out = out.flip(1)
+    return torch.where(valid, out.to(volume.dtype), volume)

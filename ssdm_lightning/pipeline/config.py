@@ -12,8 +12,9 @@ from ..accelerator import BACKENDS
 __all__ = ["PipelineConfig", "STEPS", "PRESETS", "load_pipeline_config"]
 
 # Steps in the order they run; ``stop_after`` names one (MC-CNN's ``sm_terminate``). "cost" is the WTA
-# of the raw volume; "occlusion" and "mismatch" are the two fills after the left-right check.
-STEPS = ("cost", "cbca1", "sgm", "cbca2", "occlusion", "mismatch", "subpixel", "median", "bilateral")
+# of the raw volume, "asw" that of the volume after adaptive support weights (when ``asw`` is on);
+# "occlusion" and "mismatch" are the two fills after the left-right check.
+STEPS = ("cost", "asw", "cbca1", "sgm", "cbca2", "occlusion", "mismatch", "subpixel", "median", "bilateral")
 
 
 @dataclass
@@ -23,6 +24,11 @@ class PipelineConfig:
     Attributes:
         similarity: how the similarity volume becomes a cost (``"cosine01"``: cost = 1 - 2 s = -cos for the
             zoo's (cos+1)/2, MC-CNN's fst units, so pi1 / pi2 apply unchanged; ``"negate"``: cost = -s).
+        asw: adaptive-support-weight aggregation of the similarities on/off, first of all steps (not in MC-CNN;
+            :func:`~ssdm_lightning.pipeline.aggregation.adaptive_support`). Without a right-view volume the
+            right view is read from the aggregated left one.
+        asw_radius, asw_gamma_color, asw_gamma_distance: its window half-side (>= 1) and weight scales
+            (colour in the normalised images' units, distance in pixels; > 0).
         aggregation: cross-based cost aggregation on/off (``cbca_i1`` before, ``cbca_i2`` after SGM).
         cbca_l1, cbca_tau1: cross arm length and intensity limits (MC-CNN's L1, tau1).
         cbca_i1, cbca_i2: aggregation iterations before and after SGM.
@@ -43,6 +49,10 @@ class PipelineConfig:
     """
 
     similarity: str = "cosine01"
+    asw: bool = False
+    asw_radius: int = 8
+    asw_gamma_color: float = 0.2
+    asw_gamma_distance: float = 17.5
     aggregation: bool = False
     cbca_l1: int = 0
     cbca_tau1: float = 0.0
@@ -79,6 +89,11 @@ class PipelineConfig:
         for name in ("cbca_i1", "cbca_i2", "cbca_l1"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
+        if isinstance(self.asw_radius, bool) or not isinstance(self.asw_radius, int) or self.asw_radius < 1:
+            raise ValueError(f"asw_radius must be an int >= 1, got {self.asw_radius!r}")
+        for name in ("asw_gamma_color", "asw_gamma_distance"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
         if self.median_size < 1 or self.median_size % 2 == 0:
             raise ValueError(f"median_size must be odd and positive, got {self.median_size}")
         if self.blur_sigma <= 0:
@@ -118,7 +133,7 @@ class PipelineConfig:
     @classmethod
     def preset(cls, name: str, **overrides: Any) -> PipelineConfig:
         """MC-CNN fst's published settings for ``kitti2012``, ``kitti2015`` or ``middlebury`` (``_ext`` sets
-        map to their base set)."""
+        map to their base set); ``middlebury_asw`` adds adaptive support weights before Middlebury's."""
         base = name[: -len("_ext")] if name.endswith("_ext") else name
         if base not in PRESETS:
             raise ValueError(f"unknown pipeline preset {name!r}; valid: {', '.join(sorted(PRESETS))}")
@@ -141,6 +156,9 @@ PRESETS: dict[str, dict[str, Any]] = {
         lr_check=False, blur_sigma=6.0, blur_t=2.0,
     ),
 }  # fmt: skip
+# Middlebury's with adaptive support weights first (not MC-CNN's): better on the three unseen Middlebury
+# pairs, mixed on KITTI, where it has no preset (README "Adaptive support weights")
+PRESETS["middlebury_asw"] = dict(PRESETS["middlebury"], asw=True)
 
 
 def load_pipeline_config(name_or_path: str | Path, **overrides: Any) -> PipelineConfig:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import torch
 
-from .aggregation import cbca, cross
+from .aggregation import adaptive_support, cbca, cross
 from .config import PipelineConfig
 from .refine import fill_mismatches, fill_occlusions, lr_check, median_filter, subpixel, bilateral_filter
 from .sgm import aggregate_similarity, sgm, use_numba, worst_costs
@@ -76,7 +76,8 @@ def run_pipeline(
     """MC-CNN's stereo method after the network: aggregation, SGM, left-right check, refinement.
 
     Order (MC-CNN's ``stereo_predict``): cbca1, SGM, cbca2, WTA, left-right check with occlusion then
-    mismatch filling, sub-pixel parabola, median, bilateral. The similarity becomes a cost with
+    mismatch filling, sub-pixel parabola, median, bilateral; adaptive support weights before all of them
+    where ``config.asw`` is on (not MC-CNN's). The similarity becomes a cost with
     ``config.similarity`` (see :mod:`ssdm_lightning.pipeline.volume`).
 
     Args:
@@ -111,6 +112,11 @@ def run_pipeline(
         )
     left_image = left_image.float()
     right_image = right_image.float()
+    if config.asw and config.runs("asw"):
+        support = (config.asw_radius, config.asw_gamma_color, config.asw_gamma_distance)
+        similarity_left = adaptive_support(similarity_left, left_image, right_image, *support, sign=-1)
+        if similarity_right is not None:
+            similarity_right = adaptive_support(similarity_right, right_image, left_image, *support, sign=1)
     ndisp = similarity_left.shape[1]
     use_lr = config.lr_check and config.runs("occlusion")
     want_right = use_lr or details is not None
