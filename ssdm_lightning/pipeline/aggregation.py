@@ -123,14 +123,17 @@ def cbca(
     return out
 
 
-def _support_weights(padded: torch.Tensor, radius: int, y0: int, y1: int, dy: int, dx: int, gamma_color: float) -> torch.Tensor:
-    """``exp(-|I(p) - I(p + (dy, dx))| / gamma_color)`` for the pixels ``p`` of rows ``y0 .. y1 - 1``:
-    ``(B, y1 - y0, W)``, 0 where ``p + (dy, dx)`` leaves the image (``padded``: ``(B, H + 2r, W + 2r)``,
-    NaN around the image)."""
-    width = padded.shape[2] - 2 * radius
-    centre = padded[:, radius + y0 : radius + y1, radius : radius + width]
-    neighbour = padded[:, radius + y0 + dy : radius + y1 + dy, radius + dx : radius + dx + width]
+def _support_weights(padded: torch.Tensor, radius: int, dy: int, dx: int, gamma_color: float) -> torch.Tensor:
+    """``exp(-|I(p) - I(p + (dy, dx))| / gamma_color)`` of every pixel ``p``: ``(B, H, W)``, 0 where
+    ``p + (dy, dx)`` leaves the image (``padded``: ``(B, H + 2r, W + 2r)``, NaN around the image)."""
+    height, width = padded.shape[1] - 2 * radius, padded.shape[2] - 2 * radius
+    centre = padded[:, radius : radius + height, radius : radius + width]
+    neighbour = padded[:, radius + dy : radius + height + dy, radius + dx : radius + dx + width]
     return torch.exp(-(centre - neighbour).abs() / gamma_color).nan_to_num(0.0)
+
+
+# scratch volumes of about this size per chunk of rows
+_CHUNK_BYTES = 2 << 20
 
 
 def adaptive_support(
@@ -180,7 +183,7 @@ def adaptive_support(
     # contiguous: a metric's volume is a permuted band, and passes over mixed layouts are several times slower
     vol = torch.where(valid, volume, 0.0).to(dtype).contiguous()
     # the other image's weights at the match x + sign * d of every cell are a strided view of one
-    # (B, rows, W + D) image, no per-disparity copy; for the left view that view runs through the
+    # (B, H, W + D) image, no per-disparity copy; for the left view that view runs through the
     # disparities backwards, so the volume is flipped along d once and the result flipped back
     if sign < 0:
         vol = vol.flip(1)
@@ -189,23 +192,28 @@ def adaptive_support(
     nan_pad = lambda image: torch.nn.functional.pad(image.to(dtype)[:, 0], (radius,) * 4, value=float("nan"))  # noqa: E731
     ref, other = nan_pad(ref_image), nan_pad(other_image)
     pad_d = (0, ndisp - 1) if sign > 0 else (ndisp - 1, 0)
-    # whole-volume passes: chunks of rows small enough for the cache were 2x slower on 2 CPU threads
-    shape = (batch, ndisp, height, width)
-    num = padded.new_zeros(shape)
-    den = padded.new_zeros(shape)
-    weight = padded.new_empty(shape)
-    for dy in range(-radius, radius + 1):
-        for dx in range(-radius, radius + 1):
-            spatial = math.exp(-math.hypot(dy, dx) / gamma_distance)
-            w_ref = _support_weights(ref, radius, 0, height, dy, dx, gamma_color).mul_(spatial)[:, None]
-            w_other = torch.nn.functional.pad(_support_weights(other, radius, 0, height, dy, dx, gamma_color), pad_d)
+    offsets = [(dy, dx, math.exp(-math.hypot(dy, dx) / gamma_distance))
+               for dy in range(-radius, radius + 1) for dx in range(-radius, radius + 1)]
+    # a few rows at a time: the (2r + 1)^2 passes then run over scratch volumes that stay in the cache
+    # (1.2-1.7x faster than whole-volume passes on Motorcycle quarter and KITTI, 2 CPU threads, and
+    # three chunk-sized scratch volumes instead of three whole ones)
+    rows = max(1, _CHUNK_BYTES // (batch * ndisp * width * padded.element_size()))
+    out = padded.new_empty(batch, ndisp, height, width)
+    for y0 in range(0, height, rows):
+        y1 = min(height, y0 + rows)
+        shape = (batch, ndisp, y1 - y0, width)
+        num, den, weight = padded.new_zeros(shape), padded.new_zeros(shape), padded.new_empty(shape)
+        ref_rows, other_rows = ref[:, y0 : y1 + 2 * radius], other[:, y0 : y1 + 2 * radius]
+        for dy, dx, spatial in offsets:
+            w_ref = _support_weights(ref_rows, radius, dy, dx, gamma_color).mul_(spatial)[:, None]
+            w_other = torch.nn.functional.pad(_support_weights(other_rows, radius, dy, dx, gamma_color), pad_d)
             strides = (w_other.stride(0), w_other.stride(2), w_other.stride(1), w_other.stride(2))
             torch.mul(w_other.as_strided(shape, strides), w_ref, out=weight)
-            neighbour = padded[:, :, radius + dy : radius + height + dy, radius + dx : radius + dx + width]
+            neighbour = padded[:, :, radius + y0 + dy : radius + y1 + dy, radius + dx : radius + dx + width]
             num.addcmul_(weight, neighbour)
             den.add_(weight)
-    out = num.div_(den.clamp_(min=1e-30))
-    del weight, den, padded
+        out[:, :, y0:y1] = num.div_(den.clamp_(min=1e-30))
+    del padded
     if sign < 0:
         out = out.flip(1)
     return torch.where(valid, out.to(volume.dtype), volume)
