@@ -310,7 +310,8 @@ def disparity(
             is normalised to zero mean, unit std, so the scale does not matter).
         weights: shipped weights (``"mccnn_fst_kitti"``, ``"mccnn_fst_mb"``), ``"ad"`` / ``"census"``, or an
             ``ssdm fit`` checkpoint (``.ckpt``).
-        pipeline: MC-CNN post-processing preset (``kitti2012``, ``kitti2015``, ``middlebury``) or YAML file;
+        pipeline: MC-CNN post-processing preset (``kitti2012``, ``kitti2015``, ``middlebury``; ``middlebury_asw``
+            with adaptive support weights first) or YAML file;
             None: winner-take-all.
         max_disparity: largest disparity searched; None: :func:`default_max_disparity`.
         dense: fill every pixel (see the module docstring); False: the preset's exact output.
