@@ -54,39 +54,68 @@ def load_metric(weights: str):
     return metric_from_checkpoint(weights)
 
 
+def experiment_datamodule(config: str, data_root: str | None, script: str, stages: tuple[str, ...]):
+    """The datamodule of an experiment config on the real data at ``data_root``, set up for ``stages``; exits
+    with one line naming ``script`` where the data root is unset or missing."""
+    if not data_root or not Path(data_root).is_dir():
+        sys.exit(f"{script}: set SSDM_DATA_ROOT (or --data-root) to the folder of real data")
+    from ssdm_lightning.cli import build_cli
+
+    cli = build_cli(["--config", config, "--data.root", str(Path(data_root).resolve()),
+                     "--trainer.logger", "false"], run=False)
+    for stage in stages:
+        cli.datamodule.setup(stage)
+    return cli.datamodule
+
+
+def pair_inputs(pair):
+    """A loaded test pair's GT ``(H, W)``, non-occluded GT mask, GT edge band (within 5 px of a depth edge,
+    where any window fattens the foreground) and normalised images ``(1, 1, H, W)``."""
+    from datamodules.pairs import normalize_image
+    from ssdm_lightning.metrics import discontinuity_band
+
+    band = discontinuity_band(torch.from_numpy(pair.disparity)[None], torch.from_numpy(pair.valid)[None])[0].numpy()
+    left = torch.from_numpy(normalize_image(pair.left))[None, None]
+    right = torch.from_numpy(normalize_image(pair.right))[None, None]
+    return pair.disparity, pair.nonocc & pair.valid, band, left, right
+
+
+def write_result(result: dict, text: str, out: Path, name: str) -> None:
+    """``NAME.json`` and ``NAME.md`` into a new dated folder of ``out``, the table printed."""
+    out = out / datetime.now().strftime("%Y%m%d-%H%M%S")
+    out.mkdir(parents=True, exist_ok=False)
+    (out / f"{name}.json").write_text(json.dumps(result, indent=2))
+    (out / f"{name}.md").write_text(text)
+    print(text)
+    print("written to", out)
+
+
 def score(metric, datamodule, bench, asw: bool = False) -> dict:
     """Per test pair: WTA, pipeline, AD 9x9, Census 9x9 and SGBM bad-3 % on the pair's non-occluded GT pixels."""
     import zoo
-    from datamodules.pairs import normalize_image
-    from ssdm_lightning.metrics import discontinuity_band, wta_disparity
+    from ssdm_lightning.metrics import wta_disparity
     from ssdm_lightning.pipeline import PipelineConfig, PipelineWorkspace, adaptive_support, load_pipeline_config, run_pipeline
 
     baselines = {"ad": zoo.get_model("ad", preset="kitti"), "census": zoo.get_model("census", preset="kitti")}
+    defaults = PipelineConfig()  # the pipeline's adaptive-support settings
+    support = (defaults.asw_radius, defaults.asw_gamma_color, defaults.asw_gamma_distance)
     workspace = PipelineWorkspace()
     rows = {}
     for pair in datamodule.pairs("test"):
         pair = pair.load()
-        mask = pair.nonocc & pair.valid
-        gt = pair.disparity
+        gt, mask, band, left, right = pair_inputs(pair)
         d = pair.max_disparity
-
-        # the share of the errors made within 5 px of a GT depth edge, where any window fattens the foreground
-        band = discontinuity_band(torch.from_numpy(gt)[None], torch.from_numpy(pair.valid)[None])[0].numpy()
 
         def error(disparity: np.ndarray, where: np.ndarray | None = None) -> float:
             bad = (np.abs(disparity - gt) > 3.0) & mask
             return 100.0 * float((bad if where is None else bad & where).sum() / mask.sum())
 
-        left = torch.from_numpy(normalize_image(pair.left))[None, None]
-        right = torch.from_numpy(normalize_image(pair.right))[None, None]
         with torch.inference_mode():
             volume = metric.cost_volume(left, right, d)
             wta = wta_disparity(volume)[0].numpy()
             row = {"wta": error(wta), "wta_edges": error(wta, band)}
             config = load_pipeline_config(pipeline_preset(pair.name), similarity="cosine01")
             row["pipeline"] = error(run_pipeline(volume, None, left, right, config, workspace)[0].numpy())
-            support = PipelineConfig()  # the pipeline's adaptive-support defaults
-            support = (support.asw_radius, support.asw_gamma_color, support.asw_gamma_distance)
             if asw:
                 aggregated = wta_disparity(adaptive_support(volume, left, right, *support))[0].numpy()
                 row["wta_asw"], row["wta_asw_edges"] = error(aggregated), error(aggregated, band)
@@ -143,16 +172,9 @@ def main() -> None:
     parser.add_argument("--asw", action="store_true",
                         help="also every metric's WTA after adaptive support weights, and the pipeline after them")
     args = parser.parse_args()
-    if not args.data_root or not Path(args.data_root).is_dir():
-        sys.exit("disjoint.py: set SSDM_DATA_ROOT (or --data-root) to the folder of real data")
+    datamodule = experiment_datamodule(args.config, args.data_root, "disjoint.py", ("fit", "test"))
     from datamodules import summarize_pairs
-    from ssdm_lightning.cli import build_cli
 
-    cli = build_cli(["--config", args.config, "--data.root", str(Path(args.data_root).resolve()),
-                     "--trainer.logger", "false"], run=False)
-    datamodule = cli.datamodule
-    datamodule.setup("fit")
-    datamodule.setup("test")
     metric = load_metric(args.weights)
     result = {
         "title": args.title or f"{Path(args.config).stem}: {args.weights}",
@@ -161,13 +183,7 @@ def main() -> None:
         "dropped": getattr(datamodule, "dropped", []), "shared": getattr(datamodule, "shared", []),
         "pairs": score(metric, datamodule, _bench_pipeline(), asw=args.asw),
     }
-    out = args.out / datetime.now().strftime("%Y%m%d-%H%M%S")
-    out.mkdir(parents=True, exist_ok=False)
-    (out / "disjoint.json").write_text(json.dumps(result, indent=2))
-    text = table(result)
-    (out / "disjoint.md").write_text(text)
-    print(text)
-    print("written to", out)
+    write_result(result, table(result), args.out, "disjoint")
 
 
 if __name__ == "__main__":

@@ -18,30 +18,24 @@ and ``dp_labels.md`` into a new folder of ``--out``.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
-from datetime import datetime
 from pathlib import Path
 
 import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from disjoint import load_metric  # noqa: E402
+from disjoint import experiment_datamodule, load_metric, pair_inputs, write_result  # noqa: E402
 
 
 def label_rows(metric, pair, edge_radius: int, edge_jump: int) -> dict:
     """Per-pixel path labels of one loaded pair and the counts of the table (percentages)."""
-    from datamodules.pairs import normalize_image
-    from ssdm_lightning.metrics import discontinuity_band, wta_disparity
+    from ssdm_lightning.metrics import wta_disparity
     from ssdm_lightning.strategies.contrastive_dp import foreground_edge_rows, occluded_cells
     from ssdm_lightning.strategies.dp import max_mean_path, path_rows
 
-    gt, mask = pair.disparity, pair.nonocc & pair.valid
-    band = discontinuity_band(torch.from_numpy(gt)[None], torch.from_numpy(pair.valid)[None])[0].numpy()
-    left = torch.from_numpy(normalize_image(pair.left))[None, None]
-    right = torch.from_numpy(normalize_image(pair.right))[None, None]
+    gt, mask, band, left, right = pair_inputs(pair)
     with torch.inference_mode():
         volume = metric.cost_volume(left, right, pair.max_disparity)
     wta = wta_disparity(volume)[0].numpy()
@@ -102,29 +96,17 @@ def main() -> None:
     parser.add_argument("--edge-jump", type=int, default=2)
     parser.add_argument("--out", type=Path, default=Path("runs/dp_labels"))
     args = parser.parse_args()
-    if not args.data_root or not Path(args.data_root).is_dir():
-        sys.exit("dp_labels.py: set SSDM_DATA_ROOT (or --data-root) to the folder of real data")
-    from ssdm_lightning.cli import build_cli
-
-    cli = build_cli(["--config", args.config, "--data.root", str(Path(args.data_root).resolve()),
-                     "--trainer.logger", "false"], run=False)
-    cli.datamodule.setup("test")
+    datamodule = experiment_datamodule(args.config, args.data_root, "dp_labels.py", ("test",))
     metric = load_metric(args.weights)
     pairs = {}
-    for pair in cli.datamodule.pairs("test"):
+    for pair in datamodule.pairs("test"):
         pair = pair.load()
         pairs[pair.name] = label_rows(metric, pair, args.edge_radius, args.edge_jump)
         print(f"  {pair.name}: " + ", ".join(f"{k} {v:.1f}" for k, v in pairs[pair.name].items()), flush=True)
     result = {"title": f"CONTRASTIVE-DP labels of {args.weights} on the test pairs of {Path(args.config).stem}",
               "config": args.config, "weights": args.weights, "edge_radius": args.edge_radius,
               "edge_jump": args.edge_jump, "pairs": pairs}
-    out = args.out / datetime.now().strftime("%Y%m%d-%H%M%S")
-    out.mkdir(parents=True, exist_ok=False)
-    (out / "dp_labels.json").write_text(json.dumps(result, indent=2))
-    text = table(result)
-    (out / "dp_labels.md").write_text(text)
-    print(text)
-    print("written to", out)
+    write_result(result, table(result), args.out, "dp_labels")
 
 
 if __name__ == "__main__":

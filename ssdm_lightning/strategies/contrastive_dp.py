@@ -70,7 +70,7 @@ def foreground_edge_rows(d_min: torch.Tensor, edge_radius: int, edge_jump: int =
     Args:
         d_min: int ``(B, W)``, each dense row's lowest path disparity, ``-1`` where the path does not pass
             (:func:`~ssdm_lightning.strategies.dp.path_rows`).
-        edge_radius: rows either way (0: no row).
+        edge_radius: rows either way (0: no row, since a row never exceeds itself).
         edge_jump: the disparity step, >= 1.
 
     Returns:
@@ -78,8 +78,6 @@ def foreground_edge_rows(d_min: torch.Tensor, edge_radius: int, edge_jump: int =
     """
     d_min = d_min.long()
     has = d_min >= 0
-    if edge_radius == 0:
-        return torch.zeros_like(has)
     lowest = _window_min(torch.where(has, d_min, _FAR), edge_radius)
     return has & (d_min - lowest >= edge_jump)
 
