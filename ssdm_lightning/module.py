@@ -59,6 +59,14 @@ def metric_from_checkpoint(path: str | Path, map_location: str | torch.device = 
     return metric.eval()
 
 
+def _same_shapes(metric: zoo.StereoMetric, model_name: str, kwargs: dict) -> bool:
+    """Whether ``metric``'s weights have the names and shapes of zoo model ``model_name(**kwargs)``'s."""
+    with torch.device("meta"):  # the architecture only: no weights allocated, no random draws
+        reference = zoo.get_model(model_name, **kwargs).state_dict()
+    mine = metric.state_dict()
+    return mine.keys() == reference.keys() and all(mine[k].shape == reference[k].shape for k in mine)
+
+
 class ConfigurationError(ValueError):
     """A configuration that cannot run (e.g. training a parameter-free baseline)."""
 
@@ -154,7 +162,11 @@ class SSDMModule(L.LightningModule):
                     f"unknown pretrained metric {pretrained!r}; valid: {', '.join(zoo.list_pretrained())}"
                 )
             model_name, kwargs, _, _ = zoo.PRETRAINED[pretrained]
-            if (model_name, kwargs.get("preset")) != (self.hparams.net, preset):
+            # the same model and preset, by name or injected with settings that hold no weights of their own
+            # (e.g. an MC-CNN fst's pool_radius): what load_state_dict in setup will take
+            if (model_name, kwargs.get("preset")) != (self.net_name, preset) or not _same_shapes(
+                self.metric, model_name, kwargs
+            ):
                 raise ConfigurationError(
                     f"pretrained {pretrained!r} is {model_name} with preset {kwargs.get('preset')!r}; "
                     f"set --model.net {model_name} --model.preset {kwargs.get('preset')}"

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import torch
 import torch.nn.functional as F
 from torch import nn
@@ -11,7 +13,7 @@ from .base import StereoMetric
 from .similarity import band_dot_into, band_dtype, band_similarity, check_max_disparity, pair_similarity
 
 __all__ = [
-    "l2_normalize", "tower_memory_format", "ConvTower", "MCCNNFst", "MCCNNFstSkip", "MCCNNAcrt", "PRESETS", "ACRT_PRESETS", "check_preset",
+    "l2_normalize", "bilateral_pool", "tower_memory_format", "ConvTower", "MCCNNFst", "MCCNNFstSkip", "MCCNNAcrt", "PRESETS", "ACRT_PRESETS", "check_preset",
 ]
 
 # Conv layers per preset, from the MC-CNN paper (fst: KITTI 4 conv layers -> 9x9, Middlebury 5 -> 11x11).
@@ -33,6 +35,56 @@ def l2_normalize(feats: torch.Tensor, eps: float = 1e-8) -> torch.Tensor:
         return F.normalize(feats, dim=1, eps=eps)
     # the same formula as F.normalize, so the same bits, without a second descriptor-sized tensor
     return feats.div_(torch.linalg.vector_norm(feats, dim=1, keepdim=True).clamp_min_(eps))
+
+
+def bilateral_pool(
+    descriptors: torch.Tensor,
+    image: torch.Tensor,
+    radius: int,
+    gamma_color: float = 0.2,
+    gamma_distance: float = 17.5,
+    pad_height: bool = True,
+) -> torch.Tensor:
+    """Each descriptor becomes the mean of its ``(2 radius + 1)^2`` neighbours weighted by colour likeness.
+
+    A neighbour ``q`` of ``p`` weighs ``exp(-|p - q| / gamma_distance) * exp(-|I(p) - I(q)| / gamma_color)``
+    in the descriptor's own image (Yoon & Kweon's support weight, one image at a time): near a depth edge a
+    pixel of the background pools mostly background, so the wider support does not carry the foreground
+    across the edge as a fixed window would. The weights come from the image, not from parameters; the
+    gradient reaches the descriptors.
+
+    Args:
+        descriptors: ``(B, F, h, W)``.
+        image: ``(B, 1, H, W)`` gray, MC-CNN-normalised (``gamma_color`` is in those units). With
+            ``pad_height`` ``H == h``; without (training strips), ``H >= h`` and the image's centre ``h`` rows
+            are the descriptors' rows.
+        radius: window half-side, >= 1.
+        pad_height: True: neighbours outside the image weigh 0 (output ``h`` rows). False: only rows that
+            have all their neighbours are returned (``h - 2 radius`` rows); width is always treated as True.
+
+    Returns:
+        ``(B, F, h, W)`` or ``(B, F, h - 2 radius, W)``, not normalised.
+    """
+    height = descriptors.shape[2]
+    crop = (image.shape[2] - height) // 2
+    guide = image[:, :1, crop : crop + height].to(descriptors.dtype)
+    pad_rows = radius if pad_height else 0
+    out_rows = height - 2 * (radius - pad_rows)
+    # a NaN guide outside the image gives that neighbour weight 0 (nan_to_num below), whatever its colour
+    guide_padded = F.pad(guide, (radius, radius, pad_rows, pad_rows), value=float("nan"))
+    feats_padded = F.pad(descriptors, (radius, radius, pad_rows, pad_rows))
+    centre = guide_padded[:, :, radius : radius + out_rows, radius : radius + descriptors.shape[3]]
+    total = weights = None
+    for dy in range(2 * radius + 1):
+        for dx in range(2 * radius + 1):
+            near = guide_padded[:, :, dy : dy + out_rows, dx : dx + descriptors.shape[3]]
+            spatial = math.exp(-math.hypot(dy - radius, dx - radius) / gamma_distance)
+            weight = torch.nan_to_num(torch.exp((near - centre).abs() / -gamma_color), nan=0.0) * spatial
+            term = weight * feats_padded[:, :, dy : dy + out_rows, dx : dx + descriptors.shape[3]]
+            total = term if total is None else total + term
+            weights = weight if weights is None else weights + weight
+    # the centre weighs 1: the sum of weights is never 0
+    return total / weights
 
 
 def tower_memory_format(weight: torch.Tensor) -> torch.memory_format:
@@ -154,6 +206,11 @@ class MCCNNFst(TowerMetric):
             They see a ``2 j + 1`` patch, so the network can weigh, pixel by pixel, a small patch against the
             whole one (near a depth edge the whole patch also sees the other surface).
         skip_features: maps of that 1x1 conv.
+        pool_radius: 0 (MC-CNN's descriptor), or the half-side of a window over which each normalised
+            descriptor is averaged with colour-likeness weights in its own image (:func:`bilateral_pool`)
+            and normalised again: a wider support that stops at colour edges, inside each tower, so the
+            metric stays a cosine of per-image descriptors. The receptive field grows by ``2 pool_radius``.
+        pool_gamma_color, pool_gamma_distance: the weights' colour and distance scales (> 0).
     """
 
     band_metric = "dot"
@@ -169,6 +226,9 @@ class MCCNNFst(TowerMetric):
         in_channels: int = 1,
         skip_layer: int = 0,
         skip_features: int = 32,
+        pool_radius: int = 0,
+        pool_gamma_color: float = 0.2,
+        pool_gamma_distance: float = 17.5,
     ) -> None:
         super().__init__(preset, features, num_layers, in_channels)
         low = self.min_skip_layer
@@ -177,16 +237,31 @@ class MCCNNFst(TowerMetric):
             raise ValueError(f"skip_layer must be an int in [{low}, {self.num_layers - 1}]{none}, got {skip_layer!r}")
         if isinstance(skip_features, bool) or not isinstance(skip_features, int) or skip_features < 1:
             raise ValueError(f"skip_features must be an int >= 1, got {skip_features!r}")
+        if isinstance(pool_radius, bool) or not isinstance(pool_radius, int) or pool_radius < 0:
+            raise ValueError(f"pool_radius must be an int >= 0 (0: none), got {pool_radius!r}")
+        for name, value in (("pool_gamma_color", pool_gamma_color), ("pool_gamma_distance", pool_gamma_distance)):
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
+                raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
         self.skip_layer, self.skip_features = skip_layer, skip_features
+        self.pool_radius, self.pool_gamma_color, self.pool_gamma_distance = pool_radius, pool_gamma_color, pool_gamma_distance
+        self.receptive_field = self.tower.receptive_field + 2 * pool_radius
         # no module at all without a skip, so MC-CNN's state dict (and the shipped weights) stay as they are
         self.skip = nn.Conv2d(features, skip_features, 1) if skip_layer else None
 
     def _embed(self, image: torch.Tensor, side: str, pad_height: bool) -> torch.Tensor:
         if self.skip is None:
-            return l2_normalize(self.tower(image, pad_height))
-        feats, tapped = self.tower.forward_tapped(image, pad_height, self.skip_layer)
-        small = F.conv2d(tapped, self.skip.weight, self.skip.bias)
-        return l2_normalize(torch.cat([feats, small.contiguous(memory_format=tower_memory_format(self.skip.weight))], dim=1))
+            descriptors = l2_normalize(self.tower(image, pad_height))
+        else:
+            feats, tapped = self.tower.forward_tapped(image, pad_height, self.skip_layer)
+            small = F.conv2d(tapped, self.skip.weight, self.skip.bias)
+            layout = tower_memory_format(self.skip.weight)
+            descriptors = l2_normalize(torch.cat([feats, small.contiguous(memory_format=layout)], dim=1))
+        if not self.pool_radius:
+            return descriptors
+        pooled = bilateral_pool(
+            descriptors, image, self.pool_radius, self.pool_gamma_color, self.pool_gamma_distance, pad_height
+        )
+        return l2_normalize(pooled)
 
     def similarity(self, ref: torch.Tensor, pos: torch.Tensor, max_disparity: int) -> torch.Tensor:
         # (cos + 1) / 2 == 0.5 * cos + 0.5 bit for bit (scaling by 0.5 is exact), fused into the product
@@ -218,8 +293,14 @@ class MCCNNFstSkip(MCCNNFst):
         in_channels: int = 1,
         skip_layer: int = 2,
         skip_features: int = 32,
+        pool_radius: int = 0,
+        pool_gamma_color: float = 0.2,
+        pool_gamma_distance: float = 17.5,
     ) -> None:
-        super().__init__(preset, features, num_layers, in_channels, skip_layer, skip_features)
+        super().__init__(
+            preset, features, num_layers, in_channels, skip_layer, skip_features,
+            pool_radius, pool_gamma_color, pool_gamma_distance,
+        )
 
 
 class MCCNNAcrt(StereoMetric):
