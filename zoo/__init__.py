@@ -10,7 +10,7 @@ import torch
 from .base import StereoMetric
 from .embedding import L2Embedding, SiameseUnshared
 from .handcrafted import AbsoluteDifference, Census
-from .mccnn import MCCNNAcrt, MCCNNFst, MCCNNFstSkip
+from .mccnn import MCCNNAcrt, MCCNNFst, MCCNNFstSkip, bilateral_pool
 from .pretrained import PRETRAINED, list_pretrained, model_card, pretrained
 from .registry import build_from_config, object_config, registered_name
 from .similarity import band_similarity, band_to_dense
@@ -26,6 +26,7 @@ __all__ = [
     "Census",
     "band_similarity",
     "band_to_dense",
+    "bilateral_pool",
     "get_model",
     "list_models",
     "build_metric",

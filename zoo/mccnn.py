@@ -65,26 +65,58 @@ def bilateral_pool(
     Returns:
         ``(B, F, h, W)`` or ``(B, F, h - 2 radius, W)``, not normalised.
     """
-    height = descriptors.shape[2]
+    height, width = descriptors.shape[2], descriptors.shape[3]
     crop = (image.shape[2] - height) // 2
     guide = image[:, :1, crop : crop + height].to(descriptors.dtype)
     pad_rows = radius if pad_height else 0
     out_rows = height - 2 * (radius - pad_rows)
     # a NaN guide outside the image gives that neighbour weight 0 (nan_to_num below), whatever its colour
     guide_padded = F.pad(guide, (radius, radius, pad_rows, pad_rows), value=float("nan"))
-    feats_padded = F.pad(descriptors, (radius, radius, pad_rows, pad_rows))
-    centre = guide_padded[:, :, radius : radius + out_rows, radius : radius + descriptors.shape[3]]
-    total = weights = None
-    for dy in range(2 * radius + 1):
-        for dx in range(2 * radius + 1):
-            near = guide_padded[:, :, dy : dy + out_rows, dx : dx + descriptors.shape[3]]
-            spatial = math.exp(-math.hypot(dy - radius, dx - radius) / gamma_distance)
-            weight = torch.nan_to_num(torch.exp((near - centre).abs() / -gamma_color), nan=0.0) * spatial
-            term = weight * feats_padded[:, :, dy : dy + out_rows, dx : dx + descriptors.shape[3]]
-            total = term if total is None else total + term
-            weights = weight if weights is None else weights + weight
-    # the centre weighs 1: the sum of weights is never 0
-    return total / weights
+    centre = guide_padded[:, :, radius : radius + out_rows, radius : radius + width]
+    side = 2 * radius + 1
+    weights = torch.stack([
+        torch.nan_to_num(torch.exp((guide_padded[:, :, dy : dy + out_rows, dx : dx + width] - centre).abs() / -gamma_color), nan=0.0)
+        * math.exp(-math.hypot(dy - radius, dx - radius) / gamma_distance)
+        for dy in range(side) for dx in range(side)
+    ])  # (side^2, B, 1, out_rows, W)
+    weights = weights / weights.sum(0)  # the centre weighs 1: the sum is never 0
+    return _WeightedShiftSum.apply(descriptors, weights, radius, pad_rows)
+
+
+class _WeightedShiftSum(torch.autograd.Function):
+    """``out[:, :, y, x] = sum_k weights[k, :, :, y, x] * feats[:, :, y + dy_k - pad, x + dx_k - r]`` (zero outside).
+
+    By hand rather than through autograd: the backward of each of the ``(2r + 1)^2`` shifted slices would
+    otherwise build a whole zero-padded gradient of the descriptors; here both passes accumulate in place into
+    one buffer. No gradient for the weights (they come from the image).
+    """
+
+    @staticmethod
+    def forward(ctx, feats: torch.Tensor, weights: torch.Tensor, radius: int, pad_rows: int) -> torch.Tensor:
+        side = 2 * radius + 1
+        rows, width = weights.shape[3], weights.shape[4]
+        padded = F.pad(feats, (radius, radius, pad_rows, pad_rows))
+        out = torch.zeros(feats.shape[0], feats.shape[1], rows, width, dtype=feats.dtype, device=feats.device)
+        for k in range(side * side):
+            dy, dx = divmod(k, side)
+            out.addcmul_(weights[k], padded[:, :, dy : dy + rows, dx : dx + width])
+        ctx.save_for_backward(weights)
+        ctx.radius, ctx.pad_rows, ctx.feats_shape = radius, pad_rows, feats.shape
+        return out
+
+    @staticmethod
+    def backward(ctx, grad_out: torch.Tensor):
+        (weights,) = ctx.saved_tensors
+        radius, pad_rows = ctx.radius, ctx.pad_rows
+        side = 2 * radius + 1
+        rows, width = weights.shape[3], weights.shape[4]
+        batch, channels, height, feat_width = ctx.feats_shape
+        grad = torch.zeros(batch, channels, height + 2 * pad_rows, feat_width + 2 * radius,
+                           dtype=grad_out.dtype, device=grad_out.device)
+        for k in range(side * side):
+            dy, dx = divmod(k, side)
+            grad[:, :, dy : dy + rows, dx : dx + width].addcmul_(weights[k], grad_out)
+        return grad[:, :, pad_rows : pad_rows + height, radius : radius + feat_width], None, None, None
 
 
 def tower_memory_format(weight: torch.Tensor) -> torch.memory_format:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import subprocess
 import sys
 from pathlib import Path
@@ -351,3 +352,79 @@ def test_skip_descriptor_is_off_by_default_and_its_bad_values_are_refused() -> N
             zoo.MCCNNFst(preset="middlebury", skip_layer=bad)
     with pytest.raises(ValueError, match="skip_features must be an int >= 1"):
         zoo.MCCNNFst(skip_layer=1, skip_features=0)
+
+
+def bilateral_pool_loop(feats: torch.Tensor, image: torch.Tensor, radius: int, gc: float, gd: float) -> torch.Tensor:
+    """Pixel by pixel: the weighted mean of the in-image neighbours (the reference for ``bilateral_pool``)."""
+    _, channels, height, width = feats.shape
+    out = torch.zeros_like(feats)
+    for y in range(height):
+        for x in range(width):
+            total, weights = torch.zeros(channels, dtype=feats.dtype), 0.0
+            for qy in range(max(0, y - radius), min(height, y + radius + 1)):
+                for qx in range(max(0, x - radius), min(width, x + radius + 1)):
+                    w = math.exp(-math.hypot(qy - y, qx - x) / gd) * math.exp(-abs(float(image[0, 0, qy, qx] - image[0, 0, y, x])) / gc)
+                    total += w * feats[0, :, qy, qx]
+                    weights += w
+            out[0, :, y, x] = total / weights
+    return out
+
+
+@pytest.mark.parametrize("radius", [1, 2])
+def test_bilateral_pool_matches_a_pixel_loop_and_strips_give_the_whole_images_rows(radius: int) -> None:
+    gen = torch.Generator().manual_seed(3)
+    feats = torch.randn(1, 4, 9, 11, generator=gen, dtype=torch.float64)
+    image = torch.randn(1, 1, 9, 11, generator=gen, dtype=torch.float64)
+    whole = zoo.bilateral_pool(feats, image, radius, 0.3, 5.0)
+    torch.testing.assert_close(whole, bilateral_pool_loop(feats, image, radius, 0.3, 5.0))
+    # a strip: descriptors of rows 2..6 from an image strip of rows 1..7 -> the rows with every neighbour
+    strip = zoo.bilateral_pool(feats[:, :, 2:7], image[:, :, 1:8], radius, 0.3, 5.0, pad_height=False)
+    torch.testing.assert_close(strip, whole[:, :, 2 + radius : 7 - radius])
+
+
+def test_bilateral_pool_keeps_a_background_descriptor_off_the_foreground() -> None:
+    # two surfaces of different gray: each pools only its own descriptors; a 5x5 box mixes them at the edge
+    image = torch.zeros(1, 1, 8, 12, dtype=torch.float64)
+    image[..., 6:] = 2.0
+    feats = torch.zeros(1, 2, 8, 12, dtype=torch.float64)
+    feats[:, 0, :, :6], feats[:, 1, :, 6:] = 1.0, 1.0
+    pooled = zoo.bilateral_pool(feats, image, 2, 0.2, 17.5)
+    assert pooled[0, 1, :, :6].max() < 1e-4 and pooled[0, 0, :, 6:].max() < 1e-4
+    box = torch.nn.functional.avg_pool2d(feats, 5, 1, 2, count_include_pad=False)
+    assert box[0, 1, :, 5].min() > 0.3
+
+
+def test_pooled_descriptor_widens_the_receptive_field_and_keeps_strips_chunks_and_gradients(device: torch.device) -> None:
+    torch.manual_seed(0)
+    model = zoo.MCCNNFst(preset="kitti", features=8, pool_radius=2).to(device, torch.float64)
+    assert model.receptive_field == 9 + 4 and not any("pool" in k for k in model.state_dict())
+    left, right = images(device, height=HEIGHT + 8)
+    with torch.no_grad():
+        feats = model.embed(left)
+        plain = zoo.MCCNNFst(preset="kitti", features=8).to(device, torch.float64)
+        plain.load_state_dict(model.state_dict())
+        expected = torch.nn.functional.normalize(zoo.bilateral_pool(plain.embed(left), left, 2), dim=1)
+        torch.testing.assert_close(feats, expected)
+        model.row_chunk = 5  # whole images embedded in chunks with their halo: the same rows
+        torch.testing.assert_close(model.embed(left), feats)
+    half = model.receptive_field // 2
+    torch.testing.assert_close(model.embed_lines(left[:, :, 10 - half : 10 + half + 1]).detach(), feats[:, :, 10])
+    band = model.line_similarity(left[:, :, :13], right[:, :, :13], DISP)
+    band[torch.isfinite(band)].sum().backward()
+    for pname, p in model.named_parameters():
+        assert p.grad is not None and p.grad.abs().sum() > 0, pname
+
+
+def test_pool_settings_round_trip_and_their_bad_values_are_refused() -> None:
+    pooled = zoo.MCCNNFstSkip(preset="middlebury", pool_radius=3, pool_gamma_color=0.1)
+    rebuilt = zoo.build_metric(zoo.metric_spec(pooled))
+    assert (type(rebuilt), rebuilt.pool_radius, rebuilt.pool_gamma_color, rebuilt.receptive_field) == (zoo.MCCNNFstSkip, 3, 0.1, 17)
+    assert zoo.metric_spec(zoo.MCCNNFst(preset="middlebury", pool_radius=0)) == "mccnn_fst"
+    for bad in (-1, 1.5, True):
+        with pytest.raises(ValueError, match="pool_radius must be an int >= 0"):
+            zoo.MCCNNFst(pool_radius=bad)
+    for bad in (0, -0.2, float("nan"), float("inf")):
+        with pytest.raises(ValueError, match="pool_gamma_color must be a finite number > 0"):
+            zoo.MCCNNFst(pool_radius=1, pool_gamma_color=bad)
+    with pytest.raises(ValueError, match="pool_gamma_distance must be a finite number > 0"):
+        zoo.MCCNNFst(pool_radius=1, pool_gamma_distance=0)

@@ -41,3 +41,10 @@ def test_module_starts_from_pretrained():
         torch.testing.assert_close(module.metric.state_dict()[k], v)
     with pytest.raises(ConfigurationError, match="--model.preset middlebury"):
         SSDMModule(pretrained="mccnn_fst_mb")
+    # an injected net of the same model whose settings hold no weights (a pooling radius) starts from them too
+    pooled = SSDMModule(net=zoo.MCCNNFstSkip(preset="middlebury", pool_radius=2), preset="middlebury", pretrained="mccnn_fst_mb")
+    pooled.setup("test")
+    for k, v in zoo.pretrained("mccnn_fst_mb").state_dict().items():
+        torch.testing.assert_close(pooled.metric.state_dict()[k], v)
+    with pytest.raises(ConfigurationError, match="pretrained 'mccnn_fst_mb' is mccnn_fst_skip"):
+        SSDMModule(net=zoo.MCCNNFstSkip(preset="middlebury", features=32), preset="middlebury", pretrained="mccnn_fst_mb")
