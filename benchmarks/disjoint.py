@@ -15,7 +15,9 @@ split the trained WTA and the AD 9x9 errors (``disjoint.json`` holds Census's to
 its metric, in points of the same bad-3 %. ``--asw`` adds the WTA of every metric after adaptive support
 weights (:func:`ssdm_lightning.pipeline.adaptive_support`, the pipeline's defaults: radius 8, colour 0.2,
 distance 17.5), which do not straddle depth edges the way a fixed window does, and the pipeline run on the
-trained metric's aggregated volume. Writes ``disjoint.json`` and ``disjoint.md`` into ``--out`` (a new folder).
+trained metric's aggregated volume. ``--pool R [R ...]`` adds the trained metric's WTA with its descriptors
+pooled over a ``(2R + 1)^2`` window with colour-likeness weights in their own image (``zoo.bilateral_pool``,
+an MC-CNN fst's ``pool_radius``: the same weights, no training), and its part within 5 px of a GT edge. Writes ``disjoint.json`` and ``disjoint.md`` into ``--out`` (a new folder).
 """
 
 from __future__ import annotations
@@ -90,7 +92,20 @@ def write_result(result: dict, text: str, out: Path, name: str) -> None:
     print("written to", out)
 
 
-def score(metric, datamodule, bench, asw: bool = False) -> dict:
+def pooled_metric(metric, radius: int):
+    """The same MC-CNN fst weights with descriptor pooling of ``radius`` (``zoo.MCCNNFst``'s ``pool_radius``)."""
+    import zoo
+
+    if not hasattr(metric, "pool_radius"):
+        sys.exit(f"disjoint.py: --pool needs an MC-CNN fst metric, got {type(metric).__name__}")
+    config = zoo.metric_config(metric)
+    config["init_args"]["pool_radius"] = radius
+    pooled = zoo.build_metric(config)
+    pooled.load_state_dict(metric.state_dict())
+    return pooled.eval()
+
+
+def score(metric, datamodule, bench, asw: bool = False, pool: tuple[int, ...] = ()) -> dict:
     """Per test pair: WTA, pipeline, AD 9x9, Census 9x9 and SGBM bad-3 % on the pair's non-occluded GT pixels."""
     import zoo
     from ssdm_lightning.metrics import wta_disparity
@@ -100,6 +115,7 @@ def score(metric, datamodule, bench, asw: bool = False) -> dict:
     defaults = PipelineConfig()  # the pipeline's adaptive-support settings
     support = (defaults.asw_radius, defaults.asw_gamma_color, defaults.asw_gamma_distance)
     workspace = PipelineWorkspace()
+    pooled = {radius: pooled_metric(metric, radius) for radius in pool}
     rows = {}
     for pair in datamodule.pairs("test"):
         pair = pair.load()
@@ -114,6 +130,9 @@ def score(metric, datamodule, bench, asw: bool = False) -> dict:
             volume = metric.cost_volume(left, right, d)
             wta = wta_disparity(volume)[0].numpy()
             row = {"wta": error(wta), "wta_edges": error(wta, band)}
+            for radius, pooled_net in pooled.items():
+                wta_pool = wta_disparity(pooled_net.cost_volume(left, right, d))[0].numpy()
+                row[f"wta_pool{radius}"], row[f"wta_pool{radius}_edges"] = error(wta_pool), error(wta_pool, band)
             config = load_pipeline_config(pipeline_preset(pair.name), similarity="cosine01")
             row["pipeline"] = error(run_pipeline(volume, None, left, right, config, workspace)[0].numpy())
             if asw:
@@ -146,6 +165,10 @@ def table(result: dict) -> str:
         heads += ["trained WTA after ASW", "AD 9x9 after ASW", "Census 9x9 after ASW", "trained + ASW + pipeline",
                   "of the WTA after ASW: within 5 px of a GT edge"]
         ratios += [("wta_asw", "ad_9x9", "WTA after ASW / AD"), ("wta_asw", "ad_9x9_asw", "/ AD after ASW")]
+    for radius in result.get("pool", []):  # disjoint.py --pool
+        columns += [f"wta_pool{radius}", f"wta_pool{radius}_edges"]
+        heads += [f"trained WTA, descriptors pooled r{radius}", f"of it: within 5 px of a GT edge"]
+        ratios += [(f"wta_pool{radius}", "ad_9x9", f"pooled r{radius} / AD")]
     mean = {c: float(np.mean([r[c] for r in rows.values()])) for c in columns}
     lines = [f"**{result['title']}**", "",
              f"Trained on {result['training']}.", f"Tested on {', '.join(rows)}.", ""]
@@ -171,7 +194,11 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=Path("runs/disjoint"))
     parser.add_argument("--asw", action="store_true",
                         help="also every metric's WTA after adaptive support weights, and the pipeline after them")
+    parser.add_argument("--pool", type=int, nargs="+", default=[], metavar="R",
+                        help="also the trained WTA with descriptors pooled over radius R (zoo.bilateral_pool; R >= 1)")
     args = parser.parse_args()
+    if any(r < 1 for r in args.pool):
+        parser.error(f"--pool radii must be >= 1, got {args.pool}")
     datamodule = experiment_datamodule(args.config, args.data_root, "disjoint.py", ("fit", "test"))
     from datamodules import summarize_pairs
 
@@ -181,7 +208,8 @@ def main() -> None:
         "config": args.config, "weights": args.weights,
         "training": summarize_pairs(datamodule.pairs("train"), shown=60),
         "dropped": getattr(datamodule, "dropped", []), "shared": getattr(datamodule, "shared", []),
-        "pairs": score(metric, datamodule, _bench_pipeline(), asw=args.asw),
+        "pool": args.pool,
+        "pairs": score(metric, datamodule, _bench_pipeline(), asw=args.asw, pool=tuple(args.pool)),
     }
     write_result(result, table(result), args.out, "disjoint")
 

@@ -1,0 +1,47 @@
+"""benchmarks/disjoint.py's descriptor-pooling column: the same weights pooled, and the table it writes."""
+
+from __future__ import annotations
+
+import importlib.util
+from pathlib import Path
+
+import pytest
+import torch
+
+import zoo
+
+SCRIPT = Path(__file__).resolve().parents[2] / "benchmarks" / "disjoint.py"
+
+
+@pytest.fixture(scope="module")
+def disjoint():
+    spec = importlib.util.spec_from_file_location("disjoint", SCRIPT)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_pooled_metric_keeps_the_weights_and_pools_the_descriptors(disjoint):
+    torch.manual_seed(0)
+    metric = zoo.MCCNNFstSkip(preset="kitti", features=8).eval()
+    pooled = disjoint.pooled_metric(metric, 2)
+    assert type(pooled) is zoo.MCCNNFstSkip and pooled.pool_radius == 2 and metric.pool_radius == 0
+    assert pooled.receptive_field == metric.receptive_field + 4
+    image = torch.randn(1, 1, 12, 20)
+    with torch.no_grad():
+        expected = torch.nn.functional.normalize(zoo.bilateral_pool(metric.embed(image), image, 2), dim=1)
+        torch.testing.assert_close(pooled.embed(image), expected)
+    with pytest.raises(SystemExit, match="--pool needs an MC-CNN fst metric, got AbsoluteDifference"):
+        disjoint.pooled_metric(zoo.get_model("ad"), 1)
+
+
+def test_table_has_the_pooled_columns_and_their_ratio(disjoint):
+    base = {"wta": 4.0, "pipeline": 3.0, "ad_9x9": 8.0, "census_9x9": 9.0, "sgbm": 5.0, "wta_edges": 2.0,
+            "ad_9x9_edges": 3.0, "wta_pool1": 2.0, "wta_pool1_edges": 1.0}
+    result = {"title": "t", "training": "a, b", "dropped": [], "shared": [], "pool": [1],
+              "pairs": {"p1": base, "p2": {**base, "wta_pool1": 4.0}}}
+    text = disjoint.table(result)
+    assert "trained WTA, descriptors pooled r1" in text and "pooled r1 / AD" in text
+    assert text.count("| p1 |") == 1
+    # mean pooled WTA 3.00, its ratio to AD 9x9 3 / 8
+    assert "| mean | 4.00 | 3.00 | 8.00 | 9.00 | 5.00 | 2.00 | 3.00 | 3.00 | 1.00 | 0.50 | 0.38 |" in text
