@@ -55,7 +55,8 @@ def bilateral_pool(
 
     Args:
         descriptors: ``(B, F, h, W)``.
-        image: ``(B, 1, H, W)`` gray, MC-CNN-normalised (``gamma_color`` is in those units). With
+        image: ``(B, C, H, W)``, MC-CNN-normalised (``gamma_color`` is in those units; with several channels
+            ``|I(p) - I(q)|`` is the mean absolute difference over them). With
             ``pad_height`` ``H == h``; without (training strips), ``H >= h`` and the image's centre ``h`` rows
             are the descriptors' rows.
         radius: window half-side, >= 1.
@@ -67,7 +68,7 @@ def bilateral_pool(
     """
     height, width = descriptors.shape[2], descriptors.shape[3]
     crop = (image.shape[2] - height) // 2
-    guide = image[:, :1, crop : crop + height].to(descriptors.dtype)
+    guide = image[:, :, crop : crop + height].to(descriptors.dtype)
     pad_rows = radius if pad_height else 0
     out_rows = height - 2 * (radius - pad_rows)
     # a NaN guide outside the image gives that neighbour weight 0 (nan_to_num below), whatever its colour
@@ -75,7 +76,9 @@ def bilateral_pool(
     centre = guide_padded[:, :, radius : radius + out_rows, radius : radius + width]
     side = 2 * radius + 1
     weights = torch.stack([
-        torch.nan_to_num(torch.exp((guide_padded[:, :, dy : dy + out_rows, dx : dx + width] - centre).abs() / -gamma_color), nan=0.0)
+        torch.nan_to_num(torch.exp(
+            (guide_padded[:, :, dy : dy + out_rows, dx : dx + width] - centre).abs().mean(1, keepdim=True) / -gamma_color
+        ), nan=0.0)
         * math.exp(-math.hypot(dy - radius, dx - radius) / gamma_distance)
         for dy in range(side) for dx in range(side)
     ])  # (side^2, B, 1, out_rows, W)

@@ -363,18 +363,18 @@ def bilateral_pool_loop(feats: torch.Tensor, image: torch.Tensor, radius: int, g
             total, weights = torch.zeros(channels, dtype=feats.dtype), 0.0
             for qy in range(max(0, y - radius), min(height, y + radius + 1)):
                 for qx in range(max(0, x - radius), min(width, x + radius + 1)):
-                    w = math.exp(-math.hypot(qy - y, qx - x) / gd) * math.exp(-abs(float(image[0, 0, qy, qx] - image[0, 0, y, x])) / gc)
+                    w = math.exp(-math.hypot(qy - y, qx - x) / gd) * math.exp(-float((image[0, :, qy, qx] - image[0, :, y, x]).abs().mean()) / gc)
                     total += w * feats[0, :, qy, qx]
                     weights += w
             out[0, :, y, x] = total / weights
     return out
 
 
-@pytest.mark.parametrize("radius", [1, 2])
-def test_bilateral_pool_matches_a_pixel_loop_and_strips_give_the_whole_images_rows(radius: int) -> None:
+@pytest.mark.parametrize("radius, channels", [(1, 1), (2, 1), (1, 3)])
+def test_bilateral_pool_matches_a_pixel_loop_and_strips_give_the_whole_images_rows(radius: int, channels: int) -> None:
     gen = torch.Generator().manual_seed(3)
     feats = torch.randn(1, 4, 9, 11, generator=gen, dtype=torch.float64)
-    image = torch.randn(1, 1, 9, 11, generator=gen, dtype=torch.float64)
+    image = torch.randn(1, channels, 9, 11, generator=gen, dtype=torch.float64)  # colour: the mean |difference|
     whole = zoo.bilateral_pool(feats, image, radius, 0.3, 5.0)
     torch.testing.assert_close(whole, bilateral_pool_loop(feats, image, radius, 0.3, 5.0))
     # a strip: descriptors of rows 2..6 from an image strip of rows 1..7 -> the rows with every neighbour
