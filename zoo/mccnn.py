@@ -99,7 +99,10 @@ class _WeightedShiftSum(torch.autograd.Function):
         side = 2 * radius + 1
         rows, width = weights.shape[3], weights.shape[4]
         padded = F.pad(feats, (radius, radius, pad_rows, pad_rows))
-        out = torch.zeros(feats.shape[0], feats.shape[1], rows, width, dtype=feats.dtype, device=feats.device)
+        # the descriptors' layout (channels-last at inference, NCHW while training: tower_memory_format)
+        channels_last = not feats.is_contiguous() and feats.is_contiguous(memory_format=torch.channels_last)
+        out = feats.new_zeros(feats.shape[0], feats.shape[1], rows, width)
+        out = out.contiguous(memory_format=torch.channels_last) if channels_last else out
         for k in range(side * side):
             dy, dx = divmod(k, side)
             out.addcmul_(weights[k], padded[:, :, dy : dy + rows, dx : dx + width])
