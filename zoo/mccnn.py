@@ -83,29 +83,40 @@ def bilateral_pool(
         for dy in range(side) for dx in range(side)
     ])  # (side^2, B, 1, out_rows, W)
     weights = weights / weights.sum(0)  # the centre weighs 1: the sum is never 0
-    return _WeightedShiftSum.apply(descriptors, weights, radius, pad_rows)
+    if torch.is_grad_enabled() and descriptors.requires_grad:
+        return _WeightedShiftSum.apply(descriptors, weights, radius, pad_rows)
+    return _weighted_shift_sum(descriptors, weights, radius, pad_rows)  # plain ops: an exporter can trace them
+
+
+def _weighted_shift_sum(feats: torch.Tensor, weights: torch.Tensor, radius: int, pad_rows: int) -> torch.Tensor:
+    """``out[:, :, y, x] = sum_k weights[k, :, :, y, x] * feats[:, :, y + dy_k - pad, x + dx_k - r]`` (zero outside).
+
+    ``feats`` ``(B, F, h, W)``, ``weights`` ``(K, B, 1, h', W)`` with ``K = (2r + 1)^2`` -> ``(B, F, h', W)``.
+    """
+    side = 2 * radius + 1
+    rows, width = weights.shape[3], weights.shape[4]
+    padded = F.pad(feats, (radius, radius, pad_rows, pad_rows))
+    # the descriptors' layout (channels-last at inference, NCHW while training: tower_memory_format)
+    channels_last = not feats.is_contiguous() and feats.is_contiguous(memory_format=torch.channels_last)
+    out = feats.new_zeros(feats.shape[0], feats.shape[1], rows, width)
+    out = out.contiguous(memory_format=torch.channels_last) if channels_last else out
+    for k in range(side * side):
+        dy, dx = divmod(k, side)
+        out.addcmul_(weights[k], padded[:, :, dy : dy + rows, dx : dx + width])
+    return out
 
 
 class _WeightedShiftSum(torch.autograd.Function):
-    """``out[:, :, y, x] = sum_k weights[k, :, :, y, x] * feats[:, :, y + dy_k - pad, x + dx_k - r]`` (zero outside).
+    """:func:`_weighted_shift_sum` with its backward by hand rather than through autograd.
 
-    By hand rather than through autograd: the backward of each of the ``(2r + 1)^2`` shifted slices would
-    otherwise build a whole zero-padded gradient of the descriptors; here both passes accumulate in place into
-    one buffer. No gradient for the weights (they come from the image).
+    Autograd's backward of each of the ``(2r + 1)^2`` shifted slices would build a whole zero-padded gradient
+    of the descriptors; here both passes accumulate in place into one buffer. No gradient for the weights
+    (they come from the image).
     """
 
     @staticmethod
     def forward(ctx, feats: torch.Tensor, weights: torch.Tensor, radius: int, pad_rows: int) -> torch.Tensor:
-        side = 2 * radius + 1
-        rows, width = weights.shape[3], weights.shape[4]
-        padded = F.pad(feats, (radius, radius, pad_rows, pad_rows))
-        # the descriptors' layout (channels-last at inference, NCHW while training: tower_memory_format)
-        channels_last = not feats.is_contiguous() and feats.is_contiguous(memory_format=torch.channels_last)
-        out = feats.new_zeros(feats.shape[0], feats.shape[1], rows, width)
-        out = out.contiguous(memory_format=torch.channels_last) if channels_last else out
-        for k in range(side * side):
-            dy, dx = divmod(k, side)
-            out.addcmul_(weights[k], padded[:, :, dy : dy + rows, dx : dx + width])
+        out = _weighted_shift_sum(feats, weights, radius, pad_rows)
         ctx.save_for_backward(weights)
         ctx.radius, ctx.pad_rows, ctx.feats_shape = radius, pad_rows, feats.shape
         return out

@@ -73,3 +73,13 @@ def test_export_command(tmp_path, capsys):
     assert not list(tmp_path.glob("x*"))
     with pytest.raises(ExportError, match="unknown export format"):
         export_metric(zoo.pretrained("mccnn_fst_kitti"), tmp_path / "y", "caffe")
+
+
+def test_torchscript_tower_of_a_pooled_metric_gives_the_same_descriptors(tmp_path, motorcycle):
+    # the pooling is traced as plain ops (no autograd Function under no_grad), at another size than the example
+    left, _ = motorcycle
+    metric = zoo.MCCNNFstSkip(preset="middlebury", pool_radius=1)
+    metric.load_state_dict(zoo.pretrained("mccnn_fst_mb").state_dict())
+    tower = torch.jit.load(str(export_metric(metric.eval(), tmp_path / "pooled", "torchscript")))
+    with torch.no_grad():
+        torch.testing.assert_close(tower(left), metric.embed(left), atol=1e-5, rtol=1e-5)
