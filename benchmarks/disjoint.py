@@ -167,7 +167,7 @@ def table(result: dict) -> str:
         ratios += [("wta_asw", "ad_9x9", "WTA after ASW / AD"), ("wta_asw", "ad_9x9_asw", "/ AD after ASW")]
     for radius in result.get("pool", []):  # disjoint.py --pool
         columns += [f"wta_pool{radius}", f"wta_pool{radius}_edges"]
-        heads += [f"trained WTA, descriptors pooled r{radius}", f"of it: within 5 px of a GT edge"]
+        heads += [f"trained WTA, descriptors pooled r{radius}", "of it: within 5 px of a GT edge"]
         ratios += [(f"wta_pool{radius}", "ad_9x9", f"pooled r{radius} / AD")]
     mean = {c: float(np.mean([r[c] for r in rows.values()])) for c in columns}
     lines = [f"**{result['title']}**", "",
