@@ -29,7 +29,7 @@ from .cli_predict import add_predict_arguments, expand_pretrained, install_predi
 from .comparison import WTAComparison
 from .config_files import resolve_config_args
 from .module import ARCHITECTURE_KEYS, ConfigurationError, NonFiniteError, SSDMModule
-from .parser_errors import OneLineErrorParser
+from .parser_errors import OneLineErrorParser, class_init_error
 from .progress import LineProgress, LinesPerSecond, PrecisionCheck, RunInfo, is_terminal
 from .short_forms import ShortFormError, check_paths, expand_short_forms
 from .strategies import StrategyArgumentError, list_strategies
@@ -317,8 +317,12 @@ def main(args: Sequence[str] | None = None) -> SSDMCLI | None:
         return build_cli(argv)
     except Exception as err:
         user_error = _user_error(err)
-        if user_error is None or os.environ.get("SSDM_DEBUG"):
+        init_error = class_init_error(err) if user_error is None else None
+        if (user_error is None and init_error is None) or os.environ.get("SSDM_DEBUG"):
             raise
+        if init_error is not None:  # an injected class refused one of its arguments
+            print(f"ssdm: error: {init_error}", file=sys.stderr)
+            raise SystemExit(1) from None
         # jsonargparse builds the strategy before the module: its errors get the key they belong to here
         where = "model.strategy: " if isinstance(user_error, StrategyArgumentError) else ""
         print(f"ssdm: error: {where}{_one_line(user_error)}", file=sys.stderr)

@@ -89,6 +89,30 @@ def condense_parser_error(message: str) -> str:
     return f"--{key}: {first}"
 
 
+_GIVEN_CLASS = re.compile(r"Given value: Namespace\(class_path='([\w.]+)'")
+
+
+def class_init_error(error: BaseException | None) -> str | None:
+    """A class's own refusal of a value (``MCCNNFst: pool_radius must be ...``) as one line, or None.
+
+    jsonargparse builds an injected class (``--model.net zoo.MCCNNFst --model.net.skip_layer 9``) after the
+    parse, and reports an error of its ``__init__`` only as one of the reasons of a failed ``Union``
+    (``Expected a <class 'str'>`` being the other): that reason, with the class it belongs to.
+    """
+    seen: set[int] = set()
+    while error is not None and id(error) not in seen:
+        message = str(error)
+        given = _GIVEN_CLASS.search(message)
+        if message.startswith("Does not validate against any of the Union subtypes") and given:
+            reasons = [line.strip()[2:] for line in message.splitlines() if line.strip().startswith("- ")]
+            reasons = [r for r in reasons if not r.startswith("Expected a ")]
+            if reasons:
+                return f"{given.group(1).rpartition('.')[2]}: {reasons[0]}"
+        seen.add(id(error))
+        error = error.__cause__ or error.__context__
+    return None
+
+
 class OneLineErrorParser(LightningArgumentParser):
     """LightningArgumentParser whose errors are one ``ssdm: error:`` line and exit status 2
     (``SSDM_DEBUG=1`` keeps jsonargparse's full report)."""

@@ -147,6 +147,8 @@ BAD_INPUTS = [
     ("strategy-margin-negative", args_case("fit", *SYN, "--strategy", "mil", "--model.strategy.margin", "-1"), 1, ["model.strategy", "margin", "-1"], True),
     ("strategy-unknown-backend", args_case("fit", *SYN, "--strategy", "contrastive_dp", "--model.strategy.backend", "gpu"), 1, ["model.strategy", "'gpu'", "numba"], True),
     ("net-extra-argument", args_case("fit", *SYN, "--model.net", "MCCNNFst", "--model.net.window", "5"), 2, ["--model.net.window", "not an argument of MCCNNFst", "valid: preset, features, num_layers"], True),
+    ("net-argument-refused", args_case("fit", *SYN, "--model.net", "MCCNNFst", "--model.net.pool_radius", "-1"), 1, ["MCCNNFst: pool_radius must be an int >= 0", "got -1"], True),
+    ("net-skip-layer-refused", args_case("test", *SYN, "--model.net", "zoo.MCCNNFstSkip", "--model.net.skip_layer", "9"), 1, ["MCCNNFstSkip: skip_layer must be an int in [1, 3]", "got 9"], True),
     ("net-preset-other-than-model", args_case("fit", *SYN, "--model.net", "MCCNNFst", "--model.net.preset", "middlebury"), 1, ["preset 'middlebury'", "model.preset is 'kitti'", "--model.preset middlebury"], True),
     ("negative-lr", args_case("fit", *SYN, "--model.lr", "-0.1"), 1, ["model.lr", "-0.1"], True),
     ("zero-lr", args_case("fit", *SYN, "--model.lr", "0"), 1, ["model.lr", "got 0"], True),
