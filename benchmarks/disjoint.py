@@ -17,7 +17,8 @@ weights (:func:`ssdm_lightning.pipeline.adaptive_support`, the pipeline's defaul
 distance 17.5), which do not straddle depth edges the way a fixed window does, and the pipeline run on the
 trained metric's aggregated volume. ``--pool R [R ...]`` adds the trained metric's WTA with its descriptors
 pooled over a ``(2R + 1)^2`` window with colour-likeness weights in their own image (``zoo.bilateral_pool``,
-an MC-CNN fst's ``pool_radius``: the same weights, no training), and its part within 5 px of a GT edge. Writes ``disjoint.json`` and ``disjoint.md`` into ``--out`` (a new folder).
+an MC-CNN fst's ``pool_radius``: the same weights, no training), and its part within 5 px of a GT edge.
+Writes ``disjoint.json`` and ``disjoint.md`` into ``--out`` (a new folder).
 """
 
 from __future__ import annotations
@@ -54,6 +55,14 @@ def load_metric(weights: str):
     if weights.startswith("pretrained:"):
         return zoo.pretrained(weights.split(":", 1)[1]).eval()
     return metric_from_checkpoint(weights)
+
+
+def add_experiment_arguments(parser: argparse.ArgumentParser) -> None:
+    """``--config``, ``--weights`` and ``--data-root``: what :func:`experiment_datamodule` and
+    :func:`load_metric` read."""
+    parser.add_argument("--config", required=True)
+    parser.add_argument("--weights", required=True, help="an ssdm fit checkpoint or pretrained:NAME")
+    parser.add_argument("--data-root", default=os.environ.get("SSDM_DATA_ROOT"))
 
 
 def experiment_datamodule(config: str, data_root: str | None, script: str, stages: tuple[str, ...]):
@@ -187,9 +196,7 @@ def table(result: dict) -> str:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--config", required=True)
-    parser.add_argument("--weights", required=True, help="an ssdm fit checkpoint or pretrained:NAME")
-    parser.add_argument("--data-root", default=os.environ.get("SSDM_DATA_ROOT"))
+    add_experiment_arguments(parser)
     parser.add_argument("--title", default=None)
     parser.add_argument("--out", type=Path, default=Path("runs/disjoint"))
     parser.add_argument("--asw", action="store_true",

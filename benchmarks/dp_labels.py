@@ -18,7 +18,6 @@ and ``dp_labels.md`` into a new folder of ``--out``.
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 from pathlib import Path
 
@@ -26,7 +25,7 @@ import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from disjoint import experiment_datamodule, load_metric, pair_inputs, write_result  # noqa: E402
+from disjoint import add_experiment_arguments, experiment_datamodule, load_metric, pair_inputs, write_result  # noqa: E402
 
 
 def label_rows(metric, pair, edge_radius: int, edge_jump: int) -> dict:
@@ -89,9 +88,7 @@ def table(result: dict) -> str:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--config", required=True)
-    parser.add_argument("--weights", required=True, help="an ssdm fit checkpoint or pretrained:NAME")
-    parser.add_argument("--data-root", default=os.environ.get("SSDM_DATA_ROOT"))
+    add_experiment_arguments(parser)
     parser.add_argument("--edge-radius", type=int, default=5)
     parser.add_argument("--edge-jump", type=int, default=2)
     parser.add_argument("--out", type=Path, default=Path("runs/dp_labels"))

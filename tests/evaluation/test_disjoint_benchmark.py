@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import importlib.util
 from pathlib import Path
 
 import pytest
@@ -14,11 +13,8 @@ SCRIPT = Path(__file__).resolve().parents[2] / "benchmarks" / "disjoint.py"
 
 
 @pytest.fixture(scope="module")
-def disjoint():
-    spec = importlib.util.spec_from_file_location("disjoint", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+def disjoint(load_script):
+    return load_script(SCRIPT)
 
 
 def test_pooled_metric_keeps_the_weights_and_pools_the_descriptors(disjoint):

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import importlib.util
 from pathlib import Path
 
 import pytest
@@ -14,11 +13,8 @@ SCRIPT = Path(__file__).resolve().parents[2] / "benchmarks" / "dp_labels.py"
 
 
 @pytest.fixture(scope="module")
-def dp_labels():
-    spec = importlib.util.spec_from_file_location("dp_labels", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+def dp_labels(load_script):
+    return load_script(SCRIPT)
 
 
 def test_label_rows_on_a_generated_pair(dp_labels):
