@@ -29,7 +29,7 @@ from .cli_predict import add_predict_arguments, expand_pretrained, install_predi
 from .comparison import WTAComparison
 from .config_files import resolve_config_args
 from .module import ARCHITECTURE_KEYS, ConfigurationError, NonFiniteError, SSDMModule
-from .parser_errors import OneLineErrorParser, class_init_error
+from .parser_errors import OneLineErrorParser, class_init_error, error_chain
 from .progress import LineProgress, LinesPerSecond, PrecisionCheck, RunInfo, is_terminal
 from .short_forms import ShortFormError, check_paths, expand_short_forms
 from .strategies import StrategyArgumentError, list_strategies
@@ -332,13 +332,7 @@ def main(args: Sequence[str] | None = None) -> SSDMCLI | None:
 def _user_error(error: BaseException | None) -> BaseException | None:
     """The user error behind ``error``: itself, or the one it was raised from (jsonargparse re-raises an
     error of a class's ``__init__`` inside its own "Does not validate against any of the Union subtypes")."""
-    seen: set[int] = set()
-    while error is not None and id(error) not in seen:
-        if isinstance(error, USER_ERRORS):
-            return error
-        seen.add(id(error))
-        error = error.__cause__ or error.__context__
-    return None
+    return next((link for link in error_chain(error) if isinstance(link, USER_ERRORS)), None)
 
 
 def _one_line(error: BaseException) -> str:

@@ -11,6 +11,7 @@ import importlib
 import os
 import re
 import sys
+from collections.abc import Iterator
 
 from jsonargparse import ArgumentParser
 from lightning.pytorch.cli import LightningArgumentParser
@@ -92,6 +93,15 @@ def condense_parser_error(message: str) -> str:
 _GIVEN_CLASS = re.compile(r"Given value: Namespace\(class_path='([\w.]+)'")
 
 
+def error_chain(error: BaseException | None) -> Iterator[BaseException]:
+    """``error`` and the errors it was raised from or during (``__cause__``, else ``__context__``), once each."""
+    seen: set[int] = set()
+    while error is not None and id(error) not in seen:
+        yield error
+        seen.add(id(error))
+        error = error.__cause__ or error.__context__
+
+
 def class_init_error(error: BaseException | None) -> str | None:
     """A class's own refusal of a value (``MCCNNFst: pool_radius must be ...``) as one line, or None.
 
@@ -99,17 +109,14 @@ def class_init_error(error: BaseException | None) -> str | None:
     parse, and reports an error of its ``__init__`` only as one of the reasons of a failed ``Union``
     (``Expected a <class 'str'>`` being the other): that reason, with the class it belongs to.
     """
-    seen: set[int] = set()
-    while error is not None and id(error) not in seen:
-        message = str(error)
+    for link in error_chain(error):
+        message = str(link)
         given = _GIVEN_CLASS.search(message)
         if message.startswith("Does not validate against any of the Union subtypes") and given:
             reasons = [line.strip()[2:] for line in message.splitlines() if line.strip().startswith("- ")]
             reasons = [r for r in reasons if not r.startswith("Expected a ")]
             if reasons:
                 return f"{given.group(1).rpartition('.')[2]}: {reasons[0]}"
-        seen.add(id(error))
-        error = error.__cause__ or error.__context__
     return None
 
 
