@@ -28,6 +28,7 @@ from .checkpoint import CheckpointError, SSDMCheckpoint, load_checkpoint
 from .cli_predict import add_predict_arguments, expand_pretrained, install_predict_writer
 from .comparison import WTAComparison
 from .config_files import resolve_config_args
+from .hardware import retain_freed_memory
 from .module import ARCHITECTURE_KEYS, ConfigurationError, NonFiniteError, SSDMModule
 from .parser_errors import OneLineErrorParser, class_init_error, error_chain
 from .progress import LineProgress, LinesPerSecond, PrecisionCheck, RunInfo, is_terminal
@@ -271,6 +272,7 @@ USER_ERRORS = (
 
 def build_cli(argv: Sequence[str], run: bool = True) -> SSDMCLI:
     """The CLI on already translated arguments (``run=False`` instantiates without running a subcommand)."""
+    retain_freed_memory()  # every subcommand allocates the same large tensors again and again
     return SSDMCLI(
         SSDMModule,
         StereoDataModule,

@@ -4,10 +4,15 @@ bf16 autocast is several times faster than float32 on CPUs with native bf16 unit
 AVX512-BF16, read from ``/proc/cpuinfo``'s flags) and on recent GPUs; elsewhere the CPU emulates it and
 runs many times slower (about 40x on an AVX2 EPYC). :func:`bf16_warning` is the one line ``ssdm`` prints
 for that case.
+
+:func:`retain_freed_memory` keeps glibc from handing large freed blocks back to the kernel: a training step
+allocates and frees the same few hundred MB every step, and fresh pages cost a page fault each.
 """
 
 from __future__ import annotations
 
+import ctypes
+import ctypes.util
 import functools
 import platform
 import time
@@ -16,7 +21,7 @@ from pathlib import Path
 import torch
 
 __all__ = ["cpu_model", "cpu_flags", "cpu_has_native_bf16", "cpu_description", "matmul_rate", "bf16_warning",
-           "BF16_FLAGS"]
+           "retain_freed_memory", "BF16_FLAGS"]
 
 # CPU flags (Linux /proc/cpuinfo names) of native bf16 arithmetic
 BF16_FLAGS = ("amx_bf16", "avx512_bf16")
@@ -93,3 +98,28 @@ def bf16_warning(precision: str | int | None, accelerator: str) -> str | None:
         f"[ssdm] warning: --trainer.precision {precision} on a CPU without native bf16 ({cpu_model()}: none of "
         f"{', '.join(BF16_FLAGS)} in its flags) runs many times slower than float32; use --trainer.precision 32"
     )
+
+
+# glibc's mallopt parameters (malloc.h)
+_M_TRIM_THRESHOLD, _M_MMAP_MAX = -1, -4
+
+
+@functools.lru_cache(maxsize=1)
+def retain_freed_memory(trim_threshold: int = 1 << 30) -> bool:
+    """Keep freed memory in this process for its next allocations (glibc only); True where it took effect.
+
+    By default glibc serves every block over 32 MB with its own ``mmap`` and unmaps it on free, so each
+    training step's large tensors (cost volumes, the tower's activations and their gradients) come back as
+    fresh pages, each zeroed by the kernel on first touch. With ``mmap`` off for malloc (``M_MMAP_MAX`` 0)
+    and the heap trimmed only past ``trim_threshold`` bytes free, the next step reuses the same pages.
+    Measured with ``benchmarks/bench_train.py`` (AMD EPYC, 2 cores, float32, Middlebury preset, k = 4,
+    2026-12-19): a step 1.67 -> 1.41 s. The price: a process's resident memory stays near its peak after a
+    large allocation is freed. A no-op (False) on other C libraries (macOS, Windows, musl).
+    """
+    if platform.system() != "Linux" or platform.libc_ver()[0] != "glibc":
+        return False
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+        return bool(libc.mallopt(_M_MMAP_MAX, 0)) and bool(libc.mallopt(_M_TRIM_THRESHOLD, int(trim_threshold)))
+    except (OSError, AttributeError):
+        return False

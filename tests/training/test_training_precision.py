@@ -2,6 +2,11 @@
 
 from __future__ import annotations
 
+import platform
+import subprocess
+import sys
+from pathlib import Path
+
 import lightning as L
 import pytest
 import torch
@@ -78,3 +83,29 @@ def test_bf16_warning_only_on_a_cpu_without_native_bf16(monkeypatch):
     assert bf16_warning("bf16-mixed", "cpu") is None
     assert cpu_has_native_bf16({"avx512_bf16"}) and not cpu_has_native_bf16({"avx2"})
     assert cpu_has_native_bf16(set()) is None  # flags unknown: no warning, no claim
+
+
+RSS_AFTER_FREE = """
+import sys, torch
+from ssdm_lightning.hardware import retain_freed_memory
+def rss_mb():
+    with open("/proc/self/statm") as f:
+        return int(f.read().split()[1]) * 4096 / 2**20
+took = retain_freed_memory() if sys.argv[1] == "retain" else False
+before = rss_mb()
+block = torch.ones(300 * 2**18)  # 300 MB, touched
+del block
+print(took, round(rss_mb() - before))
+"""
+
+
+@pytest.mark.skipif(not Path("/proc/self/statm").exists() or platform.libc_ver()[0] != "glibc", reason="glibc on Linux only")
+def test_retain_freed_memory_keeps_a_freed_block_for_the_next_step():
+    # in a fresh process each (the setting is the process's): without it glibc unmaps the block on free
+    kept = {}
+    for mode in ("default", "retain"):
+        out = subprocess.run([sys.executable, "-c", RSS_AFTER_FREE, mode], capture_output=True, text=True, check=True)
+        took, grown = out.stdout.split()
+        kept[mode] = (took, int(grown))
+    assert kept["default"][0] == "False" and kept["default"][1] < 50, kept
+    assert kept["retain"][0] == "True" and kept["retain"][1] > 250, kept
