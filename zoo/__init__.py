@@ -10,7 +10,7 @@ import torch
 from .base import StereoMetric
 from .embedding import L2Embedding, SiameseUnshared
 from .handcrafted import AbsoluteDifference, Census
-from .mccnn import MCCNNAcrt, MCCNNFst, MCCNNFstSkip, bilateral_pool
+from .mccnn import MCCNNAcrt, MCCNNFst, MCCNNFstSkip, bilateral_pool, guide_weights, guided_conv2d
 from .pretrained import PRETRAINED, list_pretrained, model_card, pretrained
 from .registry import build_from_config, object_config, registered_name
 from .similarity import band_similarity, band_to_dense
@@ -27,6 +27,8 @@ __all__ = [
     "band_similarity",
     "band_to_dense",
     "bilateral_pool",
+    "guide_weights",
+    "guided_conv2d",
     "get_model",
     "list_models",
     "build_metric",

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import warnings
 
 import torch
 import torch.nn.functional as F
@@ -13,7 +14,7 @@ from .base import StereoMetric
 from .similarity import band_dot_into, band_dtype, band_similarity, check_max_disparity, pair_similarity
 
 __all__ = [
-    "l2_normalize", "bilateral_pool", "tower_memory_format", "ConvTower", "MCCNNFst", "MCCNNFstSkip", "MCCNNAcrt", "PRESETS", "ACRT_PRESETS", "check_preset",
+    "l2_normalize", "bilateral_pool", "guide_weights", "guided_conv2d", "tower_memory_format", "ConvTower", "MCCNNFst", "MCCNNFstSkip", "MCCNNAcrt", "PRESETS", "ACRT_PRESETS", "check_preset",
 ]
 
 # Conv layers per preset, from the MC-CNN paper (fst: KITTI 4 conv layers -> 9x9, Middlebury 5 -> 11x11).
@@ -136,6 +137,151 @@ class _WeightedShiftSum(torch.autograd.Function):
         return grad[:, :, pad_rows : pad_rows + height, radius : radius + feat_width], None, None, None
 
 
+def guide_weights(guide: torch.Tensor, gamma: float, kernel_size: int = 3, pad_height: bool = True) -> torch.Tensor:
+    """Normalised colour-likeness weights of each tap of a ``k x k`` convolution, from a guide image.
+
+    Tap ``q`` of the window around ``p`` weighs ``exp(-|I(p) - I(q)| / gamma)`` (with several channels the mean
+    absolute difference over them), scaled so that a window's ``k^2`` weights sum to ``k^2``: in a region of
+    one colour every weight is 1 and the convolution is the plain one. A tap outside the image weighs 1 (its
+    input is the zero padding, as in the plain convolution).
+
+    Args:
+        guide: ``(B, C, H, W)``, MC-CNN-normalised (``gamma`` is in those units).
+        pad_height: True: one weight set per pixel ``(B, k^2, H, W)``; False: only for the rows whose window
+            lies inside the image ``(B, k^2, H - k + 1, W)``.
+
+    Returns:
+        ``(B, k^2, H', W)``: tap ``dy * k + dx`` (the order of ``F.unfold``'s kernel positions).
+    """
+    half = kernel_size // 2
+    pad_rows = half if pad_height else 0
+    rows = guide.shape[2] - 2 * (half - pad_rows)
+    width = guide.shape[3]
+    padded = F.pad(guide, (half, half, pad_rows, pad_rows), value=float("nan"))
+    centre = padded[:, :, half : half + rows, half : half + width]
+    taps = torch.cat([
+        (padded[:, :, dy : dy + rows, dx : dx + width] - centre).abs().mean(1, keepdim=True)
+        for dy in range(kernel_size) for dx in range(kernel_size)
+    ], dim=1)
+    weights = torch.nan_to_num(torch.exp(taps / -gamma), nan=1.0)  # outside the image: 1
+    return weights * (kernel_size * kernel_size / weights.sum(1, keepdim=True))
+
+
+def guided_conv2d(
+    x: torch.Tensor, weights: torch.Tensor, conv_weight: torch.Tensor, bias: torch.Tensor | None, padding: tuple[int, int]
+) -> torch.Tensor:
+    """A pixel-adaptive convolution (Su et al. 2019): each tap's input times its weight at the output pixel.
+
+    ``out[:, :, p] = bias + sum_o conv_weight[:, :, o] . x[:, :, p + o] * weights[:, o, p]`` (zero padding).
+
+    Computed as one ``(k^2 F, C)`` matrix product per image, ``Y_o = conv_weight[:, :, o] . x``, then the sum of
+    the ``k^2`` shifted ``Y_o`` times their weights: the products cost what the plain convolution's do. With
+    gradients on, a hand-written backward (:class:`_GuidedConv`) does the same in reverse, without autograd's
+    zero-padded gradient per tap.
+
+    Args:
+        x: ``(B, C, H, W)``.
+        weights: ``(B, k^2, H', W')`` from :func:`guide_weights`, at the output's pixels.
+        conv_weight: ``(F, C, k, k)``.
+        padding: zero padding ``(rows, columns)``: ``H' = H + 2 rows - k + 1``, likewise ``W'``.
+
+    Returns:
+        ``(B, F, H', W')``, contiguous.
+    """
+    if torch.is_grad_enabled() and (x.requires_grad or conv_weight.requires_grad):
+        out = _GuidedConv.apply(x, weights, conv_weight, padding)
+    elif torch.jit.is_tracing():
+        out = _guided_conv_traceable(x, weights, conv_weight, padding)
+    else:
+        out = _guided_conv(x, weights, conv_weight, padding)
+    return out if bias is None else out + bias[:, None, None]
+
+
+def _stacked_taps(conv_weight: torch.Tensor) -> torch.Tensor:
+    """``(F, C, k, k)`` -> ``(k^2 F, C, 1, 1)``: the taps' weights as one 1x1 convolution, tap-major."""
+    out_channels, channels, k, _ = conv_weight.shape
+    return conv_weight.permute(2, 3, 0, 1).reshape(k * k * out_channels, channels, 1, 1)
+
+
+def _tap_regions(k: int, padding: tuple[int, int], size: tuple[int, int], out_size: tuple[int, int]):
+    """Per tap ``(dy, dx)``: the output slices whose input pixel ``p + o`` lies inside ``x`` and those input
+    slices (zero padding contributes nothing, so the rest is skipped)."""
+    regions = []
+    for tap in range(k * k):
+        dy, dx = divmod(tap, k)
+        spans = []
+        for offset, pad, length, out_length in ((dy, padding[0], size[0], out_size[0]), (dx, padding[1], size[1], out_size[1])):
+            shift = offset - pad  # input index = output index + shift
+            lo, hi = max(0, -shift), min(out_length, length - shift)
+            spans.append((slice(lo, hi), slice(lo + shift, hi + shift)))
+        regions.append((tap, (spans[0][0], spans[1][0]), (spans[0][1], spans[1][1])))
+    return regions
+
+
+def _guided_conv_traceable(x: torch.Tensor, weights: torch.Tensor, conv_weight: torch.Tensor, padding: tuple[int, int]) -> torch.Tensor:
+    """:func:`_guided_conv` through a zero-padded copy of the products, so that every slice follows the traced
+    image size (the other one's bounds are Python ints, which a trace would freeze at the example's size)."""
+    with warnings.catch_warnings():  # the kernel's side is the weights' and never changes: a constant is right
+        warnings.simplefilter("ignore", torch.jit.TracerWarning)
+        k = int(conv_weight.shape[2])
+    batch, rows, width = weights.shape[0], weights.shape[2], weights.shape[3]
+    products = F.conv2d(x, _stacked_taps(conv_weight))
+    products = F.pad(products, (padding[1], padding[1], padding[0], padding[0]))
+    products = products.view(batch, k * k, conv_weight.shape[0], products.shape[2], products.shape[3])
+    out = products[:, 0, :, :rows, :width] * weights[:, :1]
+    for tap in range(1, k * k):
+        dy, dx = divmod(tap, k)
+        out = out + products[:, tap, :, dy : dy + rows, dx : dx + width] * weights[:, tap : tap + 1]
+    return out
+
+
+def _guided_conv(x: torch.Tensor, weights: torch.Tensor, conv_weight: torch.Tensor, padding: tuple[int, int]) -> torch.Tensor:
+    k, out_channels = conv_weight.shape[2], conv_weight.shape[0]
+    batch, _, rows, width = weights.shape
+    products = F.conv2d(x, _stacked_taps(conv_weight)).view(batch, k * k, out_channels, x.shape[2], x.shape[3])
+    regions = _tap_regions(k, padding, (x.shape[2], x.shape[3]), (rows, width))
+    centre = k * k // 2 if padding[0] == padding[1] == k // 2 else None
+    if centre is None:
+        out = products.new_zeros(batch, out_channels, rows, width)
+    else:  # the centre tap covers every output pixel: it starts the sum, no zero fill
+        _, (oy, ox), (iy, ix) = regions[centre]
+        out = products[:, centre, :, iy, ix] * weights[:, centre : centre + 1]
+    for tap, (oy, ox), (iy, ix) in regions:
+        if tap != centre:
+            out[:, :, oy, ox].addcmul_(weights[:, tap : tap + 1, oy, ox], products[:, tap, :, iy, ix])
+    return out
+
+
+class _GuidedConv(torch.autograd.Function):
+    """:func:`_guided_conv` with its backward by hand: the output's gradient times each tap's weights, shifted
+    back into one buffer, then the 1x1 convolution's backward gives the input's and the weights' gradients.
+    No gradient for the tap weights (they come from the image)."""
+
+    @staticmethod
+    def forward(ctx, x, weights, conv_weight, padding):
+        ctx.save_for_backward(x, weights, conv_weight)
+        ctx.padding = padding
+        return _guided_conv(x, weights, conv_weight, padding)
+
+    @staticmethod
+    def backward(ctx, grad_out):
+        x, weights, conv_weight = ctx.saved_tensors
+        out_channels, channels, k, _ = conv_weight.shape
+        batch, _, height, width = x.shape
+        grad_products = grad_out.new_zeros(batch, k * k, out_channels, height, width)
+        for tap, (oy, ox), (iy, ix) in _tap_regions(k, ctx.padding, (height, width), tuple(weights.shape[2:])):
+            torch.mul(weights[:, tap : tap + 1, oy, ox], grad_out[:, :, oy, ox], out=grad_products[:, tap, :, iy, ix])
+        stacked = _stacked_taps(conv_weight)
+        grad_x, grad_stacked, _ = torch.ops.aten.convolution_backward(
+            grad_products.view(batch, k * k * out_channels, height, width), x, stacked, None,
+            [1, 1], [0, 0], [1, 1], False, [0, 0], 1, [ctx.needs_input_grad[0], ctx.needs_input_grad[2], False],
+        )
+        grad_w = None
+        if grad_stacked is not None:
+            grad_w = grad_stacked.view(k, k, out_channels, channels).permute(2, 3, 0, 1)
+        return grad_x, None, grad_w, None
+
+
 def tower_memory_format(weight: torch.Tensor) -> torch.memory_format:
     """Layout of a tower's activations: NCHW while autograd records a float32 tower, else channels-last.
 
@@ -165,10 +311,14 @@ class ConvTower(nn.Module):
         kernel_size: odd kernel side.
         final_relu: ReLU after the last conv too (MC-CNN acrt); fst leaves it out so descriptors can be
             negative before normalisation.
+        guide_gamma: 0 (plain convolutions), or every convolution is pixel-adaptive (:func:`guided_conv2d`),
+            its taps weighted by their colour likeness to the centre in the input image, on this scale: a
+            pixel's activations then come mostly from its own side of a colour edge, layer after layer.
     """
 
     def __init__(
-        self, in_channels: int, num_layers: int, features: int, kernel_size: int = 3, final_relu: bool = False
+        self, in_channels: int, num_layers: int, features: int, kernel_size: int = 3, final_relu: bool = False,
+        guide_gamma: float = 0.0,
     ) -> None:
         super().__init__()
         if num_layers < 1:
@@ -178,6 +328,7 @@ class ConvTower(nn.Module):
         self.kernel_size = kernel_size
         self.final_relu = final_relu
         self.features = features
+        self.guide_gamma = guide_gamma
         self.convs = nn.ModuleList(
             nn.Conv2d(in_channels if k == 0 else features, features, kernel_size) for k in range(num_layers)
         )
@@ -207,9 +358,16 @@ class ConvTower(nn.Module):
         x = image.contiguous(memory_format=layout)
         last = len(self.convs) - 1
         tapped = None
+        guide = guide_weights(image, self.guide_gamma, self.kernel_size, pad_height) if self.guide_gamma else None
         for k, conv in enumerate(self.convs):
-            # a 1-channel input is ambiguous about its layout and conv2d may answer the other one: insist
-            x = F.conv2d(x, conv.weight, conv.bias, padding=padding).contiguous(memory_format=layout)
+            if guide is None:
+                # a 1-channel input is ambiguous about its layout and conv2d may answer the other one: insist
+                x = F.conv2d(x, conv.weight, conv.bias, padding=padding)
+            else:
+                # without height padding conv k's output rows are the image's rows k + 1 .. H - k - 2
+                rows = guide if pad_height else guide[:, :, k : guide.shape[2] - k]
+                x = guided_conv2d(x, rows.to(x.dtype), conv.weight, conv.bias, padding)
+            x = x.contiguous(memory_format=layout)
             if k < last or self.final_relu:
                 # in place: conv2d's backward needs its input, not its output, so autograd allows it (the
                 # tapped map is never written again: the next ReLU works on the next conv's output)
@@ -260,6 +418,10 @@ class MCCNNFst(TowerMetric):
             and normalised again: a wider support that stops at colour edges, inside each tower, so the
             metric stays a cosine of per-image descriptors. The receptive field grows by ``2 pool_radius``.
         pool_gamma_color, pool_gamma_distance: the weights' colour and distance scales (> 0).
+        guide_gamma: 0 (MC-CNN's plain convolutions), or the colour scale of pixel-adaptive convolutions
+            in the tower (:class:`ConvTower`'s ``guide_gamma``): each 3x3 tap weighted by its colour
+            likeness to the centre, so near a depth edge that is also a colour edge the descriptor is made
+            mostly of its own surface, from the first layer on. No weights: the shipped ones run with it.
     """
 
     band_metric = "dot"
@@ -278,6 +440,7 @@ class MCCNNFst(TowerMetric):
         pool_radius: int = 0,
         pool_gamma_color: float = 0.2,
         pool_gamma_distance: float = 17.5,
+        guide_gamma: float = 0.0,
     ) -> None:
         super().__init__(preset, features, num_layers, in_channels)
         low = self.min_skip_layer
@@ -291,6 +454,10 @@ class MCCNNFst(TowerMetric):
         for name, value in (("pool_gamma_color", pool_gamma_color), ("pool_gamma_distance", pool_gamma_distance)):
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
                 raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
+        if isinstance(guide_gamma, bool) or not isinstance(guide_gamma, (int, float)) or not math.isfinite(guide_gamma) or guide_gamma < 0:
+            raise ValueError(f"guide_gamma must be a finite number >= 0 (0: plain convolutions), got {guide_gamma!r}")
+        self.guide_gamma = guide_gamma
+        self.tower.guide_gamma = float(guide_gamma)
         self.skip_layer, self.skip_features = skip_layer, skip_features
         self.pool_radius, self.pool_gamma_color, self.pool_gamma_distance = pool_radius, pool_gamma_color, pool_gamma_distance
         self.receptive_field = self.tower.receptive_field + 2 * pool_radius
@@ -345,10 +512,11 @@ class MCCNNFstSkip(MCCNNFst):
         pool_radius: int = 0,
         pool_gamma_color: float = 0.2,
         pool_gamma_distance: float = 17.5,
+        guide_gamma: float = 0.0,
     ) -> None:
         super().__init__(
             preset, features, num_layers, in_channels, skip_layer, skip_features,
-            pool_radius, pool_gamma_color, pool_gamma_distance,
+            pool_radius, pool_gamma_color, pool_gamma_distance, guide_gamma,
         )
 
 

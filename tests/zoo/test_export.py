@@ -83,3 +83,13 @@ def test_torchscript_tower_of_a_pooled_metric_gives_the_same_descriptors(tmp_pat
     tower = torch.jit.load(str(export_metric(metric.eval(), tmp_path / "pooled", "torchscript")))
     with torch.no_grad():
         torch.testing.assert_close(tower(left), metric.embed(left), atol=1e-5, rtol=1e-5)
+
+
+def test_torchscript_tower_of_a_guided_metric_gives_the_same_descriptors(tmp_path, motorcycle):
+    # guided convolutions traced as plain ops, run at another size than the example
+    left, _ = motorcycle
+    metric = zoo.MCCNNFstSkip(preset="middlebury", guide_gamma=0.5)
+    metric.load_state_dict(zoo.pretrained("mccnn_fst_mb").state_dict())
+    tower = torch.jit.load(str(export_metric(metric.eval(), tmp_path / "guided", "torchscript")))
+    with torch.no_grad():
+        torch.testing.assert_close(tower(left), metric.embed(left), atol=1e-5, rtol=1e-5)

@@ -428,3 +428,92 @@ def test_pool_settings_round_trip_and_their_bad_values_are_refused() -> None:
             zoo.MCCNNFst(pool_radius=1, pool_gamma_color=bad)
     with pytest.raises(ValueError, match="pool_gamma_distance must be a finite number > 0"):
         zoo.MCCNNFst(pool_radius=1, pool_gamma_distance=0)
+
+
+def guided_conv_loop(x: torch.Tensor, guide: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor, gamma: float, pad_rows: int) -> torch.Tensor:
+    """Pixel by pixel: each 3x3 tap's input times exp(-|dI| / gamma), the window's weights scaled to sum to 9
+    (a tap outside the image weighs 1 and its input is 0): the reference for ``guided_conv2d``."""
+    _, _, height, width = x.shape
+    rows = height + 2 * pad_rows - 2
+    out = torch.zeros(1, weight.shape[0], rows, width, dtype=x.dtype)
+    for y in range(rows):
+        for col in range(width):
+            cy = y + 1 - pad_rows  # the window's centre row in the input
+            taps, values = [], []
+            for dy in (-1, 0, 1):
+                for dx in (-1, 0, 1):
+                    qy, qx = cy + dy, col + dx
+                    inside = 0 <= qy < height and 0 <= qx < width
+                    diff = float((guide[0, :, qy, qx] - guide[0, :, cy, col]).abs().mean()) if inside else None
+                    taps.append(1.0 if diff is None else math.exp(-diff / gamma))
+                    values.append(x[0, :, qy, qx] if inside else torch.zeros(x.shape[1], dtype=x.dtype))
+            scale = 9.0 / sum(taps)
+            for t, (w, v) in enumerate(zip(taps, values)):
+                out[0, :, y, col] += weight[:, :, t // 3, t % 3] @ v * (w * scale)
+            out[0, :, y, col] += bias
+    return out
+
+
+@pytest.mark.parametrize("channels, pad_height", [(1, True), (3, True), (1, False)])
+def test_guided_conv_matches_a_pixel_loop_and_its_backward_is_the_gradient(channels: int, pad_height: bool) -> None:
+    gen = torch.Generator().manual_seed(4)
+    x = torch.randn(1, 2, 6, 7, generator=gen, dtype=torch.float64, requires_grad=True)
+    guide = torch.randn(1, channels, 6, 7, generator=gen, dtype=torch.float64)
+    weight = torch.randn(3, 2, 3, 3, generator=gen, dtype=torch.float64, requires_grad=True)
+    bias = torch.randn(3, generator=gen, dtype=torch.float64, requires_grad=True)
+    taps = zoo.guide_weights(guide, 0.7, pad_height=pad_height)
+    padding = (1, 1) if pad_height else (0, 1)
+    out = zoo.guided_conv2d(x, taps, weight, bias, padding)
+    torch.testing.assert_close(out, guided_conv_loop(x.detach(), guide, weight.detach(), bias.detach(), 0.7, padding[0]))
+    with torch.no_grad():  # the plain ops (what an exporter traces) give the same values
+        torch.testing.assert_close(zoo.guided_conv2d(x, taps, weight, bias, padding), out)
+    assert torch.autograd.gradcheck(lambda x, w, b: zoo.guided_conv2d(x, taps, w, b, padding), (x, weight, bias))
+
+
+def test_guided_tower_is_the_plain_one_on_one_colour_and_keeps_strips_chunks_and_gradients(device: torch.device) -> None:
+    torch.manual_seed(0)
+    model = zoo.MCCNNFstSkip(preset="kitti", features=8, guide_gamma=0.5).to(device, torch.float64)
+    plain = zoo.MCCNNFstSkip(preset="kitti", features=8).to(device, torch.float64)
+    plain.load_state_dict(model.state_dict())  # no weights of its own
+    assert model.receptive_field == plain.receptive_field == 9
+    flat = torch.ones(1, 1, 12, 20, dtype=torch.float64, device=device)
+    with torch.no_grad():
+        torch.testing.assert_close(model.embed(flat), plain.embed(flat))  # every tap weighs 1
+    left, right = images(device, height=HEIGHT + 8)
+    with torch.no_grad():
+        feats = model.embed(left)
+        assert (feats - plain.embed(left)).abs().max() > 1e-3
+        model.row_chunk = 5  # whole images embedded in chunks with their halo: the same rows
+        torch.testing.assert_close(model.embed(left), feats)
+    half = model.receptive_field // 2
+    torch.testing.assert_close(model.embed_lines(left[:, :, 10 - half : 10 + half + 1]).detach(), feats[:, :, 10])
+    band = model.line_similarity(left[:, :, :9], right[:, :, :9], DISP)
+    band[torch.isfinite(band)].sum().backward()
+    for pname, p in model.named_parameters():
+        assert p.grad is not None and p.grad.abs().sum() > 0, pname
+
+
+def test_guided_tower_keeps_a_descriptor_on_its_own_side_of_a_colour_edge() -> None:
+    # the content beyond a strong colour edge moves the descriptors next to it far less than in the plain tower
+    torch.manual_seed(1)
+    model = zoo.MCCNNFst(preset="kitti", features=8, guide_gamma=0.2).double().eval()
+    plain = zoo.MCCNNFst(preset="kitti", features=8).double().eval()
+    plain.load_state_dict(model.state_dict())
+    image = torch.randn(1, 1, 10, 16, dtype=torch.float64) * 0.05
+    image[..., 8:] += 3.0
+    other = image.clone()
+    other[..., 8:] += torch.randn(1, 1, 10, 8, dtype=torch.float64) * 0.05  # other texture, same colour beyond x 8
+    with torch.no_grad():
+        moved = {name: (net.embed(other) - net.embed(image))[..., 5:8].abs().max().item() for name, net in
+                 (("guided", model), ("plain", plain))}
+    assert moved["guided"] < 0.02 * moved["plain"], moved
+
+
+def test_guide_gamma_round_trips_and_its_bad_values_are_refused() -> None:
+    guided = zoo.MCCNNFstSkip(preset="middlebury", guide_gamma=0.5)
+    rebuilt = zoo.build_metric(zoo.metric_spec(guided))
+    assert (type(rebuilt), rebuilt.guide_gamma, rebuilt.tower.guide_gamma) == (zoo.MCCNNFstSkip, 0.5, 0.5)
+    assert zoo.metric_spec(zoo.MCCNNFst(preset="middlebury", guide_gamma=0)) == "mccnn_fst"
+    for bad in (-0.1, float("nan"), float("inf"), True, "0.5"):
+        with pytest.raises(ValueError, match="guide_gamma must be a finite number >= 0"):
+            zoo.MCCNNFst(guide_gamma=bad)
