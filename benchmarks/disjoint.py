@@ -17,7 +17,9 @@ weights (:func:`ssdm_lightning.pipeline.adaptive_support`, the pipeline's defaul
 distance 17.5), which do not straddle depth edges the way a fixed window does, and the pipeline run on the
 trained metric's aggregated volume. ``--pool R [R ...]`` adds the trained metric's WTA with its descriptors
 pooled over a ``(2R + 1)^2`` window with colour-likeness weights in their own image (``zoo.bilateral_pool``,
-an MC-CNN fst's ``pool_radius``: the same weights, no training), and its part within 5 px of a GT edge.
+an MC-CNN fst's ``pool_radius``: the same weights, no training), and its part within 5 px of a GT edge;
+``--guide G [G ...]`` likewise with the tower's convolutions guided by the image at colour scale ``G``
+(``guide_gamma``; 0: the plain convolutions of a metric trained guided).
 Writes ``disjoint.json`` and ``disjoint.md`` into ``--out`` (a new folder).
 """
 
@@ -101,20 +103,37 @@ def write_result(result: dict, text: str, out: Path, name: str) -> None:
     print("written to", out)
 
 
-def pooled_metric(metric, radius: int):
-    """The same MC-CNN fst weights with descriptor pooling of ``radius`` (``zoo.MCCNNFst``'s ``pool_radius``)."""
+def same_weights(metric, option: str, **settings):
+    """The same MC-CNN fst weights with other weightless tower settings (``pool_radius``, ``guide_gamma``);
+    exits with one line naming ``option`` for another metric."""
     import zoo
 
     if not hasattr(metric, "pool_radius"):
-        sys.exit(f"disjoint.py: --pool needs an MC-CNN fst metric, got {type(metric).__name__}")
+        sys.exit(f"disjoint.py: {option} needs an MC-CNN fst metric, got {type(metric).__name__}")
     config = zoo.metric_config(metric)
-    config["init_args"]["pool_radius"] = radius
-    pooled = zoo.build_metric(config)
-    pooled.load_state_dict(metric.state_dict())
-    return pooled.eval()
+    config["init_args"].update(settings)
+    variant = zoo.build_metric(config)
+    variant.load_state_dict(metric.state_dict())
+    return variant.eval()
 
 
-def score(metric, datamodule, bench, asw: bool = False, pool: tuple[int, ...] = ()) -> dict:
+def pooled_metric(metric, radius: int):
+    """The same MC-CNN fst weights with descriptor pooling of ``radius`` (``zoo.MCCNNFst``'s ``pool_radius``)."""
+    return same_weights(metric, "--pool", pool_radius=radius)
+
+
+def guided_metric(metric, gamma: float):
+    """The same MC-CNN fst weights with guided convolutions of scale ``gamma`` (0: plain; ``guide_gamma``)."""
+    return same_weights(metric, "--guide", guide_gamma=gamma)
+
+
+def variant_columns(result: dict) -> list[tuple[str, str, str]]:
+    """The ``(column, heading, short name)`` of each ``--pool`` radius and ``--guide`` scale of a result."""
+    return ([(f"wta_pool{r}", f"descriptors pooled r{r}", f"pooled r{r}") for r in result.get("pool", [])]
+            + [(f"wta_guide{g:g}", f"guided convolutions {g:g}", f"guided {g:g}") for g in result.get("guide", [])])
+
+
+def score(metric, datamodule, bench, asw: bool = False, pool: tuple[int, ...] = (), guide: tuple[float, ...] = ()) -> dict:
     """Per test pair: WTA, pipeline, AD 9x9, Census 9x9 and SGBM bad-3 % on the pair's non-occluded GT pixels."""
     import zoo
     from ssdm_lightning.metrics import wta_disparity
@@ -124,7 +143,8 @@ def score(metric, datamodule, bench, asw: bool = False, pool: tuple[int, ...] = 
     defaults = PipelineConfig()  # the pipeline's adaptive-support settings
     support = (defaults.asw_radius, defaults.asw_gamma_color, defaults.asw_gamma_distance)
     workspace = PipelineWorkspace()
-    pooled = {radius: pooled_metric(metric, radius) for radius in pool}
+    variants = {f"wta_pool{r}": pooled_metric(metric, r) for r in pool}
+    variants.update({f"wta_guide{g:g}": guided_metric(metric, g) for g in guide})
     rows = {}
     for pair in datamodule.pairs("test"):
         pair = pair.load()
@@ -139,9 +159,9 @@ def score(metric, datamodule, bench, asw: bool = False, pool: tuple[int, ...] = 
             volume = metric.cost_volume(left, right, d)
             wta = wta_disparity(volume)[0].numpy()
             row = {"wta": error(wta), "wta_edges": error(wta, band)}
-            for radius, pooled_net in pooled.items():
-                wta_pool = wta_disparity(pooled_net.cost_volume(left, right, d))[0].numpy()
-                row[f"wta_pool{radius}"], row[f"wta_pool{radius}_edges"] = error(wta_pool), error(wta_pool, band)
+            for column, variant in variants.items():
+                wta_variant = wta_disparity(variant.cost_volume(left, right, d))[0].numpy()
+                row[column], row[f"{column}_edges"] = error(wta_variant), error(wta_variant, band)
             config = load_pipeline_config(pipeline_preset(pair.name), similarity="cosine01")
             row["pipeline"] = error(run_pipeline(volume, None, left, right, config, workspace)[0].numpy())
             if asw:
@@ -174,10 +194,10 @@ def table(result: dict) -> str:
         heads += ["trained WTA after ASW", "AD 9x9 after ASW", "Census 9x9 after ASW", "trained + ASW + pipeline",
                   "of the WTA after ASW: within 5 px of a GT edge"]
         ratios += [("wta_asw", "ad_9x9", "WTA after ASW / AD"), ("wta_asw", "ad_9x9_asw", "/ AD after ASW")]
-    for radius in result.get("pool", []):  # disjoint.py --pool
-        columns += [f"wta_pool{radius}", f"wta_pool{radius}_edges"]
-        heads += [f"trained WTA, descriptors pooled r{radius}", "of it: within 5 px of a GT edge"]
-        ratios += [(f"wta_pool{radius}", "ad_9x9", f"pooled r{radius} / AD")]
+    for column, heading, short in variant_columns(result):  # disjoint.py --pool, --guide
+        columns += [column, f"{column}_edges"]
+        heads += [f"trained WTA, {heading}", "of it: within 5 px of a GT edge"]
+        ratios += [(column, "ad_9x9", f"{short} / AD")]
     mean = {c: float(np.mean([r[c] for r in rows.values()])) for c in columns}
     lines = [f"**{result['title']}**", "",
              f"Trained on {result['training']}.", f"Tested on {', '.join(rows)}.", ""]
@@ -203,9 +223,13 @@ def main() -> None:
                         help="also every metric's WTA after adaptive support weights, and the pipeline after them")
     parser.add_argument("--pool", type=int, nargs="+", default=[], metavar="R",
                         help="also the trained WTA with descriptors pooled over radius R (zoo.bilateral_pool; R >= 1)")
+    parser.add_argument("--guide", type=float, nargs="+", default=[], metavar="G",
+                        help="also the trained WTA with guided convolutions of scale G (guide_gamma; 0: plain)")
     args = parser.parse_args()
     if any(r < 1 for r in args.pool):
         parser.error(f"--pool radii must be >= 1, got {args.pool}")
+    if any(not np.isfinite(g) or g < 0 for g in args.guide):
+        parser.error(f"--guide scales must be finite and >= 0, got {args.guide}")
     datamodule = experiment_datamodule(args.config, args.data_root, "disjoint.py", ("fit", "test"))
     from datamodules import summarize_pairs
 
@@ -215,8 +239,9 @@ def main() -> None:
         "config": args.config, "weights": args.weights,
         "training": summarize_pairs(datamodule.pairs("train"), shown=60),
         "dropped": getattr(datamodule, "dropped", []), "shared": getattr(datamodule, "shared", []),
-        "pool": args.pool,
-        "pairs": score(metric, datamodule, _bench_pipeline(), asw=args.asw, pool=tuple(args.pool)),
+        "pool": args.pool, "guide": args.guide,
+        "pairs": score(metric, datamodule, _bench_pipeline(), asw=args.asw, pool=tuple(args.pool),
+                       guide=tuple(args.guide)),
     }
     write_result(result, table(result), args.out, "disjoint")
 

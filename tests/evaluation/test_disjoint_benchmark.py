@@ -41,3 +41,22 @@ def test_table_has_the_pooled_columns_and_their_ratio(disjoint):
     assert text.count("| p1 |") == 1
     # mean pooled WTA 3.00, its ratio to AD 9x9 3 / 8
     assert "| mean | 4.00 | 3.00 | 8.00 | 9.00 | 5.00 | 2.00 | 3.00 | 3.00 | 1.00 | 0.50 | 0.38 |" in text
+
+
+def test_guided_metric_keeps_the_weights_and_guides_the_tower(disjoint):
+    torch.manual_seed(0)
+    metric = zoo.MCCNNFstSkip(preset="kitti", features=8).eval()
+    guided = disjoint.guided_metric(metric, 0.5)
+    assert type(guided) is zoo.MCCNNFstSkip and guided.tower.guide_gamma == 0.5 and metric.tower.guide_gamma == 0
+    image = torch.randn(1, 1, 12, 20)
+    with torch.no_grad():
+        assert (guided.embed(image) - metric.embed(image)).abs().max() > 1e-3
+        torch.testing.assert_close(disjoint.guided_metric(guided, 0).embed(image), metric.embed(image))
+    with pytest.raises(SystemExit, match="--guide needs an MC-CNN fst metric, got Census"):
+        disjoint.guided_metric(zoo.get_model("census"), 0.5)
+    base = {"wta": 4.0, "pipeline": 3.0, "ad_9x9": 8.0, "census_9x9": 9.0, "sgbm": 5.0, "wta_edges": 2.0,
+            "ad_9x9_edges": 3.0, "wta_guide0.5": 2.0, "wta_guide0.5_edges": 1.0}
+    text = disjoint.table({"title": "t", "training": "a", "dropped": [], "shared": [], "guide": [0.5],
+                           "pairs": {"p1": base}})
+    assert "trained WTA, guided convolutions 0.5" in text and "| guided 0.5 / AD |" in text
+    assert "| 2.00 | 1.00 | 0.50 | 0.25 |" in text
