@@ -259,6 +259,13 @@ class _GuidedConv(torch.autograd.Function):
 
     @staticmethod
     def forward(ctx, x, weights, conv_weight, padding):
+        ctx.dtypes = (x.dtype, conv_weight.dtype)
+        device = x.device.type
+        if torch.is_autocast_enabled(device):
+            # the products in autocast's dtype, as F.conv2d would cast them; saved so, so that the backward's
+            # convolution sees one dtype (its gradients go back in the inputs' own dtypes)
+            dtype = torch.get_autocast_dtype(device)
+            x, conv_weight = x.to(dtype), conv_weight.to(dtype)
         ctx.save_for_backward(x, weights, conv_weight)
         ctx.padding = padding
         return _guided_conv(x, weights, conv_weight, padding)
@@ -268,6 +275,7 @@ class _GuidedConv(torch.autograd.Function):
         x, weights, conv_weight = ctx.saved_tensors
         out_channels, channels, k, _ = conv_weight.shape
         batch, _, height, width = x.shape
+        grad_out = grad_out.to(x.dtype)
         grad_products = grad_out.new_zeros(batch, k * k, out_channels, height, width)
         for tap, (oy, ox), (iy, ix) in _tap_regions(k, ctx.padding, (height, width), tuple(weights.shape[2:])):
             torch.mul(weights[:, tap : tap + 1, oy, ox], grad_out[:, :, oy, ox], out=grad_products[:, tap, :, iy, ix])
@@ -278,7 +286,9 @@ class _GuidedConv(torch.autograd.Function):
         )
         grad_w = None
         if grad_stacked is not None:
-            grad_w = grad_stacked.view(k, k, out_channels, channels).permute(2, 3, 0, 1)
+            grad_w = grad_stacked.view(k, k, out_channels, channels).permute(2, 3, 0, 1).to(ctx.dtypes[1])
+        if grad_x is not None:
+            grad_x = grad_x.to(ctx.dtypes[0])
         return grad_x, None, grad_w, None
 
 

@@ -517,3 +517,18 @@ def test_guide_gamma_round_trips_and_its_bad_values_are_refused() -> None:
     for bad in (-0.1, float("nan"), float("inf"), True, "0.5"):
         with pytest.raises(ValueError, match="guide_gamma must be a finite number >= 0"):
             zoo.MCCNNFst(guide_gamma=bad)
+
+
+def test_guided_tower_trains_under_bf16_autocast() -> None:
+    # the hand-written backward sees one dtype (autocast's) and hands back float32 gradients near float32's
+    torch.manual_seed(0)
+    net = zoo.MCCNNFstSkip(preset="kitti", features=8, guide_gamma=0.5)
+    strips = torch.randn(2, 1, 12, 30)
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        net.embed(strips, pad_height=False).float().sum().backward()
+    mixed = [p.grad.clone() for p in net.parameters()]
+    assert all(g.dtype == torch.float32 for g in mixed)
+    net.zero_grad()
+    net.embed(strips, pad_height=False).sum().backward()
+    for g, p in zip(mixed, net.parameters()):
+        assert (g - p.grad).abs().max() <= 0.1 * p.grad.abs().max()
