@@ -59,6 +59,18 @@ def metric_from_checkpoint(path: str | Path, map_location: str | torch.device = 
     return metric.eval()
 
 
+def _pretrained_settings(pretrained: str | None, net: object, preset: str) -> dict:
+    """The weightless settings (e.g. ``guide_gamma``) shipped weights were trained with, for a net given by
+    the shipped weights' own model name and preset: ``--model.pretrained mccnn_fst_mb_guided`` then builds the
+    net those weights expect. An injected net keeps its own settings (see the pretrained check)."""
+    if pretrained not in zoo.PRETRAINED:
+        return {}
+    model_name, kwargs, _, _ = zoo.PRETRAINED[pretrained]
+    if net != model_name or kwargs.get("preset") != preset:
+        return {}
+    return {k: v for k, v in kwargs.items() if k != "preset"}
+
+
 def _same_shapes(metric: zoo.StereoMetric, model_name: str, kwargs: dict) -> bool:
     """Whether ``metric``'s weights have the names and shapes of zoo model ``model_name(**kwargs)``'s."""
     with torch.device("meta"):  # the architecture only: no weights allocated, no random draws
@@ -124,7 +136,8 @@ class SSDMModule(L.LightningModule):
         except (ValueError, TypeError) as error:  # an unknown name or argument: the message lists the valid ones
             raise ConfigurationError(f"model.strategy: {error}") from None
         try:
-            self.metric = zoo.build_metric(net, preset)
+            settings = _pretrained_settings(pretrained, net, preset)
+            self.metric = zoo.get_model(net, preset=preset, **settings) if settings else zoo.build_metric(net, preset)
         except (ValueError, TypeError) as error:  # an unknown net or preset: the message lists the valid ones
             raise ConfigurationError(f"model.net {net!r}, model.preset {preset!r}: {error}") from None
         if getattr(self.metric, "preset", preset) != preset:  # an injected net carries its own

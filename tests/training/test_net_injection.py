@@ -34,7 +34,7 @@ def test_an_injected_net_builds_as_asked_and_its_checkpoint_restores_it(tmp_path
     assert net == {"class_path": "zoo.MCCNNFst",
                    "init_args": {"preset": "kitti", "features": 16, "num_layers": 3, "in_channels": 1,
                                  "skip_layer": 0, "skip_features": 32, "pool_radius": 0, "pool_gamma_color": 0.2,
-                                 "pool_gamma_distance": 17.5}}
+                                 "pool_gamma_distance": 17.5, "guide_gamma": 0.0}}
     metric = metric_from_checkpoint(last)
     assert metric.receptive_field == 7 and metric.tower.convs[0].out_channels == 16
     # the training strips follow the injected net's receptive field (7 rows, not the preset's 9)

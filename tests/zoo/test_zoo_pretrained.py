@@ -48,3 +48,20 @@ def test_module_starts_from_pretrained():
         torch.testing.assert_close(pooled.metric.state_dict()[k], v)
     with pytest.raises(ConfigurationError, match="pretrained 'mccnn_fst_mb' is mccnn_fst_skip"):
         SSDMModule(net=zoo.MCCNNFstSkip(preset="middlebury", features=32), preset="middlebury", pretrained="mccnn_fst_mb")
+
+
+def test_module_builds_the_guided_net_the_guided_weights_expect():
+    # mccnn_fst_mb_guided is mccnn_fst_skip with guide_gamma 1.0 (no weights): by the model's name the module
+    # builds it so, and its saved net restores it; an injected net keeps its own setting
+    from ssdm_lightning.module import SSDMModule
+
+    module = SSDMModule(net="mccnn_fst_skip", preset="middlebury", pretrained="mccnn_fst_mb_guided")
+    module.setup("test")
+    assert module.metric.tower.guide_gamma == 1.0
+    assert zoo.build_metric(module.hparams["net"]).tower.guide_gamma == 1.0
+    image = torch.randn(1, 1, 24, 40)
+    with torch.no_grad():
+        torch.testing.assert_close(module.metric.embed(image), zoo.pretrained("mccnn_fst_mb_guided").embed(image))
+    plain = SSDMModule(net=zoo.MCCNNFstSkip(preset="middlebury"), preset="middlebury", pretrained="mccnn_fst_mb_guided")
+    assert plain.metric.tower.guide_gamma == 0
+    assert SSDMModule(net="mccnn_fst_skip", preset="middlebury", pretrained="mccnn_fst_mb").metric.tower.guide_gamma == 0
