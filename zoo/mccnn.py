@@ -203,7 +203,9 @@ def _stacked_taps(conv_weight: torch.Tensor) -> torch.Tensor:
     return conv_weight.permute(2, 3, 0, 1).reshape(k * k * out_channels, channels, 1, 1)
 
 
-def _tap_regions(k: int, padding: tuple[int, int], size: tuple[int, int], out_size: tuple[int, int]):
+def _tap_regions(
+    k: int, padding: tuple[int, int], size: tuple[int, int], out_size: tuple[int, int]
+) -> list[tuple[int, tuple[slice, slice], tuple[slice, slice]]]:
     """Per tap ``(dy, dx)``: the output slices whose input pixel ``p + o`` lies inside ``x`` and those input
     slices (zero padding contributes nothing, so the rest is skipped)."""
     regions = []
@@ -240,10 +242,12 @@ def _guided_conv(x: torch.Tensor, weights: torch.Tensor, conv_weight: torch.Tens
     batch, _, rows, width = weights.shape
     products = F.conv2d(x, _stacked_taps(conv_weight)).view(batch, k * k, out_channels, x.shape[2], x.shape[3])
     regions = _tap_regions(k, padding, (x.shape[2], x.shape[3]), (rows, width))
-    centre = k * k // 2 if padding[0] == padding[1] == k // 2 else None
+    # with at most k // 2 padding (whole images and training strips alike) the centre tap reaches every output
+    # pixel: it starts the sum, without a zero fill
+    centre = k * k // 2 if all(0 <= pad <= k // 2 for pad in padding) else None
     if centre is None:
         out = products.new_zeros(batch, out_channels, rows, width)
-    else:  # the centre tap covers every output pixel: it starts the sum, no zero fill
+    else:
         _, (oy, ox), (iy, ix) = regions[centre]
         out = products[:, centre, :, iy, ix] * weights[:, centre : centre + 1]
     for tap, (oy, ox), (iy, ix) in regions:
