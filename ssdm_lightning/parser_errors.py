@@ -19,6 +19,9 @@ from lightning.pytorch.cli import LightningArgumentParser
 _KEY = re.compile(r'^Parser key "([^"]+)":\s*(.*)$', re.S)
 _CLASS_PROBLEM = re.compile(r"Problem with given class_path '([^']+)':\s*\n\s*(.+)")
 _NOT_ACCEPTED = re.compile(r"Option '([^']+)' is not accepted")
+# a setting of an object given by name (--model.net mccnn_fst_skip --model.net.pool_radius 1)
+_NESTED = re.compile(r"Given value: NestedArg\(key='([^']+)', val='([^']*)'\)")
+_BY_NAME = re.compile(r"Expected a dot import path string: (\S+)")
 # arguments that SSDMModule took until 0.1.0 and that belong to the strategy now (--model.strategy.margin)
 _STRATEGY_KEYS = ("margin", "suppression_radius", "occlusion_length", "positive_offset", "negative_low", "negative_high")
 _MOVED = re.compile(r"(?:--model\.|Group 'model' does not accept option ')(" + "|".join(_STRATEGY_KEYS) + r")\b")
@@ -73,6 +76,9 @@ def condense_parser_error(message: str) -> str:
     if not match:
         return " ".join(line.strip() for line in message.splitlines() if line.strip()) + _moved_hint(message)
     key, rest = match.groups()
+    nested, by_name = _NESTED.search(rest), _BY_NAME.search(rest)
+    if nested and by_name:
+        return _setting_of_a_name(key, by_name.group(1), *nested.groups())
     problem = _CLASS_PROBLEM.search(rest)
     if problem:
         class_path, reason = problem.group(1), problem.group(2).strip()
@@ -88,6 +94,17 @@ def condense_parser_error(message: str) -> str:
         return f"--{key} ({class_path.rpartition('.')[2]}): {reason}"
     first = next((line.strip() for line in rest.splitlines() if line.strip()), "invalid value")
     return f"--{key}: {first}"
+
+
+def _setting_of_a_name(key: str, name: str, setting: str, value: str) -> str:
+    """``--model.net.pool_radius 1`` after a net given by its name: the name takes no settings, its class does."""
+    import zoo  # the registry's classes, for the class path to give instead
+
+    cls = zoo.MODELS.get(name)
+    class_path = f"zoo.{cls.__name__}" if cls is not None else "CLASS_PATH"
+    preset = f" --{key}.preset PRESET" if key == "model.net" else ""  # a class's preset is its own argument
+    return (f"--{key}.{setting}: --{key} is the name {name!r}, which takes no settings; give its class first: "
+            f"--{key} {class_path}{preset} --{key}.{setting} {value}")
 
 
 _GIVEN_CLASS = re.compile(r"Given value: Namespace\(class_path='([\w.]+)'")

@@ -149,6 +149,7 @@ BAD_INPUTS = [
     ("net-extra-argument", args_case("fit", *SYN, "--model.net", "MCCNNFst", "--model.net.window", "5"), 2, ["--model.net.window", "not an argument of MCCNNFst", "valid: preset, features, num_layers"], True),
     ("net-argument-refused", args_case("fit", *SYN, "--model.net", "MCCNNFst", "--model.net.pool_radius", "-1"), 1, ["MCCNNFst: pool_radius must be an int >= 0", "got -1"], True),
     ("net-skip-layer-refused", args_case("test", *SYN, "--model.net", "zoo.MCCNNFstSkip", "--model.net.skip_layer", "9"), 1, ["MCCNNFstSkip: skip_layer must be an int in [1, 3]", "got 9"], True),
+    ("net-setting-of-a-name", args_case("test", *SYN, "--model.pretrained", "mccnn_fst_mb", "--model.net.guide_gamma", "1.0"), 2, ["--model.net.guide_gamma: --model.net is the name 'mccnn_fst_skip'", "--model.net zoo.MCCNNFstSkip --model.net.preset PRESET --model.net.guide_gamma 1.0"], True),
     ("net-preset-other-than-model", args_case("fit", *SYN, "--model.net", "MCCNNFst", "--model.net.preset", "middlebury"), 1, ["preset 'middlebury'", "model.preset is 'kitti'", "--model.preset middlebury"], True),
     ("negative-lr", args_case("fit", *SYN, "--model.lr", "-0.1"), 1, ["model.lr", "-0.1"], True),
     ("zero-lr", args_case("fit", *SYN, "--model.lr", "0"), 1, ["model.lr", "got 0"], True),
