@@ -29,7 +29,7 @@ from .cli_predict import add_predict_arguments, expand_pretrained, install_predi
 from .comparison import WTAComparison
 from .config_files import resolve_config_args
 from .hardware import retain_freed_memory
-from .module import ARCHITECTURE_KEYS, ConfigurationError, NonFiniteError, SSDMModule
+from .module import ARCHITECTURE_KEYS, ConfigurationError, NonFiniteError, SSDMModule, configured_metric
 from .parser_errors import OneLineErrorParser, class_init_error, error_chain
 from .progress import LineProgress, LinesPerSecond, PrecisionCheck, RunInfo, is_terminal
 from .short_forms import ShortFormError, check_paths, expand_short_forms
@@ -69,7 +69,7 @@ def _architecture(model) -> dict:
     net, preset = _plain(model.get("net")), model.get("preset")
     try:
         with torch.device("meta"):  # the architecture only: no weights allocated, no random draws
-            net = zoo.metric_spec(zoo.build_metric(net, preset))
+            net = zoo.metric_spec(configured_metric(net, preset, model.get("pretrained")))
     except (ValueError, TypeError):
         pass  # the module refuses it when it is built
     return {"net": net, "preset": preset}

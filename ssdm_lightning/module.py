@@ -26,6 +26,7 @@ __all__ = [
     "ConfigurationError",
     "NonFiniteError",
     "ARCHITECTURE_KEYS",
+    "configured_metric",
     "pair_images",
     "metric_from_checkpoint",
 ]
@@ -69,6 +70,14 @@ def _pretrained_settings(pretrained: str | None, net: object, preset: str) -> di
     if net != model_name or kwargs.get("preset") != preset:
         return {}
     return {k: v for k, v in kwargs.items() if k != "preset"}
+
+
+def configured_metric(net: str | dict | zoo.StereoMetric, preset: str, pretrained: str | None = None) -> zoo.StereoMetric:
+    """The metric :class:`SSDMModule` builds from its ``net``, ``preset`` and ``pretrained`` arguments (also what
+    the CLI compares with a checkpoint's): ``zoo.build_metric``, with a pretrained entry's weightless settings
+    for a net given by the entry's model name."""
+    settings = _pretrained_settings(pretrained, net, preset)
+    return zoo.get_model(net, preset=preset, **settings) if settings else zoo.build_metric(net, preset)
 
 
 def _same_shapes(metric: zoo.StereoMetric, model_name: str, kwargs: dict) -> bool:
@@ -136,8 +145,7 @@ class SSDMModule(L.LightningModule):
         except (ValueError, TypeError) as error:  # an unknown name or argument: the message lists the valid ones
             raise ConfigurationError(f"model.strategy: {error}") from None
         try:
-            settings = _pretrained_settings(pretrained, net, preset)
-            self.metric = zoo.get_model(net, preset=preset, **settings) if settings else zoo.build_metric(net, preset)
+            self.metric = configured_metric(net, preset, pretrained)
         except (ValueError, TypeError) as error:  # an unknown net or preset: the message lists the valid ones
             raise ConfigurationError(f"model.net {net!r}, model.preset {preset!r}: {error}") from None
         if getattr(self.metric, "preset", preset) != preset:  # an injected net carries its own

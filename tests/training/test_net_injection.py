@@ -58,3 +58,15 @@ def test_an_injected_net_is_the_module_metric_with_its_weights():
     torch.nn.init.constant_(metric.tower.convs[0].weight, 0.5)
     module = SSDMModule(net=metric)
     assert module.metric is metric and module.hparams.net["init_args"]["num_layers"] == 2
+
+
+def test_guided_pretrained_weights_train_and_resume_by_their_model_name(tmp_path, monkeypatch):
+    # --model.pretrained mccnn_fst_mb_guided gives the net by name (mccnn_fst_skip): the module builds it guided,
+    # and the same command with --ckpt_path last resumes it (the checkpoint's net is the guided class config)
+    monkeypatch.chdir(tmp_path)
+    args = ["fit", *QUICK, "--model.pretrained", "mccnn_fst_mb_guided"]
+    main([*args, "--trainer.max_steps", "1"])
+    cli = main([*args, "--trainer.max_steps", "2", "--ckpt_path", "last"])
+    assert cli.trainer.global_step == 2 and cli.model.metric.tower.guide_gamma == 1.0
+    (last,) = tmp_path.glob("runs/ssdm/version_1/checkpoints/last.ckpt")
+    assert metric_from_checkpoint(last).tower.guide_gamma == 1.0
