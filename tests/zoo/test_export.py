@@ -75,21 +75,13 @@ def test_export_command(tmp_path, capsys):
         export_metric(zoo.pretrained("mccnn_fst_kitti"), tmp_path / "y", "caffe")
 
 
-def test_torchscript_tower_of_a_pooled_metric_gives_the_same_descriptors(tmp_path, motorcycle):
-    # the pooling is traced as plain ops (no autograd Function under no_grad), at another size than the example
+@pytest.mark.parametrize("settings", [{"pool_radius": 1}, {"guide_gamma": 0.5}], ids=["pooled", "guided"])
+def test_torchscript_tower_of_a_pooled_or_guided_metric_gives_the_same_descriptors(tmp_path, motorcycle, settings):
+    # pooling and guided convolutions are traced as plain ops (no autograd Function under no_grad), and the
+    # trace runs at another size than the example
     left, _ = motorcycle
-    metric = zoo.MCCNNFstSkip(preset="middlebury", pool_radius=1)
+    metric = zoo.MCCNNFstSkip(preset="middlebury", **settings)
     metric.load_state_dict(zoo.pretrained("mccnn_fst_mb").state_dict())
-    tower = torch.jit.load(str(export_metric(metric.eval(), tmp_path / "pooled", "torchscript")))
-    with torch.no_grad():
-        torch.testing.assert_close(tower(left), metric.embed(left), atol=1e-5, rtol=1e-5)
-
-
-def test_torchscript_tower_of_a_guided_metric_gives_the_same_descriptors(tmp_path, motorcycle):
-    # guided convolutions traced as plain ops, run at another size than the example
-    left, _ = motorcycle
-    metric = zoo.MCCNNFstSkip(preset="middlebury", guide_gamma=0.5)
-    metric.load_state_dict(zoo.pretrained("mccnn_fst_mb").state_dict())
-    tower = torch.jit.load(str(export_metric(metric.eval(), tmp_path / "guided", "torchscript")))
+    tower = torch.jit.load(str(export_metric(metric.eval(), tmp_path / "tower", "torchscript")))
     with torch.no_grad():
         torch.testing.assert_close(tower(left), metric.embed(left), atol=1e-5, rtol=1e-5)
