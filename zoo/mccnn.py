@@ -23,6 +23,11 @@ PRESETS = {"kitti": 4, "middlebury": 5}
 ACRT_PRESETS = {"kitti": (4, 4), "middlebury": (5, 3)}
 
 
+def _is_finite_number(value: object) -> bool:
+    """An int or float (not a bool) that is finite: a scale argument's type check."""
+    return not isinstance(value, bool) and isinstance(value, (int, float)) and math.isfinite(value)
+
+
 def check_preset(preset: str) -> int:
     """Conv layers of a preset; ``ValueError`` listing the valid presets otherwise."""
     if preset not in PRESETS:
@@ -466,9 +471,9 @@ class MCCNNFst(TowerMetric):
         if isinstance(pool_radius, bool) or not isinstance(pool_radius, int) or pool_radius < 0:
             raise ValueError(f"pool_radius must be an int >= 0 (0: none), got {pool_radius!r}")
         for name, value in (("pool_gamma_color", pool_gamma_color), ("pool_gamma_distance", pool_gamma_distance)):
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
+            if not _is_finite_number(value) or value <= 0:
                 raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
-        if isinstance(guide_gamma, bool) or not isinstance(guide_gamma, (int, float)) or not math.isfinite(guide_gamma) or guide_gamma < 0:
+        if not _is_finite_number(guide_gamma) or guide_gamma < 0:
             raise ValueError(f"guide_gamma must be a finite number >= 0 (0: plain convolutions), got {guide_gamma!r}")
         self.guide_gamma = guide_gamma
         self.tower.guide_gamma = float(guide_gamma)
