@@ -9,6 +9,11 @@ Conventions (one place):
 * D1 (:func:`d1_error`): KITTI's outlier rate, ``|pred - gt| > 3`` **and** ``|pred - gt| > 0.05 * gt``.
   D1 is not bad-3; never report one as the other.
 * EPE (:func:`end_point_error`): mean ``|pred - gt|`` over masked pixels.
+* Left-right consistency (:func:`lr_consistent_share`, :class:`LRConsistentShare`): the share of a volume's
+  left pixels whose WTA disparity the right view's WTA confirms (MC-CNN's check). It needs no GT: the one
+  number a set without labels gives, higher is better. It is not an error rate: a metric that is
+  consistently wrong scores well, so it tells a trained metric from an untrained one or from AD, not two
+  close variants apart.
 * Rates are fractions in [0, 1] (multiply by 100 for percent).
 * An image with no masked pixel has no error: the functions return NaN for it with a warning naming it,
   and the accumulating metrics leave it out (never 0 %, never a crash). A set with no valid image
@@ -34,10 +39,12 @@ __all__ = [
     "d1_error",
     "wta_disparity",
     "discontinuity_band",
+    "lr_consistent_share",
     "BadPixelRate",
     "EndPointError",
     "D1Error",
     "StereoMetrics",
+    "LRConsistentShare",
     "REDUCTIONS",
 ]
 
@@ -157,6 +164,29 @@ def wta_disparity(volume: torch.Tensor) -> torch.Tensor:
     return clean.argmax(dim=1).float()
 
 
+def lr_consistent_share(volume: torch.Tensor, threshold: float = 1.1) -> torch.Tensor:
+    """Per image, the share of left pixels whose WTA disparity passes the left-right check.
+
+    The right view's WTA comes from the same volume (:func:`~ssdm_lightning.pipeline.right_volume_from_left`,
+    no new similarity); a left pixel is consistent where ``|d0(x) - d1(x - d0(x))| < threshold``
+    (:func:`~ssdm_lightning.pipeline.lr_check`'s ``CORRECT``). Only columns ``x >= D`` count: there every
+    disparity of the range has a right pixel, so the share does not grow or shrink with the left border.
+
+    Args:
+        volume: ``(B, D+1, H, W)`` similarities (higher = better), ``D < W``.
+        threshold: MC-CNN's 1.1 (integer disparities within one pixel).
+
+    Returns:
+        ``(B,)`` float32 fractions in [0, 1].
+    """
+    from .pipeline import CORRECT, lr_check, right_volume_from_left  # the pipeline builds on nothing here
+
+    disp_left = wta_disparity(volume)
+    disp_right = wta_disparity(right_volume_from_left(volume.float()))
+    labels = lr_check(disp_left, disp_right, volume.shape[1], threshold)
+    return (labels[..., volume.shape[1] - 1 :] == CORRECT).flatten(1).float().mean(1)
+
+
 def discontinuity_band(gt: torch.Tensor, valid: torch.Tensor, radius: int = 5, jump: float = 1.0) -> torch.Tensor:
     """Pixels within ``radius`` of a depth discontinuity of the ground truth: where a window-based WTA fattens
     foreground edges, whichever metric it ranks.
@@ -262,6 +292,29 @@ class D1Error(_MaskedMeanMetric):
 
     def _error(self, pred: torch.Tensor, gt: torch.Tensor) -> torch.Tensor:
         return _d1(pred, gt)
+
+
+class LRConsistentShare(Metric):
+    """The mean over images of :func:`lr_consistent_share` (a fraction; higher is better; no GT needed)."""
+
+    is_differentiable = False
+    higher_is_better = True
+    full_state_update = False
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__(**kwargs)
+        for name in ("share_sum", "image_count"):
+            self.add_state(name, default=torch.tensor(0.0, dtype=torch.float64), dist_reduce_fx="sum")
+
+    def update(self, shares: torch.Tensor) -> None:
+        """Add the ``(B,)`` shares of a batch (from :func:`lr_consistent_share`)."""
+        self.share_sum += shares.double().sum()
+        self.image_count += shares.numel()
+
+    def compute(self) -> torch.Tensor:
+        if float(self.image_count) == 0:
+            return torch.tensor(float("nan"), dtype=torch.float32, device=self.share_sum.device)
+        return (self.share_sum / self.image_count).float()
 
 
 # -- the collection the LightningModule logs ---------------------------------------------------------------

@@ -14,7 +14,7 @@ import zoo
 from datamodules.lines import batch_lines, line_groups
 
 from .checkpoint import load_checkpoint
-from .metrics import StereoMetrics, bad_pixel_rate, wta_disparity
+from .metrics import LRConsistentShare, StereoMetrics, bad_pixel_rate, lr_consistent_share, wta_disparity
 from .pipeline import PipelineWorkspace, load_pipeline_config, run_pipeline
 from .report import ResultsTable
 from .schedule import budget_fraction, check_lr_drop, scheduled_lr
@@ -177,6 +177,8 @@ class SSDMModule(L.LightningModule):
         self.eval_metrics = nn.ModuleDict(
             {f"{stage}_{source}": StereoMetrics(stage, source) for stage in ("val", "test") for source in ("wta", "pipeline")}
         )
+        # measured on every pair, GT or not: the one number a user's unlabelled validation pairs give
+        self.lr_consistency = nn.ModuleDict({stage: LRConsistentShare() for stage in ("val", "test")})
         if pretrained is not None:
             if pretrained not in zoo.list_pretrained():
                 raise ConfigurationError(
@@ -393,6 +395,8 @@ class SSDMModule(L.LightningModule):
         with_pipeline = stage == "test" or self.hparams.pipeline_in_validation
         result = self._disparities(batch, with_pipeline)
         names = batch.get("name")
+        shares = lr_consistent_share(result["volume"])
+        self.lr_consistency[stage].update(shares)
         row: dict[str, float] = {}
         if "disparity" in batch:
             gt, valid, nonocc = batch["disparity"], batch["valid"], batch.get("nonocc")
@@ -405,6 +409,7 @@ class SSDMModule(L.LightningModule):
                 row[f"{source}_error"] = float(
                     bad_pixel_rate(result[source], gt, mask, self.wta_threshold, names)[0]
                 )
+        row["wta_lr_consistent"] = float(shares[0])
         if stage == "test":
             self.results.add(names[0] if names else f"pair{len(self.results.rows)}", **row)
         return row
@@ -420,6 +425,10 @@ class SSDMModule(L.LightningModule):
             for name, value in values.items():
                 self.log(name, value, prog_bar=name == metrics.headline, sync_dist=False)
             metrics.reset()
+        share = self.lr_consistency[stage].compute()  # on every process, like the others: a collective
+        if torch.isfinite(share):  # NaN: no pair at all (the same on every process after the sync)
+            self.log(f"{stage}/wta_lr_consistent", share, sync_dist=False)
+        self.lr_consistency[stage].reset()
 
     def validation_step(self, batch: dict, batch_idx: int) -> dict:
         return self._evaluate(batch, "val")
@@ -432,7 +441,7 @@ class SSDMModule(L.LightningModule):
         self.pipeline_workspace.clear()
 
     def on_test_epoch_start(self) -> None:
-        columns = ["wta_error"] + (["pipeline_error"] if self.pipeline_config is not None else [])
+        columns = ["wta_error"] + (["pipeline_error"] if self.pipeline_config is not None else []) + ["wta_lr_consistent"]
         # a parameter-free baseline (ad, census) was trained by no strategy: its name alone
         title = f"{self.net_name} ({strategy_name(self.strategy)})" if self.metric.trainable else self.net_name
         self.results = ResultsTable(columns, title=title)
@@ -448,6 +457,9 @@ class SSDMModule(L.LightningModule):
         if self.trainer.global_rank != 0 or not self.results.rows:
             return
         print(self.results.format(), flush=True)
+        if not any("wta_error" in row for row in self.results.rows):
+            print("[ssdm] no test pair has ground truth, so every error is nan; wta_lr_consistent is the share of "
+                  "left-right consistent WTA pixels (higher is better; it is not an error rate)", flush=True)
         if log_dir is not None:
             folder = Path(log_dir)
             folder.mkdir(parents=True, exist_ok=True)

@@ -23,7 +23,7 @@ def _fmt(value: Any, percent: bool) -> str:
 class ResultsTable:
     """Rows of per-image numbers and the overall mean of every numeric column.
 
-    Rates (``wta_error``, ``pipeline_error``, ``bad*``, ``d1*``) are fractions; :meth:`format` shows them as
+    Rates (``wta_error``, ``pipeline_error``, ``bad*``, ``d1*``, ``wta_lr_consistent``) are fractions; :meth:`format` shows them as
     percent, other columns (``epe*``, seconds) as they are. The overall row is the mean over images of
     every column, NaN entries (images without valid pixels) left out, with ``n`` the images counted.
     Writers never overwrite: an existing path raises FileExistsError naming it.
@@ -33,7 +33,7 @@ class ResultsTable:
         title: printed above the text table.
     """
 
-    PERCENT_PREFIXES = ("wta_error", "pipeline_error", "bad", "d1")
+    PERCENT_PREFIXES = ("wta_error", "pipeline_error", "bad", "d1", "wta_lr_consistent")
 
     def __init__(self, columns: Iterable[str] = ("wta_error", "pipeline_error"), title: str = "") -> None:
         self.columns: list[str] = list(columns)

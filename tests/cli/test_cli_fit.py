@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import pytest
@@ -48,12 +49,18 @@ def test_fit_then_test_reproduces_number(tmp_path, monkeypatch, capsys):
     runs = _run_dirs(tmp_path)
     assert len(runs) == 2 and last.is_file()
     assert 100 * cli.trainer.callback_metrics["test/wta_error"].item() == pytest.approx(trained, abs=1e-4)
+    # and the left-right consistent share, logged and in the table, is the one the comparison printed
+    shares = json.loads((run / "comparison_lr_consistent.json").read_text())
+    share = shares["mccnn_fst trained (contrastive_dp, 3 steps)"]
+    assert 100 * cli.trainer.callback_metrics["test/wta_lr_consistent"].item() == pytest.approx(share, abs=1e-4)
     # the user's evaluation settings survive the checkpoint's hyper-parameters
     assert cli.model.hparams.pipeline == "kitti2015"
     assert "test/pipeline_error" in cli.trainer.callback_metrics
     assert f"--ckpt_path last: {last.relative_to(tmp_path)}" in capsys.readouterr().out
     # the per-image table is printed and written into the test run's folder
     assert (runs[1] / "test_results.csv").is_file() and (runs[1] / "test_results.json").is_file()
+    header = (runs[1] / "test_results.csv").read_text().splitlines()[0]
+    assert header.split(",")[1:] == ["wta_error", "pipeline_error", "wta_lr_consistent", "n"]
 
 
 def test_predict_writes_disparities_and_refuses_to_overwrite(tmp_path, monkeypatch, capsys):
@@ -95,11 +102,22 @@ def test_fit_on_unlabelled_folder_reports_no_gt_instead_of_nan(tmp_path, monkeyp
     # the fake folder's im0 / im1 pairs; its GT files are not named to the datamodule, so the pairs are unlabelled
     fake_module.make_folder(tmp_path / "pairs", np.random.default_rng(0))
     monkeypatch.chdir(tmp_path)
-    main(["fit", "--data", "stereo_folder", "--data.root", str(tmp_path / "pairs"), "--data.max_disparity", "8",
-          "--data.lines_per_batch", "4", "--data.batches_per_epoch", "2", "--trainer.max_steps", "2",
+    data = ["--data", "stereo_folder", "--data.root", str(tmp_path / "pairs"), "--data.max_disparity", "8"]
+    main(["fit", *data, "--data.lines_per_batch", "4", "--data.batches_per_epoch", "2", "--trainer.max_steps", "2",
           "--trainer.accelerator", "cpu", "--trainer.enable_progress_bar", "false"])
     out = capsys.readouterr().out
-    assert "WTA comparison skipped: no validation pair has ground truth" in out and "nan" not in out
+    assert "no validation pair has ground truth, so no WTA error" in out and "nan" not in out
     (run,) = _run_dirs(tmp_path)
     text = (run / "comparison.json").read_text()
     assert "NaN" not in text and all(v is None for v in json.loads(text).values())
+    # what the unlabelled pairs do give: each WTA's left-right consistent share, printed and written
+    shares = json.loads((run / "comparison_lr_consistent.json").read_text())
+    assert list(shares) == list(json.loads(text)) and len(shares) == 3
+    for label, share in shares.items():
+        assert 0.0 <= share <= 100.0 and re.search(rf"{re.escape(label)}\s+{share:.2f}\n", out)
+    # `test` on the same pairs: the table's errors are nan, said so once, and the share is the trained one's
+    cli = main(["test", *data, "--ckpt_path", "last", "--trainer.accelerator", "cpu"])
+    out = capsys.readouterr().out
+    assert "no test pair has ground truth, so every error is nan" in out
+    trained = next(v for k, v in shares.items() if " trained (" in k)
+    assert 100 * cli.trainer.callback_metrics["test/wta_lr_consistent"].item() == pytest.approx(trained, abs=1e-4)

@@ -181,3 +181,92 @@ def test_discontinuity_band_of_a_step_and_of_a_plane():
     assert not discontinuity_band(slope, torch.ones_like(slope, dtype=torch.bool)).any()
     with pytest.raises(ValueError, match="radius"):
         discontinuity_band(gt, torch.ones_like(gt, dtype=torch.bool), radius=-1)
+
+
+def _consistent_share_by_loops(volume: torch.Tensor, threshold: float = 1.1) -> list[float]:
+    """Left and right WTA by explicit loops over pixels, then MC-CNN's check, columns x >= D only."""
+    vol = volume.numpy()
+    batch, ndisp, height, width = vol.shape
+    shares = []
+    for b in range(batch):
+        kept = counted = 0
+        for y in range(height):
+            # -inf never wins; among equals the smallest disparity does (torch.argmax's first maximum)
+            left = [int(np.argmax(vol[b, :, y, x])) for x in range(width)]
+            right = [int(np.argmax([vol[b, d, y, u + d] if u + d < width else -np.inf for d in range(ndisp)]))
+                     for u in range(width)]
+            for x in range(ndisp - 1, width):
+                counted += 1
+                kept += abs(left[x] - right[x - left[x]]) < threshold
+        shares.append(kept / counted)
+    return shares
+
+
+def test_lr_consistent_share_matches_pixel_loops():
+    from ssdm_lightning.metrics import lr_consistent_share
+
+    g = torch.Generator().manual_seed(3)
+    volume = torch.rand(2, 5, 6, 13, generator=g)
+    volume[0, :, :, :6] *= 0.2  # a weaker left border: more ties with the right view's border
+    x = torch.arange(13).view(1, 1, 1, 13)
+    volume = volume.masked_fill(x < torch.arange(5).view(1, 5, 1, 1), float("-inf"))
+    shares = lr_consistent_share(volume)
+    assert shares.shape == (2,) and shares.dtype == torch.float32
+    assert shares.tolist() == pytest.approx(_consistent_share_by_loops(volume))
+    assert 0.0 < float(shares.min()) and float(shares.max()) < 1.0  # random: neither all nor none
+
+
+def test_lr_consistent_share_of_a_true_volume_is_one_and_needs_no_gt():
+    """The volume of a fronto-parallel scene peaking at its disparity: every pixel consistent."""
+    from ssdm_lightning.metrics import LRConsistentShare, lr_consistent_share
+
+    d_true, ndisp, width = 3, 8, 20
+    volume = torch.zeros(1, ndisp, 4, width)
+    volume[:, d_true] = 1.0
+    volume = volume.masked_fill(torch.arange(width).view(1, 1, 1, width) < torch.arange(ndisp).view(1, ndisp, 1, 1),
+                                float("-inf"))
+    assert lr_consistent_share(volume).tolist() == [1.0]
+    # the set's number is the mean over images; two halves merge as DDP's sum reduction does
+    whole, first, second = LRConsistentShare(), LRConsistentShare(), LRConsistentShare()
+    values = torch.tensor([1.0, 0.5, 0.25])
+    whole.update(values)
+    first.update(values[:1])
+    second.update(values[1:])
+    first.share_sum += second.share_sum
+    first.image_count += second.image_count
+    assert float(whole.compute()) == pytest.approx(1.75 / 3) == float(first.compute())
+    with warnings.catch_warnings():  # torchmetrics warns of a compute before any update: that is the case here
+        warnings.simplefilter("ignore")
+        assert math.isnan(float(LRConsistentShare().compute()))
+
+
+def test_evaluate_pairs_measures_unlabelled_pairs_up_to_a_cap():
+    """The fit's comparison: WTA error over the pairs with GT, the left-right consistent share over those and
+    the first ``max_unlabelled`` without; the same numbers as the functions on each volume."""
+    import zoo
+    from datamodules import make_synthetic_pair
+    from datamodules.lines import pair_to_sample
+    from ssdm_lightning.comparison import evaluate_pairs, evaluate_wta
+    from ssdm_lightning.metrics import lr_consistent_share
+
+    def batch(seed: int, labelled: bool) -> dict:
+        sample = pair_to_sample(make_synthetic_pair(24, 48, 8, seed, name=f"pair{seed}"))
+        if not labelled:
+            sample = {k: v for k, v in sample.items() if k in ("name", "left", "right", "max_disparity")}
+        return {k: ([v] if isinstance(v, str) else v[None]) for k, v in sample.items()}
+
+    loader = [batch(0, True), batch(1, False), batch(2, False), batch(3, False)]
+    metric = zoo.get_model("ad", preset="kitti")
+    shares, errors = [], []
+    for b in loader:
+        volume = metric.cost_volume(b["left"], b["right"], int(b["max_disparity"]))
+        shares.append(100 * float(lr_consistent_share(volume)[0]))
+        if "disparity" in b:
+            errors.append(100 * float(bad_pixel_rate(wta_disparity(volume), b["disparity"], b["nonocc"])[0]))
+    every = evaluate_pairs(metric, loader)
+    assert every["pairs"] == 4 and every["wta_lr_consistent"] == pytest.approx(np.mean(shares), abs=1e-4)
+    assert every["wta_error"] == pytest.approx(errors[0], abs=1e-4) == evaluate_wta(metric, loader)
+    capped = evaluate_pairs(metric, loader, max_unlabelled=1)
+    assert capped["pairs"] == 2 and capped["wta_lr_consistent"] == pytest.approx(np.mean(shares[:2]), abs=1e-4)
+    none = evaluate_pairs(metric, loader[1:], gt_only=True)
+    assert none["pairs"] == 0 and math.isnan(none["wta_error"]) and math.isnan(none["wta_lr_consistent"])
