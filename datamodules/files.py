@@ -187,7 +187,8 @@ class FileStereoDataModule(StereoDataModule):
         training = self.part("training")
         labelled = [p for p in training if p.has_gt]
         if not labelled:
-            log.warning("%s: no training pair has ground truth: validation runs without metrics", self.dataset)
+            log.warning("%s: no training pair has ground truth: validation can give no error (ssdm logs the "
+                        "left-right consistent share of the WTA instead)", self.dataset)
             labelled = training
         if self.val_names is not None:
             labelled = select_pairs(labelled, self.val_names, f"{self.dataset} val_names")
