@@ -103,9 +103,12 @@ def test_fit_on_unlabelled_folder_reports_no_gt_instead_of_nan(tmp_path, monkeyp
     fake_module.make_folder(tmp_path / "pairs", np.random.default_rng(0))
     monkeypatch.chdir(tmp_path)
     data = ["--data", "stereo_folder", "--data.root", str(tmp_path / "pairs"), "--data.max_disparity", "8"]
-    main(["fit", *data, "--data.lines_per_batch", "4", "--data.batches_per_epoch", "2", "--trainer.max_steps", "2",
-          "--trainer.accelerator", "cpu", "--trainer.enable_progress_bar", "false"])
+    fit = main(["fit", *data, "--data.lines_per_batch", "4", "--data.batches_per_epoch", "2", "--trainer.max_steps", "2",
+                "--trainer.accelerator", "cpu", "--trainer.enable_progress_bar", "false"])
     out = capsys.readouterr().out
+    # the validation at the epoch's end logged the share (and no error: there is none to give)
+    assert 0.0 < fit.trainer.callback_metrics["val/wta_lr_consistent"].item() <= 1.0
+    assert "val/wta_error" not in fit.trainer.callback_metrics or fit.trainer.callback_metrics["val/wta_error"].isnan()
     assert "no validation pair has ground truth, so no WTA error" in out and "nan" not in out
     (run,) = _run_dirs(tmp_path)
     text = (run / "comparison.json").read_text()
