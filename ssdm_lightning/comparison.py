@@ -83,9 +83,10 @@ def evaluate_wta(metric: zoo.StereoMetric, loader, threshold: float = 3.0, devic
 class WTAComparison(L.Callback):
     """Measures the WTA error of the untrained network and of parameter-free baselines when ``fit`` starts,
     and of the trained network when it ends, on the same validation pixels; prints a table and writes
-    ``comparison.json`` into the run folder. Beside it, on every validation pair with GT or without, the
-    left-right consistent share of each WTA (``comparison_lr_consistent.json``): where no pair has GT (a
-    user's own rig) it is the table's only column, the one sign without labels that training did something.
+    ``comparison.json`` into the run folder. Beside it, on every validation pair with GT and the first
+    ``max_unlabelled`` without, the left-right consistent share of each WTA (``comparison_lr_consistent.json``):
+    where no pair has GT (a user's own rig) it is the table's only column, the one sign without labels that
+    training did something.
 
     Args:
         baselines: zoo names of parameter-free costs to compare with (``ad``, ``census``).

@@ -213,6 +213,10 @@ def test_lr_consistent_share_matches_pixel_loops():
     shares = lr_consistent_share(volume)
     assert shares.shape == (2,) and shares.dtype == torch.float32
     assert shares.tolist() == pytest.approx(_consistent_share_by_loops(volume))
+    assert torch.equal(lr_consistent_share(volume, rows=4), shares)  # row chunks: the same share
+    # the zoo's volumes are disparity-innermost views: the same share from that layout, chunked or not
+    innermost = volume.permute(0, 2, 3, 1).contiguous().permute(0, 3, 1, 2)
+    assert torch.equal(lr_consistent_share(innermost), shares) and torch.equal(lr_consistent_share(innermost, rows=4), shares)
     assert 0.0 < float(shares.min()) and float(shares.max()) < 1.0  # random: neither all nor none
 
 
