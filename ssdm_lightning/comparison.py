@@ -37,7 +37,7 @@ def evaluate_pairs(
     loader,
     threshold: float = 3.0,
     device: torch.device | None = None,
-    gt_only: bool = False,
+    error_only: bool = False,
     max_unlabelled: int | None = None,
 ) -> dict[str, float]:
     """``{"wta_error": ..., "wta_lr_consistent": ..., "pairs": N}`` of ``metric`` over the pairs of ``loader``.
@@ -45,8 +45,9 @@ def evaluate_pairs(
     ``wta_error``: the mean of the per-image WTA errors in percent over non-occluded valid pixels of the pairs
     with GT, as ``val/wta_error`` (NaN where no pair has GT). ``wta_lr_consistent``: the mean per-image share in
     percent of left-right consistent WTA pixels (:func:`~ssdm_lightning.metrics.lr_consistent_share`) over the
-    ``pairs`` evaluated, as ``val/wta_lr_consistent``. Pairs without GT are skipped with ``gt_only`` (not even
-    embedded), and after the first ``max_unlabelled`` of them.
+    ``pairs`` evaluated, as ``val/wta_lr_consistent``. Pairs without GT are skipped after the first
+    ``max_unlabelled`` of them. ``error_only``: the WTA error alone (the share NaN, ``pairs`` 0), the pairs
+    without GT not even embedded.
     """
     was_training = metric.training
     metric.eval()
@@ -56,17 +57,19 @@ def evaluate_pairs(
     unlabelled = 0
     for batch in loader:
         if "disparity" not in batch:
-            if gt_only or (max_unlabelled is not None and unlabelled >= max_unlabelled):
+            if error_only or (max_unlabelled is not None and unlabelled >= max_unlabelled):
                 continue
             unlabelled += 1
         left, right, max_disparity = pair_images(batch)
         if device is not None:
             left, right = left.to(device), right.to(device)
         volume = metric.cost_volume(left, right, max_disparity)
-        share.update(lr_consistent_share(volume).cpu())
+        disparity = wta_disparity(volume)
+        if not error_only:
+            share.update(lr_consistent_share(volume, disparity=disparity).cpu())
         if "disparity" in batch:
             mask = batch["nonocc"] if "nonocc" in batch else batch["valid"]
-            rate.update(wta_disparity(volume).cpu(), batch["disparity"], mask)
+            rate.update(disparity.cpu(), batch["disparity"], mask)
     metric.train(was_training)
     return {
         "wta_error": 100.0 * float(rate.compute()) if rate.update_count else float("nan"),
@@ -77,7 +80,7 @@ def evaluate_pairs(
 
 def evaluate_wta(metric: zoo.StereoMetric, loader, threshold: float = 3.0, device: torch.device | None = None) -> float:
     """WTA error in percent of ``metric`` over the pairs of ``loader`` with GT (:func:`evaluate_pairs`)."""
-    return evaluate_pairs(metric, loader, threshold, device, gt_only=True)["wta_error"]
+    return evaluate_pairs(metric, loader, threshold, device, error_only=True)["wta_error"]
 
 
 class WTAComparison(L.Callback):

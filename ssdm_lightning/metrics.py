@@ -164,7 +164,9 @@ def wta_disparity(volume: torch.Tensor) -> torch.Tensor:
     return clean.argmax(dim=1).float()
 
 
-def lr_consistent_share(volume: torch.Tensor, threshold: float = 1.1, rows: int = 32) -> torch.Tensor:
+def lr_consistent_share(
+    volume: torch.Tensor, threshold: float = 1.1, rows: int = 32, disparity: torch.Tensor | None = None
+) -> torch.Tensor:
     """Per image, the share of left pixels whose WTA disparity passes the left-right check.
 
     The right view's WTA comes from the same volume (:func:`~ssdm_lightning.pipeline.right_volume_from_left`,
@@ -177,6 +179,7 @@ def lr_consistent_share(volume: torch.Tensor, threshold: float = 1.1, rows: int 
         threshold: MC-CNN's 1.1 (integer disparities within one pixel).
         rows: image rows whose right-view volume is built at a time (a whole KITTI volume would double the
             memory of a validation step).
+        disparity: the volume's :func:`wta_disparity` ``(B, H, W)`` where the caller has it already.
 
     Returns:
         ``(B,)`` float32 fractions in [0, 1].
@@ -184,7 +187,7 @@ def lr_consistent_share(volume: torch.Tensor, threshold: float = 1.1, rows: int 
     # imported here: the pipeline never imports this module, and `metrics` stays light for its users
     from .pipeline import CORRECT, lr_check, right_volume_from_left
 
-    disp_left = wta_disparity(volume)
+    disp_left = wta_disparity(volume) if disparity is None else disparity
     disp_right = torch.cat([
         wta_disparity(right_volume_from_left(volume[:, :, r0 : r0 + rows].float()))
         for r0 in range(0, volume.shape[2], rows)

@@ -395,7 +395,7 @@ class SSDMModule(L.LightningModule):
         with_pipeline = stage == "test" or self.hparams.pipeline_in_validation
         result = self._disparities(batch, with_pipeline)
         names = batch.get("name")
-        shares = lr_consistent_share(result["volume"])
+        shares = lr_consistent_share(result["volume"], disparity=result["wta"])
         self.lr_consistency[stage].update(shares)
         row: dict[str, float] = {}
         if "disparity" in batch:

@@ -214,6 +214,7 @@ def test_lr_consistent_share_matches_pixel_loops():
     assert shares.shape == (2,) and shares.dtype == torch.float32
     assert shares.tolist() == pytest.approx(_consistent_share_by_loops(volume))
     assert torch.equal(lr_consistent_share(volume, rows=4), shares)  # row chunks: the same share
+    assert torch.equal(lr_consistent_share(volume, disparity=wta_disparity(volume)), shares)  # the caller's WTA
     # the zoo's volumes are disparity-innermost views: the same share from that layout, chunked or not
     innermost = volume.permute(0, 2, 3, 1).contiguous().permute(0, 3, 1, 2)
     assert torch.equal(lr_consistent_share(innermost), shares) and torch.equal(lr_consistent_share(innermost, rows=4), shares)
@@ -272,5 +273,5 @@ def test_evaluate_pairs_measures_unlabelled_pairs_up_to_a_cap():
     assert every["wta_error"] == pytest.approx(errors[0], abs=1e-4) == evaluate_wta(metric, loader)
     capped = evaluate_pairs(metric, loader, max_unlabelled=1)
     assert capped["pairs"] == 2 and capped["wta_lr_consistent"] == pytest.approx(np.mean(shares[:2]), abs=1e-4)
-    none = evaluate_pairs(metric, loader[1:], gt_only=True)
+    none = evaluate_pairs(metric, loader[1:], error_only=True)
     assert none["pairs"] == 0 and math.isnan(none["wta_error"]) and math.isnan(none["wta_lr_consistent"])
