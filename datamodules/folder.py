@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from .files import FileStereoDataModule, check_root, make_pair, raise_missing
-from .formats import read_image, read_pfm
+from .formats import read_disparity_pfm, read_image
 from .pairs import DataError, DatasetNotFoundError, GroundTruth, LazyStereoPair
 
 __all__ = ["StereoFolderDataModule", "glob_key", "load_folder_gt"]
@@ -59,17 +59,14 @@ def glob_key(pattern: str, relative: str) -> tuple[str, ...]:
 
 
 def load_folder_gt(disparity: str, scale: float | None, nonocc: str | None) -> GroundTruth:
-    """GT of a folder: PFM (``inf`` invalid) or PNG divided by ``scale`` (0 invalid); mask non-zero = nonocc."""
+    """GT of a folder: PFM (``inf`` invalid, 0 a disparity) or PNG divided by ``scale`` (0 invalid); mask non-zero = nonocc."""
     if disparity.lower().endswith(".pfm"):
-        values, valid = read_pfm(disparity)
-        if values.ndim != 2:
-            raise DataError(f"{disparity}: a disparity PFM must be one-channel ('Pf')")
+        values, valid = read_disparity_pfm(disparity)
     else:
         raw = read_image(disparity)
         raw = raw[..., 0] if raw.ndim == 3 else raw
         values = raw.astype(np.float32) / np.float32(scale)
         valid = raw > 0
-    valid &= values > 0
     if nonocc is None:
         mask = valid
     else:

@@ -10,10 +10,10 @@ training starts. PNG, JPEG, PGM/PPM and PFM headers are read; other formats are 
 
 from __future__ import annotations
 
+import logging
 import os
 import re
 from pathlib import Path
-
 from typing import NamedTuple
 
 import numpy as np
@@ -25,6 +25,7 @@ __all__ = [
     "ImageHeader",
     "image_header",
     "read_pfm",
+    "read_disparity_pfm",
     "write_pfm",
     "read_kitti_disparity",
     "write_kitti_disparity",
@@ -34,6 +35,7 @@ __all__ = [
 ]
 
 PathLike = str | os.PathLike
+log = logging.getLogger(__name__)
 
 _PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 _PFM_HEADER = re.compile(rb"^(PF|Pf)\s+(\d+)\s+(\d+)\s+([-+0-9.eE]+)\s")
@@ -110,6 +112,26 @@ def read_pfm(path: PathLike) -> tuple[np.ndarray, np.ndarray]:
     data = np.flipud(data.reshape(shape)).astype(np.float32)
     valid = np.isfinite(data)
     data[~valid] = 0.0
+    return data, valid
+
+
+def read_disparity_pfm(path: PathLike) -> tuple[np.ndarray, np.ndarray]:
+    """A left-aligned disparity PFM (Middlebury 2014, ETH3D, a user's own GT): ``(disparity, valid)``, ``(H, W)``.
+
+    Valid where the stored value is finite and ``>= 0``: ``inf`` marks "unknown", and 0 is a disparity like any
+    other (a point at infinity), unlike in PNG GT where 0 means "no GT". Negative values cannot be a disparity
+    under ``x_right = x_left - d``; they are left out with a warning naming the file and their count.
+    """
+    data, valid = read_pfm(path)
+    if data.ndim != 2:
+        raise UnreadableFileError(f"{path}: a disparity PFM must be one-channel ('Pf'), this one has 3 ('PF')")
+    negative = valid & (data < 0)
+    if negative.any():
+        log.warning(
+            "%s: %d negative disparities left out of the GT (ssdm's convention: x_right = x_left - d, d >= 0)",
+            path, int(negative.sum()),
+        )
+        valid &= ~negative
     return data, valid
 
 

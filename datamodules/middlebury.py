@@ -37,7 +37,7 @@ from pathlib import Path
 import numpy as np
 
 from .files import FileStereoDataModule, check_root, make_pair
-from .formats import UnreadableFileError, image_size, read_image, read_pfm
+from .formats import UnreadableFileError, image_size, read_disparity_pfm, read_image
 from .occlusion import nonoccluded_from_disparity
 from .pairs import DataError, DatasetNotFoundError, GroundTruth, LazyStereoPair
 
@@ -84,10 +84,7 @@ def _channel0(path: str) -> np.ndarray:
 def load_pfm_gt(disp: str, mask: str | None) -> GroundTruth:
     """MiddEval3 / 2014: PFM with ``inf`` unknown; ``mask0nocc.png`` 255 = non-occluded where given, else
     the occlusions derived from the GT."""
-    disparity, valid = read_pfm(disp)
-    if disparity.ndim != 2:
-        raise UnreadableFileError(f"{disp}: a disparity PFM must be one-channel ('Pf')")
-    valid &= disparity > 0
+    disparity, valid = read_disparity_pfm(disp)
     nonocc = nonoccluded_from_disparity(disparity, valid) if mask is None else (_channel0(mask) == 255) & valid
     return disparity, valid, nonocc
 

@@ -10,6 +10,7 @@ from datamodules.formats import (
     image_size,
     read_gray,
     read_image,
+    read_disparity_pfm,
     read_kitti_disparity,
     read_pfm,
     write_kitti_disparity,
@@ -55,6 +56,21 @@ def test_pfm_truncated_and_garbage(tmp_path):
     (tmp_path / "g.pfm").write_bytes(b"P6\n1 1\n255\n\x00\x00\x00")
     with pytest.raises(UnreadableFileError, match=r"g\.pfm: not a PFM"):
         read_pfm(tmp_path / "g.pfm")
+
+
+def test_disparity_pfm_keeps_zero_drops_negative_and_unknown(tmp_path, caplog):
+    # in a PFM inf marks "unknown"; 0 is a disparity (a point at infinity), not "no GT" as in a PNG
+    data = np.array([[0.0, 2.5, np.inf], [-1.0, 0.0, 7.0]], np.float32)
+    path = tmp_path / "disp0.pfm"
+    write_pfm(path, np.nan_to_num(data, posinf=0.0), np.isfinite(data))
+    with caplog.at_level("WARNING", logger="datamodules.formats"):
+        disparity, valid = read_disparity_pfm(path)
+    assert valid.tolist() == [[True, True, False], [False, True, True]]
+    assert disparity[valid].tolist() == [0.0, 2.5, 0.0, 7.0]
+    assert "disp0.pfm: 1 negative disparities left out" in caplog.text
+    write_pfm(tmp_path / "rgb.pfm", np.zeros((2, 3, 3), np.float32))
+    with pytest.raises(UnreadableFileError, match=r"rgb\.pfm: a disparity PFM must be one-channel"):
+        read_disparity_pfm(tmp_path / "rgb.pfm")
 
 
 def test_write_pfm_rejects_bad_shape(tmp_path):
