@@ -135,8 +135,11 @@ class FileStereoDataModule(StereoDataModule):
       semi-supervised strategies) and the multi-view frames when ``use_multiview``;
     - ``val`` and ``test``: the training pairs that have GT (transductive, as the paper evaluated on MC-CNN's
       validation images that it also trained on), optionally only ``val_names`` or a seeded random
-      ``num_val`` of them; with ``train_on_val=False`` they leave ``train``. Without any GT they are all
-      training pairs (no metrics can be computed on them);
+      ``num_val`` of them; with ``train_on_val=False`` they leave ``train``. Without any GT they are
+      training pairs (no error can be computed on them; ssdm logs the left-right consistent share of the WTA):
+      ``max_unlabelled_val`` of them spread evenly over the sorted pairs (8 by default, so a folder of
+      thousands of video frames does not embed them all at every validation; None: all), unless
+      ``val_names`` or ``num_val`` choose;
     - ``predict``: the test-set pairs where the dataset has them, else the validation pairs.
 
     Subclasses implement :meth:`discover` for the parts ``"training"``, ``"testing"``, ``"multiview"``.
@@ -161,9 +164,13 @@ class FileStereoDataModule(StereoDataModule):
         seed: int = 0,
         block_height: int = 1,
         pairs_per_batch: int | None = 1,
+        max_unlabelled_val: int | None = 8,
     ) -> None:
         super().__init__(strip_height, lines_per_batch, batches_per_epoch, max_disparity, num_workers, seed,
                          block_height=block_height, pairs_per_batch=pairs_per_batch)
+        if max_unlabelled_val is not None and max_unlabelled_val < 1:
+            raise DataError(f"max_unlabelled_val must be at least 1 (or None for all pairs), got {max_unlabelled_val}")
+        self.max_unlabelled_val = max_unlabelled_val
         self.root = root
         self.use_test_images = use_test_images
         self.use_multiview = use_multiview
@@ -190,6 +197,12 @@ class FileStereoDataModule(StereoDataModule):
             log.warning("%s: no training pair has ground truth: validation can give no error (ssdm logs the "
                         "left-right consistent share of the WTA instead)", self.dataset)
             labelled = training
+            cap = self.max_unlabelled_val
+            if self.val_names is None and self.num_val is None and cap is not None and len(labelled) > cap:
+                # evenly spaced rather than the first ones: consecutive frames of a video look alike
+                labelled = [labelled[k] for k in np.linspace(0, len(labelled) - 1, cap).round().astype(int)]
+                log.warning("%s: validating on %d of the %d pairs (evenly spaced; max_unlabelled_val sets how "
+                            "many, None for all)", self.dataset, cap, len(training))
         if self.val_names is not None:
             labelled = select_pairs(labelled, self.val_names, f"{self.dataset} val_names")
         if self.num_val is not None:

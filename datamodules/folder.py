@@ -90,6 +90,8 @@ class StereoFolderDataModule(FileStereoDataModule):
         nonocc_mask: optional pattern of masks, non-zero = non-occluded.
         disparity_scale: PNG value per pixel of disparity (256 for KITTI-style uint16); required for PNG GT.
         max_disparity: disparity range searched (required: a folder has no calibration).
+        max_unlabelled_val: without GT, validate on this many pairs spread evenly over the sorted ones
+            (None: all); see :class:`~datamodules.files.FileStereoDataModule`.
         See :class:`~datamodules.kitti.Kitti2012DataModule` for the rest.
     """
 
@@ -114,11 +116,12 @@ class StereoFolderDataModule(FileStereoDataModule):
         seed: int = 0,
         block_height: int = 1,
         pairs_per_batch: int | None = 1,
+        max_unlabelled_val: int | None = 8,
     ) -> None:
         super().__init__(
             root, False, False, val_names, num_val, train_on_val, max_disparity,
             strip_height, lines_per_batch, batches_per_epoch, num_workers, seed,
-            block_height=block_height, pairs_per_batch=pairs_per_batch,
+            block_height=block_height, pairs_per_batch=pairs_per_batch, max_unlabelled_val=max_unlabelled_val,
         )
         self.left = left
         self.right = right

@@ -117,6 +117,8 @@ class MiddleburyDataModule(FileStereoDataModule):
         legacy_disparity_scale: ``k`` in ``d = v / k`` for 2005/2006 ``disp1.png``; default detected.
         use_test_images: also train on MiddEval3 ``test*`` scenes.
         max_disparity: overrides the per-scene range (required for scenes with neither calib nor GT).
+        max_unlabelled_val: without GT (MiddEval3 test scenes, ``trainingQ`` without ``disp0GT.pfm``),
+            validate on this many scenes spread evenly (None: all).
         strip_height: 11 for mccnn_fst's Middlebury preset.
         See :class:`~datamodules.kitti.Kitti2012DataModule` for the rest.
     """
@@ -142,11 +144,12 @@ class MiddleburyDataModule(FileStereoDataModule):
         seed: int = 0,
         block_height: int = 1,
         pairs_per_batch: int | None = 1,
+        max_unlabelled_val: int | None = 8,
     ) -> None:
         super().__init__(
             root, use_test_images, False, val_names, num_val, train_on_val, max_disparity,
             strip_height, lines_per_batch, batches_per_epoch, num_workers, seed,
-            block_height=block_height, pairs_per_batch=pairs_per_batch,
+            block_height=block_height, pairs_per_batch=pairs_per_batch, max_unlabelled_val=max_unlabelled_val,
         )
         if resolution not in ("Q", "H", "F"):
             raise DataError(f"resolution must be 'Q', 'H' or 'F', got {resolution!r}")

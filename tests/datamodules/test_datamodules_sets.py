@@ -180,6 +180,33 @@ def test_validation_choices(fake_root):
         Kitti2012DataModule(root, num_val=9, **KITTI).setup("validate")
 
 
+def test_unlabelled_validation_is_capped_and_spread(tmp_path, caplog):
+    # a rig's video: thousands of frames without GT would all be embedded at every validation
+    import cv2
+
+    rng = np.random.default_rng(0)
+    for k in range(12):
+        for side in ("left", "right"):
+            cv2.imwrite(str(tmp_path / f"frame{k:02d}_{side}.png"), rng.integers(0, 255, (8, 16), dtype=np.uint8))
+    kw = {"left": "*_left.png", "right": "*_right.png", "max_disparity": 4}
+    with caplog.at_level("WARNING", logger="datamodules.files"):
+        module = StereoFolderDataModule(str(tmp_path), **kw)
+        val = names(module.pairs("val"))
+    # evenly spaced over the sorted frames, first and last included
+    assert val == [f"stereo_folder/frame{k:02d}" for k in (0, 2, 3, 5, 6, 8, 9, 11)]
+    assert "validating on 8 of the 12 pairs" in caplog.text
+    assert len(module.pairs("train")) == 12
+    held_out = StereoFolderDataModule(str(tmp_path), max_unlabelled_val=3, train_on_val=False, **kw)
+    assert names(held_out.pairs("val")) == [f"stereo_folder/frame{k:02d}" for k in (0, 6, 11)]
+    assert len(held_out.pairs("train")) == 9
+    assert len(StereoFolderDataModule(str(tmp_path), max_unlabelled_val=None, **kw).pairs("val")) == 12
+    # the user's own choice wins over the cap
+    assert len(StereoFolderDataModule(str(tmp_path), num_val=10, **kw).pairs("val")) == 10
+    assert names(StereoFolderDataModule(str(tmp_path), val_names=["frame04"], **kw).pairs("val")) == ["stereo_folder/frame04"]
+    with pytest.raises(ValueError, match="max_unlabelled_val must be at least 1"):
+        StereoFolderDataModule(str(tmp_path), max_unlabelled_val=0, **kw)
+
+
 def test_use_test_images_without_testing_folder(fresh_root):
     shutil.rmtree(fresh_root / "kitti2015" / "testing")
     module = Kitti2015DataModule(str(fresh_root / "kitti2015"), use_test_images=True, **KITTI)
