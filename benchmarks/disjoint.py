@@ -19,7 +19,10 @@ trained metric's aggregated volume. ``--pool R [R ...]`` adds the trained metric
 pooled over a ``(2R + 1)^2`` window with colour-likeness weights in their own image (``zoo.bilateral_pool``,
 an MC-CNN fst's ``pool_radius``: the same weights, no training), and its part within 5 px of a GT edge;
 ``--guide G [G ...]`` likewise with the tower's convolutions guided by the image at colour scale ``G``
-(``guide_gamma``; 0: the plain convolutions of a metric trained guided).
+(``guide_gamma``; 0: the plain convolutions of a metric trained guided). ``--shift R`` adds the trained and the
+AD 9x9 WTA after shiftable windows of radius ``R`` (:func:`ssdm_lightning.pipeline.shiftable_windows`: each
+similarity the best of its neighbours' within ``R`` at the same disparity) and the pipeline run after them
+(with ``--asw`` too: shiftable windows, then adaptive support weights, then the pipeline).
 Writes ``disjoint.json`` and ``disjoint.md`` into ``--out`` (a new folder).
 """
 
@@ -133,11 +136,13 @@ def variant_columns(result: dict) -> list[tuple[str, str, str]]:
             + [(f"wta_guide{g:g}", f"guided convolutions {g:g}", f"guided {g:g}") for g in result.get("guide", [])])
 
 
-def score(metric, datamodule, bench, asw: bool = False, pool: tuple[int, ...] = (), guide: tuple[float, ...] = ()) -> dict:
+def score(metric, datamodule, bench, asw: bool = False, pool: tuple[int, ...] = (), guide: tuple[float, ...] = (),
+          shift: int = 0) -> dict:
     """Per test pair: WTA, pipeline, AD 9x9, Census 9x9 and SGBM bad-3 % on the pair's non-occluded GT pixels."""
     import zoo
     from ssdm_lightning.metrics import wta_disparity
-    from ssdm_lightning.pipeline import PipelineConfig, PipelineWorkspace, adaptive_support, load_pipeline_config, run_pipeline
+    from ssdm_lightning.pipeline import (PipelineConfig, PipelineWorkspace, adaptive_support, load_pipeline_config,
+                                         run_pipeline, shiftable_windows)
 
     baselines = {"ad": zoo.get_model("ad", preset="kitti"), "census": zoo.get_model("census", preset="kitti")}
     defaults = PipelineConfig()  # the pipeline's adaptive-support settings
@@ -169,6 +174,16 @@ def score(metric, datamodule, bench, asw: bool = False, pool: tuple[int, ...] = 
                 row["wta_asw"], row["wta_asw_edges"] = error(aggregated), error(aggregated, band)
                 config_asw = load_pipeline_config(pipeline_preset(pair.name), similarity="cosine01", asw=True)
                 row["pipeline_asw"] = error(run_pipeline(volume, None, left, right, config_asw, workspace)[0].numpy())
+            if shift:
+                shifted = wta_disparity(shiftable_windows(volume, shift))[0].numpy()
+                row["wta_shift"], row["wta_shift_edges"] = error(shifted), error(shifted, band)
+                config_shift = load_pipeline_config(pipeline_preset(pair.name), similarity="cosine01", shift_radius=shift)
+                row["pipeline_shift"] = error(run_pipeline(volume, None, left, right, config_shift, workspace)[0].numpy())
+                if asw:
+                    config_shift.asw = True
+                    row["pipeline_shift_asw"] = error(
+                        run_pipeline(volume, None, left, right, config_shift, workspace)[0].numpy()
+                    )
             for name, base in baselines.items():
                 base_volume = base.cost_volume(left, right, d)
                 base_wta = wta_disparity(base_volume)[0].numpy()
@@ -176,6 +191,9 @@ def score(metric, datamodule, bench, asw: bool = False, pool: tuple[int, ...] = 
                 if asw:
                     base_wta = wta_disparity(adaptive_support(base_volume, left, right, *support))[0].numpy()
                     row[f"{name}_9x9_asw"], row[f"{name}_9x9_asw_edges"] = error(base_wta), error(base_wta, band)
+                if shift:
+                    base_wta = wta_disparity(shiftable_windows(base_volume, shift))[0].numpy()
+                    row[f"{name}_9x9_shift"] = error(base_wta)
         row["sgbm"] = error(bench.sgbm(pair.left, pair.right, d))
         rows[pair.name] = row
         print(f"  {pair.name}: " + ", ".join(f"{k} {v:.2f}" for k, v in row.items()), flush=True)
@@ -194,6 +212,17 @@ def table(result: dict) -> str:
         heads += ["trained WTA after ASW", "AD 9x9 after ASW", "Census 9x9 after ASW", "trained + ASW + pipeline",
                   "of the WTA after ASW: within 5 px of a GT edge"]
         ratios += [("wta_asw", "ad_9x9", "WTA after ASW / AD"), ("wta_asw", "ad_9x9_asw", "/ AD after ASW")]
+    if all("wta_shift" in r for r in rows.values()):  # disjoint.py --shift
+        r = result["shift"]
+        columns += ["wta_shift", "wta_shift_edges", "ad_9x9_shift", "census_9x9_shift", "pipeline_shift"]
+        heads += [f"trained WTA after shiftable windows r{r}", "of it: within 5 px of a GT edge",
+                  f"AD 9x9 after shiftable windows r{r}", f"Census 9x9 after shiftable windows r{r}",
+                  f"trained + shiftable windows r{r} + pipeline"]
+        if all("pipeline_shift_asw" in row for row in rows.values()):
+            columns.append("pipeline_shift_asw")
+            heads.append(f"trained + shiftable windows r{r} + ASW + pipeline")
+        ratios += [("wta_shift", "ad_9x9", f"WTA after shiftable windows r{r} / AD"),
+                   ("wta_shift", "ad_9x9_shift", f"/ AD after shiftable windows r{r}")]
     for column, heading, short in variant_columns(result):  # disjoint.py --pool, --guide
         columns += [column, f"{column}_edges"]
         heads += [f"trained WTA, {heading}", "of it: within 5 px of a GT edge"]
@@ -225,7 +254,12 @@ def main() -> None:
                         help="also the trained WTA with descriptors pooled over radius R (zoo.bilateral_pool; R >= 1)")
     parser.add_argument("--guide", type=float, nargs="+", default=[], metavar="G",
                         help="also the trained WTA with guided convolutions of scale G (guide_gamma; 0: plain)")
+    parser.add_argument("--shift", type=int, default=0, metavar="R",
+                        help="also the trained and AD 9x9 WTA after shiftable windows of radius R, and the pipeline "
+                             "after them (ssdm_lightning.pipeline.shiftable_windows; 0: none)")
     args = parser.parse_args()
+    if args.shift < 0:
+        parser.error(f"--shift must be >= 0, got {args.shift}")
     if any(r < 1 for r in args.pool):
         parser.error(f"--pool radii must be >= 1, got {args.pool}")
     if any(not np.isfinite(g) or g < 0 for g in args.guide):
@@ -239,9 +273,9 @@ def main() -> None:
         "config": args.config, "weights": args.weights,
         "training": summarize_pairs(datamodule.pairs("train"), shown=60),
         "dropped": getattr(datamodule, "dropped", []), "shared": getattr(datamodule, "shared", []),
-        "pool": args.pool, "guide": args.guide,
+        "pool": args.pool, "guide": args.guide, "shift": args.shift,
         "pairs": score(metric, datamodule, _bench_pipeline(), asw=args.asw, pool=tuple(args.pool),
-                       guide=tuple(args.guide)),
+                       guide=tuple(args.guide), shift=args.shift),
     }
     write_result(result, table(result), args.out, "disjoint")
 

@@ -311,7 +311,8 @@ def disparity(
         weights: shipped weights (``"mccnn_fst_kitti"``, ``"mccnn_fst_mb"``), ``"ad"`` / ``"census"``, or an
             ``ssdm fit`` checkpoint (``.ckpt``).
         pipeline: MC-CNN post-processing preset (``kitti2012``, ``kitti2015``, ``middlebury``; ``middlebury_asw``
-            with adaptive support weights first) or YAML file;
+            with adaptive support weights first, ``middlebury_shift_asw`` with shiftable windows before those) or
+            YAML file;
             None: winner-take-all.
         max_disparity: largest disparity searched; None: :func:`default_max_disparity`.
         dense: fill every pixel (see the module docstring); False: the preset's exact output.

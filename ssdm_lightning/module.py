@@ -113,7 +113,8 @@ class SSDMModule(L.LightningModule):
         lr: Adam learning rate (1e-4 in the paper).
         wta_threshold: a pixel is wrong when off by more than this (3 px).
         pipeline: MC-CNN post-processing after the metric: a preset (``kitti2012``, ``kitti2015``,
-            ``middlebury``; ``middlebury_asw`` with adaptive support weights first) or a YAML file
+            ``middlebury``; ``middlebury_asw`` with adaptive support weights first, ``middlebury_shift_asw``
+            with shiftable windows before those) or a YAML file
             (``configs/pipeline/*.yaml``); None evaluates WTA only. Its error is
             logged as ``test/pipeline_error`` and its disparities are what ``ssdm predict`` writes.
         pipeline_in_validation: also run the pipeline at every validation (slow on a CPU).

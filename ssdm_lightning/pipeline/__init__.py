@@ -3,7 +3,7 @@ semi-global matching, adaptive support weights (optional, before all of them), l
 CPU and CUDA; compiled numba kernels on CPU when numba is installed, :mod:`.kernels`). Entry point:
 :func:`run_pipeline` with a :class:`PipelineConfig`."""
 
-from .aggregation import adaptive_support, cbca, cross
+from .aggregation import adaptive_support, cbca, cross, shiftable_windows
 from .config import PRESETS, STEPS, PipelineConfig, load_pipeline_config
 from .refine import (
     CORRECT,
@@ -32,6 +32,7 @@ __all__ = [
     "right_volume_from_left",
     "SIMILARITY_KINDS",
     "adaptive_support",
+    "shiftable_windows",
     "cross",
     "cbca",
     "sgm",

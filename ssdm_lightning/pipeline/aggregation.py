@@ -1,5 +1,6 @@
-"""Cost aggregation, vectorised: cross-based (Zhang et al. 2009, as MC-CNN's ``cross`` and ``cbca``) and
-adaptive support weights (Yoon & Kweon 2006, :func:`adaptive_support`).
+"""Cost aggregation, vectorised: cross-based (Zhang et al. 2009, as MC-CNN's ``cross`` and ``cbca``),
+adaptive support weights (Yoon & Kweon 2006, :func:`adaptive_support`) and shiftable windows
+(:func:`shiftable_windows`).
 
 A pixel's cross has four arms; an arm grows while the intensity differs from the centre's by less than
 ``tau1`` and the distance stays below ``l1`` (the first neighbour always joins, as in MC-CNN). The support
@@ -17,7 +18,7 @@ import torch
 
 from .volume import check_image, check_volume
 
-__all__ = ["adaptive_support", "cross", "cbca"]
+__all__ = ["adaptive_support", "cross", "cbca", "shiftable_windows"]
 
 
 def _shifted(image: torch.Tensor, k: int, dim: int) -> torch.Tensor:
@@ -134,6 +135,41 @@ def _support_weights(padded: torch.Tensor, radius: int, dy: int, dx: int, gamma_
 
 # scratch volumes of about this size per chunk of rows
 _CHUNK_BYTES = 2 << 20
+
+
+def shiftable_windows(similarity: torch.Tensor, radius: int) -> torch.Tensor:
+    """Shiftable windows (Bobick & Intille 1999; Fusiello et al. 1997) over a similarity volume.
+
+    Every cell ``(y, x, d)`` becomes the largest similarity of the cells ``(y + i, x + j, d)``,
+    ``|i|, |j| <= radius``: the best-matching of the windows that are shifted by up to ``radius`` and so,
+    for ``radius <= patch // 2``, still contain the pixel. Next to a depth edge one of them lies wholly on
+    the pixel's own surface, so the patch no longer has to straddle the edge (the foreground fattens less).
+    Where the match leaves the other image (``-inf``) the cell stays ``-inf``.
+
+    Args:
+        similarity: ``(B, D+1, H, W)``, higher = more alike, ``-inf`` where there is no match (either view).
+        radius: the largest shift, an int >= 0 (0 returns a copy).
+
+    Returns:
+        ``(B, D+1, H, W)``, the input's dtype.
+
+    Example:
+        >>> s = torch.full((1, 1, 1, 5), -1.0); s[0, 0, 0, 2] = 1.0
+        >>> shiftable_windows(s, 1)[0, 0, 0].tolist()
+        [-1.0, 1.0, 1.0, 1.0, -1.0]
+    """
+    check_volume(similarity, "similarity")
+    if isinstance(radius, bool) or not isinstance(radius, int) or radius < 0:
+        raise ValueError(f"radius must be an int >= 0, got {radius!r}")
+    if radius == 0:
+        return similarity.clone()
+    side = 2 * radius + 1
+    # a square max is two 1-D maxima: 2 (2r + 1) comparisons a cell instead of (2r + 1)^2. On the volume as laid
+    # out: a metric's volume is a permuted (B, H, W, D+1) band, i.e. channels-last, where max_pool2d runs over
+    # the disparities as channels, 3.5x faster than on a contiguous copy (Motorcycle quarter, D 96, 2 threads)
+    rows = torch.nn.functional.max_pool2d(similarity, (side, 1), stride=1, padding=(radius, 0))
+    out = torch.nn.functional.max_pool2d(rows, (1, side), stride=1, padding=(0, radius))
+    return out.masked_fill_(torch.isneginf(similarity), float("-inf"))
 
 
 def adaptive_support(

@@ -12,9 +12,10 @@ from ..accelerator import BACKENDS
 __all__ = ["PipelineConfig", "STEPS", "PRESETS", "load_pipeline_config"]
 
 # Steps in the order they run; ``stop_after`` names one (MC-CNN's ``sm_terminate``). "cost" is the WTA
-# of the raw volume, "asw" that of the volume after adaptive support weights (when ``asw`` is on);
+# of the raw volume, "shift" that after shiftable windows (when ``shift_radius`` > 0), "asw" that of the
+# volume after adaptive support weights (when ``asw`` is on);
 # "occlusion" and "mismatch" are the two fills after the left-right check.
-STEPS = ("cost", "asw", "cbca1", "sgm", "cbca2", "occlusion", "mismatch", "subpixel", "median", "bilateral")
+STEPS = ("cost", "shift", "asw", "cbca1", "sgm", "cbca2", "occlusion", "mismatch", "subpixel", "median", "bilateral")
 
 
 @dataclass
@@ -24,7 +25,11 @@ class PipelineConfig:
     Attributes:
         similarity: how the similarity volume becomes a cost (``"cosine01"``: cost = 1 - 2 s = -cos for the
             zoo's (cos+1)/2, MC-CNN's fst units, so pi1 / pi2 apply unchanged; ``"negate"``: cost = -s).
-        asw: adaptive-support-weight aggregation of the similarities on/off, first of all steps (not in MC-CNN;
+        shift_radius: shiftable windows, first of all steps (not in MC-CNN;
+            :func:`~ssdm_lightning.pipeline.aggregation.shiftable_windows`): each similarity becomes the best
+            of its neighbours' within ``shift_radius`` at the same disparity; 0 (the default) off. The
+            metric's patch half-side (5 for an 11x11 patch) shifts the window as far as it still holds the pixel.
+        asw: adaptive-support-weight aggregation of the similarities on/off, after ``shift_radius`` (not in MC-CNN;
             :func:`~ssdm_lightning.pipeline.aggregation.adaptive_support`). Without a right-view volume the
             right view is read from the aggregated left one.
         asw_radius, asw_gamma_color, asw_gamma_distance: its window half-side (>= 1) and weight scales
@@ -49,6 +54,7 @@ class PipelineConfig:
     """
 
     similarity: str = "cosine01"
+    shift_radius: int = 0
     asw: bool = False
     asw_radius: int = 8
     asw_gamma_color: float = 0.2
@@ -89,6 +95,8 @@ class PipelineConfig:
         for name in ("cbca_i1", "cbca_i2", "cbca_l1"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
+        if isinstance(self.shift_radius, bool) or not isinstance(self.shift_radius, int) or self.shift_radius < 0:
+            raise ValueError(f"shift_radius must be an int >= 0 (0: off), got {self.shift_radius!r}")
         if isinstance(self.asw_radius, bool) or not isinstance(self.asw_radius, int) or self.asw_radius < 1:
             raise ValueError(f"asw_radius must be an int >= 1, got {self.asw_radius!r}")
         for name in ("asw_gamma_color", "asw_gamma_distance"):
@@ -133,7 +141,8 @@ class PipelineConfig:
     @classmethod
     def preset(cls, name: str, **overrides: Any) -> PipelineConfig:
         """MC-CNN fst's published settings for ``kitti2012``, ``kitti2015`` or ``middlebury`` (``_ext`` sets
-        map to their base set); ``middlebury_asw`` adds adaptive support weights before Middlebury's."""
+        map to their base set); ``middlebury_asw`` adds adaptive support weights before Middlebury's, and
+        ``middlebury_shift_asw`` shiftable windows (radius 5) before those."""
         base = name[: -len("_ext")] if name.endswith("_ext") else name
         if base not in PRESETS:
             raise ValueError(f"unknown pipeline preset {name!r}; valid: {', '.join(sorted(PRESETS))}")
@@ -159,6 +168,9 @@ PRESETS: dict[str, dict[str, Any]] = {
 # Middlebury's with adaptive support weights first (not MC-CNN's): better on the three unseen Middlebury
 # pairs, mixed on KITTI, where it has no preset (README "Adaptive support weights")
 PRESETS["middlebury_asw"] = dict(PRESETS["middlebury"], asw=True)
+# and shiftable windows before them, radius 5 (the 11x11 patch's half-side): better again on the three unseen
+# Middlebury pairs; before KITTI's preset they made three of four KITTI pairs worse (docs/results.md)
+PRESETS["middlebury_shift_asw"] = dict(PRESETS["middlebury_asw"], shift_radius=5)
 
 
 def load_pipeline_config(name_or_path: str | Path, **overrides: Any) -> PipelineConfig:

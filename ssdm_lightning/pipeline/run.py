@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import torch
 
-from .aggregation import adaptive_support, cbca, cross
+from .aggregation import adaptive_support, cbca, cross, shiftable_windows
 from .config import PipelineConfig
 from .refine import fill_mismatches, fill_occlusions, lr_check, median_filter, subpixel, bilateral_filter
 from .sgm import aggregate_similarity, sgm, use_numba, worst_costs
@@ -77,7 +77,8 @@ def run_pipeline(
 
     Order (MC-CNN's ``stereo_predict``): cbca1, SGM, cbca2, WTA, left-right check with occlusion then
     mismatch filling, sub-pixel parabola, median, bilateral; adaptive support weights before all of them
-    where ``config.asw`` is on (not MC-CNN's). The similarity becomes a cost with
+    where ``config.asw`` is on, and shiftable windows before those where ``config.shift_radius`` is set
+    (neither is MC-CNN's). The similarity becomes a cost with
     ``config.similarity`` (see :mod:`ssdm_lightning.pipeline.volume`).
 
     Args:
@@ -112,6 +113,10 @@ def run_pipeline(
         )
     left_image = left_image.float()
     right_image = right_image.float()
+    if config.shift_radius and config.runs("shift"):
+        similarity_left = shiftable_windows(similarity_left, config.shift_radius)
+        if similarity_right is not None:
+            similarity_right = shiftable_windows(similarity_right, config.shift_radius)
     if config.asw and config.runs("asw"):
         support = (config.asw_radius, config.asw_gamma_color, config.asw_gamma_distance)
         similarity_left = adaptive_support(similarity_left, left_image, right_image, *support, sign=-1)

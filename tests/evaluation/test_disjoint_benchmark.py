@@ -1,4 +1,4 @@
-"""benchmarks/disjoint.py's descriptor-pooling column: the same weights pooled, and the table it writes."""
+"""benchmarks/disjoint.py's variant columns (pooled descriptors, guided convolutions, shiftable windows) and its table."""
 
 from __future__ import annotations
 
@@ -60,3 +60,18 @@ def test_guided_metric_keeps_the_weights_and_guides_the_tower(disjoint):
                            "pairs": {"p1": base}})
     assert "trained WTA, guided convolutions 0.5" in text and "| guided 0.5 / AD |" in text
     assert "| 2.00 | 1.00 | 0.50 | 0.25 |" in text
+
+
+def test_table_has_the_shiftable_window_columns_and_their_ratios(disjoint):
+    base = {"wta": 4.0, "pipeline": 3.0, "ad_9x9": 8.0, "census_9x9": 9.0, "sgbm": 5.0, "wta_edges": 2.0,
+            "ad_9x9_edges": 3.0, "wta_shift": 2.0, "wta_shift_edges": 1.0, "ad_9x9_shift": 5.0,
+            "census_9x9_shift": 6.0, "pipeline_shift": 2.5}
+    text = disjoint.table({"title": "t", "training": "a", "dropped": [], "shared": [], "shift": 5,
+                           "pairs": {"p1": base}})
+    assert "trained WTA after shiftable windows r5" in text and "AD 9x9 after shiftable windows r5" in text
+    assert "trained + shiftable windows r5 + pipeline |" in text and "ASW" not in text
+    # ... 2 / 8 against the plain AD, 2 / 5 against AD after the same windows
+    assert "| 2.00 | 1.00 | 5.00 | 6.00 | 2.50 | 0.50 | 0.25 | 0.40 |" in text
+    with_asw = disjoint.table({"title": "t", "training": "a", "dropped": [], "shared": [], "shift": 5,
+                               "pairs": {"p1": {**base, "pipeline_shift_asw": 1.5}}})
+    assert "trained + shiftable windows r5 + ASW + pipeline" in with_asw and "| 2.50 | 1.50 |" in with_asw
