@@ -177,8 +177,10 @@ def score(metric, datamodule, bench, asw: bool = False, pool: tuple[int, ...] = 
             if shift:
                 shifted = wta_disparity(shiftable_windows(volume, shift))[0].numpy()
                 row["wta_shift"], row["wta_shift_edges"] = error(shifted), error(shifted, band)
-                config_shift = load_pipeline_config(pipeline_preset(pair.name), similarity="cosine01", shift_radius=shift)
-                row["pipeline_shift"] = error(run_pipeline(volume, None, left, right, config_shift, workspace)[0].numpy())
+                preset = pipeline_preset(pair.name)
+                config_shift = load_pipeline_config(preset, similarity="cosine01", shift_radius=shift)
+                shifted_map = run_pipeline(volume, None, left, right, config_shift, workspace)[0].numpy()
+                row["pipeline_shift"] = error(shifted_map)
                 if asw:
                     config_shift.asw = True
                     row["pipeline_shift_asw"] = error(

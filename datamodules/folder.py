@@ -59,7 +59,8 @@ def glob_key(pattern: str, relative: str) -> tuple[str, ...]:
 
 
 def load_folder_gt(disparity: str, scale: float | None, nonocc: str | None) -> GroundTruth:
-    """GT of a folder: PFM (``inf`` invalid, 0 a disparity) or PNG divided by ``scale`` (0 invalid); mask non-zero = nonocc."""
+    """GT of a folder: PFM (``inf`` invalid, 0 a disparity) or PNG divided by ``scale`` (0 invalid); mask
+    non-zero = nonocc."""
     if disparity.lower().endswith(".pfm"):
         values, valid = read_disparity_pfm(disparity)
     else:
