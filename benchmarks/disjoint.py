@@ -215,16 +215,16 @@ def table(result: dict) -> str:
                   "of the WTA after ASW: within 5 px of a GT edge"]
         ratios += [("wta_asw", "ad_9x9", "WTA after ASW / AD"), ("wta_asw", "ad_9x9_asw", "/ AD after ASW")]
     if all("wta_shift" in r for r in rows.values()):  # disjoint.py --shift
-        r = result["shift"]
+        radius = result["shift"]
         columns += ["wta_shift", "wta_shift_edges", "ad_9x9_shift", "census_9x9_shift", "pipeline_shift"]
-        heads += [f"trained WTA after shiftable windows r{r}", "of it: within 5 px of a GT edge",
-                  f"AD 9x9 after shiftable windows r{r}", f"Census 9x9 after shiftable windows r{r}",
-                  f"trained + shiftable windows r{r} + pipeline"]
+        heads += [f"trained WTA after shiftable windows r{radius}", "of it: within 5 px of a GT edge",
+                  f"AD 9x9 after shiftable windows r{radius}", f"Census 9x9 after shiftable windows r{radius}",
+                  f"trained + shiftable windows r{radius} + pipeline"]
         if all("pipeline_shift_asw" in row for row in rows.values()):
             columns.append("pipeline_shift_asw")
-            heads.append(f"trained + shiftable windows r{r} + ASW + pipeline")
-        ratios += [("wta_shift", "ad_9x9", f"WTA after shiftable windows r{r} / AD"),
-                   ("wta_shift", "ad_9x9_shift", f"/ AD after shiftable windows r{r}")]
+            heads.append(f"trained + shiftable windows r{radius} + ASW + pipeline")
+        ratios += [("wta_shift", "ad_9x9", f"WTA after shiftable windows r{radius} / AD"),
+                   ("wta_shift", "ad_9x9_shift", f"/ AD after shiftable windows r{radius}")]
     for column, heading, short in variant_columns(result):  # disjoint.py --pool, --guide
         columns += [column, f"{column}_edges"]
         heads += [f"trained WTA, {heading}", "of it: within 5 px of a GT edge"]
