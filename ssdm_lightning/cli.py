@@ -29,6 +29,7 @@ from .cli_predict import add_predict_arguments, expand_pretrained, install_predi
 from .comparison import WTAComparison
 from .config_files import resolve_config_args
 from .hardware import retain_freed_memory
+from .inference import MemoryLimitError, NotEnoughMemoryError
 from .module import ARCHITECTURE_KEYS, ConfigurationError, NonFiniteError, SSDMModule, configured_metric
 from .parser_errors import OneLineErrorParser, class_init_error, error_chain
 from .progress import LineProgress, LinesPerSecond, PrecisionCheck, RunInfo, is_terminal
@@ -267,6 +268,8 @@ USER_ERRORS = (
     NonFiniteError,
     FileExistsError,
     StrategyArgumentError,
+    NotEnoughMemoryError,
+    MemoryLimitError,
 )
 
 

@@ -63,6 +63,10 @@ def add_predict_arguments(parser: Any) -> None:
     parser.add_argument("--confidence_threshold", type=float, default=defaults.confidence_threshold,
                         help="predict: a pixel is valid when its cost is below this times the best cost more "
                              "than 1 px away (and it passes the left-right check)")
+    parser.add_argument("--band_rows", type=Optional[int], default=defaults.band_rows,
+                        help="predict: rows per band for images whose similarity volume does not fit in memory "
+                             "(null: whole images; WTA maps are unchanged, a pipeline's may differ near the "
+                             "bands' borders)")
     parser.add_argument("--calibration", type=Optional[str], default=None,
                         help="predict: also write depth and point clouds, from a Middlebury calib.txt, a KITTI "
                              "calibration (P2, P3) or an OAK-D-style JSON")
@@ -110,7 +114,8 @@ def install_predict_writer(cli: Any) -> DisparityWriter:
     _check_trained(model, config)
     try:
         options = PredictOptions(dense=bool(config.get("dense", True)),
-                                 confidence_threshold=float(config.get("confidence_threshold", 0.85)))
+                                 confidence_threshold=float(config.get("confidence_threshold", 0.85)),
+                                 band_rows=config.get("band_rows"))
         output_dir = config.get("output_dir") or str(Path(cli.trainer.log_dir) / "predictions")
         writer = DisparityWriter(
             output_dir,

@@ -23,6 +23,8 @@ exact output (MC-CNN's, for the paper's numbers), with the same mask beside it.
 from __future__ import annotations
 
 import dataclasses
+import os
+import re
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -34,7 +36,7 @@ import torch
 import zoo
 
 from .pipeline import CORRECT, PipelineConfig, PipelineWorkspace, fill_mismatches, fill_occlusions, lr_check, run_pipeline
-from .pipeline.volume import SIMILARITY_KINDS, right_volume_from_left
+from .pipeline.volume import SIMILARITY_KINDS
 
 __all__ = [
     "PredictOptions",
@@ -48,6 +50,13 @@ __all__ = [
     "load_weights",
     "default_max_disparity",
     "similarity_kind",
+    "NotEnoughMemoryError",
+    "MemoryLimitError",
+    "memory_limit",
+    "check_memory",
+    "available_memory",
+    "peak_volume_factor",
+    "band_margin",
 ]
 
 # the cost (offset + scale * similarity) of a perfect match, per similarity kind: -1 for -cos; 0 for the
@@ -74,17 +83,27 @@ class PredictOptions:
         confidence_threshold: a pixel is confident when its cost is below this times the best cost more than
             one pixel away (0 < t <= 1; 1 keeps every pixel whose choice is the raw minimum).
         lr_threshold: left-right consistency, ``|d_left - d_right| <`` this (MC-CNN's 1.1).
+        band_rows: None: the whole image at once; N: bands of N rows, each computed with a margin of rows
+            above and below (:func:`band_margin`) and cropped, so that the similarity volume of a large image
+            never exists whole. Without fills or a pipeline (``dense=False``, no preset) the map and the mask
+            are the whole image's; the fills and a pipeline's SGM reach further than any margin, so theirs
+            can differ near the bands' borders (a few pixels in 10,000 on Motorcycle).
     """
 
     dense: bool = True
     confidence_threshold: float = 0.85
     lr_threshold: float = 1.1
+    band_rows: int | None = None
 
     def __post_init__(self) -> None:
         if not 0 < self.confidence_threshold <= 1:
             raise ValueError(f"confidence_threshold must be in (0, 1], got {self.confidence_threshold}")
         if self.lr_threshold <= 0:
             raise ValueError(f"lr_threshold must be > 0, got {self.lr_threshold}")
+        if self.band_rows is not None and (
+            isinstance(self.band_rows, bool) or not isinstance(self.band_rows, int) or self.band_rows < 1
+        ):
+            raise ValueError(f"band_rows must be an int >= 1 (or null: the whole image), got {self.band_rows!r}")
 
 
 @dataclass
@@ -149,10 +168,11 @@ def validity_mask(labels: torch.Tensor, ratio: torch.Tensor, threshold: float) -
 
 def _wta_labels(volume: torch.Tensor, lr_threshold: float) -> tuple[torch.Tensor, torch.Tensor]:
     """WTA disparity of the left view and its left-right labels against the right view's WTA."""
-    from .metrics import wta_disparity
+    from .metrics import right_wta_disparity, wta_disparity
 
+    # row by row: neither a NaN-free copy nor the right view's volume is ever whole (1x the volume, not 3x)
     disp = wta_disparity(volume)
-    disp_right = wta_disparity(right_volume_from_left(volume))
+    disp_right = right_wta_disparity(volume)
     return disp, lr_check(disp, disp_right, volume.shape[1], lr_threshold)
 
 
@@ -211,6 +231,149 @@ def predict_volume(
     return disp, mask
 
 
+class NotEnoughMemoryError(MemoryError):
+    """A prediction's similarity volume would not fit in the memory that is free (raised before any work)."""
+
+
+# Peak memory of a prediction over its similarity volume's bytes, measured on CPU (2026-12-20, AMD EPYC,
+# Motorcycle upscaled 2x at D 192, volume 1.14 GB, /usr/bin/time's peak less the process before it):
+# winner-take-all 1.23x (the volume, descriptors, row chunks); the MC-CNN presets 3.2x (SGM's sums of both
+# views); 5.3x with shiftable windows and adaptive support weights (each a new volume beside the network's).
+_PEAK_WTA = 1.25
+_PEAK_SGM = 2.0
+_PEAK_SHIFT = 1.0
+_PEAK_ASW = 1.1
+# rows that the fills (without a pipeline) and a pipeline's SGM and fills reach beyond the windows, inside a
+# band's margin (see band_margin). Motorcycle quarter, bands of 100 rows (2026-12-20): the dense WTA equal to
+# the whole image's from 32 rows on; at 64, 0.005% of the pixels differ by more than 0.5 px with `middlebury`,
+# none with `kitti2015`, 0.057% (at most 2.85 px) with `middlebury_shift_asw` (at 8 rows: 0.05-0.21%, up to 36 px)
+_FILL_MARGIN = 32
+_PIPELINE_MARGIN = 64
+
+
+def peak_volume_factor(config: PipelineConfig | None) -> float:
+    """Peak bytes of a prediction over those of its similarity volume (``B (D+1) H W`` float32)."""
+    factor = _PEAK_WTA
+    if config is None:
+        return factor
+    if config.shift_radius and config.runs("shift"):
+        factor += _PEAK_SHIFT
+    if config.asw and config.runs("asw"):
+        factor += _PEAK_ASW
+    return factor + _PEAK_SGM
+
+
+def band_margin(metric: torch.nn.Module, config: PipelineConfig | None, dense: bool = True) -> int:
+    """Rows computed above and below each band and then dropped.
+
+    The receptive field's half makes each band's similarity volume, so its winner-take-all map and mask,
+    equal to the whole image's. The fills (``dense``) search along 16 directions, and a pipeline's SGM runs
+    along columns: neither has a fixed reach, so 32 rows (fills) or 64 (a pipeline, after its shiftable and
+    ASW windows) are added, which leave their maps equal, or nearly, to the whole image's (measured above).
+    """
+    margin = int(getattr(metric, "receptive_field", 1)) // 2
+    if config is None:
+        return margin + (_FILL_MARGIN if dense else 0)
+    margin += config.shift_radius if config.runs("shift") else 0
+    margin += config.asw_radius if config.asw and config.runs("asw") else 0
+    return margin + _PIPELINE_MARGIN
+
+
+class MemoryLimitError(ValueError):
+    """``SSDM_MEMORY_LIMIT`` is not a size."""
+
+
+_SIZE_UNITS = {"": 1, "k": 2**10, "m": 2**20, "g": 2**30, "t": 2**40}
+
+
+def memory_limit() -> int | None:
+    """Bytes that a prediction may use, from the environment variable ``SSDM_MEMORY_LIMIT`` (``8G``,
+    ``512M``, ``1.5GiB``, or bytes; for a shared machine); None where it is not set."""
+    value = os.environ.get("SSDM_MEMORY_LIMIT", "").strip()
+    if not value:
+        return None
+    match = re.fullmatch(r"([0-9]*\.?[0-9]+)\s*([kmgt]?)(i?b)?", value.lower())
+    if match is None or float(match.group(1)) <= 0:
+        raise MemoryLimitError(
+            f"SSDM_MEMORY_LIMIT={value!r} is not a size: give bytes or a number with K, M, G or T (e.g. 8G)"
+        )
+    return int(float(match.group(1)) * _SIZE_UNITS[match.group(2)])
+
+
+def available_memory(device: torch.device) -> int | None:
+    """Bytes free for new tensors on ``device``: ``MemAvailable`` of ``/proc/meminfo`` on CPU, the free
+    device memory plus the allocator's cached blocks on CUDA, at most :func:`memory_limit`; None where it
+    cannot be read and no limit is set."""
+    limit = memory_limit()
+    free: int | None = None
+    if device.type == "cuda":
+        free_device, _ = torch.cuda.mem_get_info(device)
+        free = int(free_device + torch.cuda.memory_reserved(device) - torch.cuda.memory_allocated(device))
+    elif device.type == "cpu":
+        try:
+            with open("/proc/meminfo") as handle:
+                for line in handle:
+                    if line.startswith("MemAvailable:"):
+                        free = int(line.split()[1]) * 1024
+                        break
+        except (OSError, ValueError, IndexError):
+            free = None
+    if free is None:
+        return limit
+    return free if limit is None else min(free, limit)
+
+
+def check_memory(
+    batch: int, height: int, width: int, max_disparity: int, config: PipelineConfig | None,
+    device: torch.device, band_rows: int | None = None, margin: int = 0, available: int | None = None,
+    hint: str | None = None, ran_out: bool = False,
+) -> None:
+    """Refuse, before any work, a prediction whose volumes would not fit in free memory.
+
+    Args:
+        batch, height, width, max_disparity: the pair(s) and the range searched.
+        config: the pipeline (None: winner-take-all); sets :func:`peak_volume_factor`.
+        device: where the volume lives.
+        band_rows, margin: bands of ``band_rows`` rows with ``margin`` rows each side (None: whole images).
+        available: free bytes; None reads :func:`available_memory` (and checks nothing where it is unknown).
+        hint: what the message tells the user to do; None: a ``band_rows`` that fits.
+        ran_out: the attempt itself ran out of memory (CUDA's allocator): refuse whatever the estimate says.
+
+    Raises:
+        NotEnoughMemoryError: naming the size, the memory needed and free, and a ``band_rows`` that fits.
+    """
+    available = available_memory(device) if available is None else available
+    if available is None:
+        return
+    factor = peak_volume_factor(config)
+    cells = batch * width * (max_disparity + 1) * 4  # bytes of one row of the volume
+    rows = height if band_rows is None else min(height, band_rows + 2 * margin)
+    needed = factor * cells * rows
+    if needed <= available and not ran_out:
+        return
+    if hint is None:
+        fits = int(0.8 * available / (factor * cells)) - 2 * margin  # a fifth left for everything else
+        hint = (
+            f"predict in bands of rows: band_rows {min(fits, height)} (--band_rows in `ssdm predict`)" if fits >= 1
+            else "not even one band row fits: lower max_disparity or downscale the images"
+        )
+    shape = f"{height}x{width}" + (f" (bands of {band_rows} rows + {margin} each side)" if band_rows else "")
+    limit = memory_limit()
+    free = "is free" if limit is None or limit > available else "is allowed (SSDM_MEMORY_LIMIT)"
+    what = f"ran out of {device.type} memory: " if ran_out else ""
+    raise NotEnoughMemoryError(
+        f"{what}a {shape} image at max_disparity {max_disparity} needs about {_size(needed)} on {device.type} "
+        f"({factor:.2f}x its similarity volume), and {_size(available)} {free}: {hint}"
+    )
+
+
+def _size(n: float) -> str:
+    for unit, scale in (("GiB", 2**30), ("MiB", 2**20)):
+        if n >= scale:
+            return f"{n / scale:.1f} {unit}"
+    return f"{n / 2**10:.0f} KiB"
+
+
 def predict_pair(
     metric: torch.nn.Module,
     left: torch.Tensor,
@@ -222,14 +385,62 @@ def predict_pair(
     workspace: PipelineWorkspace | None = None,
     keep_volume: bool = False,
 ) -> Prediction:
-    """The metric's volume, then :func:`predict_volume`; ``left``/``right`` ``(B, 1, H, W)`` normalised."""
+    """The metric's volume, then :func:`predict_volume`; ``left``/``right`` ``(B, 1, H, W)`` normalised.
+
+    With ``options.band_rows`` the rows go in bands (see :class:`PredictOptions`). Raises
+    :class:`NotEnoughMemoryError` before any work where the volumes would not fit in free memory."""
     start = time.perf_counter()
-    with torch.no_grad():
-        volume = metric.cost_volume(left, right, max_disparity)
-    disp, mask = predict_volume(volume, left, right, config, options, kind, workspace)
+    batch, _, height, width = left.shape
+    band = options.band_rows if options.band_rows is not None and options.band_rows < height else None
+    margin = band_margin(metric, config, options.dense)
+    check_memory(batch, height, width, max_disparity, config, left.device, band, margin)
+    try:
+        disp, mask, volume = _predict_bands(metric, left, right, max_disparity, config, options, kind, workspace,
+                                            keep_volume, band, margin)
+    except torch.OutOfMemoryError:
+        # CUDA's allocator ran out (the estimate is CPU's): the same refusal as before the work, with a band
+        # that fits in what was free before the attempt
+        if workspace is not None:
+            workspace.clear()
+        if left.device.type == "cuda":
+            torch.cuda.empty_cache()
+        free = available_memory(left.device) or 0
+        check_memory(batch, height, width, max_disparity, config, left.device, band, margin, free, ran_out=True)
+        raise  # not reached: check_memory raised
     if disp.device.type == "cuda":
         torch.cuda.synchronize(disp.device)
     return Prediction(disp, mask, volume if keep_volume else None, time.perf_counter() - start)
+
+
+def _predict_bands(
+    metric: torch.nn.Module, left: torch.Tensor, right: torch.Tensor, max_disparity: int,
+    config: PipelineConfig | None, options: PredictOptions, kind: str, workspace: PipelineWorkspace | None,
+    keep_volume: bool, band: int | None, margin: int,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+    """:func:`predict_pair`'s work: whole images (``band`` None) or bands of ``band`` rows."""
+    batch, _, height, width = left.shape
+    if band is None:
+        with torch.no_grad():
+            volume = metric.cost_volume(left, right, max_disparity)
+        disp, mask = predict_volume(volume, left, right, config, options, kind, workspace)
+    else:
+        disp = torch.empty((batch, height, width), dtype=torch.float32, device=left.device)
+        mask = torch.empty((batch, height, width), dtype=torch.bool, device=left.device)
+        # the zoo's layout (disparity innermost), so that the bands copy in row blocks
+        volume = (
+            left.new_empty((batch, height, width, max_disparity + 1)).permute(0, 3, 1, 2) if keep_volume else None
+        )
+        for r0 in range(0, height, band):
+            r1 = min(height, r0 + band)
+            lo, hi = max(0, r0 - margin), min(height, r1 + margin)
+            with torch.no_grad():
+                part = metric.cost_volume(left[:, :, lo:hi], right[:, :, lo:hi], max_disparity)
+            d, m = predict_volume(part, left[:, :, lo:hi], right[:, :, lo:hi], config, options, kind, workspace)
+            disp[:, r0:r1], mask[:, r0:r1] = d[:, r0 - lo : r1 - lo], m[:, r0 - lo : r1 - lo]
+            if volume is not None:
+                volume[:, :, r0:r1] = part[:, :, r0 - lo : r1 - lo]
+            del part
+    return disp, mask, volume
 
 
 # -- one call from Python -------------------------------------------------------------------------------
@@ -302,6 +513,7 @@ def disparity(
     device: str | torch.device | None = None,
     return_mask: bool = False,
     return_cost_volume: bool = False,
+    band_rows: int | None = None,
 ) -> np.ndarray | tuple[np.ndarray, ...]:
     """Disparity map of one rectified pair, in one call (the numbers of ``ssdm predict``).
 
@@ -320,6 +532,9 @@ def disparity(
         device: ``"cpu"``, ``"cuda"``...; None: CUDA when available, else CPU.
         return_mask: also return the ``(H, W)`` bool validity mask.
         return_cost_volume: also return the ``(D+1, H, W)`` float32 similarity volume.
+        band_rows: None: the whole image at once; N: bands of N rows, for images whose similarity volume
+            does not fit in memory (:class:`PredictOptions`; a :class:`NotEnoughMemoryError` names a size
+            that fits).
 
     Returns:
         ``(H, W)`` float32 disparity, or a tuple ``(disparity, mask[, cost_volume])`` / ``(disparity,
@@ -350,7 +565,7 @@ def disparity(
     metric, _ = load_weights(weights)
     kind = similarity_kind(metric)
     config = None if pipeline is None else load_pipeline_config(pipeline, similarity=kind)
-    options = PredictOptions(dense=dense, confidence_threshold=confidence_threshold)
+    options = PredictOptions(dense=dense, confidence_threshold=confidence_threshold, band_rows=band_rows)
     sample = pair_to_sample(StereoPair("pair", left_gray, right_gray, int(max_disparity)))
     device = torch.device(device if device is not None else ("cuda" if torch.cuda.is_available() else "cpu"))
     metric = metric.to(device)

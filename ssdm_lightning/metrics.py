@@ -38,6 +38,7 @@ __all__ = [
     "end_point_error",
     "d1_error",
     "wta_disparity",
+    "right_wta_disparity",
     "discontinuity_band",
     "lr_consistent_share",
     "BadPixelRate",
@@ -147,21 +148,54 @@ def d1_error(
     return _per_image(_d1(pred, gt), mask, names, "D1")
 
 
-def wta_disparity(volume: torch.Tensor) -> torch.Tensor:
+def wta_disparity(volume: torch.Tensor, rows: int = 32) -> torch.Tensor:
     """Winner-take-all disparity of a similarity volume (higher = better).
 
     Args:
         volume: ``(B, D+1, H, W)`` similarities; ``-inf`` cells (``x < d``) never win, and NaN cells are
             treated as ``-inf`` (``torch.argmax`` would otherwise pick them).
+        rows: image rows cleaned of NaN at a time (memory bound only: a copy of the whole volume would
+            double the memory of a prediction).
 
     Returns:
         ``(B, H, W)`` float32 disparities in ``[0, D]``.
     """
+    _check_volume(volume)
+    out = torch.empty((volume.shape[0], *volume.shape[2:]), dtype=torch.float32, device=volume.device)
+    for r0 in range(0, volume.shape[2], rows):
+        part = volume[:, :, r0 : r0 + rows].float()
+        clean = torch.nan_to_num(part, nan=float("-inf"), posinf=float("inf"), neginf=float("-inf"))
+        out[:, r0 : r0 + rows] = clean.argmax(dim=1)
+    return out
+
+
+def right_wta_disparity(volume: torch.Tensor, rows: int = 32) -> torch.Tensor:
+    """Winner-take-all disparity of the right view, from the left view's similarity volume.
+
+    The right view's volume (:func:`~ssdm_lightning.pipeline.right_volume_from_left`, no new similarity) is
+    built ``rows`` image rows at a time, so the whole of it never exists.
+
+    Args:
+        volume: ``(B, D+1, H, W)`` similarities of the left view (higher = better).
+        rows: image rows at a time (memory bound only).
+
+    Returns:
+        ``(B, H, W)`` float32 disparities of the right view's pixels, in ``[0, D]``.
+    """
+    # imported here: the pipeline never imports this module, and `metrics` stays light for its users
+    from .pipeline import right_volume_from_left
+
+    _check_volume(volume)
+    out = torch.empty((volume.shape[0], *volume.shape[2:]), dtype=torch.float32, device=volume.device)
+    for r0 in range(0, volume.shape[2], rows):
+        out[:, r0 : r0 + rows] = wta_disparity(right_volume_from_left(volume[:, :, r0 : r0 + rows].float()), rows)
+    return out
+
+
+def _check_volume(volume: object) -> None:
     if not isinstance(volume, torch.Tensor) or volume.dim() != 4:
         shape = tuple(volume.shape) if isinstance(volume, torch.Tensor) else type(volume).__name__
         raise ValueError(f"expected a (B, D+1, H, W) similarity volume, got {shape}")
-    clean = torch.nan_to_num(volume.float(), nan=float("-inf"), posinf=float("inf"), neginf=float("-inf"))
-    return clean.argmax(dim=1).float()
 
 
 def lr_consistent_share(
@@ -184,14 +218,10 @@ def lr_consistent_share(
     Returns:
         ``(B,)`` float32 fractions in [0, 1].
     """
-    # imported here: the pipeline never imports this module, and `metrics` stays light for its users
-    from .pipeline import CORRECT, lr_check, right_volume_from_left
+    from .pipeline import CORRECT, lr_check
 
-    disp_left = wta_disparity(volume) if disparity is None else disparity
-    disp_right = torch.cat([
-        wta_disparity(right_volume_from_left(volume[:, :, r0 : r0 + rows].float()))
-        for r0 in range(0, volume.shape[2], rows)
-    ], dim=1)
+    disp_left = wta_disparity(volume, rows) if disparity is None else disparity
+    disp_right = right_wta_disparity(volume, rows)
     labels = lr_check(disp_left, disp_right, volume.shape[1], threshold)
     return (labels[..., volume.shape[1] - 1 :] == CORRECT).flatten(1).float().mean(1)
 

@@ -14,6 +14,7 @@ import zoo
 from datamodules.lines import batch_lines, line_groups
 
 from .checkpoint import load_checkpoint
+from .inference import NotEnoughMemoryError, check_memory
 from .metrics import LRConsistentShare, StereoMetrics, bad_pixel_rate, lr_consistent_share, wta_disparity
 from .pipeline import PipelineWorkspace, load_pipeline_config, run_pipeline
 from .report import ResultsTable
@@ -36,6 +37,13 @@ log = logging.getLogger(__name__)
 
 # the hyper-parameters that define the network: a checkpoint's weights fit only these
 ARCHITECTURE_KEYS = ("net", "preset")
+
+
+def _pair_names(batch: dict) -> str:
+    """The names of a batch's pairs, for an error message (``?`` where the batch has none)."""
+    names = batch.get("name")
+    return ", ".join(map(str, names)) if names else "?"
+
 
 def pair_images(batch: dict) -> tuple[torch.Tensor, torch.Tensor, int]:
     """``(left, right, max_disparity)`` of a whole-pair batch, images as ``(B, 1, H, W)``
@@ -382,6 +390,13 @@ class SSDMModule(L.LightningModule):
     def _disparities(self, batch: dict, with_pipeline: bool) -> dict:
         """WTA (and pipeline) disparities ``(B, H, W)`` of a whole-pair batch, and its volume."""
         left, right, max_disparity = pair_images(batch)
+        # no bands here (an error rate is of whole maps): refuse a pair that would not fit, before any work
+        config = self.pipeline_config if with_pipeline else None
+        hint = "downscale the pairs, lower max_disparity, or predict them with `ssdm predict --band_rows N`"
+        try:
+            check_memory(left.shape[0], left.shape[2], left.shape[3], max_disparity, config, left.device, hint=hint)
+        except NotEnoughMemoryError as err:
+            raise NotEnoughMemoryError(f"pair {_pair_names(batch)}: {err}") from None
         volume = self(left, right, max_disparity)
         out = {"volume": volume, "wta": wta_disparity(volume)}
         if with_pipeline and self.pipeline_config is not None:
@@ -481,10 +496,13 @@ class SSDMModule(L.LightningModule):
 
         left, right, max_disparity = pair_images(batch)
         options = getattr(self, "predict_options", None) or PredictOptions()
-        result = predict_pair(
-            self.metric, left, right, max_disparity, self.pipeline_config, options, self.metric.similarity_kind,
-            self.pipeline_workspace, keep_volume=self.hparams.keep_cost_volume,
-        )  # fmt: skip
+        try:
+            result = predict_pair(
+                self.metric, left, right, max_disparity, self.pipeline_config, options, self.metric.similarity_kind,
+                self.pipeline_workspace, keep_volume=self.hparams.keep_cost_volume,
+            )  # fmt: skip
+        except NotEnoughMemoryError as err:
+            raise NotEnoughMemoryError(f"pair {_pair_names(batch)}: {err}") from None
         out = {
             "name": batch.get("name"),
             "disparity": result.disparity,

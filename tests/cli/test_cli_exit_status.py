@@ -64,6 +64,20 @@ def test_errors_exit_1_or_2_with_one_line(ssdm, tmp_path, args, code, needle):
     assert not (tmp_path / "runs").exists()  # refused before a run folder was made
 
 
+def test_a_pair_too_large_for_memory_exits_1_with_one_line_and_bands_then_fit(ssdm, tmp_path, monkeypatch):
+    monkeypatch.setenv("SSDM_MEMORY_LIMIT", "2M")  # the volumes' share of memory, as on a small machine
+    args = ["predict", "--model", "ad", *QUICK, "--data.height", "400", "--trainer.logger", "false",
+            "--output_dir", "out"]  # fmt: skip
+    done = _run(ssdm, args, tmp_path)
+    assert done.returncode == 1, done.stderr[-2000:]
+    line = done.stderr.strip().splitlines()[-1]
+    assert line.startswith("ssdm: error: pair synthetic/000: a 400x96 image") and "Traceback" not in done.stderr
+    rows = line.partition("band_rows ")[2].split()[0]
+    done = _run(ssdm, [*args, "--band_rows", rows], tmp_path)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert (tmp_path / "out" / "synthetic" / "000.pfm").is_file()
+
+
 def test_jsonargparse_bad_argument_exits_2(ssdm, tmp_path):
     done = _run(ssdm, ["fit", *QUICK, "--model.no_such_key", "1"], tmp_path)
     assert done.returncode == 2 and "no_such_key" in done.stderr and "Traceback" not in done.stderr

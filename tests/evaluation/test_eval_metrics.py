@@ -146,6 +146,31 @@ def test_wta_disparity_ignores_inf_and_nan():
     assert wta_disparity(vol).tolist() == [[[0.0, 1.0, 2.0]]]
 
 
+def test_wta_disparities_row_by_row_equal_a_pixel_loop_in_either_layout():
+    from ssdm_lightning.metrics import right_wta_disparity
+
+    g = torch.Generator().manual_seed(5)
+    volume = torch.rand(2, 6, 7, 15, generator=g)
+    volume[0, 2, 3, 9] = float("nan")  # never the winner
+    x = torch.arange(15).view(1, 1, 1, 15)
+    volume = volume.masked_fill(x < torch.arange(6).view(1, 6, 1, 1), float("-inf"))
+    b, n, h, w = volume.shape
+    left = torch.zeros(b, h, w)
+    right = torch.zeros(b, h, w)
+    for i in range(b):
+        for y in range(h):
+            for xx in range(w):
+                left[i, y, xx] = max((float(volume[i, d, y, xx]), d) for d in range(n) if xx >= d
+                                     and not math.isnan(volume[i, d, y, xx]))[1]
+                # right pixel xx matches left pixel xx + d
+                right[i, y, xx] = max((float(volume[i, d, y, xx + d]), d) for d in range(n) if xx + d < w)[1]
+    innermost = volume.permute(0, 2, 3, 1).contiguous().permute(0, 3, 1, 2)  # the zoo's layout
+    for vol in (volume, innermost):
+        for rows in (1, 3, 32):
+            assert torch.equal(wta_disparity(vol, rows), left)
+            assert torch.equal(right_wta_disparity(vol, rows), right)
+
+
 def _band_bruteforce(gt: np.ndarray, valid: np.ndarray, radius: int, jump: float) -> np.ndarray:
     b, h, w = gt.shape
     edge = np.zeros_like(valid)

@@ -222,3 +222,120 @@ def test_docstring_examples_run():
     for module in (ssdm_lightning.inference, ssdm_lightning.geometry):
         result = doctest.testmod(module)
         assert result.attempted > 0 and result.failed == 0, module.__name__
+
+
+# -- large images: bands of rows and the memory check ---------------------------------------------------
+def test_bands_of_rows_give_the_whole_images_winner_take_all(synthetic):
+    pair, left, right = synthetic
+    metric = zoo.pretrained("mccnn_fst_mb")
+    whole = predict_pair(metric, left, right, 16, None, PredictOptions(dense=False), "cosine01", keep_volume=True)
+    for rows in (1, 5, 47, 48, 100):  # one row, several bands, a last band of one row, the whole, more
+        bands = predict_pair(metric, left, right, 16, None, PredictOptions(dense=False, band_rows=rows), "cosine01",
+                             keep_volume=True)
+        assert torch.equal(bands.disparity, whole.disparity) and torch.equal(bands.mask, whole.mask), rows
+        torch.testing.assert_close(bands.cost_volume, whole.cost_volume, rtol=0, atol=1e-6)
+    # the fills search along 16 directions: the band's margin holds them here too
+    dense = predict_pair(metric, left, right, 16, None, PredictOptions(), "cosine01")
+    dense_bands = predict_pair(metric, left, right, 16, None, PredictOptions(band_rows=8), "cosine01")
+    assert torch.equal(dense_bands.disparity, dense.disparity)
+
+
+def test_bands_of_rows_with_a_pipeline_stay_close_to_the_whole_image(synthetic):
+    pair, left, right = synthetic
+    metric = zoo.pretrained("mccnn_fst_mb")
+    config = PipelineConfig.preset("middlebury_shift_asw")
+    whole = predict_pair(metric, left, right, 16, config, PredictOptions(), "cosine01")
+    bands = predict_pair(metric, left, right, 16, config, PredictOptions(band_rows=10), "cosine01")
+    assert bands.disparity.shape == whole.disparity.shape and torch.isfinite(bands.disparity).all()
+    # the margin (5 + 5 + 8 + 64 rows) exceeds this image: every band sees all of it, as the whole does
+    assert (bands.disparity - whole.disparity).abs().max() < 0.5
+
+
+@pytest.mark.parametrize("rows", [0, -3, True, 2.5, "10"])
+def test_band_rows_must_be_a_positive_int(rows):
+    with pytest.raises(ValueError, match="band_rows must be an int >= 1"):
+        PredictOptions(band_rows=rows)
+
+
+def test_memory_check_refuses_and_names_a_band_that_fits(monkeypatch):
+    import re
+
+    from ssdm_lightning.inference import NotEnoughMemoryError, check_memory, peak_volume_factor
+
+    monkeypatch.delenv("SSDM_MEMORY_LIMIT", raising=False)
+    config = PipelineConfig.preset("middlebury")
+    volume = 2000 * 2964 * 281 * 4  # full-size Middlebury 2014 at D 280: 6.7 GB
+    needed = peak_volume_factor(config) * volume
+    check_memory(1, 2000, 2964, 280, config, torch.device("cpu"), available=int(needed) + 1)  # fits: nothing
+    with pytest.raises(NotEnoughMemoryError) as info:
+        check_memory(1, 2000, 2964, 280, config, torch.device("cpu"), margin=69, available=8 * 2**30)
+    message = str(info.value)
+    assert "2000x2964 image at max_disparity 280 needs about 20.2 GiB on cpu (3.25x" in message
+    assert "8.0 GiB is free" in message
+    rows = int(re.search(r"band_rows (\d+)", message).group(1))
+    assert 100 < rows < 2000
+    check_memory(1, 2000, 2964, 280, config, torch.device("cpu"), rows, 69, available=8 * 2**30)  # it fits
+    with pytest.raises(NotEnoughMemoryError, match="not even one band row fits"):
+        check_memory(1, 2000, 2964, 280, config, torch.device("cpu"), margin=69, available=2**20)
+    assert peak_volume_factor(None) < peak_volume_factor(config) < peak_volume_factor(
+        PipelineConfig.preset("middlebury_shift_asw")
+    )
+
+
+@pytest.mark.parametrize("value, expected", [("8G", 8 * 2**30), ("512M", 512 * 2**20), ("1.5GiB", 3 * 2**29),
+                                             ("2048", 2048), (" 3 gb ", 3 * 2**30)])
+def test_memory_limit_reads_sizes(monkeypatch, value, expected):
+    from ssdm_lightning.inference import available_memory, memory_limit
+
+    monkeypatch.setenv("SSDM_MEMORY_LIMIT", value)
+    assert memory_limit() == expected
+    assert available_memory(torch.device("cpu")) <= expected
+
+
+@pytest.mark.parametrize("value", ["lots", "-1G", "0", "8X"])
+def test_memory_limit_refuses_what_is_not_a_size(monkeypatch, value):
+    from ssdm_lightning.inference import MemoryLimitError, memory_limit
+
+    monkeypatch.setenv("SSDM_MEMORY_LIMIT", value)
+    with pytest.raises(MemoryLimitError, match="SSDM_MEMORY_LIMIT=.* is not a size"):
+        memory_limit()
+
+
+def test_predict_and_test_refuse_a_pair_that_does_not_fit_in_one_line(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setenv("SSDM_MEMORY_LIMIT", "2M")
+    tall = [*SYNTHETIC, "--data.height", "400"]  # 3.1 MiB of volume for the WTA; bands need 36 rows each side
+    out = tmp_path / "o"
+    line = _error_line(capsys, ["predict", "--model", "ad", *tall, "--output_dir", str(out)])
+    assert "pair synthetic/000: a 400x96 image at max_disparity 16 needs about 3.1 MiB on cpu (1.25x" in line
+    assert "and 2.0 MiB is allowed (SSDM_MEMORY_LIMIT)" in line
+    rows = int(line.partition("band_rows ")[2].split()[0])
+    assert 100 < rows < 400
+    assert not out.exists()  # nothing written before the refusal
+    main(["predict", "--model", "ad", *tall, "--output_dir", str(out), "--band_rows", str(rows),
+          "--trainer.limit_predict_batches", "1"])
+    assert (out / "synthetic" / "000.pfm").is_file()
+    line = _error_line(capsys, ["test", "--model", "ad", *tall])
+    assert "pair synthetic/000" in line and "`ssdm predict --band_rows N`" in line
+    monkeypatch.setenv("SSDM_MEMORY_LIMIT", "lots")
+    line = _error_line(capsys, ["predict", "--model", "ad", *SYNTHETIC, "--output_dir", str(out / "x")])
+    assert "SSDM_MEMORY_LIMIT='lots' is not a size" in line
+
+
+def test_running_out_of_accelerator_memory_is_the_same_refusal(synthetic, monkeypatch):
+    import ssdm_lightning.inference as inference
+
+    pair, left, right = synthetic
+    metric = zoo.get_model("ad")
+
+    def out_of_memory(*args):
+        raise torch.OutOfMemoryError("CUDA out of memory. Tried to allocate 6.20 GiB")
+
+    monkeypatch.setattr(metric, "cost_volume", out_of_memory)
+    monkeypatch.setattr(inference, "available_memory", lambda device: 1_000_000)  # the estimate fits
+    real_check = inference.check_memory
+    calls = []
+    monkeypatch.setattr(inference, "check_memory", lambda *a, **k: calls.append(k) or real_check(*a, **k))
+    with pytest.raises(inference.NotEnoughMemoryError, match=r"ran out of cpu memory: a 48x96 image .* 977 KiB is free"):
+        predict_pair(metric, left, right, 16, None, PredictOptions(), "negate")
+    assert len(calls) == 2  # before the work (it fitted), then after the allocator's refusal
