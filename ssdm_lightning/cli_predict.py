@@ -7,10 +7,12 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any, Optional, Sequence
 
+import torch
+
 import zoo
 
 from .geometry import CalibrationError, StereoCalibration, read_calibration
-from .inference import PredictOptions
+from .inference import NotEnoughMemoryError, PredictOptions, band_margin, check_memory
 from .module import ConfigurationError
 from .writers import FORMATS, LAYOUTS, DisparityWriter
 
@@ -107,6 +109,27 @@ def calibration_from(config: Any) -> StereoCalibration | None:
     return StereoCalibration(focal=float(focal), baseline=float(baseline))
 
 
+def _check_memory_of_pairs(cli: Any, options: PredictOptions) -> None:
+    """Every predict pair's memory from its headers, before any is predicted: a pair too large for the free
+    memory stops the run before the first map is written (a rerun would meet that map as an existing output)."""
+    datamodule, model = cli.datamodule, cli.model
+    if not hasattr(datamodule, "pairs"):
+        return
+    datamodule.setup("predict")  # reads the file list and headers only; pairs decode lazily
+    try:
+        device = cli.trainer.strategy.root_device
+    except Exception:  # noqa: BLE001 - a strategy without a device yet: the CPU's memory
+        device = torch.device("cpu")
+    margin = band_margin(model.metric, model.pipeline_config, options.dense)
+    for pair in datamodule.pairs("predict"):
+        height, width = pair.shape
+        band = options.band_rows if options.band_rows is not None and options.band_rows < height else None
+        try:
+            check_memory(1, height, width, pair.max_disparity, model.pipeline_config, device, band, margin)
+        except NotEnoughMemoryError as err:
+            raise NotEnoughMemoryError(f"pair {pair.name}: {err}") from None
+
+
 def install_predict_writer(cli: Any) -> DisparityWriter:
     """Check the predict run and add its writer to the trainer; raises ConfigurationError before any work."""
     config = cli.config_init["predict"]
@@ -136,6 +159,7 @@ def install_predict_writer(cli: Any) -> DisparityWriter:
         writer.check_outputs(datamodule, "predict")  # an existing output stops the run before it starts
     except ValueError as err:
         raise ConfigurationError(str(err)) from None
+    _check_memory_of_pairs(cli, options)
     model.predict_options = options
     if writer.save_cost_volume:
         model.hparams.keep_cost_volume = True

@@ -14,7 +14,8 @@ import zoo
 from .module import pair_images
 from .progress import say
 from .strategies import strategy_name
-from .metrics import BadPixelRate, LRConsistentShare, lr_consistent_share, wta_disparity
+from .inference import wta_disparities
+from .metrics import BadPixelRate, LRConsistentShare, lr_consistent_share_of
 
 __all__ = ["WTAComparison", "evaluate_pairs", "evaluate_wta", "starting_point"]
 
@@ -63,10 +64,10 @@ def evaluate_pairs(
         left, right, max_disparity = pair_images(batch)
         if device is not None:
             left, right = left.to(device), right.to(device)
-        volume = metric.cost_volume(left, right, max_disparity)
-        disparity = wta_disparity(volume)
+        # in bands of rows where a whole volume would not fit in memory: the same maps
+        disparity, disparity_right = wta_disparities(metric, left, right, max_disparity)
         if not error_only:
-            share.update(lr_consistent_share(volume, disparity=disparity).cpu())
+            share.update(lr_consistent_share_of(disparity, disparity_right, max_disparity + 1).cpu())
         if "disparity" in batch:
             mask = batch["nonocc"] if "nonocc" in batch else batch["valid"]
             rate.update(disparity.cpu(), batch["disparity"], mask)

@@ -57,6 +57,7 @@ __all__ = [
     "available_memory",
     "peak_volume_factor",
     "band_margin",
+    "wta_disparities",
 ]
 
 # the cost (offset + scale * similarity) of a perfect match, per similarity kind: -1 for -cos; 0 for the
@@ -352,7 +353,7 @@ def check_memory(
     if needed <= available and not ran_out:
         return
     if hint is None:
-        fits = int(0.8 * available / (factor * cells)) - 2 * margin  # a fifth left for everything else
+        fits = _rows_that_fit(available, factor * cells, margin)
         hint = (
             f"predict in bands of rows: band_rows {min(fits, height)} (--band_rows in `ssdm predict`)" if fits >= 1
             else "not even one band row fits: lower max_disparity or downscale the images"
@@ -365,6 +366,49 @@ def check_memory(
         f"{what}a {shape} image at max_disparity {max_disparity} needs about {_size(needed)} on {device.type} "
         f"({factor:.2f}x its similarity volume), and {_size(available)} {free}: {hint}"
     )
+
+
+def _rows_that_fit(available: float, row_bytes: float, margin: int) -> int:
+    """Rows of a band whose volumes, margins included, fill at most 0.8 of ``available`` bytes (a fifth is
+    left for everything else); < 1 where not even one row fits."""
+    return int(0.8 * available / row_bytes) - 2 * margin
+
+
+@torch.no_grad()
+def wta_disparities(
+    metric: torch.nn.Module, left: torch.Tensor, right: torch.Tensor, max_disparity: int
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The left and right views' WTA disparities ``(B, H, W)`` of a pair, from the metric's similarity volume
+    (the right view's from the same volume, :func:`~ssdm_lightning.metrics.right_wta_disparity`).
+
+    Where the whole volume would not fit in free memory (:func:`available_memory`) the volume is computed in
+    bands of rows with the receptive field's half as margin, which give the same maps (the zoo's metrics are
+    row-local), so evaluation never refuses a large pair for want of memory.
+    """
+    from .metrics import right_wta_disparity, wta_disparity
+
+    batch, _, height, width = left.shape
+    row_bytes = _PEAK_WTA * batch * width * (max_disparity + 1) * 4
+    available = available_memory(left.device)
+    if available is None or row_bytes * height <= available:
+        volume = metric.cost_volume(left, right, max_disparity)
+        return wta_disparity(volume), right_wta_disparity(volume)
+    margin = int(getattr(metric, "receptive_field", 1)) // 2
+    band = _rows_that_fit(available, row_bytes, margin)
+    if band < 1:  # refused where one row and its margins exceed what is free, else one row at a time
+        check_memory(batch, height, width, max_disparity, None, left.device, 1, margin, available,
+                     hint="not even one band row fits: lower max_disparity or downscale the images")
+        band = 1
+    disp = torch.empty((batch, height, width), dtype=torch.float32, device=left.device)
+    disp_right = torch.empty_like(disp)
+    for r0 in range(0, height, band):
+        r1 = min(height, r0 + band)
+        lo, hi = max(0, r0 - margin), min(height, r1 + margin)
+        part = metric.cost_volume(left[:, :, lo:hi], right[:, :, lo:hi], max_disparity)
+        disp[:, r0:r1] = wta_disparity(part)[:, r0 - lo : r1 - lo]
+        disp_right[:, r0:r1] = right_wta_disparity(part)[:, r0 - lo : r1 - lo]
+        del part
+    return disp, disp_right
 
 
 def _size(n: float) -> str:

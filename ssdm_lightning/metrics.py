@@ -41,6 +41,7 @@ __all__ = [
     "right_wta_disparity",
     "discontinuity_band",
     "lr_consistent_share",
+    "lr_consistent_share_of",
     "BadPixelRate",
     "EndPointError",
     "D1Error",
@@ -218,12 +219,20 @@ def lr_consistent_share(
     Returns:
         ``(B,)`` float32 fractions in [0, 1].
     """
+    disp_left = wta_disparity(volume, rows) if disparity is None else disparity
+    return lr_consistent_share_of(disp_left, right_wta_disparity(volume, rows), volume.shape[1], threshold)
+
+
+def lr_consistent_share_of(
+    disp_left: torch.Tensor, disp_right: torch.Tensor, num_disparities: int, threshold: float = 1.1
+) -> torch.Tensor:
+    """:func:`lr_consistent_share` from the two views' WTA disparities ``(B, H, W)`` (``num_disparities``:
+    D + 1), for a caller that has them without the volume. Returns ``(B,)`` float32 fractions."""
+    # imported here: the pipeline never imports this module, and `metrics` stays light for its users
     from .pipeline import CORRECT, lr_check
 
-    disp_left = wta_disparity(volume, rows) if disparity is None else disparity
-    disp_right = right_wta_disparity(volume, rows)
-    labels = lr_check(disp_left, disp_right, volume.shape[1], threshold)
-    return (labels[..., volume.shape[1] - 1 :] == CORRECT).flatten(1).float().mean(1)
+    labels = lr_check(disp_left, disp_right, num_disparities, threshold)
+    return (labels[..., num_disparities - 1 :] == CORRECT).flatten(1).float().mean(1)
 
 
 def discontinuity_band(gt: torch.Tensor, valid: torch.Tensor, radius: int = 5, jump: float = 1.0) -> torch.Tensor:

@@ -14,8 +14,15 @@ import zoo
 from datamodules.lines import batch_lines, line_groups
 
 from .checkpoint import load_checkpoint
-from .inference import NotEnoughMemoryError, check_memory
-from .metrics import LRConsistentShare, StereoMetrics, bad_pixel_rate, lr_consistent_share, wta_disparity
+from .inference import NotEnoughMemoryError, check_memory, wta_disparities
+from .metrics import (
+    LRConsistentShare,
+    StereoMetrics,
+    bad_pixel_rate,
+    lr_consistent_share_of,
+    right_wta_disparity,
+    wta_disparity,
+)
 from .pipeline import PipelineWorkspace, load_pipeline_config, run_pipeline
 from .report import ResultsTable
 from .schedule import budget_fraction, check_lr_drop, scheduled_lr
@@ -388,30 +395,37 @@ class SSDMModule(L.LightningModule):
         return self.metric.cost_volume(left, right, max_disparity)
 
     def _disparities(self, batch: dict, with_pipeline: bool) -> dict:
-        """WTA (and pipeline) disparities ``(B, H, W)`` of a whole-pair batch, and its volume."""
+        """WTA disparities of both views (``"wta"``, ``"wta_right"``) and the pipeline's (``"pipeline"``)
+        ``(B, H, W)`` of a whole-pair batch."""
         left, right, max_disparity = pair_images(batch)
-        # no bands here (an error rate is of whole maps): refuse a pair that would not fit, before any work
-        config = self.pipeline_config if with_pipeline else None
+        if not (with_pipeline and self.pipeline_config is not None):
+            # in bands of rows where the whole volume would not fit: the same maps
+            try:
+                wta, wta_right = wta_disparities(self.metric, left, right, max_disparity)
+            except NotEnoughMemoryError as err:
+                raise NotEnoughMemoryError(f"pair {_pair_names(batch)}: {err}") from None
+            return {"wta": wta, "wta_right": wta_right}
+        # the pipeline's maps need the whole volume: refuse a pair that would not fit, before any work
         hint = "downscale the pairs, lower max_disparity, or predict them with `ssdm predict --band_rows N`"
         try:
-            check_memory(left.shape[0], left.shape[2], left.shape[3], max_disparity, config, left.device, hint=hint)
+            check_memory(left.shape[0], left.shape[2], left.shape[3], max_disparity, self.pipeline_config,
+                         left.device, hint=hint)
         except NotEnoughMemoryError as err:
             raise NotEnoughMemoryError(f"pair {_pair_names(batch)}: {err}") from None
         volume = self(left, right, max_disparity)
-        out = {"volume": volume, "wta": wta_disparity(volume)}
-        if with_pipeline and self.pipeline_config is not None:
-            # the post-processing's sums and filters run in float32 whatever the precision of the metric
-            with torch.autocast(volume.device.type, enabled=False):
-                out["pipeline"] = run_pipeline(
-                    volume.float(), None, left.float(), right.float(), self.pipeline_config, self.pipeline_workspace
-                )
+        out = {"wta": wta_disparity(volume), "wta_right": right_wta_disparity(volume)}
+        # the post-processing's sums and filters run in float32 whatever the precision of the metric
+        with torch.autocast(volume.device.type, enabled=False):
+            out["pipeline"] = run_pipeline(
+                volume.float(), None, left.float(), right.float(), self.pipeline_config, self.pipeline_workspace
+            )
         return out
 
     def _evaluate(self, batch: dict, stage: str) -> dict:
         with_pipeline = stage == "test" or self.hparams.pipeline_in_validation
         result = self._disparities(batch, with_pipeline)
         names = batch.get("name")
-        shares = lr_consistent_share(result["volume"], disparity=result["wta"])
+        shares = lr_consistent_share_of(result["wta"], result["wta_right"], pair_images(batch)[2] + 1)
         self.lr_consistency[stage].update(shares)
         row: dict[str, float] = {}
         if "disparity" in batch:

@@ -315,7 +315,7 @@ def test_predict_and_test_refuse_a_pair_that_does_not_fit_in_one_line(tmp_path, 
     main(["predict", "--model", "ad", *tall, "--output_dir", str(out), "--band_rows", str(rows),
           "--trainer.limit_predict_batches", "1"])
     assert (out / "synthetic" / "000.pfm").is_file()
-    line = _error_line(capsys, ["test", "--model", "ad", *tall])
+    line = _error_line(capsys, ["test", "--model", "ad", *tall, "--model.pipeline", "kitti2015"])  # whole maps
     assert "pair synthetic/000" in line and "`ssdm predict --band_rows N`" in line
     monkeypatch.setenv("SSDM_MEMORY_LIMIT", "lots")
     line = _error_line(capsys, ["predict", "--model", "ad", *SYNTHETIC, "--output_dir", str(out / "x")])
@@ -339,3 +339,64 @@ def test_running_out_of_accelerator_memory_is_the_same_refusal(synthetic, monkey
     with pytest.raises(inference.NotEnoughMemoryError, match=r"ran out of cpu memory: a 48x96 image .* 977 KiB is free"):
         predict_pair(metric, left, right, 16, None, PredictOptions(), "negate")
     assert len(calls) == 2  # before the work (it fitted), then after the allocator's refusal
+
+
+def test_evaluation_bands_a_volume_that_does_not_fit_and_gives_the_same_maps(synthetic, monkeypatch):
+    import ssdm_lightning.inference as inference
+    from ssdm_lightning.metrics import right_wta_disparity, wta_disparity
+
+    pair, left, right = synthetic
+    metric = zoo.pretrained("mccnn_fst_mb")
+    volume = metric.cost_volume(left, right, 16)
+    calls = []
+    real = metric.cost_volume
+    monkeypatch.setattr(metric, "cost_volume", lambda l, r, d: calls.append(l.shape[2]) or real(l, r, d))
+    whole = inference.wta_disparities(metric, left, right, 16)
+    assert calls == [48]
+    torch.testing.assert_close(whole[0], wta_disparity(volume), rtol=0, atol=0)
+    torch.testing.assert_close(whole[1], right_wta_disparity(volume), rtol=0, atol=0)
+    row = 1.25 * 96 * 17 * 4
+    for free, rows in ((30 * row, 14), (11.5 * row, 1)):  # 0.8 of 30 rows less 2 x 5 of margin: 14 rows
+        calls.clear()
+        monkeypatch.setattr(inference, "available_memory", lambda device, f=free: int(f))
+        banded = inference.wta_disparities(metric, left, right, 16)
+        assert max(calls) <= rows + 10 and len(calls) >= 48 // (rows + 1)
+        assert torch.equal(banded[0], whole[0]) and torch.equal(banded[1], whole[1])
+    monkeypatch.setattr(inference, "available_memory", lambda device: int(10 * row))  # 1 + 2 x 5 rows: too many
+    with pytest.raises(inference.NotEnoughMemoryError, match="not even one band row fits"):
+        inference.wta_disparities(metric, left, right, 16)
+
+
+def test_ssdm_test_without_a_pipeline_evaluates_a_large_pair_in_bands(tmp_path, monkeypatch, capsys):
+    import json
+
+    monkeypatch.chdir(tmp_path)
+    tall = [*SYNTHETIC, "--data.height", "400", "--model.pipeline", "null", "--trainer.limit_test_batches", "1"]
+    rows = {}
+    for limit in ("", "2M"):  # the whole volume (3.1 MiB), then bands
+        monkeypatch.setenv("SSDM_MEMORY_LIMIT", limit)
+        main(["test", "--model", "ad", *tall, "--trainer.default_root_dir", str(tmp_path / f"run{limit}"),
+              "--trainer.logger", "true"])
+        (table,) = (tmp_path / f"run{limit}").rglob("test_results.json")
+        rows[limit] = json.loads(table.read_text())
+    assert rows[""] == rows["2M"]
+
+
+def test_predict_checks_every_pairs_memory_before_the_first_map(tmp_path, monkeypatch, capsys):
+    rng = np.random.default_rng(0)
+    for name, height in (("a_small", 40), ("b_large", 400)):  # the small one is first: nothing may be written
+        scene = tmp_path / "data" / name
+        scene.mkdir(parents=True)
+        image = rng.integers(0, 255, (height, 96), dtype=np.uint8)
+        _gray_png(scene / "im0.png", image)
+        _gray_png(scene / "im1.png", np.roll(image, -4, axis=1))
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setenv("SSDM_MEMORY_LIMIT", "2M")  # a_small needs 0.3 MiB, b_large 3.1 MiB
+    out = tmp_path / "out"
+    argv = ["predict", "--model", "ad", "--data", "stereo_folder", "--data.root", str(tmp_path / "data"),
+            "--data.left", "*/im0.png", "--data.right", "*/im1.png", "--data.max_disparity", "16",
+            "--output_dir", str(out), "--trainer.accelerator", "cpu", "--trainer.enable_progress_bar", "false",
+            "--trainer.logger", "false"]  # fmt: skip
+    line = _error_line(capsys, argv)
+    assert line.startswith("ssdm: error: pair stereo_folder/b_large: a 400x96 image at max_disparity 16") and "band_rows" in line
+    assert not out.exists()
