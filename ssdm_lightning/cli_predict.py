@@ -149,6 +149,8 @@ def install_predict_writer(cli: Any) -> DisparityWriter:
             method=config.get("output_method") or "ssdm",
             calibration=calibration_from(config),
             point_cloud=bool(config.get("point_cloud", True)),
+            # known before any work, so that an output folder inside the dataset is one line, not a traceback
+            forbidden_roots=[str(datamodule.root)] if getattr(datamodule, "root", None) is not None else None,
         )
         if writer.layout != "default" and hasattr(datamodule, "pairs"):
             datamodule.setup("predict")  # reads the file list only; pairs decode lazily

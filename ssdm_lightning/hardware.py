@@ -21,7 +21,7 @@ from pathlib import Path
 import torch
 
 __all__ = ["cpu_model", "cpu_flags", "cpu_has_native_bf16", "cpu_description", "matmul_rate", "bf16_warning",
-           "retain_freed_memory", "BF16_FLAGS"]
+           "retain_freed_memory", "freed_memory_retained", "BF16_FLAGS"]
 
 # CPU flags (Linux /proc/cpuinfo names) of native bf16 arithmetic
 BF16_FLAGS = ("amx_bf16", "avx512_bf16")
@@ -123,3 +123,10 @@ def retain_freed_memory(trim_threshold: int = 1 << 30) -> bool:
         return bool(libc.mallopt(_M_MMAP_MAX, 0)) and bool(libc.mallopt(_M_TRIM_THRESHOLD, int(trim_threshold)))
     except (OSError, AttributeError):
         return False
+
+
+def freed_memory_retained() -> bool:
+    """Whether :func:`retain_freed_memory` took effect in this process (without calling it for the first
+    time): its heap then keeps freed blocks, and a sequence of large tensors of several sizes can need more
+    than their sum (see :func:`ssdm_lightning.inference.peak_volume_factor`)."""
+    return retain_freed_memory.cache_info().currsize > 0 and retain_freed_memory()

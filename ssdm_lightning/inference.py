@@ -58,6 +58,7 @@ __all__ = [
     "peak_volume_factor",
     "band_margin",
     "wta_disparities",
+    "band_windows",
 ]
 
 # the cost (offset + scale * similarity) of a perfect match, per similarity kind: -1 for -cos; 0 for the
@@ -244,6 +245,10 @@ _PEAK_WTA = 1.25
 _PEAK_SGM = 2.0
 _PEAK_SHIFT = 1.0
 _PEAK_ASW = 1.1
+# With freed memory kept in the process (the `ssdm` command, hardware.retain_freed_memory: 1.4x faster here)
+# the heap holds more than the live tensors: full-size Motorcycle (2000x2964, D 280) in bands of 496 rows with
+# `middlebury` peaked at 9.7 GB against 7.3 GB without (estimate 6.9 GB of volumes): 1.3x on CPU.
+_RETAINED_OVERHEAD = 1.3
 # rows that the fills (without a pipeline) and a pipeline's SGM and fills reach beyond the windows, inside a
 # band's margin (see band_margin). Motorcycle quarter, bands of 100 rows (2026-12-20): the dense WTA equal to
 # the whole image's from 32 rows on; at 64, 0.005% of the pixels differ by more than 0.5 px with `middlebury`,
@@ -262,6 +267,14 @@ def peak_volume_factor(config: PipelineConfig | None) -> float:
     if config.asw and config.runs("asw"):
         factor += _PEAK_ASW
     return factor + _PEAK_SGM
+
+
+def _peak_factor(config: PipelineConfig | None, device: torch.device) -> float:
+    """:func:`peak_volume_factor`, times the heap's overhead where freed CPU memory is retained."""
+    from .hardware import freed_memory_retained
+
+    retained = device.type == "cpu" and freed_memory_retained()
+    return peak_volume_factor(config) * (_RETAINED_OVERHEAD if retained else 1.0)
 
 
 def band_margin(metric: torch.nn.Module, config: PipelineConfig | None, dense: bool = True) -> int:
@@ -327,7 +340,7 @@ def available_memory(device: torch.device) -> int | None:
 def check_memory(
     batch: int, height: int, width: int, max_disparity: int, config: PipelineConfig | None,
     device: torch.device, band_rows: int | None = None, margin: int = 0, available: int | None = None,
-    hint: str | None = None, ran_out: bool = False,
+    hint: str | None = None, ran_out: bool = False, keep_volume: bool = False,
 ) -> None:
     """Refuse, before any work, a prediction whose volumes would not fit in free memory.
 
@@ -339,6 +352,7 @@ def check_memory(
         available: free bytes; None reads :func:`available_memory` (and checks nothing where it is unknown).
         hint: what the message tells the user to do; None: a ``band_rows`` that fits.
         ran_out: the attempt itself ran out of memory (CUDA's allocator): refuse whatever the estimate says.
+        keep_volume: the whole volume is also kept (``save_cost_volume``), bands or not.
 
     Raises:
         NotEnoughMemoryError: naming the size, the memory needed and free, and a ``band_rows`` that fits.
@@ -346,14 +360,15 @@ def check_memory(
     available = available_memory(device) if available is None else available
     if available is None:
         return
-    factor = peak_volume_factor(config)
+    factor = _peak_factor(config, device)
     cells = batch * width * (max_disparity + 1) * 4  # bytes of one row of the volume
     rows = height if band_rows is None else min(height, band_rows + 2 * margin)
-    needed = factor * cells * rows
+    kept = cells * height if keep_volume and band_rows is not None else 0  # whole images: the volume itself
+    needed = factor * cells * rows + kept
     if needed <= available and not ran_out:
         return
     if hint is None:
-        fits = _rows_that_fit(available, factor * cells, margin)
+        fits = _rows_that_fit(available - kept, factor * cells, margin)
         hint = (
             f"predict in bands of rows: band_rows {min(fits, height)} (--band_rows in `ssdm predict`)" if fits >= 1
             else "not even one band row fits: lower max_disparity or downscale the images"
@@ -388,7 +403,7 @@ def wta_disparities(
     from .metrics import right_wta_disparity, wta_disparity
 
     batch, _, height, width = left.shape
-    row_bytes = _PEAK_WTA * batch * width * (max_disparity + 1) * 4
+    row_bytes = _peak_factor(None, left.device) * batch * width * (max_disparity + 1) * 4
     available = available_memory(left.device)
     if available is None or row_bytes * height <= available:
         volume = metric.cost_volume(left, right, max_disparity)
@@ -401,14 +416,30 @@ def wta_disparities(
         band = 1
     disp = torch.empty((batch, height, width), dtype=torch.float32, device=left.device)
     disp_right = torch.empty_like(disp)
-    for r0 in range(0, height, band):
-        r1 = min(height, r0 + band)
-        lo, hi = max(0, r0 - margin), min(height, r1 + margin)
+    for r0, r1, lo, hi in band_windows(height, band, margin):
         part = metric.cost_volume(left[:, :, lo:hi], right[:, :, lo:hi], max_disparity)
         disp[:, r0:r1] = wta_disparity(part)[:, r0 - lo : r1 - lo]
         disp_right[:, r0:r1] = right_wta_disparity(part)[:, r0 - lo : r1 - lo]
         del part
     return disp, disp_right
+
+
+def band_windows(height: int, band: int, margin: int) -> list[tuple[int, int, int, int]]:
+    """``(r0, r1, lo, hi)`` per band: rows ``r0..r1-1`` are kept from the rows ``lo..hi-1`` computed.
+
+    Every window has the same ``band + 2 margin`` rows (at the image's top and bottom it is shifted inwards,
+    so the kept rows keep at least ``margin`` rows on each side that the image has): one shape for every
+    band, so the allocator and the pipeline's workspace reuse the same blocks from band to band.
+    """
+    if band < 1 or margin < 0:
+        raise ValueError(f"band must be >= 1 and margin >= 0, got {band} and {margin}")
+    size = min(height, band + 2 * margin)
+    windows = []
+    for r0 in range(0, height, band):
+        r1 = min(height, r0 + band)
+        lo = min(max(0, r0 - margin), height - size)
+        windows.append((r0, r1, lo, lo + size))
+    return windows
 
 
 def _size(n: float) -> str:
@@ -437,7 +468,7 @@ def predict_pair(
     batch, _, height, width = left.shape
     band = options.band_rows if options.band_rows is not None and options.band_rows < height else None
     margin = band_margin(metric, config, options.dense)
-    check_memory(batch, height, width, max_disparity, config, left.device, band, margin)
+    check_memory(batch, height, width, max_disparity, config, left.device, band, margin, keep_volume=keep_volume)
     try:
         disp, mask, volume = _predict_bands(metric, left, right, max_disparity, config, options, kind, workspace,
                                             keep_volume, band, margin)
@@ -449,7 +480,8 @@ def predict_pair(
         if left.device.type == "cuda":
             torch.cuda.empty_cache()
         free = available_memory(left.device) or 0
-        check_memory(batch, height, width, max_disparity, config, left.device, band, margin, free, ran_out=True)
+        check_memory(batch, height, width, max_disparity, config, left.device, band, margin, free, ran_out=True,
+                     keep_volume=keep_volume)
         raise  # not reached: check_memory raised
     if disp.device.type == "cuda":
         torch.cuda.synchronize(disp.device)
@@ -474,9 +506,7 @@ def _predict_bands(
         volume = (
             left.new_empty((batch, height, width, max_disparity + 1)).permute(0, 3, 1, 2) if keep_volume else None
         )
-        for r0 in range(0, height, band):
-            r1 = min(height, r0 + band)
-            lo, hi = max(0, r0 - margin), min(height, r1 + margin)
+        for r0, r1, lo, hi in band_windows(height, band, margin):
             with torch.no_grad():
                 part = metric.cost_volume(left[:, :, lo:hi], right[:, :, lo:hi], max_disparity)
             d, m = predict_volume(part, left[:, :, lo:hi], right[:, :, lo:hi], config, options, kind, workspace)

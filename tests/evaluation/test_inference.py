@@ -225,6 +225,23 @@ def test_docstring_examples_run():
 
 
 # -- large images: bands of rows and the memory check ---------------------------------------------------
+@pytest.fixture(autouse=True)
+def _heap_returns_freed_memory(monkeypatch):
+    """The memory estimates as without `ssdm`'s retained heap (an in-process `main` turns it on for good)."""
+    monkeypatch.setattr("ssdm_lightning.hardware.freed_memory_retained", lambda: False)
+
+
+def test_a_retained_heap_raises_the_estimate(monkeypatch):
+    from ssdm_lightning.inference import NotEnoughMemoryError, check_memory
+
+    config = PipelineConfig.preset("middlebury")
+    needed = 3.25 * 100 * 200 * 65 * 4
+    check_memory(1, 100, 200, 64, config, torch.device("cpu"), available=int(needed) + 1)
+    monkeypatch.setattr("ssdm_lightning.hardware.freed_memory_retained", lambda: True)
+    with pytest.raises(NotEnoughMemoryError, match=r"\(4.23x its similarity volume\)"):
+        check_memory(1, 100, 200, 64, config, torch.device("cpu"), available=int(needed) + 1)
+
+
 def test_bands_of_rows_give_the_whole_images_winner_take_all(synthetic):
     pair, left, right = synthetic
     metric = zoo.pretrained("mccnn_fst_mb")
@@ -275,6 +292,10 @@ def test_memory_check_refuses_and_names_a_band_that_fits(monkeypatch):
     rows = int(re.search(r"band_rows (\d+)", message).group(1))
     assert 100 < rows < 2000
     check_memory(1, 2000, 2964, 280, config, torch.device("cpu"), rows, 69, available=8 * 2**30)  # it fits
+    # the whole volume kept beside the bands (save_cost_volume): 6.2 GiB more, and a smaller band suggested
+    with pytest.raises(NotEnoughMemoryError) as info:
+        check_memory(1, 2000, 2964, 280, config, torch.device("cpu"), rows, 69, available=8 * 2**30, keep_volume=True)
+    assert int(re.search(r"band_rows (\d+)", str(info.value)).group(1)) < rows // 3
     with pytest.raises(NotEnoughMemoryError, match="not even one band row fits"):
         check_memory(1, 2000, 2964, 280, config, torch.device("cpu"), margin=69, available=2**20)
     assert peak_volume_factor(None) < peak_volume_factor(config) < peak_volume_factor(
@@ -400,3 +421,33 @@ def test_predict_checks_every_pairs_memory_before_the_first_map(tmp_path, monkey
     line = _error_line(capsys, argv)
     assert line.startswith("ssdm: error: pair stereo_folder/b_large: a 400x96 image at max_disparity 16") and "band_rows" in line
     assert not out.exists()
+
+
+def test_an_output_folder_inside_the_dataset_is_one_line_before_any_work(tmp_path, monkeypatch, capsys):
+    scene = tmp_path / "data" / "scene_a"
+    scene.mkdir(parents=True)
+    image = np.random.default_rng(1).integers(0, 255, (40, 96), dtype=np.uint8)
+    _gray_png(scene / "im0.png", image)
+    _gray_png(scene / "im1.png", np.roll(image, -4, axis=1))
+    monkeypatch.chdir(tmp_path)
+    line = _error_line(capsys, [
+        "predict", "--model", "ad", "--data", "stereo_folder", "--data.root", str(tmp_path / "data"),
+        "--data.left", "*/im0.png", "--data.right", "*/im1.png", "--data.max_disparity", "16",
+        "--output_dir", str(tmp_path / "data" / "out"), "--trainer.accelerator", "cpu",
+        "--trainer.enable_progress_bar", "false", "--trainer.logger", "false",
+    ])  # fmt: skip
+    assert "is inside the dataset folder" in line and str(tmp_path / "data") in line
+    assert not (tmp_path / "data" / "out").exists()
+
+
+@pytest.mark.parametrize("height, band, margin", [(48, 10, 3), (48, 1, 0), (48, 47, 5), (7, 3, 10), (100, 33, 16)])
+def test_band_windows_cover_every_row_once_with_its_margin_and_one_shape(height, band, margin):
+    from ssdm_lightning.inference import band_windows
+
+    windows = band_windows(height, band, margin)
+    kept = [row for r0, r1, _, _ in windows for row in range(r0, r1)]
+    assert kept == list(range(height))
+    assert len({hi - lo for _, _, lo, hi in windows}) == 1  # one shape for every band
+    for r0, r1, lo, hi in windows:
+        assert 0 <= lo <= r0 < r1 <= hi <= height and r1 - r0 <= band
+        assert r0 - lo >= min(margin, r0) and hi - r1 >= min(margin, height - r1)
