@@ -89,7 +89,8 @@ class PredictOptions:
             above and below (:func:`band_margin`) and cropped, so that the similarity volume of a large image
             never exists whole. Without fills or a pipeline (``dense=False``, no preset) the map and the mask
             are the whole image's; the fills and a pipeline's SGM reach further than any margin, so theirs
-            can differ near the bands' borders (a few pixels in 10,000 on Motorcycle).
+            can differ near the bands' borders (a few pixels in 10,000 on Motorcycle, a few in 100 on a
+            textureless wall, nearly all of them pixels the mask rejects).
     """
 
     dense: bool = True
@@ -252,7 +253,9 @@ _RETAINED_OVERHEAD = 1.3
 # rows that the fills (without a pipeline) and a pipeline's SGM and fills reach beyond the windows, inside a
 # band's margin (see band_margin). Motorcycle quarter, bands of 100 rows (2026-12-20): the dense WTA equal to
 # the whole image's from 32 rows on; at 64, 0.005% of the pixels differ by more than 0.5 px with `middlebury`,
-# none with `kitti2015`, 0.057% (at most 2.85 px) with `middlebury_shift_asw` (at 8 rows: 0.05-0.21%, up to 36 px)
+# none with `kitti2015`, 0.057% (at most 2.85 px) with `middlebury_shift_asw` (at 8 rows: 0.05-0.21%, up to 36 px).
+# Textureless walls carry SGM and the fills further: OAK-D `corridor` in bands of 120 rows, 3.8% / 6.1% of the
+# pixels (`middlebury` / `middlebury_shift_asw`), 0.06% / 0.12% of those the mask keeps; 128 rows: 0.6% / 1.8%.
 _FILL_MARGIN = 32
 _PIPELINE_MARGIN = 64
 
