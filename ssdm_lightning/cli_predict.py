@@ -12,7 +12,7 @@ import torch
 import zoo
 
 from .geometry import CalibrationError, StereoCalibration, read_calibration
-from .inference import NotEnoughMemoryError, PredictOptions, band_margin, check_memory
+from .inference import PredictOptions, band_margin, check_memory, naming_pair
 from .module import ConfigurationError
 from .writers import FORMATS, LAYOUTS, DisparityWriter
 
@@ -123,11 +123,9 @@ def _check_memory_of_pairs(cli: Any, options: PredictOptions) -> None:
     margin = band_margin(model.metric, model.pipeline_config, options.dense)
     for pair in datamodule.pairs("predict"):
         height, width = pair.shape
-        band = options.band_rows if options.band_rows is not None and options.band_rows < height else None
-        try:
-            check_memory(1, height, width, pair.max_disparity, model.pipeline_config, device, band, margin)
-        except NotEnoughMemoryError as err:
-            raise NotEnoughMemoryError(f"pair {pair.name}: {err}") from None
+        with naming_pair(pair.name):
+            check_memory(1, height, width, pair.max_disparity, model.pipeline_config, device,
+                         options.band_for(height), margin)
 
 
 def install_predict_writer(cli: Any) -> DisparityWriter:

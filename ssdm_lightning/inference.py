@@ -22,13 +22,14 @@ exact output (MC-CNN's, for the paper's numbers), with the same mask beside it.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import os
 import re
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Union
+from typing import Any, Iterator, Union
 
 import numpy as np
 import torch
@@ -51,6 +52,7 @@ __all__ = [
     "default_max_disparity",
     "similarity_kind",
     "NotEnoughMemoryError",
+    "naming_pair",
     "MemoryLimitError",
     "memory_limit",
     "check_memory",
@@ -107,6 +109,10 @@ class PredictOptions:
             isinstance(self.band_rows, bool) or not isinstance(self.band_rows, int) or self.band_rows < 1
         ):
             raise ValueError(f"band_rows must be an int >= 1 (or null: the whole image), got {self.band_rows!r}")
+
+    def band_for(self, height: int) -> int | None:
+        """The rows per band for an image of ``height`` rows; None: the whole image at once."""
+        return self.band_rows if self.band_rows is not None and self.band_rows < height else None
 
 
 @dataclass
@@ -238,6 +244,15 @@ class NotEnoughMemoryError(MemoryError):
     """A prediction's similarity volume would not fit in the memory that is free (raised before any work)."""
 
 
+@contextlib.contextmanager
+def naming_pair(name: str) -> Iterator[None]:
+    """Prefix a :class:`NotEnoughMemoryError` raised inside with ``pair NAME:``, for the user's one line."""
+    try:
+        yield
+    except NotEnoughMemoryError as err:
+        raise NotEnoughMemoryError(f"pair {name}: {err}") from None
+
+
 # Peak memory of a prediction over its similarity volume's bytes, measured on CPU (2026-12-20, AMD EPYC,
 # Motorcycle upscaled 2x at D 192, volume 1.14 GB, /usr/bin/time's peak less the process before it):
 # winner-take-all 1.23x (the volume, descriptors, row chunks); the MC-CNN presets 3.2x (SGM's sums of both
@@ -364,7 +379,7 @@ def check_memory(
     if available is None:
         return
     factor = _peak_factor(config, device)
-    cells = batch * width * (max_disparity + 1) * 4  # bytes of one row of the volume
+    cells = _volume_row_bytes(batch, width, max_disparity)
     rows = height if band_rows is None else min(height, band_rows + 2 * margin)
     kept = cells * height if keep_volume and band_rows is not None else 0  # whole images: the volume itself
     needed = factor * cells * rows + kept
@@ -384,6 +399,11 @@ def check_memory(
         f"{what}a {shape} image at max_disparity {max_disparity} needs about {_size(needed)} on {device.type} "
         f"({factor:.2f}x its similarity volume), and {_size(available)} {free}: {hint}"
     )
+
+
+def _volume_row_bytes(batch: int, width: int, max_disparity: int) -> int:
+    """Bytes of one image row of a float32 similarity volume."""
+    return batch * width * (max_disparity + 1) * 4
 
 
 def _rows_that_fit(available: float, row_bytes: float, margin: int) -> int:
@@ -406,7 +426,7 @@ def wta_disparities(
     from .metrics import right_wta_disparity, wta_disparity
 
     batch, _, height, width = left.shape
-    row_bytes = _peak_factor(None, left.device) * batch * width * (max_disparity + 1) * 4
+    row_bytes = _peak_factor(None, left.device) * _volume_row_bytes(batch, width, max_disparity)
     available = available_memory(left.device)
     if available is None or row_bytes * height <= available:
         volume = metric.cost_volume(left, right, max_disparity)
@@ -414,8 +434,7 @@ def wta_disparities(
     margin = int(getattr(metric, "receptive_field", 1)) // 2
     band = _rows_that_fit(available, row_bytes, margin)
     if band < 1:  # refused where one row and its margins exceed what is free, else one row at a time
-        check_memory(batch, height, width, max_disparity, None, left.device, 1, margin, available,
-                     hint="not even one band row fits: lower max_disparity or downscale the images")
+        check_memory(batch, height, width, max_disparity, None, left.device, 1, margin, available)
         band = 1
     disp = torch.empty((batch, height, width), dtype=torch.float32, device=left.device)
     disp_right = torch.empty_like(disp)
@@ -469,7 +488,7 @@ def predict_pair(
     :class:`NotEnoughMemoryError` before any work where the volumes would not fit in free memory."""
     start = time.perf_counter()
     batch, _, height, width = left.shape
-    band = options.band_rows if options.band_rows is not None and options.band_rows < height else None
+    band = options.band_for(height)
     margin = band_margin(metric, config, options.dense)
     check_memory(batch, height, width, max_disparity, config, left.device, band, margin, keep_volume=keep_volume)
     try:

@@ -14,7 +14,7 @@ import zoo
 from datamodules.lines import batch_lines, line_groups
 
 from .checkpoint import load_checkpoint
-from .inference import NotEnoughMemoryError, check_memory, wta_disparities
+from .inference import PredictOptions, check_memory, naming_pair, predict_pair, wta_disparities
 from .metrics import (
     LRConsistentShare,
     StereoMetrics,
@@ -400,18 +400,14 @@ class SSDMModule(L.LightningModule):
         left, right, max_disparity = pair_images(batch)
         if not (with_pipeline and self.pipeline_config is not None):
             # in bands of rows where the whole volume would not fit: the same maps
-            try:
+            with naming_pair(_pair_names(batch)):
                 wta, wta_right = wta_disparities(self.metric, left, right, max_disparity)
-            except NotEnoughMemoryError as err:
-                raise NotEnoughMemoryError(f"pair {_pair_names(batch)}: {err}") from None
             return {"wta": wta, "wta_right": wta_right}
         # the pipeline's maps need the whole volume: refuse a pair that would not fit, before any work
         hint = "downscale the pairs, lower max_disparity, or predict them with `ssdm predict --band_rows N`"
-        try:
+        with naming_pair(_pair_names(batch)):
             check_memory(left.shape[0], left.shape[2], left.shape[3], max_disparity, self.pipeline_config,
                          left.device, hint=hint)
-        except NotEnoughMemoryError as err:
-            raise NotEnoughMemoryError(f"pair {_pair_names(batch)}: {err}") from None
         volume = self(left, right, max_disparity)
         out = {"wta": wta_disparity(volume), "wta_right": right_wta_disparity(volume)}
         # the post-processing's sums and filters run in float32 whatever the precision of the metric
@@ -506,17 +502,13 @@ class SSDMModule(L.LightningModule):
 
     def predict_step(self, batch: dict, batch_idx: int) -> dict:
         # one code path with ssdm_lightning.disparity(): the same numbers from Python and from `ssdm predict`
-        from .inference import PredictOptions, predict_pair
-
         left, right, max_disparity = pair_images(batch)
         options = getattr(self, "predict_options", None) or PredictOptions()
-        try:
+        with naming_pair(_pair_names(batch)):
             result = predict_pair(
                 self.metric, left, right, max_disparity, self.pipeline_config, options, self.metric.similarity_kind,
                 self.pipeline_workspace, keep_volume=self.hparams.keep_cost_volume,
             )  # fmt: skip
-        except NotEnoughMemoryError as err:
-            raise NotEnoughMemoryError(f"pair {_pair_names(batch)}: {err}") from None
         out = {
             "name": batch.get("name"),
             "disparity": result.disparity,
