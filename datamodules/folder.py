@@ -13,7 +13,7 @@ from .files import FileStereoDataModule, check_root, make_pair, raise_missing
 from .formats import read_disparity_pfm, read_image
 from .pairs import DataError, DatasetNotFoundError, GroundTruth, LazyStereoPair
 
-__all__ = ["StereoFolderDataModule", "glob_key", "load_folder_gt"]
+__all__ = ["StereoFolderDataModule", "glob_key", "load_folder_gt", "pair_name"]
 
 log = logging.getLogger(__name__)
 
@@ -58,6 +58,37 @@ def glob_key(pattern: str, relative: str) -> tuple[str, ...]:
     return tuple(g or "" for g in match.groups()) if match else (relative,)
 
 
+_WILDCARD = re.compile(r"\*|\?|\[[^\]]*\]")
+
+
+def pair_name(pattern: str, relative: str) -> str:
+    """A pair's name from its left file's path under the root and the pattern that found it.
+
+    The folders the pattern's wildcards matched, then the file's own name less the pattern's literal ending
+    (what follows its last wildcard), so a literal start is kept and the name never cuts into a word:
+
+    >>> pair_name("*_left.png", "corridor_left.png"), pair_name("c*_left.png", "corridor_left.png")
+    ('corridor', 'corridor')
+    >>> pair_name("two_view_training/*/im0.png", "two_view_training/electro_1l/im0.png")
+    'electro_1l'
+    >>> pair_name("scene_*_cam*_left.png", "scene_3_cam0_left.png"), pair_name("left.png", "left.png")
+    ('scene_3_cam0', 'left')
+    """
+    folder_pattern, _, file_pattern = pattern.rpartition("/")
+    file = relative.rpartition("/")[2]
+    parts = []
+    match = _glob_regex(pattern).match(relative)
+    if match and folder_pattern:
+        folder_groups = _glob_regex(folder_pattern + "/").groups
+        parts += [g for g in match.groups()[:folder_groups] if g]
+    wildcards = list(_WILDCARD.finditer(file_pattern))
+    if wildcards:
+        tail = file_pattern[wildcards[-1].end():]
+        stem = file[: len(file) - len(tail)] if tail and file.endswith(tail) else file.rsplit(".", 1)[0]
+        parts.append(stem)
+    return "/".join(parts) or relative.rsplit(".", 1)[0]
+
+
 def load_folder_gt(disparity: str, scale: float | None, nonocc: str | None) -> GroundTruth:
     """GT of a folder: PFM (``inf`` invalid, 0 a disparity) or PNG divided by ``scale`` (0 invalid); mask
     non-zero = nonocc."""
@@ -81,7 +112,9 @@ class StereoFolderDataModule(FileStereoDataModule):
 
     Every pattern must match as many files as ``left`` does; otherwise ``setup`` names the first file
     without a partner (never a silently shortened list). All pairs are training pairs; the validation
-    pairs are those with GT (see :class:`~datamodules.files.FileStereoDataModule`).
+    pairs are those with GT (see :class:`~datamodules.files.FileStereoDataModule`). A pair is named by
+    :func:`pair_name` (``"*/im0.png"``: the scene folder; ``"c*_left.png"``: ``corridor``), the name its
+    predicted files take.
 
     Args:
         root: the folder.
@@ -181,9 +214,7 @@ class StereoFolderDataModule(FileStereoDataModule):
                 mask = root / matched["nonocc_mask"][k] if "nonocc_mask" in matched else None
                 gt_files = [disp] + ([mask] if mask else [])
                 load_gt = partial(load_folder_gt, str(disp), self.disparity_scale, str(mask) if mask else None)
-            # the wildcards' match names a pair ("*/im0.png" -> the scene folder), else the left file
-            key = "/".join(part for part in glob_key(self.left, left) if part) or left.rsplit(".", 1)[0]
-            name = f"{self.dataset}/{key}"
+            name = f"{self.dataset}/{pair_name(self.left, left)}"
             pairs.append(
                 make_pair(
                     name, root / left, root / matched["right"][k], self.max_disparity, gt_files, load_gt,

@@ -393,6 +393,34 @@ def test_glob_key():
     assert glob_key("im?.png", "im7.png") == ("7",)
 
 
+
+def test_pair_names_keep_the_literal_start_of_a_file_pattern():
+    from datamodules.folder import pair_name
+
+    # the literal ending after the last wildcard goes, a literal start stays (was "orridor" for "c*_left.png")
+    assert pair_name("c*_left.png", "corridor_left.png") == "corridor"
+    assert pair_name("*_left.png", "corridor_left.png") == "corridor"
+    assert pair_name("im?.png", "im7.png") == "im7"
+    assert pair_name("left/*_10.png", "left/000042_10.png") == "000042"
+    # folders by what their wildcards matched, with "**" matching none too; several wildcards stay one name
+    assert pair_name("**/im0.png", "a/b/im0.png") == "a/b"
+    assert pair_name("left/**/*.png", "left/x.png") == "x"
+    assert pair_name("left/**/*.png", "left/a/x.png") == "a/x"
+    assert pair_name("scene_*_cam*_left.png", "scene_3_cam0_left.png") == "scene_3_cam0"
+    assert pair_name("left/*", "left/0001.png") == "0001"
+    assert pair_name("left.png", "left.png") == "left"
+
+
+def test_folder_pairs_found_by_a_prefix_pattern_are_named_whole(tmp_path):
+    import cv2
+
+    image = (np.arange(24 * 40, dtype=np.uint8).reshape(24, 40) * 7) % 251
+    for scene in ("corridor", "cabin", "desk"):
+        for side in ("left", "right"):
+            cv2.imwrite(str(tmp_path / f"{scene}_{side}.png"), image)
+    module = StereoFolderDataModule(str(tmp_path), left="c*_left.png", right="c*_right.png", max_disparity=8)
+    assert sorted(pair.name for pair in module.discover("training")) == ["stereo_folder/cabin", "stereo_folder/corridor"]
+
 # -- what the LightningModule consumes --------------------------------------------------------------
 
 
