@@ -449,7 +449,11 @@ class SSDMModule(L.LightningModule):
             metrics = self.eval_metrics[f"{stage}_{source}"]
             values = metrics.compute()  # synced across processes
             for name, value in values.items():
-                self.log(name, value, prog_bar=name == metrics.headline, sync_dist=False)
+                # NaN: no pixel of that kind had GT (an unlabelled folder, no non-occluded mask). Left out, not
+                # logged, so `ssdm validate` / `test` tables and TensorBoard show what was measured; the same
+                # on every process after the sync
+                if torch.isfinite(value):
+                    self.log(name, value, prog_bar=name == metrics.headline, sync_dist=False)
             metrics.reset()
         share = self.lr_consistency[stage].compute()  # on every process, like the others: a collective
         if torch.isfinite(share):  # NaN: no pair at all (the same on every process after the sync)

@@ -108,7 +108,7 @@ def test_fit_on_unlabelled_folder_reports_no_gt_instead_of_nan(tmp_path, monkeyp
     out = capsys.readouterr().out
     # the validation at the epoch's end logged the share (and no error: there is none to give)
     assert 0.0 < fit.trainer.callback_metrics["val/wta_lr_consistent"].item() <= 1.0
-    assert "val/wta_error" not in fit.trainer.callback_metrics or fit.trainer.callback_metrics["val/wta_error"].isnan()
+    assert not [k for k in fit.trainer.callback_metrics if k.startswith("val/") and k != "val/wta_lr_consistent"]
     assert "no validation pair has ground truth, so no WTA error" in out and "nan" not in out
     (run,) = _run_dirs(tmp_path)
     text = (run / "comparison.json").read_text()
@@ -124,3 +124,8 @@ def test_fit_on_unlabelled_folder_reports_no_gt_instead_of_nan(tmp_path, monkeyp
     assert "no test pair has ground truth, so every error is nan" in out
     trained = next(v for k, v in shares.items() if " trained (" in k)
     assert 100 * cli.trainer.callback_metrics["test/wta_lr_consistent"].item() == pytest.approx(trained, abs=1e-4)
+    assert [k for k in cli.trainer.callback_metrics if k.startswith("test/")] == ["test/wta_lr_consistent"]
+    # `validate`: Lightning's table holds the share alone, not thirteen rows of nan
+    cli = main(["validate", *data, "--ckpt_path", "last", "--trainer.accelerator", "cpu"])
+    out = capsys.readouterr().out
+    assert "val/wta_lr_consistent" in out and "nan" not in out and "val/bad3_all" not in out
