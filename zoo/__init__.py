@@ -10,7 +10,7 @@ import torch
 from .base import StereoMetric
 from .embedding import L2Embedding, SiameseUnshared
 from .handcrafted import AbsoluteDifference, Census
-from .mccnn import MCCNNAcrt, MCCNNFst, MCCNNFstSkip, bilateral_pool, guide_weights, guided_conv2d
+from .mccnn import ACRT_HEAD_INITS, MCCNNAcrt, MCCNNFst, MCCNNFstSkip, bilateral_pool, guide_weights, guided_conv2d
 from .pretrained import PRETRAINED, list_pretrained, model_card, pretrained
 from .registry import build_from_config, object_config, registered_name
 from .similarity import band_similarity, band_to_dense
@@ -20,6 +20,7 @@ __all__ = [
     "MCCNNFst",
     "MCCNNFstSkip",
     "MCCNNAcrt",
+    "ACRT_HEAD_INITS",
     "L2Embedding",
     "SiameseUnshared",
     "AbsoluteDifference",

@@ -14,13 +14,15 @@ from .base import StereoMetric
 from .similarity import band_dot_into, band_dtype, band_similarity, check_max_disparity, pair_similarity
 
 __all__ = [
-    "l2_normalize", "bilateral_pool", "guide_weights", "guided_conv2d", "tower_memory_format", "ConvTower", "MCCNNFst", "MCCNNFstSkip", "MCCNNAcrt", "PRESETS", "ACRT_PRESETS", "check_preset",
+    "l2_normalize", "bilateral_pool", "guide_weights", "guided_conv2d", "tower_memory_format", "ConvTower", "MCCNNFst", "MCCNNFstSkip", "MCCNNAcrt", "PRESETS", "ACRT_PRESETS", "ACRT_HEAD_INITS", "matching_head_init", "check_preset",
 ]
 
 # Conv layers per preset, from the MC-CNN paper (fst: KITTI 4 conv layers -> 9x9, Middlebury 5 -> 11x11).
 PRESETS = {"kitti": 4, "middlebury": 5}
 # acrt: (conv layers, hidden fully connected layers of 384 units); KITTI 4 / 4, Middlebury 5 / 3.
 ACRT_PRESETS = {"kitti": (4, 4), "middlebury": (5, 3)}
+#: ``MCCNNAcrt(head_init=...)``: "matching" starts the head as an L1 distance, "random" is PyTorch's (MC-CNN's)
+ACRT_HEAD_INITS = ("matching", "random")
 
 
 def _is_finite_number(value: object) -> bool:
@@ -539,6 +541,35 @@ class MCCNNFstSkip(MCCNNFst):
         )
 
 
+@torch.no_grad()
+def matching_head_init(fc: nn.ModuleList, out: nn.Linear, noise: float = 0.01) -> None:
+    """Set a head ``out(relu(... relu(fc_1([a; b]))))`` to start as ``-|a - b|_1`` over the first channels.
+
+    ``fc_1``'s units ``2c`` and ``2c + 1`` compute ``a_c - b_c`` and ``b_c - a_c`` (their ReLUs sum to
+    ``|a_c - b_c|``) for ``c < min(F, U // 2)``; each hidden layer passes those units on (identity: they are
+    >= 0 after a ReLU); ``out`` sums them with weight -1 and bias 0. Every weight gets Gaussian noise of std
+    ``noise`` and every bias 0, so the other units start small and the units differ from one another.
+    """
+    feats = fc[0].in_features // 2
+    units = fc[0].out_features
+    channels = min(feats, units // 2)
+    c = torch.arange(channels)
+    for k, layer in enumerate(fc):
+        layer.weight.normal_(0.0, noise)
+        layer.bias.zero_()
+        if k == 0:
+            layer.weight[2 * c, c] += 1.0
+            layer.weight[2 * c, feats + c] -= 1.0
+            layer.weight[2 * c + 1, c] -= 1.0
+            layer.weight[2 * c + 1, feats + c] += 1.0
+        else:
+            kept = torch.arange(2 * channels)
+            layer.weight[kept, kept] += 1.0
+    out.weight.normal_(0.0, noise)
+    out.weight[0, : 2 * channels] = -1.0
+    out.bias.zero_()
+
+
 class MCCNNAcrt(StereoMetric):
     """MC-CNN acrt: a conv tower and a fully connected head on the two concatenated descriptors.
 
@@ -552,6 +583,18 @@ class MCCNNAcrt(StereoMetric):
     ``fc_1([a; b]) = W_a a + W_b b + c``, so each descriptor is projected once and each pair costs one add.
     With gradients on, each chunk is checkpointed (recomputed in backward) so training memory is bounded too.
 
+    **The head's start** (``head_init``). Trained without GT (MIL, CONTRASTIVE, CONTRASTIVE-DP), a strategy's
+    labels are the metric's own best matches, so the metric must rank the true match first before it has
+    learned anything. Cosine of two shared towers does (equal patches score 1); a randomly initialised head
+    does not: its similarities spread by about 0.002, and training drives them to a constant. Measured on
+    the indoor pairs with CONTRASTIVE-DP (64 maps, 128 units): the loss stayed at its no-information value,
+    about 0.4, for 450 steps of 32 lines, and for 80 steps with Kaiming's init too. ``"matching"`` (the
+    default) starts the head as ``sigmoid(-|a - b|_1)``: the first layer's units hold ``relu(a_i - b_i)``
+    and ``relu(b_i - a_i)`` for the first ``min(F, U // 2)`` channels, the hidden layers pass them on, the
+    last sums them; every weight also gets noise of std 0.01 so the units differ. From there the same loss
+    fell to 0.1-0.2 within 80 steps. ``"random"`` is PyTorch's default (the MC-CNN code's), for the
+    supervised baseline as published.
+
     Args:
         preset: ``"kitti"`` (4 conv, 4 FC) or ``"middlebury"`` (5 conv, 3 FC).
         features: conv feature maps (112).
@@ -560,6 +603,7 @@ class MCCNNAcrt(StereoMetric):
         fc_layers: overrides the preset's hidden FC layer count.
         in_channels: 1 for gray input.
         pairs_per_chunk: pairs the head evaluates at once.
+        head_init: ``"matching"`` (an L1 distance to start from, see above) or ``"random"``.
     """
 
     band_metric = "head"  # a learned head, not one of band_similarity's metrics
@@ -574,9 +618,12 @@ class MCCNNAcrt(StereoMetric):
         fc_layers: int | None = None,
         in_channels: int = 1,
         pairs_per_chunk: int = 32768,
+        head_init: str = "matching",
     ) -> None:
         super().__init__()
         check_preset(preset)
+        if head_init not in ACRT_HEAD_INITS:
+            raise ValueError(f"unknown head_init {head_init!r}; valid: {', '.join(ACRT_HEAD_INITS)}")
         conv_default, fc_default = ACRT_PRESETS[preset]
         layers = conv_default if num_layers is None else num_layers
         hidden = fc_default if fc_layers is None else fc_layers
@@ -593,6 +640,9 @@ class MCCNNAcrt(StereoMetric):
             nn.Linear(2 * features if k == 0 else fc_units, fc_units) for k in range(hidden)
         )
         self.out = nn.Linear(fc_units, 1)
+        self.head_init = head_init
+        if head_init == "matching":
+            matching_head_init(self.fc, self.out)
 
     def _embed(self, image: torch.Tensor, side: str, pad_height: bool) -> torch.Tensor:
         return self.tower(image, pad_height)

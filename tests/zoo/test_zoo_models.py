@@ -165,6 +165,41 @@ def test_acrt_chunks_and_presets(device: torch.device) -> None:
     assert kitti.fc[0].in_features == 224 and kitti.fc[0].out_features == 384 and kitti.out.out_features == 1
 
 
+
+@pytest.mark.parametrize("feats, units", [(8, 16), (8, 24), (8, 10)])
+def test_matching_head_init_is_an_l1_distance(feats: int, units: int) -> None:
+    from zoo.mccnn import matching_head_init
+
+    torch.manual_seed(0)
+    model = zoo.MCCNNAcrt(features=feats, fc_units=units, fc_layers=3, head_init="random")
+    matching_head_init(model.fc, model.out, noise=0.0)
+    a, b = torch.rand(6, feats), torch.rand(6, feats)
+    kept = min(feats, units // 2)  # 10 units hold 5 channels' two halves
+    expected = torch.sigmoid(-(a - b)[:, :kept].abs().sum(-1))
+    torch.testing.assert_close(model.head(a, b), expected)
+    torch.testing.assert_close(model.head(a, a), torch.full((6,), 0.5))
+    with pytest.raises(ValueError, match="valid: matching, random"):
+        zoo.MCCNNAcrt(head_init="xavier")
+
+
+def test_untrained_acrt_finds_a_shift_with_the_matching_head_only() -> None:
+    """The strategies without GT take the metric's own best matches as labels: the head must rank the true
+    match first before training, as cosine does. A shift of 3 px of a random texture, untrained networks."""
+    torch.manual_seed(0)
+    right = torch.rand(1, 1, 9, 64)
+    left = torch.roll(right, 3, dims=-1)  # left x = right x - 3: disparity 3
+    shares = {}
+    for init in zoo.ACRT_HEAD_INITS:
+        torch.manual_seed(1)
+        model = zoo.MCCNNAcrt(head_init=init)
+        with torch.no_grad():
+            # columns with every disparity, and away from the right border, whose zero padding the views
+            # see at different offsets
+            sim = model.line_similarity(left, right, 8)[0, 8:-5]
+        shares[init] = (sim.argmax(-1) == 3).float().mean().item()
+    assert shares["matching"] == 1.0
+    assert shares["random"] < 0.5, shares  # PyTorch's default head: no prior that equal patches match
+
 @pytest.mark.parametrize("name", MODELS)
 def test_presets(name: str) -> None:
     assert zoo.get_model(name).receptive_field == 9
