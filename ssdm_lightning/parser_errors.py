@@ -53,16 +53,47 @@ def _init_arguments(class_path: str) -> list[str]:
         return []
 
 
+def _top_level_items(text: str) -> list[str]:
+    """``"list[str], <class 'NoneType'>"`` -> ``["list[str]", "<class 'NoneType'>"]``: commas outside brackets."""
+    items, depth, start = [], 0, 0
+    for k, char in enumerate(text):
+        if char in "[(":
+            depth += 1
+        elif char in "])":
+            depth -= 1
+        if char == "," and depth == 0:
+            items.append(text[start:k].strip())
+            start = k + 1
+    return [item for item in items + [text[start:].strip()] if item]
+
+
+def _type_name(subtype: str) -> str:
+    """``<class 'int'>`` -> ``int``, ``<class 'NoneType'>`` -> ``null``, ``list[str]`` as it is."""
+    name = re.sub(r"<class '(?:[\w.]+\.)?(\w+)'>", r"\1", subtype)
+    return "null" if name == "NoneType" else name
+
+
 def _reason(lines: list[str]) -> str:
-    """The first reason of a nested report; a failed ``Union`` as its member types and the value given."""
+    """The first reason of a nested report; a failed ``Union`` as its member types and the value given (with
+    why a container member refused it: ``--data.families [2001]`` has a number where ``list[str]`` wants text)."""
     if not lines:
         return "invalid value"
     if lines[0].startswith("Does not validate against any of the Union subtypes"):
         subtypes = next((line for line in lines if line.startswith("Subtypes: ")), "")
         given = next((line for line in lines if line.startswith("Given value: ")), "")
-        names = re.findall(r"<class '(?:[\w.]+\.)?(\w+)'>", subtypes)
+        inside = subtypes[len("Subtypes: "):].strip()
+        names = [_type_name(item) for item in _top_level_items(inside[1:-1] if inside[:1] in ("[", "(") else inside)]
         if names and given:
-            return f"expected {' or '.join(n.replace('NoneType', 'null') for n in names)}, got {given[13:]!r}"
+            text = f"expected {' or '.join(names)}, got {given[13:]!r}"
+            # a container's refusal of an item (a plain int or str's refusal only repeats the above)
+            if any("[" in name for name in names):
+                items = [line[2:] for line in lines if line.startswith("- ") and "NoneType" not in line]
+                if items:
+                    text += f" ({items[0]}"
+                    if re.search(r"Expected a <class 'str'>\. Got value: -?[\d.]+$", items[0]):
+                        text += "; quote numbers meant as text: '[\"2001\"]'"
+                    text += ")"
+            return text
     return lines[0]
 
 

@@ -170,6 +170,7 @@ BAD_INPUTS = [
     ("missing-dataset-root", args_case("fit", "--data", "kitti2015", "--data.root", "/no/such/kitti", *SYN[2:]), 1, ["/no/such/kitti"], True),
     ("unknown-kitti-release", args_case("fit", "--data", "datamodules.KittiDataModule", "--data.root", "k", "--data.release", "kitti2016", *SYN[2:]), 2, ["--data.release:", "'kitti2012', 'kitti2015'", "kitti2016"], True),
     ("max-disparity-not-a-number", args_case("fit", *SYN, "--data.max_disparity", "abc"), 2, ["--data.max_disparity: expected int or null, got 'abc'"], True),
+    ("middlebury-family-as-a-number", args_case("test", "--model", "ad", "--data", "middlebury", "--data.root", "m", "--data.families", "[2001]"), 2, ["--data.families: expected list[str] or null, got '[2001]'", "Got value: 2001", "quote numbers meant as text"], True),
     ("release-of-a-registered-kitti", args_case("fit", "--data", "kitti2015", "--data.root", "k", "--data.release", "kitti2012", *SYN[2:]), 2, ["--data.release: not an argument of Kitti2015DataModule", "max_disparity, use_test_images"], True),
 ]
 
