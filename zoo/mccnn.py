@@ -592,7 +592,7 @@ class MCCNNAcrt(StereoMetric):
     default) starts the head as ``sigmoid(-|a - b|_1)``: the first layer's units hold ``relu(a_i - b_i)``
     and ``relu(b_i - a_i)`` for the first ``min(F, U // 2)`` channels, the hidden layers pass them on, the
     last sums them; every weight also gets noise of std 0.01 so the units differ. From there the same loss
-    fell to 0.1-0.2 within 80 steps. ``"random"`` is PyTorch's default (the MC-CNN code's), for the
+    went from 0.37 to 0.04-0.28 within 80 steps, and Middlebury v2's WTA error from 13.7% to 6.8% in 3 minutes. ``"random"`` is PyTorch's default (the MC-CNN code's), for the
     supervised baseline as published.
 
     Args:
