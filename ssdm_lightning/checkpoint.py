@@ -34,6 +34,7 @@ __all__ = [
     "AtomicCheckpointIO",
     "CheckpointError",
     "atomic_save",
+    "atomic_write",
     "load_checkpoint",
     "TEMP_SUFFIX",
 ]
@@ -47,17 +48,24 @@ class CheckpointError(ValueError):
 
 
 def atomic_save(obj: Any, path: str | os.PathLike) -> Path:
-    """``torch.save(obj)`` to ``path`` atomically: a temp file in the same folder, flushed and fsynced, then
-    renamed over ``path``. A kill at any point leaves ``path`` either as it was or complete; the temp file
-    is removed on any error (a SIGKILL can leave one ``.<name>.*.tmp``, never a partial ``path``)."""
+    """``torch.save(obj)`` to ``path`` atomically (:func:`atomic_write`)."""
+    return atomic_write(path, lambda f: torch.save(obj, f))
+
+
+def atomic_write(path: str | os.PathLike, write: Callable[[Any], None]) -> Path:
+    """``write(f)`` into a temp file in ``path``'s folder, flushed and fsynced, then renamed over ``path``.
+    A kill at any point leaves ``path`` either as it was or complete; the temp file is removed on any error
+    (a SIGKILL can leave one ``.<name>.*.tmp``, never a partial ``path``)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, temp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=TEMP_SUFFIX, dir=path.parent)
     try:
         with os.fdopen(fd, "wb") as f:
-            torch.save(obj, f)
+            write(f)
             f.flush()
             os.fsync(f.fileno())
+            if hasattr(os, "fchmod"):  # mkstemp's 0600: give the file the mode a plain open() would
+                os.fchmod(f.fileno(), 0o666 & ~_umask())
         os.replace(temp, path)
     except BaseException:
         with contextlib.suppress(FileNotFoundError):
@@ -70,6 +78,18 @@ def atomic_save(obj: Any, path: str | os.PathLike) -> Path:
         finally:
             os.close(folder)
     return path
+
+
+def _umask() -> int:
+    """The process's umask, read without changing it where Linux tells it (``os.umask`` sets one)."""
+    with contextlib.suppress(OSError, ValueError):
+        with open("/proc/self/status") as status:
+            for line in status:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
 
 
 def load_checkpoint(path: str | os.PathLike, map_location: Any = "cpu") -> dict:

@@ -13,13 +13,14 @@ Exporters (``FORMATS``): ``"onnx"`` (``torch.onnx.export``, opset 17; running th
 
 from __future__ import annotations
 
+import importlib.util
 from pathlib import Path
 
 import torch
 import torch.nn.functional as F
 from torch import nn
 
-__all__ = ["FORMATS", "Embedder", "export_metric", "similarity_from_descriptors", "ExportError"]
+__all__ = ["FORMATS", "Embedder", "export_metric", "export_path", "similarity_from_descriptors", "ExportError"]
 
 FORMATS = ("onnx", "torchscript")
 SUFFIXES = {"onnx": ".onnx", "torchscript": ".pt"}
@@ -54,10 +55,33 @@ def check_format(format: str) -> str:
     return format
 
 
+def export_path(path: str | Path, format: str, name: str = "tower") -> Path:
+    """The file an export to ``path`` writes: ``path`` with the format's suffix added when missing, or
+    ``path/<name><suffix>`` when ``path`` is an existing folder."""
+    path = Path(path)
+    if path.is_dir():
+        path = path / name
+    return path if path.suffix == SUFFIXES[check_format(format)] else path.with_name(path.name + SUFFIXES[format])
+
+
+def check_exporter(format: str) -> None:
+    """ModuleNotFoundError (one line, with the install command) where ``format``'s exporter is missing."""
+    if check_format(format) == "onnx" and importlib.util.find_spec("onnx") is None:
+        raise ModuleNotFoundError(
+            "ONNX export needs the onnx package: pip install 'ssdm[export]' (or --format torchscript, torch alone)"
+        )
+
+
 def export_metric(
-    metric: nn.Module, path: str | Path, format: str = "onnx", example_shape: tuple[int, int] = (64, 96), side: str = "left"
+    metric: nn.Module,
+    path: str | Path,
+    format: str = "onnx",
+    example_shape: tuple[int, int] = (64, 96),
+    side: str = "left",
+    overwrite: bool = False,
 ) -> Path:
-    """Write ``metric``'s tower to ``path`` (the format's suffix is added when missing).
+    """Write ``metric``'s tower to ``path`` (:func:`export_path`: the format's suffix is added when missing),
+    atomically: a kill mid-export leaves no partial file, and a file that was there stays whole.
 
     Args:
         metric: a zoo metric with parameters (a ``StereoMetric``).
@@ -65,30 +89,35 @@ def export_metric(
         format: one of :data:`FORMATS`.
         example_shape: ``(H, W)`` of the tracing example (the exported graph takes any size).
         side: ``"left"`` or ``"right"`` (only ``siamese_unshared`` tells them apart).
+        overwrite: replace an existing file; otherwise it is kept and FileExistsError raised.
 
     Raises:
-        ExportError: an unknown format or a metric without parameters (named in the message).
+        ExportError: an unknown format, a metric without parameters, or an example size < 1 (named in the message).
+        ModuleNotFoundError: ONNX without the onnx package.
+        FileExistsError: the output exists and ``overwrite`` is False.
     """
-    check_format(format)
+    from .checkpoint import atomic_write
+
+    check_exporter(format)
     if not getattr(metric, "trainable", True):
         raise ExportError(f"{type(metric).__name__} has no network to export (it is a hand-crafted cost)")
-    path = Path(path)
-    if path.suffix != SUFFIXES[format]:
-        path = path.with_name(path.name + SUFFIXES[format])
-    path.parent.mkdir(parents=True, exist_ok=True)
+    if min(example_shape) < 1:
+        raise ExportError(f"the tracing example's height and width must be at least 1, got {tuple(example_shape)}")
+    path = export_path(path, format)
+    if path.exists() and not overwrite:
+        raise FileExistsError(f"{path} exists; pass overwrite=True to replace it")
     module = Embedder(metric.eval(), side).eval()
     example = torch.randn(1, int(getattr(metric, "in_channels", 1)), *example_shape)
     with torch.no_grad():
         if format == "torchscript":
-            torch.jit.trace(module, example).save(str(path))
-            return path
+            traced = torch.jit.trace(module, example)
+            return atomic_write(path, lambda f: torch.jit.save(traced, f))
         # the TorchScript-based exporter: torch alone, dynamic sizes by name (the dynamo one needs onnxscript)
-        torch.onnx.export(
-            module, (example,), str(path), input_names=["image"], output_names=["descriptors"],
+        return atomic_write(path, lambda f: torch.onnx.export(
+            module, (example,), f, input_names=["image"], output_names=["descriptors"],
             dynamic_axes={"image": {0: "batch", 2: "height", 3: "width"}, "descriptors": {0: "batch", 2: "height", 3: "width"}},
             opset_version=17, dynamo=False,
-        )  # fmt: skip
-    return path
+        ))  # fmt: skip
 
 
 def similarity_from_descriptors(metric: nn.Module, left: torch.Tensor, right: torch.Tensor, max_disparity: int) -> torch.Tensor:
@@ -101,29 +130,70 @@ def main(argv: list[str]) -> Path:
     """``ssdm export --weights NAME_OR_CKPT --format onnx|torchscript --output FILE``.
 
     ``--model.pretrained NAME`` and ``--ckpt_path FILE`` are accepted for ``--weights`` (predict's spellings).
-    Bad input (an unknown format or weights, a missing checkpoint) is one line, ``ssdm: error: ...``, exit 2,
-    before anything is loaded or written.
+    Bad input (an unknown format or weights, a missing checkpoint, a size < 1) is one line,
+    ``ssdm: error: ...``, exit 2, before anything is loaded or written; an output that exists (without
+    ``--overwrite true``) or a missing exporter package is one line, exit 1, before the weights are loaded.
+    ``--output`` may be a folder: the file is then named after the weights.
     """
     import argparse
-    import sys
 
     from .inference import load_weights
 
     parser = argparse.ArgumentParser(prog="ssdm export", description=__doc__.split("\n\n")[0])
+    parser.error = lambda message: _fail(f"ssdm export: {message}", 2)  # one line, not argparse's usage block
     parser.add_argument("--weights", "--model.pretrained", "--ckpt_path", dest="weights", default="mccnn_fst_kitti",
                         help="shipped weights (zoo.list_pretrained()) or an `ssdm fit` checkpoint (.ckpt)")
     parser.add_argument("--format", default="onnx", help=f"one of {', '.join(FORMATS)}")
     parser.add_argument("--output", default=None, help="output file (default: <weights name>.<onnx|pt>)")
-    parser.add_argument("--height", type=int, default=64, help="tracing example height (any size runs later)")
-    parser.add_argument("--width", type=int, default=96, help="tracing example width")
+    parser.add_argument("--height", type=_positive_int, default=64, help="tracing example height (any size runs later)")
+    parser.add_argument("--width", type=_positive_int, default=96, help="tracing example width")
+    parser.add_argument("--overwrite", type=_true_or_false, nargs="?", const=True, default=False,
+                        help="replace an existing output file (default: refuse)")
     args = parser.parse_args(argv)
+    name = Path(str(args.weights)).stem
     try:
         check_format(args.format)
+        path = export_path(args.output or name, args.format, name)
+        if path.exists() and not args.overwrite:
+            raise FileExistsError(f"{path} exists; pass --overwrite true to replace it")
+        check_exporter(args.format)
+    except ValueError as err:
+        _fail(err, 2)
+    except (FileExistsError, ModuleNotFoundError) as err:
+        _fail(err, 1)
+    try:
         metric, net = load_weights(args.weights)
-        output = args.output or Path(str(args.weights)).stem
-        path = export_metric(metric, output, args.format, (args.height, args.width))
+        path = export_metric(metric, path, args.format, (args.height, args.width), overwrite=args.overwrite)
     except (ValueError, FileNotFoundError) as err:
-        print(f"ssdm: error: {err}", file=sys.stderr)
-        raise SystemExit(2) from None
+        _fail(err, 2)
     print(f"[ssdm] exported the {net} tower of {args.weights} ({args.format}) to {path.resolve()}")
     return path
+
+
+def _fail(err: BaseException, status: int) -> None:
+    import sys
+
+    print(f"ssdm: error: {err}", file=sys.stderr)
+    raise SystemExit(status) from None
+
+
+def _positive_int(text: str) -> int:
+    import argparse
+
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a whole number of at least 1, got {text!r}")
+    return value
+
+
+def _true_or_false(text: str) -> bool:
+    import argparse
+
+    if text.lower() in ("true", "1", "yes"):
+        return True
+    if text.lower() in ("false", "0", "no"):
+        return False
+    raise argparse.ArgumentTypeError(f"expected true or false, got {text!r}")

@@ -75,6 +75,51 @@ def test_export_command(tmp_path, capsys):
         export_metric(zoo.pretrained("mccnn_fst_kitti"), tmp_path / "y", "caffe")
 
 
+def _export_fails(argv, capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        main(["export", "--format", "torchscript", *argv])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("ssdm: error: "), err
+    return exit_info.value.code, err[0]
+
+
+def test_export_keeps_what_the_user_has(tmp_path, capsys, monkeypatch):
+    # an existing file is refused (exit 1) and left byte for byte; --overwrite true replaces it; a folder gets
+    # a file named after the weights; the file has the mode a plain open() gives (not mkstemp's 0600)
+    target = tmp_path / "t.pt"
+    target.write_bytes(b"the user's own file")
+    code, err = _export_fails(["--output", str(target)], capsys)
+    assert code == 1 and f"{target} exists; pass --overwrite true" in err
+    assert target.read_bytes() == b"the user's own file"
+    main(["export", "--format", "torchscript", "--output", str(target), "--overwrite", "true"])
+    assert torch.jit.load(str(target))(torch.zeros(1, 1, 20, 30)).shape == (1, 64, 20, 30)
+    assert oct(target.stat().st_mode & 0o777) == oct(0o666 & ~_umask())
+    main(["export", "--format", "torchscript", "--output", str(tmp_path)])
+    assert (tmp_path / "mccnn_fst_kitti.pt").is_file()
+    assert not [p.name for p in tmp_path.iterdir() if p.name.startswith(".")]  # no temp file left
+    with pytest.raises(FileExistsError, match="overwrite=True"):
+        export_metric(zoo.pretrained("mccnn_fst_kitti"), target, "torchscript")
+    # bad sizes and flags: one line, exit 2; ONNX without its package: one line naming the extra, exit 1
+    for argv, needle in [
+        (["--height", "0"], "argument --height: expected a whole number of at least 1, got '0'"),
+        (["--width", "wide"], "argument --width: expected a whole number of at least 1, got 'wide'"),
+        (["--overwrite", "maybe"], "argument --overwrite: expected true or false, got 'maybe'"),
+    ]:
+        assert _export_fails([*argv, "--output", str(tmp_path / "x")], capsys) == (2, f"ssdm: error: ssdm export: {needle}")
+    monkeypatch.setattr("importlib.util.find_spec", lambda name, *a: None)
+    code, err = _export_fails(["--format", "onnx", "--output", str(tmp_path / "x")], capsys)
+    assert code == 1 and "pip install 'ssdm[export]'" in err
+    assert not list(tmp_path.glob("x*"))
+
+
+def _umask() -> int:
+    import os
+
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
 @pytest.mark.parametrize("settings", [{"pool_radius": 1}, {"guide_gamma": 0.5}], ids=["pooled", "guided"])
 def test_torchscript_tower_of_a_pooled_or_guided_metric_gives_the_same_descriptors(tmp_path, motorcycle, settings):
     # pooling and guided convolutions are traced as plain ops (no autograd Function under no_grad), and the
