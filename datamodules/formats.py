@@ -339,5 +339,5 @@ def read_gray(path: PathLike) -> np.ndarray:
 
     image = read_image(path)
     if image.dtype == np.uint16:
-        return to_gray(image.astype(np.float32) / 257.0)
-    return to_gray(image)
+        return to_gray(image.astype(np.float32) / 257.0, str(path))
+    return to_gray(image, str(path))

@@ -174,15 +174,28 @@ class LazyStereoPair:
         return f"LazyStereoPair({self.name!r}, shape={self.shape}, max_disparity={self.max_disparity})"
 
 
-def to_gray(image: np.ndarray) -> np.ndarray:
-    """``(H, W)`` or ``(H, W, 3)`` RGB -> ``(H, W)`` float32 luma (ITU-R 601, as OpenCV's RGB2GRAY)."""
+def to_gray(image: np.ndarray, name: str = "image") -> np.ndarray:
+    """``(H, W)`` or ``(H, W, 3)`` RGB -> ``(H, W)`` float32 luma (ITU-R 601, as OpenCV's RGB2GRAY).
+
+    Raises:
+        DataError: another shape, or a float image with NaN or infinite pixels (its per-image normalisation
+            would turn every pixel into NaN and every disparity into 0); ``name`` (a path) leads the message.
+    """
     image = np.asarray(image)
     if image.ndim == 2:
-        return image.astype(np.float32)
-    if image.ndim == 3 and image.shape[2] in (3, 4):
+        gray = image.astype(np.float32)
+    elif image.ndim == 3 and image.shape[2] in (3, 4):
         rgb = image[..., :3].astype(np.float32)
-        return (0.299 * rgb[..., 0] + 0.587 * rgb[..., 1] + 0.114 * rgb[..., 2]).astype(np.float32)
-    raise DataError(f"expected an (H, W) or (H, W, 3) image, got shape {image.shape}")
+        gray = (0.299 * rgb[..., 0] + 0.587 * rgb[..., 1] + 0.114 * rgb[..., 2]).astype(np.float32)
+    else:
+        raise DataError(f"{name}: expected an (H, W) or (H, W, 3) image, got shape {image.shape}")
+    if image.dtype.kind == "f" and not np.isfinite(gray).all():
+        bad = np.argwhere(~np.isfinite(gray))
+        raise DataError(
+            f"{name}: {len(bad)} of {gray.size} pixels are NaN or infinite (the first at row {bad[0][0]}, "
+            f"column {bad[0][1]}); fill them (e.g. with the image's mean) before matching"
+        )
+    return gray
 
 
 def normalize_image(image: np.ndarray, eps: float = 1e-6) -> np.ndarray:

@@ -569,7 +569,7 @@ def _gray(image: ImageLike, name: str) -> np.ndarray:
         raise ValueError(f"{name}: expected an (H, W) or (H, W, 3) image, got shape {image.shape}")
     if image.dtype == np.uint16:
         image = image.astype(np.float32) / 257.0  # as read_gray: the same scale as 8-bit files
-    return to_gray(image)
+    return to_gray(image, f"{name} image")
 
 
 def load_weights(weights: str | Path) -> tuple[torch.nn.Module, str]:

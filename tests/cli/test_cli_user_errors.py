@@ -85,6 +85,17 @@ def _kitti_8bit(tmp: Path, fake_module) -> list[str]:
     return ["fit", "--data", "kitti2015", "--data.root", str(root), *FOLDER[2:]]
 
 
+def _float_tiff_with_nan(tmp: Path, fake_module) -> list[str]:
+    # float TIFFs as a camera pipeline writes them, one NaN pixel: normalising it made the whole image NaN
+    root = _folder(tmp / "pairs", fake_module)
+    for png in root.glob("*/im[01].png"):
+        image = cv2.imread(str(png), cv2.IMREAD_UNCHANGED).astype(np.float32) / 255.0
+        if png.parent.name == "scene_a" and png.name == "im0.png":
+            image[3, 4] = np.nan
+        cv2.imwrite(str(png.with_suffix(".tiff")), image)
+    return ["fit", *FOLDER, "--data.root", str(root), "--data.left", "*/im0.tiff", "--data.right", "*/im1.tiff"]
+
+
 def _checkpoint_case(content):
     def make(tmp: Path, fake_module) -> list[str]:
         path = tmp / "model.ckpt"
@@ -139,6 +150,7 @@ BAD_INPUTS = [
     ("lines-per-batch-0", args_case("fit", *SYN, "--data.lines_per_batch", "0"), 1, ["lines_per_batch", "got 0"], True),
     ("batches-per-epoch-0", args_case("fit", *SYN, "--data.batches_per_epoch", "0"), 1, ["batches_per_epoch"], True),
     ("block-height-0", args_case("fit", *SYN, "--data.block_height", "0"), 1, ["block_height"], True),
+    ("float-tiff-with-nan", _float_tiff_with_nan, 1, ["scene_a/im0.tiff", "1 of", "NaN or infinite", "row 3, column 4"], False),
     ("kitti-gt-8-bit", _kitti_8bit, 1, ["000001_10.png", "8-bit", "16-bit"], True),
     ("strategy-mill", args_case("fit", *SYN, "--model.strategy", "mill"), 1, ["'mill'", "contrastive_dp", "mil_contrastive"], True),
     ("strategy-short-mill", args_case("fit", "--strategy", "mill"), 2, ["'mill'", "contrastive_dp"], True),

@@ -101,6 +101,11 @@ def test_disparity_rejects_untrained_and_unknown_weights(synthetic):
         disparity(pair.left, pair.right, weights="nope")
     with pytest.raises(ValueError, match="differ in size"):
         disparity(pair.left, pair.right[:, :50], weights="ad")
+    # one NaN would make the normalised image NaN everywhere and every disparity 0: refused, naming it
+    holed = pair.right.astype(np.float32).copy()
+    holed[7, 11], holed[9, 2] = np.nan, np.inf
+    with pytest.raises(ValueError, match=r"right image: 2 of 4608 pixels are NaN or infinite \(the first at row 7, column 11\)"):
+        disparity(pair.left, holed, weights="ad")
 
 
 def test_predict_equals_disparity_call(tmp_path, monkeypatch, synthetic):
