@@ -140,7 +140,10 @@ class FileStereoDataModule(StereoDataModule):
       ``max_unlabelled_val`` of them spread evenly over the sorted pairs (8 by default, so a folder of
       thousands of video frames does not embed them all at every validation; None: all), unless
       ``val_names`` or ``num_val`` choose;
-    - ``predict``: the test-set pairs where the dataset has them, else the validation pairs.
+    - ``predict``: the test-set pairs where the dataset has them; else the validation pairs where
+      ``val_names`` or ``num_val`` choose them; else every training pair, with GT or without
+      (``max_unlabelled_val`` bounds validation, never what is predicted: a folder of 1000 pairs gives 1000
+      maps).
 
     Subclasses implement :meth:`discover` for the parts ``"training"``, ``"testing"``, ``"multiview"``.
     """
@@ -236,5 +239,7 @@ class FileStereoDataModule(StereoDataModule):
         if split in ("val", "test"):
             return self._validation()
         if split == "predict":
-            return self.part("testing") or self._validation()
+            if self.part("testing"):
+                return self.part("testing")
+            return self._validation() if self.val_names is not None or self.num_val is not None else self.part("training")
         raise DataError(f"unknown split {split!r}; valid: ['predict', 'test', 'train', 'val']")

@@ -196,6 +196,13 @@ def test_unlabelled_validation_is_capped_and_spread(tmp_path, caplog):
     assert val == [f"stereo_folder/frame{k:02d}" for k in (0, 2, 3, 5, 6, 8, 9, 11)]
     assert "validating on 8 of the 12 pairs" in caplog.text
     assert len(module.pairs("train")) == 12
+    # the cap is validation's: prediction gives a map for every pair, without the warnings (it predicted 8 of 12)
+    caplog.clear()
+    with caplog.at_level("WARNING", logger="datamodules.files"):
+        predicted = StereoFolderDataModule(str(tmp_path), max_unlabelled_val=3, **kw).pairs("predict")
+    assert names(predicted) == [f"stereo_folder/frame{k:02d}" for k in range(12)] and not caplog.text
+    chosen = StereoFolderDataModule(str(tmp_path), num_val=5, **kw)
+    assert names(chosen.pairs("predict")) == names(chosen.pairs("val")) and len(chosen.pairs("val")) == 5
     held_out = StereoFolderDataModule(str(tmp_path), max_unlabelled_val=3, train_on_val=False, **kw)
     assert names(held_out.pairs("val")) == [f"stereo_folder/frame{k:02d}" for k in (0, 6, 11)]
     assert len(held_out.pairs("train")) == 9
