@@ -137,9 +137,9 @@ class FileStereoDataModule(StereoDataModule):
       validation images that it also trained on), optionally only ``val_names`` or a seeded random
       ``num_val`` of them; with ``train_on_val=False`` they leave ``train``. Without any GT they are
       training pairs (no error can be computed on them; ssdm logs the left-right consistent share of the WTA):
-      ``max_unlabelled_val`` of them spread evenly over the sorted pairs (8 by default, so a folder of
-      thousands of video frames does not embed them all at every validation; None: all), unless
-      ``val_names`` or ``num_val`` choose;
+      for ``val``, ``max_unlabelled_val`` of them spread evenly over the sorted pairs (8 by default, so a
+      folder of thousands of video frames does not embed them all at every validation; None: all), unless
+      ``val_names`` or ``num_val`` choose; ``test`` takes them all;
     - ``predict``: the test-set pairs where the dataset has them; else the validation pairs where
       ``val_names`` or ``num_val`` choose them; else every training pair, with GT or without
       (``max_unlabelled_val`` bounds validation, never what is predicted: a folder of 1000 pairs gives 1000
@@ -193,14 +193,15 @@ class FileStereoDataModule(StereoDataModule):
             self._parts[part] = self.discover(part)
         return self._parts[part]
 
-    def _validation(self) -> list[LazyStereoPair]:
+    def _validation(self, capped: bool = True) -> list[LazyStereoPair]:
         training = self.part("training")
         labelled = [p for p in training if p.has_gt]
         if not labelled:
-            log.warning("%s: no training pair has ground truth: validation can give no error (ssdm logs the "
-                        "left-right consistent share of the WTA instead)", self.dataset)
+            log.warning("%s: no training pair has ground truth: %s can give no error (ssdm logs the "
+                        "left-right consistent share of the WTA instead)", self.dataset,
+                        "validation" if capped else "the test")
             labelled = training
-            cap = self.max_unlabelled_val
+            cap = self.max_unlabelled_val if capped else None
             if self.val_names is None and self.num_val is None and cap is not None and len(labelled) > cap:
                 # evenly spaced rather than the first ones: consecutive frames of a video look alike
                 labelled = [labelled[k] for k in np.linspace(0, len(labelled) - 1, cap).round().astype(int)]
@@ -237,7 +238,7 @@ class FileStereoDataModule(StereoDataModule):
                 )
             return pairs
         if split in ("val", "test"):
-            return self._validation()
+            return self._validation(capped=split == "val")
         if split == "predict":
             if self.part("testing"):
                 return self.part("testing")

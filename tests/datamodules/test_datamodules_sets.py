@@ -201,6 +201,7 @@ def test_unlabelled_validation_is_capped_and_spread(tmp_path, caplog):
     with caplog.at_level("WARNING", logger="datamodules.files"):
         predicted = StereoFolderDataModule(str(tmp_path), max_unlabelled_val=3, **kw).pairs("predict")
     assert names(predicted) == [f"stereo_folder/frame{k:02d}" for k in range(12)] and not caplog.text
+    assert len(StereoFolderDataModule(str(tmp_path), max_unlabelled_val=3, **kw).pairs("test")) == 12  # ssdm test: all
     chosen = StereoFolderDataModule(str(tmp_path), num_val=5, **kw)
     assert names(chosen.pairs("predict")) == names(chosen.pairs("val")) and len(chosen.pairs("val")) == 5
     held_out = StereoFolderDataModule(str(tmp_path), max_unlabelled_val=3, train_on_val=False, **kw)
