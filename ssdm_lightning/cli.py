@@ -6,8 +6,10 @@ parses: see :mod:`ssdm_lightning.short_forms`.
 
 from __future__ import annotations
 
+import logging
 import os
 import sys
+import warnings
 from pathlib import Path
 from typing import Sequence
 
@@ -273,9 +275,26 @@ USER_ERRORS = (
 )
 
 
+class _DropLightningAdverts(logging.Filter):
+    """Lightning's "💡 Tip: ... try installing litlogger" line, printed by every Trainer: not ssdm's advice."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        return not str(record.msg).startswith("💡 Tip")
+
+
+def quiet_lightning() -> None:
+    """Keep the ``ssdm`` command's stderr to what a user can act on: Lightning's litlogger advert and the
+    deprecation its own ``_pytree`` helper trips on newer torch (``LeafSpec``) are not shown."""
+    logger = logging.getLogger("lightning.pytorch.utilities.rank_zero")
+    if not any(isinstance(f, _DropLightningAdverts) for f in logger.filters):
+        logger.addFilter(_DropLightningAdverts())
+    warnings.filterwarnings("ignore", message=r"`isinstance\(treespec, LeafSpec\)` is deprecated")
+
+
 def build_cli(argv: Sequence[str], run: bool = True) -> SSDMCLI:
     """The CLI on already translated arguments (``run=False`` instantiates without running a subcommand)."""
     retain_freed_memory()  # every subcommand allocates the same large tensors again and again
+    quiet_lightning()
     return SSDMCLI(
         SSDMModule,
         StereoDataModule,

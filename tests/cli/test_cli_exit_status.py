@@ -43,6 +43,8 @@ def test_success_exits_0_and_prints_no_object(ssdm, tmp_path):
     assert done.returncode == 0, done.stderr[-2000:]
     assert "SSDMCLI object" not in done.stderr + done.stdout
     assert "Traceback" not in done.stderr
+    # Lightning's litlogger advert and its own _pytree deprecation under newer torch are not the user's to act on
+    assert "Tip" not in done.stderr and "LeafSpec" not in done.stderr, done.stderr[-2000:]
 
 
 @pytest.mark.parametrize(
