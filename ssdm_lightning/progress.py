@@ -15,6 +15,7 @@ from datamodules import summarize_pairs
 from datamodules.lines import batch_lines
 
 from .hardware import bf16_warning
+from .schedule import time_remaining
 
 
 @rank_zero_only
@@ -142,6 +143,9 @@ class LineProgress(L.Callback):
         loss = trainer.callback_metrics.get("train/loss")
         done = step - self._start_step
         eta = (total - step) * (now - self._start) / done if done > 0 else float("nan")
+        timed = time_remaining(trainer)
+        if timed is not None and not eta <= timed[1]:  # --trainer.max_time ends it first (also: eta NaN)
+            eta = max(timed[1], 0.0)
         text = self.line(step, total, None if loss is None else float(loss), lines / max(now - mark_time, 1e-9), eta)
         print(text, file=self.stream or sys.stdout, flush=True)
         self._mark = (now, 0)

@@ -13,17 +13,25 @@ import math
 import lightning as L
 from lightning.pytorch.callbacks import Timer
 
-__all__ = ["budget_fraction", "scheduled_lr", "check_lr_drop"]
+__all__ = ["budget_fraction", "time_remaining", "scheduled_lr", "check_lr_drop"]
+
+
+def time_remaining(trainer: L.Trainer) -> tuple[float, float] | None:
+    """``(elapsed, remaining)`` training seconds of a ``--trainer.max_time`` budget; None without one."""
+    timer = next((c for c in getattr(trainer, "callbacks", ()) if isinstance(c, Timer)), None)
+    if timer is None or timer.time_remaining("train") is None:
+        return None
+    return timer.time_elapsed("train"), timer.time_remaining("train")
 
 
 def budget_fraction(trainer: L.Trainer) -> float | None:
     """The share of the training budget spent, in [0, 1]: the larger of the time share (``max_time``) and
     the step share (``max_steps``); None where the run has neither (an epoch budget is not read)."""
     shares = []
-    timer = next((c for c in trainer.callbacks if isinstance(c, Timer)), None)
-    if timer is not None:
-        elapsed, remaining = timer.time_elapsed("train"), timer.time_remaining("train")
-        if remaining is not None and elapsed + remaining > 0:
+    timed = time_remaining(trainer)
+    if timed is not None:
+        elapsed, remaining = timed
+        if elapsed + remaining > 0:
             shares.append(elapsed / (elapsed + remaining))
     if trainer.max_steps is not None and trainer.max_steps > 0:
         shares.append(trainer.global_step / trainer.max_steps)

@@ -40,6 +40,24 @@ def test_line_progress_prints_one_line_per_n_steps():
     assert len(stream.getvalue().splitlines()) == 3
 
 
+def test_line_progress_eta_follows_max_time_when_it_ends_the_run_first():
+    # --trainer.max_time 00:00:45:00 with the configs' max_steps 1000000 printed "ETA 385:41:58"
+    from lightning.pytorch.callbacks import Timer
+
+    stream = io.StringIO()
+    callback = LineProgress(every_n_steps=1, stream=stream)
+    timer = Timer(duration="00:00:45:00")
+    timer.time_remaining = lambda stage: 1500.0
+    timer.time_elapsed = lambda stage: 1200.0
+    trainer = SimpleNamespace(progress_bar_callback=None, global_step=0, max_steps=1_000_000, callback_metrics={},
+                              callbacks=[timer])
+    callback.on_train_start(trainer, None)
+    callback._start -= 10.0  # 10 s a step: the steps would take 115 days
+    trainer.global_step = 1
+    callback.on_train_batch_end(trainer, None, None, {"rows": torch.arange(32)}, 0)
+    assert stream.getvalue().rstrip().endswith("ETA 0:25:00"), stream.getvalue()
+
+
 def test_terminal_detection_and_durations():
     assert not is_terminal(io.StringIO())
     assert format_duration(3725.2) == "1:02:05" and format_duration(float("nan")) == "?"
