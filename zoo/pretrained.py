@@ -14,6 +14,8 @@ __all__ = ["PRETRAINED", "pretrained", "list_pretrained", "model_card"]
 PRETRAINED: dict[str, tuple[str, dict, str, str]] = {
     "mccnn_fst_kitti": ("mccnn_fst", {"preset": "kitti"}, "mccnn_fst_kitti.pt", "mccnn_fst_kitti.md"),
     "mccnn_fst_mb": ("mccnn_fst_skip", {"preset": "middlebury"}, "mccnn_fst_mb.pt", "mccnn_fst_mb.md"),
+    # mccnn_fst_mb fine-tuned on the 53 unlabelled driving pairs: the better metric on unseen KITTI pairs
+    "mccnn_fst_skip_kitti": ("mccnn_fst_skip", {"preset": "middlebury"}, "mccnn_fst_skip_kitti.pt", "mccnn_fst_skip_kitti.md"),
     # the same network fine-tuned with guided convolutions (a weightless setting: the module builds it so)
     "mccnn_fst_mb_guided": (
         "mccnn_fst_skip", {"preset": "middlebury", "guide_gamma": 1.0}, "mccnn_fst_mb_guided.pt", "mccnn_fst_mb_guided.md"
