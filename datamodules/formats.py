@@ -10,11 +10,13 @@ training starts. PNG, JPEG, PGM/PPM and PFM headers are read; other formats are 
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
 import re
+import tempfile
 from pathlib import Path
-from typing import NamedTuple
+from typing import BinaryIO, Callable, NamedTuple
 
 import numpy as np
 
@@ -27,6 +29,8 @@ __all__ = [
     "read_pfm",
     "read_disparity_pfm",
     "write_pfm",
+    "write_image",
+    "atomic_write",
     "read_kitti_disparity",
     "write_kitti_disparity",
     "read_image",
@@ -135,6 +139,77 @@ def read_disparity_pfm(path: PathLike) -> tuple[np.ndarray, np.ndarray]:
     return data, valid
 
 
+# -- writing outputs whole or not at all ---------------------------------------------------------------
+
+# temp files of unfinished writes: ".<name>.<random>.tmp" beside the target
+TEMP_SUFFIX = ".tmp"
+
+
+def atomic_write(path: PathLike, write: Callable[[BinaryIO], object], fsync: bool = True) -> Path:
+    """``write(f)`` into a temp file in ``path``'s folder, flushed (and fsynced), then renamed over ``path``.
+
+    A kill at any point leaves ``path`` either as it was or complete; the temp file is removed on any error
+    (a SIGKILL can leave one ``.<name>.*.tmp``, never a partial ``path``). ``fsync`` also survives a power
+    cut (checkpoints); outputs that can be made again skip it. The file gets the mode a plain ``open()``
+    gives under the umask, not ``mkstemp``'s 0600.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, temp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=TEMP_SUFFIX, dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            write(f)
+            f.flush()
+            if fsync:
+                os.fsync(f.fileno())
+            if hasattr(os, "fchmod"):  # mkstemp's 0600: give the file the mode a plain open() would
+                os.fchmod(f.fileno(), 0o666 & ~_umask())
+        os.replace(temp, path)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(temp)
+        raise
+    if not fsync:
+        return path
+    with contextlib.suppress(OSError):  # the rename itself reaches the disk with the folder's entry
+        folder = os.open(path.parent, os.O_RDONLY)
+        try:
+            os.fsync(folder)
+        finally:
+            os.close(folder)
+    return path
+
+
+def _umask() -> int:
+    """The process's umask, read without changing it where Linux tells it (``os.umask`` sets one)."""
+    with contextlib.suppress(OSError, ValueError):
+        with open("/proc/self/status") as status:
+            for line in status:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+def write_image(path: PathLike, image: np.ndarray) -> Path:
+    """``cv2.imwrite`` through :func:`atomic_write` (no fsync): the format from ``path``'s suffix.
+
+    Raises:
+        OSError: OpenCV cannot encode ``image`` as that format (names ``path``).
+    """
+    import cv2  # heavy import only when files are written
+
+    path = Path(path)
+    try:
+        ok, encoded = cv2.imencode(path.suffix or ".png", image)
+    except cv2.error:
+        ok = False
+    if not ok:
+        raise OSError(f"could not write {path}: OpenCV cannot encode a {image.dtype} {image.shape} image as {path.suffix!r}")
+    return atomic_write(path, lambda f: f.write(encoded.tobytes()), fsync=False)
+
+
 def write_pfm(
     path: PathLike, data: np.ndarray, valid: np.ndarray | None = None, little_endian: bool = True
 ) -> None:
@@ -157,8 +232,7 @@ def write_pfm(
     height, width = data.shape[:2]
     header = kind + b"\n%d %d\n%s\n" % (width, height, b"-1.0" if little_endian else b"1.0")
     body = np.flipud(data).astype("<f4" if little_endian else ">f4").tobytes()
-    with open(path, "wb") as f:
-        f.write(header + body)
+    atomic_write(path, lambda f: f.write(header + body), fsync=False)
 
 
 # -- KITTI disparity PNG ------------------------------------------------------------------------------
@@ -184,8 +258,6 @@ def write_kitti_disparity(path: PathLike, disparity: np.ndarray, valid: np.ndarr
 
     Valid disparities below 1/256 are stored as 1 so that they stay valid.
     """
-    import cv2  # heavy import only when files are written
-
     disparity = np.asarray(disparity, dtype=np.float64)
     if disparity.ndim != 2:
         raise ValueError(f"write_kitti_disparity expects an (H, W) array, got shape {disparity.shape}")
@@ -196,8 +268,7 @@ def write_kitti_disparity(path: PathLike, disparity: np.ndarray, valid: np.ndarr
     if values.size and (values.min() < 0 or values.max() >= 256):
         raise ValueError(f"KITTI PNG stores disparities in [0, 256), got [{values.min()}, {values.max()}]")
     encoded = np.where(valid, np.clip(np.round(disparity * 256.0), 1, 65535), 0).astype(np.uint16)
-    if not cv2.imwrite(str(path), encoded):
-        raise OSError(f"could not write {path}")
+    write_image(path, encoded)
 
 
 # -- images -------------------------------------------------------------------------------------------

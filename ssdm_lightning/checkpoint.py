@@ -12,9 +12,7 @@ through :mod:`datamodules.lightning_compat`, the one module that holds ssdm's us
 
 from __future__ import annotations
 
-import contextlib
 import os
-import tempfile
 import warnings
 from pathlib import Path
 from typing import Any, Callable, Optional
@@ -25,6 +23,7 @@ from lightning.fabric.plugins.io.torch_io import TorchCheckpointIO
 from lightning.pytorch.callbacks import ModelCheckpoint
 from lightning.pytorch.utilities.exceptions import SIGTERMException
 
+from datamodules.formats import TEMP_SUFFIX, atomic_write
 from datamodules.lightning_compat import last_saved_step, save_last_checkpoint, should_skip_saving_checkpoint
 
 from . import interrupts
@@ -39,8 +38,7 @@ __all__ = [
     "TEMP_SUFFIX",
 ]
 
-# temp files of unfinished writes: ".last.ckpt.<random>.tmp" beside the target
-TEMP_SUFFIX = ".tmp"
+# temp files of unfinished writes: ".last.ckpt.<random>.tmp" beside the target (datamodules.formats.atomic_write)
 
 
 class CheckpointError(ValueError):
@@ -48,48 +46,8 @@ class CheckpointError(ValueError):
 
 
 def atomic_save(obj: Any, path: str | os.PathLike) -> Path:
-    """``torch.save(obj)`` to ``path`` atomically (:func:`atomic_write`)."""
+    """``torch.save(obj)`` to ``path`` atomically and fsynced (:func:`datamodules.formats.atomic_write`)."""
     return atomic_write(path, lambda f: torch.save(obj, f))
-
-
-def atomic_write(path: str | os.PathLike, write: Callable[[Any], None]) -> Path:
-    """``write(f)`` into a temp file in ``path``'s folder, flushed and fsynced, then renamed over ``path``.
-    A kill at any point leaves ``path`` either as it was or complete; the temp file is removed on any error
-    (a SIGKILL can leave one ``.<name>.*.tmp``, never a partial ``path``)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, temp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=TEMP_SUFFIX, dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            write(f)
-            f.flush()
-            os.fsync(f.fileno())
-            if hasattr(os, "fchmod"):  # mkstemp's 0600: give the file the mode a plain open() would
-                os.fchmod(f.fileno(), 0o666 & ~_umask())
-        os.replace(temp, path)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(temp)
-        raise
-    with contextlib.suppress(OSError):  # the rename itself reaches the disk with the folder's entry
-        folder = os.open(path.parent, os.O_RDONLY)
-        try:
-            os.fsync(folder)
-        finally:
-            os.close(folder)
-    return path
-
-
-def _umask() -> int:
-    """The process's umask, read without changing it where Linux tells it (``os.umask`` sets one)."""
-    with contextlib.suppress(OSError, ValueError):
-        with open("/proc/self/status") as status:
-            for line in status:
-                if line.startswith("Umask:"):
-                    return int(line.split()[1], 8)
-    mask = os.umask(0o022)
-    os.umask(mask)
-    return mask
 
 
 def load_checkpoint(path: str | os.PathLike, map_location: Any = "cpu") -> dict:

@@ -32,7 +32,7 @@ import numpy as np
 import torch
 from lightning.pytorch.callbacks import BasePredictionWriter
 
-from datamodules.formats import write_kitti_disparity, write_pfm
+from datamodules.formats import atomic_write, write_image, write_kitti_disparity, write_pfm
 
 __all__ = ["DisparityWriter", "FORMATS", "LAYOUTS", "colorize_disparity", "LayoutError"]
 
@@ -232,9 +232,9 @@ class DisparityWriter(BasePredictionWriter):
         """Write every pair of one prediction batch; returns the written paths. Usable without a Trainer.
 
         ``images``: the pairs' left images (``(H, W)`` or ``(H, W, 3)``, [0, 255]) that colour the point clouds.
+        Every file is written whole or not at all (a temp file beside it, renamed): a killed run leaves no
+        half-written map.
         """
-        import cv2
-
         if not self._checked:
             self.check_output_dir()
         if not isinstance(prediction, dict) or "disparity" not in prediction:
@@ -280,17 +280,18 @@ class DisparityWriter(BasePredictionWriter):
             if max_disp is not None:  # an int, or one per pair
                 flat = torch.as_tensor(max_disp).flatten()
                 top = float(flat[k if flat.numel() > 1 else 0])
-            if not cv2.imwrite(str(paths["color"]), colorize_disparity(d, v, top)):
-                raise OSError(f"could not write {paths['color']}")
-            if mask is not None and not cv2.imwrite(str(paths["mask"]), mask[k].astype(np.uint8) * 255):
-                raise OSError(f"could not write {paths['mask']}")
+            write_image(paths["color"], colorize_disparity(d, v, top))
+            if mask is not None:
+                write_image(paths["mask"], mask[k].astype(np.uint8) * 255)
             if "time" in paths:
                 flat = torch.as_tensor(seconds, dtype=torch.float64).flatten()
-                paths["time"].write_text(f"{float(flat[k if flat.numel() > 1 else 0]):.4f}\n")
+                text = f"{float(flat[k if flat.numel() > 1 else 0]):.4f}\n".encode()
+                atomic_write(paths["time"], lambda f: f.write(text), fsync=False)
             if self.calibration is not None:
                 self._write_depth(paths, d, mask[k] if mask is not None else v, None if images is None else images[k])
             if cost is not None:
-                np.save(paths["cost_volume"], torch.as_tensor(cost[k]).detach().float().cpu().numpy())
+                volume = torch.as_tensor(cost[k]).detach().float().cpu().numpy()
+                atomic_write(paths["cost_volume"], lambda f: np.save(f, volume), fsync=False)
             written.extend(paths.values())
         return written
 

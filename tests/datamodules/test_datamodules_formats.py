@@ -6,13 +6,16 @@ import numpy as np
 import pytest
 
 from datamodules.formats import (
+    TEMP_SUFFIX,
     UnreadableFileError,
+    atomic_write,
     image_size,
     read_gray,
     read_image,
     read_disparity_pfm,
     read_kitti_disparity,
     read_pfm,
+    write_image,
     write_kitti_disparity,
     write_pfm,
 )
@@ -76,6 +79,27 @@ def test_disparity_pfm_keeps_zero_drops_negative_and_unknown(tmp_path, caplog):
 def test_write_pfm_rejects_bad_shape(tmp_path):
     with pytest.raises(ValueError, match="expects an"):
         write_pfm(tmp_path / "x.pfm", np.zeros((2, 2, 2)))
+
+
+def test_outputs_are_written_whole_or_not_at_all(tmp_path):
+    # a write cut short (an error, Ctrl-C) leaves the file that was there as it was, and no temp file
+    target = tmp_path / "d.pfm"
+    write_pfm(target, np.ones((3, 4), np.float32))
+    before = target.read_bytes()
+
+    def half_then_interrupted(f):
+        f.write(before[: len(before) // 2])
+        raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        atomic_write(target, half_then_interrupted)
+    assert target.read_bytes() == before and not list(tmp_path.glob(f".*{TEMP_SUFFIX}"))
+    # images go the same way; one OpenCV cannot encode names the file
+    write_image(tmp_path / "m.png", np.full((3, 4), 255, np.uint8))
+    np.testing.assert_array_equal(read_image(tmp_path / "m.png"), np.full((3, 4), 255, np.uint8))
+    with pytest.raises(OSError, match=r"could not write .*x\.png: OpenCV cannot encode a float64 \(4, 4, 5\)"):
+        write_image(tmp_path / "x.png", np.zeros((4, 4, 5)))
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["d.pfm", "m.png"]
 
 
 def test_kitti_png_round_trip(tmp_path):
