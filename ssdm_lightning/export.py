@@ -64,6 +64,12 @@ def export_path(path: str | Path, format: str, name: str = "tower") -> Path:
     return path if path.suffix == SUFFIXES[check_format(format)] else path.with_name(path.name + SUFFIXES[format])
 
 
+def check_exportable(metric: nn.Module) -> None:
+    """ExportError for a metric without a network (a hand-crafted cost)."""
+    if not getattr(metric, "trainable", True):
+        raise ExportError(f"{type(metric).__name__} has no network to export (it is a hand-crafted cost)")
+
+
 def check_exporter(format: str) -> None:
     """ModuleNotFoundError (one line, with the install command) where ``format``'s exporter is missing."""
     if check_format(format) == "onnx" and importlib.util.find_spec("onnx") is None:
@@ -99,8 +105,7 @@ def export_metric(
     from .checkpoint import atomic_write
 
     check_exporter(format)
-    if not getattr(metric, "trainable", True):
-        raise ExportError(f"{type(metric).__name__} has no network to export (it is a hand-crafted cost)")
+    check_exportable(metric)
     if min(example_shape) < 1:
         raise ExportError(f"the tracing example's height and width must be at least 1, got {tuple(example_shape)}")
     path = export_path(path, format)
@@ -131,8 +136,8 @@ def main(argv: list[str]) -> Path:
 
     ``--model.pretrained NAME`` and ``--ckpt_path FILE`` are accepted for ``--weights`` (predict's spellings).
     Bad input (an unknown format or weights, a missing checkpoint, a size < 1) is one line,
-    ``ssdm: error: ...``, exit 2, before anything is loaded or written; an output that exists (without
-    ``--overwrite true``) or a missing exporter package is one line, exit 1, before the weights are loaded.
+    ``ssdm: error: ...``, exit 2, before anything is written; then an output that exists (without
+    ``--overwrite true``) or a missing exporter package is one line, exit 1.
     ``--output`` may be a folder: the file is then named after the weights.
     """
     import argparse
@@ -151,20 +156,22 @@ def main(argv: list[str]) -> Path:
                         help="replace an existing output file (default: refuse)")
     args = parser.parse_args(argv)
     name = Path(str(args.weights)).stem
-    try:
+    try:  # the arguments first (exit 2), then what the machine holds (exit 1), before anything is written
         check_format(args.format)
+        metric, net = load_weights(args.weights)
+        check_exportable(metric)
+    except (ValueError, FileNotFoundError) as err:
+        _fail(err, 2)
+    try:
         path = export_path(args.output or name, args.format, name)
         if path.exists() and not args.overwrite:
             raise FileExistsError(f"{path} exists; pass --overwrite true to replace it")
         check_exporter(args.format)
-    except ValueError as err:
-        _fail(err, 2)
     except (FileExistsError, ModuleNotFoundError) as err:
         _fail(err, 1)
     try:
-        metric, net = load_weights(args.weights)
         path = export_metric(metric, path, args.format, (args.height, args.width), overwrite=args.overwrite)
-    except (ValueError, FileNotFoundError) as err:
+    except ValueError as err:
         _fail(err, 2)
     print(f"[ssdm] exported the {net} tower of {args.weights} ({args.format}) to {path.resolve()}")
     return path
