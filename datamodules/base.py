@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+from collections.abc import Collection
 
 import lightning as L
 from torch.utils.data import DataLoader
@@ -107,6 +108,13 @@ class StereoDataModule(L.LightningDataModule):
             self._pairs[split] = pairs
             log.info("%s %s: %s", type(self).__name__, split, summarize_pairs(pairs))
             log.debug("%s %s pairs: %s", type(self).__name__, split, ", ".join(p.name for p in pairs))
+        return self._pairs[split]
+
+    def leave_out(self, split: str, names: Collection[str]) -> list[StereoPair]:
+        """Drop the pairs named in ``names`` from ``split`` for the rest of this run (a resumed prediction
+        leaves out the pairs it has written); returns the pairs left."""
+        names = set(names)
+        self._pairs[split] = [pair for pair in self.pairs(split) if pair.name not in names]
         return self._pairs[split]
 
     def setup(self, stage: str | None = None) -> None:

@@ -59,6 +59,9 @@ def add_predict_arguments(parser: Any) -> None:
                         help="predict: METHOD in the Middlebury layout's file names")
     parser.add_argument("--save_cost_volume", type=bool, default=False, help="predict: also write N_cost.npy")
     parser.add_argument("--overwrite", type=bool, default=False, help="predict: replace existing outputs")
+    parser.add_argument("--skip_existing", type=bool, default=False,
+                        help="predict: resume a run that was cut short: leave out the pairs whose every output "
+                             "exists, predict the others (their files from before the cut are replaced)")
     parser.add_argument("--dense", type=bool, default=defaults.dense,
                         help="predict: fill the left border, occlusions and mismatches for every preset (the "
                              "mask tells which); false: the preset's exact MC-CNN output, invalid pixels left out")
@@ -143,6 +146,7 @@ def install_predict_writer(cli: Any) -> DisparityWriter:
             format=config.get("output_format", "auto"),
             save_cost_volume=bool(config.get("save_cost_volume")),
             overwrite=bool(config.get("overwrite")),
+            skip_existing=bool(config.get("skip_existing")),
             layout=config.get("output_layout") or "default",
             method=config.get("output_method") or "ssdm",
             calibration=calibration_from(config),
@@ -155,6 +159,17 @@ def install_predict_writer(cli: Any) -> DisparityWriter:
             writer.check_names([pair.name for pair in datamodule.pairs("predict")])
     except ValueError as err:
         raise ConfigurationError(str(err)) from None
+    if writer.skip_existing and hasattr(datamodule, "pairs"):
+        datamodule.setup("predict")  # reads the file list only; pairs decode lazily
+        names = [pair.name for pair in datamodule.pairs("predict")]
+        finished = writer.finished_pairs(names)
+        left = datamodule.leave_out("predict", finished)
+        if finished:
+            print(f"[ssdm] {len(finished)} of {len(names)} pairs have every output in "
+                  f"{Path(output_dir).resolve()} already: left out (--skip_existing)")
+        if not left:
+            print("[ssdm] nothing left to predict")
+            raise SystemExit(0)
     try:
         writer.check_outputs(datamodule, "predict")  # an existing output stops the run before it starts
     except ValueError as err:

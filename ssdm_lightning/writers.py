@@ -71,6 +71,8 @@ class DisparityWriter(BasePredictionWriter):
         point_cloud: with a calibration, also write the PLY point cloud.
         save_cost_volume: also write ``N_cost.npy`` when the prediction holds ``"cost_volume"``.
         overwrite: replace existing files; otherwise an existing output raises FileExistsError.
+        skip_existing: resume a prediction that was cut short: pairs whose every output exists are left out
+            of the run (:meth:`finished_pairs`), and the others' files, written before the cut, are replaced.
         forbidden_roots: folders the output must not be inside (dataset roots). The datamodule's ``root``
             attribute, when it has one, is added in :meth:`setup`.
 
@@ -88,6 +90,7 @@ class DisparityWriter(BasePredictionWriter):
         save_cost_volume: bool = False,
         overwrite: bool = False,
         forbidden_roots: Sequence[str] | None = None,
+        skip_existing: bool = False,
         layout: str = "default",
         method: str = "ssdm",
         calibration: Any = None,
@@ -107,7 +110,11 @@ class DisparityWriter(BasePredictionWriter):
         self.output_dir = str(output_dir)
         self.format = format
         self.save_cost_volume = save_cost_volume
+        if overwrite and skip_existing:
+            raise ValueError("overwrite and skip_existing exclude each other: replace every output, or keep the "
+                             "finished pairs' outputs and predict the rest")
         self.overwrite = overwrite
+        self.skip_existing = skip_existing
         self.forbidden_roots = [str(r) for r in (forbidden_roots or [])]
         self._checked = False
 
@@ -138,12 +145,19 @@ class DisparityWriter(BasePredictionWriter):
         for the first output of the datamodule's predict pairs that exists."""
         self.check_output_dir()
         pairs = getattr(datamodule, "pairs", None)
-        if stage != "predict" or self.overwrite or not callable(pairs):
+        if stage != "predict" or self.overwrite or self.skip_existing or not callable(pairs):
             return
         for pair in pairs("predict"):
             for path in self.paths_for(pair.name, with_cost=self.save_cost_volume).values():
                 if path.exists():
-                    raise FileExistsError(f"{path} exists; pass --overwrite true to replace it")
+                    raise FileExistsError(f"{path} exists; pass --overwrite true to replace it, or --skip_existing "
+                                          "true to predict only the pairs without all their outputs")
+
+    def finished_pairs(self, names: Sequence[str]) -> list[str]:
+        """The names whose every output exists (each file is written whole, so an existing file is complete;
+        a pair cut short between its files has some but not all)."""
+        return [name for name in names
+                if all(path.exists() for path in self.paths_for(name, with_cost=self.save_cost_volume).values())]
 
     def _format_for(self, name: str) -> str:
         if self.layout.startswith("kitti"):
@@ -265,7 +279,7 @@ class DisparityWriter(BasePredictionWriter):
                 paths.pop("mask")
             if seconds is None:
                 paths.pop("time", None)
-            if not self.overwrite:
+            if not (self.overwrite or self.skip_existing):
                 for path in paths.values():
                     if path.exists():
                         raise FileExistsError(f"{path} exists; pass overwrite=True to replace it")

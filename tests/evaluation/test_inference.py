@@ -168,6 +168,35 @@ def test_untrained_network_is_refused_unless_asked(tmp_path, monkeypatch, capsys
     assert (tmp_path / "o" / "synthetic" / "000.pfm").is_file()
 
 
+def test_skip_existing_resumes_a_prediction_cut_short(tmp_path, monkeypatch, capsys):
+    # a run killed after some pairs (and between the files of one) is resumed: finished pairs are left out and
+    # their files kept as they are, the others predicted; with everything written there is nothing to do
+    monkeypatch.chdir(tmp_path)
+    out = tmp_path / "o"
+    argv = ["predict", "--model", "ad", *SYNTHETIC, "--data.num_pairs", "3", "--output_dir", str(out)]
+    main(argv)
+    folder = out / "synthetic"
+    assert sorted(p.name for p in folder.glob("*.pfm")) == ["000.pfm", "001.pfm", "002.pfm"]
+    (folder / "001_mask.png").unlink()  # cut between two files of pair 001
+    for path in folder.glob("002*"):
+        path.unlink()  # cut before pair 002
+    (out / "color" / "synthetic" / "002.png").unlink()
+    kept = (folder / "000.pfm").stat().st_mtime_ns
+    capsys.readouterr()
+    main([*argv, "--skip_existing", "true"])
+    printed = capsys.readouterr().out
+    assert "[ssdm] 1 of 3 pairs have every output in" in printed and "left out (--skip_existing)" in printed
+    assert (folder / "000.pfm").stat().st_mtime_ns == kept
+    assert all((folder / name).is_file() for name in ("001_mask.png", "002.pfm", "002_mask.png"))
+    with pytest.raises(SystemExit) as exit_info:
+        main([*argv, "--skip_existing", "true"])
+    assert exit_info.value.code == 0 and "nothing left to predict" in capsys.readouterr().out
+    line = _error_line(capsys, argv)  # without either flag an existing output is refused, naming both ways on
+    assert "000.pfm exists; pass --overwrite true" in line and "--skip_existing true" in line
+    line = _error_line(capsys, [*argv, "--skip_existing", "true", "--overwrite", "true"])
+    assert "overwrite and skip_existing exclude each other" in line
+
+
 def test_layout_names_the_pair_that_cannot_fill_it(tmp_path, monkeypatch, capsys):
     monkeypatch.chdir(tmp_path)
     line = _error_line(capsys, ["predict", "--model", "ad", *SYNTHETIC, "--output_dir", str(tmp_path / "o"),
