@@ -33,12 +33,9 @@ __all__ = [
     "AtomicCheckpointIO",
     "CheckpointError",
     "atomic_save",
-    "atomic_write",
     "load_checkpoint",
     "TEMP_SUFFIX",
 ]
-
-# temp files of unfinished writes: ".last.ckpt.<random>.tmp" beside the target (datamodules.formats.atomic_write)
 
 
 class CheckpointError(ValueError):

@@ -20,6 +20,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from datamodules.formats import atomic_write
+
 __all__ = ["FORMATS", "Embedder", "export_metric", "export_path", "similarity_from_descriptors", "ExportError"]
 
 FORMATS = ("onnx", "torchscript")
@@ -102,8 +104,6 @@ def export_metric(
         ModuleNotFoundError: ONNX without the onnx package.
         FileExistsError: the output exists and ``overwrite`` is False.
     """
-    from .checkpoint import atomic_write
-
     check_exporter(format)
     check_exportable(metric)
     if min(example_shape) < 1:
@@ -136,8 +136,8 @@ def main(argv: list[str]) -> Path:
 
     ``--model.pretrained NAME`` and ``--ckpt_path FILE`` are accepted for ``--weights`` (predict's spellings).
     Bad input (an unknown format or weights, a missing checkpoint, a size < 1) is one line,
-    ``ssdm: error: ...``, exit 2, before anything is written; then an output that exists (without
-    ``--overwrite true``) or a missing exporter package is one line, exit 1.
+    ``ssdm: error: ...``, exit 2; an output that exists (without ``--overwrite true``) or a missing exporter
+    package is one line, exit 1; nothing is written in either case.
     ``--output`` may be a folder: the file is then named after the weights.
     """
     import argparse
@@ -156,21 +156,19 @@ def main(argv: list[str]) -> Path:
                         help="replace an existing output file (default: refuse)")
     args = parser.parse_args(argv)
     name = Path(str(args.weights)).stem
-    try:  # the arguments first (exit 2), then what the machine holds (exit 1), before anything is written
+    try:  # the arguments first (exit 2), then what the machine holds (exit 1, in export_metric)
         check_format(args.format)
         metric, net = load_weights(args.weights)
         check_exportable(metric)
     except (ValueError, FileNotFoundError) as err:
         _fail(err, 2)
+    path = export_path(args.output or name, args.format, name)  # a folder gets <weights>.<suffix>
     try:
-        path = export_path(args.output or name, args.format, name)
-        if path.exists() and not args.overwrite:
-            raise FileExistsError(f"{path} exists; pass --overwrite true to replace it")
-        check_exporter(args.format)
-    except (FileExistsError, ModuleNotFoundError) as err:
+        export_metric(metric, path, args.format, (args.height, args.width), overwrite=args.overwrite)
+    except FileExistsError:  # export_metric's own check, in the command's spelling of the flag
+        _fail(f"{path} exists; pass --overwrite true to replace it", 1)
+    except ModuleNotFoundError as err:
         _fail(err, 1)
-    try:
-        path = export_metric(metric, path, args.format, (args.height, args.width), overwrite=args.overwrite)
     except ValueError as err:
         _fail(err, 2)
     print(f"[ssdm] exported the {net} tower of {args.weights} ({args.format}) to {path.resolve()}")

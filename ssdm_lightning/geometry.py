@@ -28,6 +28,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from datamodules.formats import atomic_write, write_image
+
 __all__ = [
     "StereoCalibration",
     "CalibrationError",
@@ -297,15 +299,11 @@ def write_ply(path: str | Path, points: np.ndarray, colors: np.ndarray | None = 
     rows["x"], rows["y"], rows["z"] = points[:, 0], points[:, 1], points[:, 2]
     if colors is not None:
         rows["red"], rows["green"], rows["blue"] = colors[:, 0], colors[:, 1], colors[:, 2]
-    from datamodules.formats import atomic_write
-
     return atomic_write(path, lambda f: f.write(("\n".join(header) + "\n").encode("ascii") + rows.tobytes()), fsync=False)
 
 
 def write_depth_png(path: str | Path, depth: np.ndarray) -> Path:
     """Depth as a 16-bit PNG in millimetres (0: invalid or beyond 65.535 m)."""
-    from datamodules.formats import write_image
-
     depth = np.asarray(depth, dtype=np.float64)
     mm = np.where(np.isfinite(depth), np.round(depth * 1000.0), 0.0)
     mm = np.where((mm > 0) & (mm <= 65535), mm, 0).astype(np.uint16)

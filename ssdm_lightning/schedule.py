@@ -19,9 +19,8 @@ __all__ = ["budget_fraction", "time_remaining", "scheduled_lr", "check_lr_drop"]
 def time_remaining(trainer: L.Trainer) -> tuple[float, float] | None:
     """``(elapsed, remaining)`` training seconds of a ``--trainer.max_time`` budget; None without one."""
     timer = next((c for c in getattr(trainer, "callbacks", ()) if isinstance(c, Timer)), None)
-    if timer is None or timer.time_remaining("train") is None:
-        return None
-    return timer.time_elapsed("train"), timer.time_remaining("train")
+    remaining = None if timer is None else timer.time_remaining("train")
+    return None if remaining is None else (timer.time_elapsed("train"), remaining)
 
 
 def budget_fraction(trainer: L.Trainer) -> float | None:
