@@ -13,6 +13,7 @@ through :mod:`datamodules.lightning_compat`, the one module that holds ssdm's us
 from __future__ import annotations
 
 import os
+import signal
 import warnings
 from pathlib import Path
 from typing import Any, Callable, Optional
@@ -138,9 +139,12 @@ class SSDMCheckpoint(ModelCheckpoint):
         raise interrupts.StopRequested(signum, trainer.global_step, saved)
 
     def on_exception(self, trainer: L.Trainer, pl_module: L.LightningModule, exception: BaseException) -> None:
-        # Lightning's own SIGTERM stop (between steps, where the weights are consistent) saves too
+        # Lightning's own SIGTERM stop (between steps, where the weights are consistent) saves too. It wins
+        # over _stop_if_asked when the signal lands after on_train_batch_end (in the logger flush or the
+        # validation check), so the command is told the step and the path here
         if isinstance(exception, SIGTERMException):
-            self._save_now(trainer)
+            saved = self._save_now(trainer)
+            interrupts.record_stop(interrupts.StopRequested(signal.SIGTERM, trainer.global_step, saved))
 
     def on_train_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
         if self.save_last and not should_skip_saving_checkpoint(self, trainer):

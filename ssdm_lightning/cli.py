@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import logging
 import os
+import signal
 import sys
 import warnings
 from pathlib import Path
@@ -377,6 +378,10 @@ def console_main() -> int:
         code = exit_.code
         if isinstance(exit_, SIGTERMException) or interrupts.received() is not None:
             # Lightning ends an interrupted run with exit(1) (Ctrl-C) or SIGTERMException (exit code None)
+            stopped = interrupts.stop()
+            if isinstance(exit_, SIGTERMException) and stopped is not None:
+                print(f"ssdm: {stopped}", file=sys.stderr)
+                return interrupts.EXIT_STATUS[signal.SIGTERM]
             print(f"ssdm: interrupted ({'SIGTERM' if interrupts.exit_status() == 143 else 'Ctrl-C'})", file=sys.stderr)
             return interrupts.exit_status(143 if isinstance(exit_, SIGTERMException) else 1)
         if code is None or isinstance(code, int):

@@ -11,13 +11,13 @@ from __future__ import annotations
 
 import signal
 
-__all__ = ["StopRequested", "install", "defer", "received", "reset", "exit_status", "EXIT_STATUS"]
+__all__ = ["StopRequested", "install", "defer", "received", "record_stop", "stop", "reset", "exit_status", "EXIT_STATUS"]
 
 # the shell's convention: 128 + the signal number
 EXIT_STATUS = {signal.SIGINT: 130, signal.SIGTERM: 143}
 _NAMES = {signal.SIGINT: "Ctrl-C", signal.SIGTERM: "SIGTERM"}
 
-_state: dict = {"received": None, "deferred": False}
+_state: dict = {"received": None, "deferred": False, "stop": None}
 
 
 class StopRequested(Exception):
@@ -59,9 +59,21 @@ def received() -> int | None:
     return _state["received"]
 
 
+def record_stop(stop_: StopRequested) -> None:
+    """Note where a run stopped when it is not :class:`StopRequested` that ends it (Lightning's own SIGTERM
+    stop, between steps, raises its ``SIGTERMException``), so the command can report the step and checkpoint."""
+    _state["stop"] = stop_
+
+
+def stop() -> StopRequested | None:
+    """The stop noted by :func:`record_stop` since :func:`install` (or :func:`reset`), or None."""
+    return _state["stop"]
+
+
 def reset() -> None:
     _state["received"] = None
     _state["deferred"] = False
+    _state["stop"] = None
 
 
 def exit_status(default: int = 1) -> int:

@@ -120,3 +120,34 @@ def test_signal_saves_last_checkpoint_and_exits_128_plus_signal(ssdm, tmp_path, 
     assert state["global_step"] >= 1
     assert f"at step {state['global_step']}; checkpoint saved: " in err and "version_0/checkpoints/last.ckpt" in err
     assert not [p for p in _checkpoints(tmp_path) if p.name.endswith(TEMP_SUFFIX)]
+
+
+def test_sigterm_after_the_step_check_is_reported_with_step_and_checkpoint(tmp_path, monkeypatch, capsys):
+    """A SIGTERM landing after the checkpoint callback's check of a step (in the logger flush, say) is stopped
+    by Lightning's own SIGTERMException one hook later: the command still says the step and the path (CI once
+    met this window and printed only "interrupted")."""
+    from ssdm_lightning import cli, interrupts
+    from ssdm_lightning.checkpoint import SSDMCheckpoint
+
+    original = SSDMCheckpoint.on_train_batch_end
+
+    def then_signal(self, trainer, *args):
+        original(self, trainer, *args)  # the check of this step has passed: the signal comes after it
+        if trainer.global_step == 3:
+            os.kill(os.getpid(), signal.SIGTERM)
+
+    monkeypatch.setattr(SSDMCheckpoint, "on_train_batch_end", then_signal)
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr(sys, "argv", ["ssdm", "fit", *QUICK, "--trainer.max_steps", "100",
+                                      "--data.batches_per_epoch", "100", "--trainer.limit_val_batches", "0"])
+    handlers = {signum: signal.getsignal(signum) for signum in interrupts.EXIT_STATUS}
+    try:
+        code = cli.console_main()
+    finally:
+        for signum, handler in handlers.items():
+            signal.signal(signum, handler)
+        interrupts.reset()
+    err = capsys.readouterr().err
+    assert code == 143, err[-2000:]
+    assert "ssdm: interrupted by SIGTERM at step 3; checkpoint saved: " in err and "last.ckpt" in err, err[-2000:]
+    assert load_checkpoint(tmp_path / "runs" / "ssdm" / "version_0" / "checkpoints" / "last.ckpt")["global_step"] == 3
