@@ -38,7 +38,7 @@ def pairs(root: Path, oakd: int, kitti_pairs: bool = True):
     gt, valid = read_kitti_disparity(kitti / "disp_occ_0" / "000000_10.png")
     if kitti_pairs:
         yield ("kitti2015/000000_10", read_gray(kitti / "image_2" / "000000_10.png"),
-               read_gray(kitti / "image_3" / "000000_10.png"), np.where(valid, gt, np.nan), "mccnn_fst_kitti", "kitti2015", 228)
+               read_gray(kitti / "image_3" / "000000_10.png"), np.where(valid, gt, np.nan), "mccnn_fst_kitti_9x9", "kitti2015", 228)
     moto = load_motorcycle(64)
     yield ("motorcycle", moto.left, moto.right, np.where(moto.valid, moto.disparity, np.nan), "mccnn_fst_mb", "middlebury", 64)
     for left in sorted((root / "oakd").glob("*_left.png"))[:oakd]:

@@ -36,15 +36,17 @@ from ssdm_lightning.metrics import bad_pixel_rate, wta_disparity
 from ssdm_lightning.pipeline import PipelineConfig, PipelineWorkspace, run_pipeline
 
 
+# the shipped weights for each preset's pairs (the KITTI ones are an 11x11 fst_skip: no longer matched by preset)
+AUTO_WEIGHTS = {"kitti": "mccnn_fst_kitti", "middlebury": "mccnn_fst_mb"}
+
+
 def load_metric(spec: str, preset: str):
     """``census`` / ``ad`` / any zoo name, ``pretrained:NAME``, ``pretrained:auto`` (the shipped weights of the
     pair's preset: ``mccnn_fst_kitti`` on KITTI, ``mccnn_fst_mb`` on Middlebury), or an ``ssdm fit`` checkpoint."""
     import zoo
 
     if spec == "pretrained:auto":
-        (name,) = [n for n, (model, kwargs, _, _) in zoo.PRETRAINED.items()
-                   if model == "mccnn_fst" and kwargs.get("preset") == preset]  # fmt: skip
-        return zoo.pretrained(name)
+        return zoo.pretrained(AUTO_WEIGHTS[preset])
     if spec.startswith("pretrained:"):
         return zoo.pretrained(spec.split(":", 1)[1])
     if spec.endswith(".ckpt"):

@@ -36,7 +36,7 @@ from ssdm_lightning.strategies import ContrastiveDP, contrastive_dp, dp
 
 PRESETS = {
     # preset: (width, max_disparity, weights, pair source)
-    "kitti": (1226, 228, "mccnn_fst_kitti"),
+    "kitti": (1226, 228, "mccnn_fst_kitti_9x9"),
     "middlebury": (741, 96, "mccnn_fst_mb"),
 }
 PHASES = ("data", "embed", "similarity", "dp", "select", "loss", "backward", "optimizer")
@@ -183,7 +183,7 @@ from ssdm_lightning.module import SSDMModule
 preset, precision, lines, root = sys.argv[1], sys.argv[2], int(sys.argv[3]), sys.argv[4]
 if preset == "kitti":
     dm = datamodules.get_datamodule("kitti2012", root=root + "/kitti2012", lines_per_batch=lines)
-    weights = "mccnn_fst_kitti"
+    weights = "mccnn_fst_kitti_9x9"
 else:
     dm = datamodules.get_datamodule("middlebury", root=root + "/middlebury", resolution="Q", strip_height=11,
                                     max_disparity=96, lines_per_batch=lines)

@@ -55,14 +55,14 @@ ROWS = {
     "kitti_disjoint_mil": ("MIL", ("kitti2012", "kitti2015")),
     "kitti_disjoint_contrastive": ("CONTRASTIVE", ("kitti2012", "kitti2015")),
     "kitti_disjoint_mil_contrastive": ("MIL-CONTRASTIVE", ("kitti2012", "kitti2015")),
-    # the row behind the shipped mccnn_fst_kitti: its model card also gives the indoor sets
+    # the row behind the shipped mccnn_fst_kitti_9x9 (mccnn_fst_kitti until 2026-12-23): its card also gives the indoor sets
     "kitti_disjoint_contrastive_dp": ("CONTRASTIVE-DP", ("kitti2012", "kitti2015", "middlebury_v2", "motorcycle")),
     # KITTI too: the one labelled set that neither Middlebury network saw, to compare them on
     "middlebury_disjoint_contrastive_dp": ("CONTRASTIVE-DP (indoor, unseen)",
                                            ("middlebury_v2", "motorcycle", "kitti2012", "kitti2015")),
 }
 # the shipped weights each training row may be exported as
-EXPORTS = {"kitti2012_contrastive_dp": "mccnn_fst_kitti", "kitti_disjoint_contrastive_dp": "mccnn_fst_kitti",
+EXPORTS = {"kitti2012_contrastive_dp": "mccnn_fst_kitti_9x9", "kitti_disjoint_contrastive_dp": "mccnn_fst_kitti_9x9",
            "middlebury_contrastive_dp": "mccnn_fst_mb", "middlebury_disjoint_contrastive_dp": "mccnn_fst_mb"}
 # the paper's KITTI 2012 WTA errors (Tables 1 and 2), for reference
 PAPER = {"untrained": 42.01, "MIL": 18.45, "CONTRASTIVE": 17.63, "MIL-CONTRASTIVE": 16.12, "CONTRASTIVE-DP": 14.61,
@@ -273,7 +273,7 @@ def main() -> None:
     parser.add_argument("--from-run", nargs="*", default=[], metavar="DIR",
                         help="score the checkpoints of earlier run folders again instead of training")
     parser.add_argument("--figure-only", action="store_true",
-                        help="only draw the figure, from the shipped mccnn_fst_kitti weights")
+                        help="only draw the figure, from the shipped mccnn_fst_kitti_9x9 weights")
     parser.add_argument("--precision", default="auto",
                         help="trainer precision: auto (bf16-mixed on a CPU with native bf16, else 32), 32, bf16-mixed")
     parser.add_argument("--seed", type=int, default=0, help="seed_everything and the line sampler's seed")
@@ -288,7 +288,7 @@ def main() -> None:
     torch.manual_seed(0)
     if opts.figure_only:
         untrained = zoo.get_model("mccnn_fst").eval()
-        print("figure:", figure(untrained, zoo.pretrained("mccnn_fst_kitti"), test_set("kitti2012", data_root, 9), out))
+        print("figure:", figure(untrained, zoo.pretrained("mccnn_fst_kitti_9x9"), test_set("kitti2012", data_root, 9), out))
         return
 
     from ssdm_lightning.hardware import cpu_has_native_bf16, cpu_model

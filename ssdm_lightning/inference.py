@@ -616,7 +616,7 @@ def disparity(
     Args:
         left, right: paths, or ``(H, W)`` gray / ``(H, W, 3)`` RGB arrays, uint8, uint16 or float (each image
             is normalised to zero mean, unit std, so the scale does not matter).
-        weights: shipped weights (:func:`zoo.list_pretrained`: ``"mccnn_fst_skip_kitti"`` for driving scenes,
+        weights: shipped weights (:func:`zoo.list_pretrained`: ``"mccnn_fst_kitti"`` for driving scenes,
             ``"mccnn_fst_mb"`` indoors, ...), ``"ad"`` / ``"census"``, or an ``ssdm fit`` checkpoint (``.ckpt``).
         pipeline: MC-CNN post-processing preset (``kitti2012``, ``kitti2015``, ``middlebury``; ``middlebury_asw``
             with adaptive support weights first, ``middlebury_shift_asw`` with shiftable windows before those) or

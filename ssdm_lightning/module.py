@@ -206,9 +206,12 @@ class SSDMModule(L.LightningModule):
             if (model_name, kwargs.get("preset")) != (self.net_name, preset) or not _same_shapes(
                 self.metric, model_name, kwargs
             ):
+                # the shipped weights that do fit the net asked for (mccnn_fst_kitti changed nets on 2026-12-23)
+                fitting = [name for name, (model, _, _, _) in zoo.PRETRAINED.items() if model == self.net_name]
+                hint = f" (shipped weights for {self.net_name}: {', '.join(fitting)})" if fitting else ""
                 raise ConfigurationError(
                     f"pretrained {pretrained!r} is {model_name} with preset {kwargs.get('preset')!r}; "
-                    f"set --model.net {model_name} --model.preset {kwargs.get('preset')}"
+                    f"set --model.net {model_name} --model.preset {kwargs.get('preset')}{hint}"
                 )
         self._pretrained_loaded = False
         self.results = ResultsTable()

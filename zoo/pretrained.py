@@ -12,10 +12,12 @@ __all__ = ["PRETRAINED", "pretrained", "list_pretrained", "model_card"]
 
 # name -> (zoo model, its constructor arguments, weights file, model card) inside zoo/weights/
 PRETRAINED: dict[str, tuple[str, dict, str, str]] = {
-    "mccnn_fst_kitti": ("mccnn_fst", {"preset": "kitti"}, "mccnn_fst_kitti.pt", "mccnn_fst_kitti.md"),
+    # mccnn_fst_mb fine-tuned on the 53 unlabelled driving pairs: the best metric on unseen KITTI pairs (an 11x11
+    # fst_skip, the middlebury preset's tower; the name held the plain 9x9 fst until 2026-12-23)
+    "mccnn_fst_kitti": ("mccnn_fst_skip", {"preset": "middlebury"}, "mccnn_fst_kitti.pt", "mccnn_fst_kitti.md"),
+    # the plain MC-CNN fst of the kitti preset (4 layers, 9x9), 60 minutes on the same driving pairs
+    "mccnn_fst_kitti_9x9": ("mccnn_fst", {"preset": "kitti"}, "mccnn_fst_kitti_9x9.pt", "mccnn_fst_kitti_9x9.md"),
     "mccnn_fst_mb": ("mccnn_fst_skip", {"preset": "middlebury"}, "mccnn_fst_mb.pt", "mccnn_fst_mb.md"),
-    # mccnn_fst_mb fine-tuned on the 53 unlabelled driving pairs: the better metric on unseen KITTI pairs
-    "mccnn_fst_skip_kitti": ("mccnn_fst_skip", {"preset": "middlebury"}, "mccnn_fst_skip_kitti.pt", "mccnn_fst_skip_kitti.md"),
     # the same network fine-tuned with guided convolutions (a weightless setting: the module builds it so)
     "mccnn_fst_mb_guided": (
         "mccnn_fst_skip", {"preset": "middlebury", "guide_gamma": 1.0}, "mccnn_fst_mb_guided.pt", "mccnn_fst_mb_guided.md"

@@ -85,6 +85,6 @@ def test_from_run_rescores_and_exports_without_training(reproduce, tmp_path, mon
     assert results["rows"]["kitti2012_contrastive_dp"]["from_run"] == str(run)
     # trained, untrained, AD and Census on 4 test sets: the 9x9 baselines of the KITTI preset are not measured twice
     assert len(calls) == 1 + 3 * 4
-    card = (tmp_path / "repo" / "zoo" / "weights" / "mccnn_fst_kitti.md").read_text()
+    card = (tmp_path / "repo" / "zoo" / "weights" / "mccnn_fst_kitti_9x9.md").read_text()
     assert "186 steps (8 min on x86_64, 2 cores)" in card and "--minutes 8 --export-weights" in card
     assert "kitti2012/training/000000_10" in card  # every training image named

@@ -77,7 +77,7 @@ def test_table_has_the_shiftable_window_columns_and_their_ratios(disjoint):
     assert "trained + shiftable windows r5 + ASW + pipeline" in with_asw and "| 2.50 | 1.50 |" in with_asw
 
 
-# the shipped mccnn_fst_skip_kitti's model card: WTA bad-3 % on the four KITTI pairs it never saw
+# the shipped mccnn_fst_kitti's model card: WTA bad-3 % on the four KITTI pairs it never saw
 SKIP_KITTI_CARD = {"kitti2012/training/000000_10": 11.19, "kitti2012/training/000001_10": 14.10,
                    "kitti2015/training/000000_10": 19.13, "kitti2015/training/000001_10": 10.88}
 
@@ -93,7 +93,7 @@ def test_shipped_driving_weights_hold_on_unseen_kitti_pairs(disjoint):
         pytest.skip("set SSDM_DATA_ROOT to the real data folder (e.g. /work/shared/data) to run this test")
     config = str(SCRIPT.parents[1] / "configs" / "experiments" / "kitti_disjoint_contrastive_dp.yaml")
     datamodule = disjoint.experiment_datamodule(config, root, "test", ("test",))
-    rows = disjoint.score(zoo.pretrained("mccnn_fst_skip_kitti"), datamodule, disjoint._bench_pipeline())
+    rows = disjoint.score(zoo.pretrained("mccnn_fst_kitti"), datamodule, disjoint._bench_pipeline())
     assert sorted(rows) == sorted(SKIP_KITTI_CARD)
     for name, row in rows.items():
         assert abs(row["wta"] - SKIP_KITTI_CARD[name]) < 0.05, (name, row)

@@ -141,7 +141,7 @@ def test_pretrained_sets_net_and_preset():
         "predict", "--config", "x.yaml", "--model.pretrained", "mccnn_fst_mb", "--model.net", "mccnn_fst_skip",
         "--model.preset", "middlebury", "--data", "synthetic",
     ]  # fmt: skip
-    assert expand_pretrained(["fit", "--model.pretrained=mccnn_fst_kitti"])[-2:] == ["--model.preset", "kitti"]
+    assert expand_pretrained(["fit", "--model.pretrained=mccnn_fst_kitti_9x9"])[-2:] == ["--model.preset", "kitti"]
     explicit = ["predict", "--model.net", "mccnn_fst", "--model.pretrained", "mccnn_fst_mb", "--model.preset", "kitti"]
     assert expand_pretrained(explicit) == explicit  # the user's own choice: the module then names the conflict
     assert expand_pretrained(["fit", "--model.net", "mccnn_fst", "--model.pretrained", "mccnn_fst_mb"])[-2:] == [

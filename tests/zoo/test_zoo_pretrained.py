@@ -35,12 +35,15 @@ def test_missing_file_is_named(monkeypatch):
 def test_module_starts_from_pretrained():
     from ssdm_lightning.module import ConfigurationError, SSDMModule
 
-    module = SSDMModule(pretrained="mccnn_fst_kitti")
+    module = SSDMModule(pretrained="mccnn_fst_kitti_9x9")
     module.setup("test")
-    for k, v in zoo.pretrained("mccnn_fst_kitti").state_dict().items():
+    for k, v in zoo.pretrained("mccnn_fst_kitti_9x9").state_dict().items():
         torch.testing.assert_close(module.metric.state_dict()[k], v)
     with pytest.raises(ConfigurationError, match="--model.preset middlebury"):
         SSDMModule(pretrained="mccnn_fst_mb")
+    # mccnn_fst_kitti changed nets: a config of the plain fst is told the weights that fit it
+    with pytest.raises(ConfigurationError, match=r"--model.preset middlebury \(shipped weights for mccnn_fst: mccnn_fst_kitti_9x9\)"):
+        SSDMModule(net="mccnn_fst", preset="kitti", pretrained="mccnn_fst_kitti")
     # an injected net of the same model whose settings hold no weights (a pooling radius) starts from them too
     pooled = SSDMModule(net=zoo.MCCNNFstSkip(preset="middlebury", pool_radius=2), preset="middlebury", pretrained="mccnn_fst_mb")
     pooled.setup("test")
