@@ -190,8 +190,10 @@ def test_sigkill_of_training_runs_then_resume_from_what_is_left(tmp_path):
                                    stderr=subprocess.PIPE, text=True)
         try:
             deadline = time.monotonic() + 240
-            target = f"version_{kill}/checkpoints/step000001.ckpt" if not kill else f"version_{kill}/checkpoints/last.ckpt"
-            while not (tmp_path / "runs" / "ssdm" / target).exists() and time.monotonic() < deadline:
+            # any periodic checkpoint (each replaces the one before, so step000001.ckpt alone can be gone between
+            # two looks, and the wait ran out its 240 s), or the resumed run's own last.ckpt
+            target = f"version_{kill}/checkpoints/" + ("step*.ckpt" if not kill else "last.ckpt")
+            while not list((tmp_path / "runs" / "ssdm").glob(target)) and time.monotonic() < deadline:
                 assert process.poll() is None, process.stderr.read()[-3000:]
                 time.sleep(0.05)
             time.sleep(rng.uniform(0.0, 1.0))
