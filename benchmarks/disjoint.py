@@ -62,6 +62,45 @@ def load_metric(weights: str):
     return metric_from_checkpoint(weights)
 
 
+def card_training_images(weights: str) -> list[str] | None:
+    """The left images a shipped metric's model card names as its training images (paths under the data root,
+    the card's "Every training image (N): a, b, ..." line), or None for a checkpoint, or a card without the line."""
+    import zoo
+
+    if not weights.startswith("pretrained:"):
+        return None
+    for line in zoo.model_card(weights.split(":", 1)[1]).splitlines():
+        if line.startswith("Every training image ("):
+            return [path.strip() for path in line.partition("): ")[2].rstrip(".").split(", ") if path.strip()]
+    return None
+
+
+class _ImageOnly:
+    """A training image named by a model card, as :func:`datamodules.mixture.shared_indices` reads pairs."""
+
+    def __init__(self, path: Path) -> None:
+        self.files, self.name = (str(path),), str(path)
+
+    def load(self):
+        from datamodules.formats import read_image
+        from datamodules.pairs import to_gray
+
+        return argparse.Namespace(left=to_gray(read_image(self.files[0]), self.files[0]))
+
+
+def weights_shared(images: list[str], tests: list, data_root: str) -> tuple[list[tuple[str, str]], list[str]]:
+    """``(training image, test pair)`` for every test pair whose left image is one of the weights' own training
+    images (the same file, or the same picture stored otherwise: :func:`~datamodules.mixture.shared_indices`), and
+    the images not found under ``data_root`` (not checked)."""
+    from datamodules.mixture import shared_indices
+
+    root = Path(data_root)
+    found = [_ImageOnly(root / image) for image in images if (root / image).is_file()]
+    missing = [image for image in images if not (root / image).is_file()]
+    pairs = shared_indices(found, tests, every=True)
+    return [(str(Path(found[k].files[0]).relative_to(root)), tests[t].name) for t, k in pairs], missing
+
+
 def add_experiment_arguments(parser: argparse.ArgumentParser) -> None:
     """``--config``, ``--weights`` and ``--data-root``: what :func:`experiment_datamodule` and
     :func:`load_metric` read."""
@@ -231,7 +270,14 @@ def table(result: dict) -> str:
         ratios += [(column, "ad_9x9", f"{short} / AD")]
     mean = {c: float(np.mean([r[c] for r in rows.values()])) for c in columns}
     lines = [f"**{result['title']}**", "",
-             f"Trained on {result['training']}.", f"Tested on {', '.join(rows)}.", ""]
+             (f"The config trains on {result['training']}." if result.get("weights_training") is not None
+              else f"Trained on {result['training']}."), f"Tested on {', '.join(rows)}.", ""]
+    if result.get("weights_training") is not None:  # a shipped metric: its card names what it trained on
+        own = result["weights_shared"]
+        lines += [f"The weights' own training images (model card): {result['weights_training']}; showing a test "
+                  "image: " + ("; ".join(f"{a} (= {b})" for a, b in own) if own else "none")
+                  + (f" ({len(result['weights_unchecked'])} not under the data root, not checked)"
+                     if result["weights_unchecked"] else "") + ".", ""]
     if result["dropped"]:
         lines += ["Left out of training because they show a test image: "
                   + "; ".join(f"{a} (= {b})" for a, b in result["dropped"]) + ".", ""]
@@ -270,11 +316,16 @@ def main() -> None:
     from datamodules import summarize_pairs
 
     metric = load_metric(args.weights)
+    # the config's training pairs are what a run of it trains on; shipped weights may have trained on others
+    images = card_training_images(args.weights)
+    own, unchecked = weights_shared(images, datamodule.pairs("test"), args.data_root) if images else ([], [])
     result = {
         "title": args.title or f"{Path(args.config).stem}: {args.weights}",
         "config": args.config, "weights": args.weights,
         "training": summarize_pairs(datamodule.pairs("train"), shown=60),
         "dropped": getattr(datamodule, "dropped", []), "shared": getattr(datamodule, "shared", []),
+        "weights_training": None if images is None else f"{len(images)} images",
+        "weights_shared": own, "weights_unchecked": unchecked,
         "pool": args.pool, "guide": args.guide, "shift": args.shift,
         "pairs": score(metric, datamodule, _bench_pipeline(), asw=args.asw, pool=tuple(args.pool),
                        guide=tuple(args.guide), shift=args.shift),

@@ -98,3 +98,34 @@ def test_shipped_driving_weights_hold_on_unseen_kitti_pairs(disjoint):
     for name, row in rows.items():
         assert abs(row["wta"] - SKIP_KITTI_CARD[name]) < 0.05, (name, row)
         assert row["wta"] <= 0.5 * row["ad_9x9"] and row["pipeline"] < row["sgbm"], (name, row)
+
+
+def test_shipped_weights_own_training_images_are_checked_against_the_test_pairs(disjoint, tmp_path):
+    # the config's training pairs need not be the weights' own: mccnn_fst_mb's card names MiddEval3 Teddy, which
+    # the indoor config leaves out when teddy is a test pair; the header must say the weights saw it
+    import argparse
+
+    import cv2
+    import numpy as np
+
+    images = disjoint.card_training_images("pretrained:mccnn_fst_mb")
+    assert len(images) == 52 and "middlebury/MiddEval3/trainingQ/Teddy/im0.png" in images
+    assert disjoint.card_training_images("runs/x/last.ckpt") is None
+    rng = np.random.default_rng(0)
+    picture = cv2.GaussianBlur((rng.random((60, 90)) * 255).astype(np.uint8), (5, 5), 2)
+    (tmp_path / "set").mkdir()
+    cv2.imwrite(str(tmp_path / "set" / "seen.png"), picture)
+    cv2.imwrite(str(tmp_path / "set" / "other.png"), np.ascontiguousarray(picture[::-1]))
+    test_file = tmp_path / "test.jpg"  # the same picture, stored as a JPEG elsewhere
+    cv2.imwrite(str(test_file), picture, [cv2.IMWRITE_JPEG_QUALITY, 90])
+    test = argparse.Namespace(name="bench/scene", files=(str(test_file),),
+                              load=lambda: argparse.Namespace(left=cv2.imread(str(test_file), 0)))
+    own, missing = disjoint.weights_shared(["set/seen.png", "set/other.png", "set/gone.png"], [test], str(tmp_path))
+    assert own == [("set/seen.png", "bench/scene")] and missing == ["set/gone.png"]
+    base = {"wta": 4.0, "pipeline": 3.0, "ad_9x9": 8.0, "census_9x9": 9.0, "sgbm": 5.0, "wta_edges": 2.0,
+            "ad_9x9_edges": 3.0}
+    text = disjoint.table({"title": "t", "training": "a, b", "dropped": [], "shared": [], "weights_training": "3 images",
+                           "weights_shared": own, "weights_unchecked": missing, "pairs": {"bench/scene": base}})
+    assert "The config trains on a, b." in text
+    assert ("The weights' own training images (model card): 3 images; showing a test image: set/seen.png "
+            "(= bench/scene) (1 not under the data root, not checked).") in text
