@@ -78,8 +78,8 @@ def card_training_images(weights: str) -> list[str] | None:
 class _ImageOnly:
     """A training image named by a model card, as :func:`datamodules.mixture.shared_indices` reads pairs."""
 
-    def __init__(self, path: Path) -> None:
-        self.files, self.name = (str(path),), str(path)
+    def __init__(self, path: Path, name: str) -> None:
+        self.files, self.name = (str(path),), name
 
     def load(self):
         from datamodules.formats import read_image
@@ -94,11 +94,14 @@ def weights_shared(images: list[str], tests: list, data_root: str) -> tuple[list
     the images not found under ``data_root`` (not checked)."""
     from datamodules.mixture import shared_indices
 
-    root = Path(data_root)
-    found = [_ImageOnly(root / image) for image in images if (root / image).is_file()]
-    missing = [image for image in images if not (root / image).is_file()]
-    pairs = shared_indices(found, tests, every=True)
-    return [(str(Path(found[k].files[0]).relative_to(root)), tests[t].name) for t, k in pairs], missing
+    found, missing = [], []
+    for image in images:
+        path = Path(data_root) / image
+        if path.is_file():
+            found.append(_ImageOnly(path, image))
+        else:
+            missing.append(image)
+    return [(found[k].name, tests[t].name) for t, k in shared_indices(found, tests, every=True)], missing
 
 
 def add_experiment_arguments(parser: argparse.ArgumentParser) -> None:

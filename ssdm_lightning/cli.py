@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import logging
 import os
-import signal
 import sys
 import warnings
 from pathlib import Path
@@ -365,6 +364,12 @@ def _one_line(error: BaseException) -> str:
     return " ".join(line.strip() for line in str(error).splitlines() if line.strip()) or type(error).__name__
 
 
+def _report_stop(stop: interrupts.StopRequested) -> int:
+    """The one line of a run stopped on a signal at a step boundary (its step and checkpoint), and its status."""
+    print(f"ssdm: {stop}", file=sys.stderr)
+    return interrupts.EXIT_STATUS.get(stop.signum, 1)
+
+
 def console_main() -> int:
     """The installed ``ssdm`` command: :func:`main` with exit statuses a script can trust.
 
@@ -380,8 +385,7 @@ def console_main() -> int:
             # Lightning ends an interrupted run with exit(1) (Ctrl-C) or SIGTERMException (exit code None)
             stopped = interrupts.stop()
             if isinstance(exit_, SIGTERMException) and stopped is not None:
-                print(f"ssdm: {stopped}", file=sys.stderr)
-                return interrupts.EXIT_STATUS[signal.SIGTERM]
+                return _report_stop(stopped)
             print(f"ssdm: interrupted ({'SIGTERM' if interrupts.exit_status() == 143 else 'Ctrl-C'})", file=sys.stderr)
             return interrupts.exit_status(143 if isinstance(exit_, SIGTERMException) else 1)
         if code is None or isinstance(code, int):
@@ -389,8 +393,7 @@ def console_main() -> int:
         print(code, file=sys.stderr)  # a message given to exit()
         return 1
     except interrupts.StopRequested as stop:
-        print(f"ssdm: {stop}", file=sys.stderr)
-        return interrupts.EXIT_STATUS.get(stop.signum, 1)
+        return _report_stop(stop)
     except KeyboardInterrupt:
         print("ssdm: interrupted", file=sys.stderr)
         return interrupts.exit_status(130)
