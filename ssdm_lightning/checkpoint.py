@@ -16,7 +16,7 @@ import os
 import signal
 import warnings
 from pathlib import Path
-from typing import Any, Callable, Optional
+from typing import Any, Callable, Iterator, Optional
 
 import lightning as L
 import torch
@@ -35,6 +35,8 @@ __all__ = [
     "CheckpointError",
     "atomic_save",
     "load_checkpoint",
+    "check_saved_classes",
+    "known_class_paths",
     "TEMP_SUFFIX",
 ]
 
@@ -78,7 +80,81 @@ def load_checkpoint(path: str | os.PathLike, map_location: Any = "cpu") -> dict:
         ) from None
     if not isinstance(state, dict) or "state_dict" not in state:
         raise CheckpointError(f"checkpoint {str(path)!r} is not an ssdm checkpoint (no state_dict)")
+    check_saved_classes(state.get("hyper_parameters"), path)
     return state
+
+
+# what Lightning's load_from_checkpoint imports to rebuild a module saved by LightningCLI
+_INSTANTIATOR = "lightning.pytorch.cli.instantiate_module"
+
+
+def known_class_paths() -> dict[str, type]:
+    """Every spelling of a class of ssdm's own registries (zoo metrics, learning strategies, datamodules) that
+    a checkpoint may name: ``zoo.MCCNNFst``, ``zoo.mccnn.MCCNNFst``, ``MCCNNFst``. These classes are already
+    imported, so resolving a saved name against this table imports nothing."""
+    import datamodules
+    import zoo
+
+    from . import strategies
+
+    known: dict[str, type] = {}
+    for registry, package in ((zoo.MODELS, "zoo"), (strategies.STRATEGIES, strategies.__name__),
+                              (datamodules.DATAMODULES, "datamodules")):
+        for cls in registry.values():
+            for spelling in (f"{package}.{cls.__qualname__}", f"{cls.__module__}.{cls.__qualname__}", cls.__qualname__):
+                known[spelling] = cls
+    return known
+
+
+def _saved_names(value: Any, where: str) -> Iterator[tuple[str, Any]]:
+    """``(key path, value)`` of every class path (``class_path``, ``_class_path``) and ``_instantiator`` in
+    saved hyper-parameters, nested dicts and lists included."""
+    if isinstance(value, dict):
+        for key, item in value.items():
+            at = f"{where}.{key}" if where else str(key)
+            if key in ("class_path", "_class_path", "_instantiator"):
+                yield at, item
+            else:
+                yield from _saved_names(item, at)
+    elif isinstance(value, (list, tuple)):
+        for k, item in enumerate(value):
+            yield from _saved_names(item, f"{where}[{k}]")
+
+
+def check_saved_classes(hyper_parameters: Any, path: str | os.PathLike) -> None:
+    """Refuse saved hyper-parameters that name a class outside ssdm's registries, before anything imports it.
+
+    A checkpoint read with ``weights_only`` holds no code, but its hyper-parameters name classes
+    (``net.class_path``, ``strategy.class_path``) that the CLI's parser and :func:`zoo.build_metric` would
+    import: a downloaded file must not choose what Python imports (``evil.Anything`` runs ``evil.py``). Only
+    the spellings of :func:`known_class_paths` pass; the check imports nothing.
+
+    Raises:
+        CheckpointError: one line naming the file, the key and the class.
+    """
+    if hyper_parameters is None:
+        return
+    if not isinstance(hyper_parameters, dict):
+        raise CheckpointError(f"checkpoint {str(path)!r} is not an ssdm checkpoint (hyper_parameters is not a dict)")
+    known = None
+    for at, name in _saved_names(hyper_parameters, ""):
+        if at.rpartition(".")[2] == "_instantiator":
+            if name == _INSTANTIATOR:
+                continue
+        else:
+            known = known_class_paths() if known is None else known
+            if isinstance(name, str) and name in known:
+                continue
+        raise CheckpointError(
+            f"checkpoint {str(path)!r} refused: its hyper-parameter {at} names {name!r}, not a class of ssdm's "
+            "(zoo, ssdm_lightning.strategies, datamodules); a checkpoint never chooses what is imported"
+        )
+    preset = hyper_parameters.get("preset")
+    if preset is not None and not isinstance(preset, str):
+        raise CheckpointError(
+            f"checkpoint {str(path)!r} is not an ssdm checkpoint: its preset is {type(preset).__name__} "
+            f"{preset!r}, not a name (kitti, middlebury)"
+        )
 
 
 class AtomicCheckpointIO(TorchCheckpointIO):

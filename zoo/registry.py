@@ -63,8 +63,11 @@ def build_from_config(config: Mapping[str, Any], base: type, registry: Mapping[s
     """
     path = str(config["class_path"])
     module, _, name = path.rpartition(".")
+    # a registered class by any of its spellings is taken from the registry: nothing is imported for it
+    registered = {spelling: c for c in registry.values()
+                  for spelling in (f"{package}.{c.__qualname__}", f"{c.__module__}.{c.__qualname__}", c.__qualname__)}
     try:
-        cls = getattr(importlib.import_module(module or package), name)
+        cls = registered[path] if path in registered else getattr(importlib.import_module(module or package), name)
     except (ImportError, AttributeError):
         raise ValueError(f"{what} class {path!r} cannot be imported; valid: "
                          f"{', '.join(class_path(registry, c, package) for c in registry.values())}") from None

@@ -9,10 +9,14 @@ from __future__ import annotations
 import multiprocessing
 import os
 import random
+import shutil
 import signal
+import subprocess
+import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 
@@ -107,6 +111,86 @@ def test_crafted_pickle_is_refused_by_every_loader(tmp_path):
         with pytest.raises(CheckpointError, match="evil.ckpt.*refused"):
             load(str(path))
     assert not (tmp_path / "pwned").exists()
+
+
+# a module in the user's folder that leaves a file behind when it is imported
+MARKER = "import pathlib\npathlib.Path(__file__).with_name('imported').write_text('ran')\nclass Anything:\n    pass\n"
+
+
+def _naming(path: Path, key: str, class_path: str) -> Path:
+    """A real checkpoint of ``mccnn_fst`` whose saved ``key`` (net / strategy) names ``class_path``."""
+    from ssdm_lightning.module import SSDMModule
+
+    module = SSDMModule(net="mccnn_fst")
+    hp = dict(module.hparams)
+    hp[key] = {"class_path": class_path, "init_args": {}}
+    torch.save({"state_dict": module.state_dict(), "hyper_parameters": hp, "global_step": 1}, path)
+    return path
+
+
+@pytest.mark.parametrize("key", ["net", "strategy"])
+def test_a_saved_class_outside_the_registries_is_refused_before_any_import(tmp_path, monkeypatch, key):
+    """``disparity(..., weights="x.ckpt")`` and every loader, from a folder holding the module a crafted
+    checkpoint names: refused in one line, the module never imported."""
+    from ssdm_lightning import disparity
+    from ssdm_lightning.inference import load_weights
+
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    (tmp_path / "markermod.py").write_text(MARKER)
+    path = _naming(tmp_path / "that.ckpt", key, "markermod.Anything")
+    image = np.random.default_rng(0).random((24, 40), dtype=np.float32)
+    for load in (load_checkpoint, metric_from_checkpoint, AtomicCheckpointIO().load_checkpoint, load_weights,
+                 lambda p: disparity(image, image, weights=p, pipeline=None, max_disparity=4, device="cpu")):
+        with pytest.raises(CheckpointError, match=f"that.ckpt.*refused.*{key}.class_path.*'markermod.Anything'") as error:
+            load(str(path))
+        assert len(str(error.value).splitlines()) == 1
+    assert not (tmp_path / "imported").exists() and "markermod" not in sys.modules
+
+
+def test_a_saved_class_outside_the_registries_is_refused_by_the_command(tmp_path):
+    """``ssdm predict`` / ``ssdm test --ckpt_path`` (the installed command) with the named module importable."""
+    ssdm = shutil.which("ssdm", path=str(Path(sys.executable).parent))
+    if ssdm is None:
+        pytest.skip("the ssdm console script is not installed in this environment")
+    (tmp_path / "markermod.py").write_text(MARKER)
+    path = _naming(tmp_path / "that.ckpt", "net", "markermod.Anything")
+    env = {**os.environ, "PYTHONPATH": str(tmp_path)}
+    env.pop("SSDM_DEBUG", None)
+    for command in ("predict", "test"):
+        done = subprocess.run([ssdm, command, *SYN, "--trainer.logger", "false", "--ckpt_path", str(path)],
+                              cwd=tmp_path, capture_output=True, text=True, env=env, timeout=300)
+        err = done.stderr.strip()
+        assert done.returncode == 1 and err.startswith("ssdm: error: ") and len(err.splitlines()) == 1, err[-2000:]
+        assert "that.ckpt" in err and "refused" in err and "markermod.Anything" in err
+        assert not (tmp_path / "imported").exists()
+
+
+@pytest.mark.parametrize("net", ["zoo.MCCNNFst", "zoo.mccnn.MCCNNFst", "MCCNNFst"])
+def test_the_registries_own_classes_still_load(tmp_path, net):
+    from ssdm_lightning.checkpoint import known_class_paths
+
+    path = tmp_path / "own.ckpt"
+    _naming(path, "net", net)
+    state = torch.load(path, weights_only=True)
+    state["hyper_parameters"]["net"]["init_args"] = {"preset": "kitti"}
+    state["hyper_parameters"]["strategy"] = {"class_path": "ssdm_lightning.strategies.ContrastiveDP", "init_args": {}}
+    torch.save(state, path)
+    assert metric_from_checkpoint(path).receptive_field == 9
+    assert {"ssdm_lightning.strategies.ContrastiveDP", "datamodules.SyntheticDataModule",
+            "zoo.MCCNNFstSkip"} <= set(known_class_paths())
+
+
+def test_a_saved_preset_that_is_not_a_name_is_one_line(tmp_path):
+    from ssdm_lightning import disparity
+
+    path = _naming(tmp_path / "dict.ckpt", "net", "zoo.MCCNNFst")
+    state = torch.load(path, weights_only=True)
+    state["hyper_parameters"].update(net="mccnn_fst", preset={"name": "kitti"})
+    torch.save(state, path)
+    image = np.zeros((24, 40), np.float32)
+    with pytest.raises(CheckpointError, match="dict.ckpt.*preset is dict"):
+        disparity(image, image, weights=str(path), pipeline=None, max_disparity=4, device="cpu")
 
 
 @pytest.mark.parametrize("content", [b"", b"garbage" * 100, None], ids=["empty", "garbage", "truncated"])
