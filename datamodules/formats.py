@@ -388,7 +388,9 @@ def read_image(path: PathLike) -> np.ndarray:
     if not path.is_file():
         raise FileNotFoundError(f"missing file: {path}")
     if path.suffix.lower() == ".pfm":
-        return read_pfm(path)[0]
+        data, valid = read_pfm(path)
+        data[~valid] = np.nan  # an image has no "unknown" pixels: kept, for to_gray to refuse with their place
+        return data
     import cv2  # heavy import only when pixels are decoded
 
     try:

@@ -9,7 +9,7 @@ from typing import Callable
 
 import numpy as np
 
-__all__ = ["check_max_disparity", "StereoPair", "LazyStereoPair", "GroundTruth", "photometric_error", "to_gray", "normalize_image", "DatasetNotFoundError", "DataError"]
+__all__ = ["check_max_disparity", "StereoPair", "LazyStereoPair", "GroundTruth", "photometric_error", "check_gt_scale", "to_gray", "normalize_image", "DatasetNotFoundError", "DataError"]
 
 # (disparity, valid, nonocc), each (H, W): what a ground-truth loader returns
 GroundTruth = tuple[np.ndarray, np.ndarray, np.ndarray]
@@ -154,6 +154,8 @@ class LazyStereoPair:
         )
         if pair.shape != self.shape:
             raise DataError(f"{self.name}: decoded size {pair.shape} differs from the header's {self.shape}")
+        if pair.has_gt:
+            check_gt_scale(pair, self.files[2] if len(self.files) > 2 else None)
         return pair
 
     def _decoded(self) -> StereoPair:
@@ -203,6 +205,41 @@ def normalize_image(image: np.ndarray, eps: float = 1e-6) -> np.ndarray:
     image = image.astype(np.float32)
     std = float(image.std())
     return ((image - image.mean()) / max(std, eps)).astype(np.float32)
+
+
+# GT whose photometric error is above this share of d = 0's fits the images no better than no GT: on
+# Motorcycle the true GT gives 0.20x, the same GT at a wrong scale (/256: an 8-bit PNG read as KITTI's) 0.995x
+_GT_NO_BETTER = 0.9
+
+
+def check_gt_scale(pair: StereoPair, file: str | None = None) -> None:
+    """Refuse GT at a scale that cannot be right, which would be scored silently: a valid disparity at or
+    beyond the image width (no right pixel matches it), or GT whose photometric error
+    (:func:`photometric_error`) is no better than that of ``d = 0`` (GT 256x too small is all below 1 px).
+
+    Raises:
+        DataError: naming the pair and ``file``, the values, and the setting to look at.
+    """
+    what = f"{pair.name}: ground truth" + (f" {file}" if file else "")
+    values = pair.disparity[pair.valid]
+    if values.size == 0:
+        return
+    width = pair.shape[1]
+    if float(values.max()) >= width:
+        raise DataError(
+            f"{what} holds disparities up to {float(values.max()):g} on a {width} px wide image (every one must be "
+            "in [0, width)): a wrong scale (disparity_scale, or a PFM of another unit)?"
+        )
+    at_zero = photometric_error(pair, 0.0)
+    if not at_zero >= 1.0:  # flat or tiny images: the test tells nothing
+        return
+    at_gt = photometric_error(pair)
+    if at_gt > _GT_NO_BETTER * at_zero:
+        raise DataError(
+            f"{what} fits the images no better than disparity 0 (mean |L(x) - R(x - d)| {at_gt:.1f} against "
+            f"{at_zero:.1f}; its values {float(values.min()):g}..{float(values.max()):g} px): a wrong scale "
+            "(disparity_scale: 256 for KITTI-style 16-bit PNG, 1 for 8-bit) or the views swapped?"
+        )
 
 
 def photometric_error(pair: StereoPair, disparity: np.ndarray | float | None = None) -> float:

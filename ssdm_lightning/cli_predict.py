@@ -12,7 +12,7 @@ import torch
 import zoo
 
 from .geometry import CalibrationError, StereoCalibration, read_calibration
-from .inference import PredictOptions, band_margin, check_memory, naming_pair
+from .inference import PredictOptions, band_margin, check_image_size, check_memory, naming_pair
 from .module import ConfigurationError
 from .writers import FORMATS, LAYOUTS, DisparityWriter
 
@@ -126,6 +126,10 @@ def _check_memory_of_pairs(cli: Any, options: PredictOptions) -> None:
     margin = band_margin(model.metric, model.pipeline_config, options.dense)
     for pair in datamodule.pairs("predict"):
         height, width = pair.shape
+        try:  # as fit refuses it: a pair smaller than the receptive field is all padding
+            check_image_size(model.metric, pair.shape, f"pair {pair.name}")
+        except ValueError as err:
+            raise ConfigurationError(str(err)) from None
         with naming_pair(pair.name):
             check_memory(1, height, width, pair.max_disparity, model.pipeline_config, device,
                          options.band_for(height), margin)

@@ -44,11 +44,13 @@ __all__ = [
     "Prediction",
     "cost_ratio",
     "validity_mask",
+    "textured",
     "predict_pair",
     "predict_volume",
     "disparity_and_labels",
     "disparity",
     "load_weights",
+    "check_image_size",
     "default_max_disparity",
     "similarity_kind",
     "NotEnoughMemoryError",
@@ -137,8 +139,9 @@ def cost_ratio(similarity: torch.Tensor, disparity: torch.Tensor, kind: str = "c
         rows: rows processed at a time (memory bound only).
 
     Returns:
-        ``(B, H, W)`` float32 ratios >= 0; ``inf`` where the chosen disparity is impossible or no alternative
-        exists (e.g. at ``x = 0``). Below 1: the choice beats every distant alternative.
+        ``(B, H, W)`` float32 ratios >= 0; ``inf`` where the chosen disparity is impossible, no alternative
+        exists (e.g. at ``x = 0``) or an alternative costs 0 too. Below 1: the choice beats every distant
+        alternative.
 
     Example:
         >>> s = torch.tensor([0.5, 1.0, 0.9, 0.5]).view(1, 4, 1, 1)  # cosine01: costs 2 (1 - s) = 1, 0, 0.2, 1
@@ -164,10 +167,26 @@ def cost_ratio(similarity: torch.Tensor, disparity: torch.Tensor, kind: str = "c
         c_hat = cost.gather(1, chosen)[:, 0]
         near = (steps - chosen).abs() <= 1
         c_alt = cost.masked_fill(near, float("inf")).amin(dim=1)
-        ratio = c_hat / c_alt.clamp_min(1e-12)
+        # an alternative that matches perfectly too (c_alt 0: a flat image, where every cost is 0) leaves the
+        # choice unconfirmed: inf, never the 0 / 0 that the clamp made confident
+        ratio = torch.where(c_alt > 0, c_hat / c_alt.clamp_min(1e-12), torch.full_like(c_hat, float("inf")))
         ratio = torch.where(torch.isfinite(c_alt) & torch.isfinite(c_hat), ratio, torch.full_like(ratio, float("inf")))
         out[:, y0 : y0 + rows] = ratio
     return out
+
+
+@torch.no_grad()
+def textured(image: torch.Tensor, window: int) -> torch.Tensor:
+    """``(B, H, W)`` bool: the ``window x window`` patch around each pixel of ``(B, 1, H, W)`` ``image`` is not
+    constant. A constant patch matches every disparity alike, so nothing was matched there: never valid
+    (on a flat pair the padding's border made 13% of the pixels "confident")."""
+    if window <= 1:
+        return torch.ones((image.shape[0], *image.shape[2:]), dtype=torch.bool, device=image.device)
+    x = image.float()
+    pool = dict(kernel_size=window, stride=1, padding=window // 2, count_include_pad=False)
+    mean = torch.nn.functional.avg_pool2d(x, **pool)
+    var = torch.nn.functional.avg_pool2d(x * x, **pool) - mean * mean
+    return (var > 1e-6)[:, 0, : image.shape[2], : image.shape[3]]
 
 
 def validity_mask(labels: torch.Tensor, ratio: torch.Tensor, threshold: float) -> torch.Tensor:
@@ -505,6 +524,7 @@ def predict_pair(
         check_memory(batch, height, width, max_disparity, config, left.device, band, margin, free, ran_out=True,
                      keep_volume=keep_volume)
         raise  # not reached: check_memory raised
+    mask &= textured(left, int(getattr(metric, "receptive_field", 1)))
     if disp.device.type == "cuda":
         torch.cuda.synchronize(disp.device)
     return Prediction(disp, mask, volume if keep_volume else None, time.perf_counter() - start)
@@ -572,6 +592,18 @@ def _gray(image: ImageLike, name: str) -> np.ndarray:
     return to_gray(image, f"{name} image")
 
 
+def check_image_size(metric: torch.nn.Module, shape: tuple[int, int], name: str) -> None:
+    """``ValueError`` for an ``(H, W)`` image smaller than the metric's receptive field: every patch would be
+    mostly padding, and its map noise that the mask half keeps (``fit`` refuses such a pair too)."""
+    field = int(getattr(metric, "receptive_field", 1))
+    if min(shape) < field:
+        raise ValueError(
+            f"{name}: the image is {shape[1]}x{shape[0]} (width x height), smaller than the receptive field "
+            f"{field}x{field} of {zoo.metric_name(metric) if isinstance(metric, zoo.StereoMetric) else type(metric).__name__}: "
+            "give larger images"
+        )
+
+
 def load_weights(weights: str | Path) -> tuple[torch.nn.Module, str]:
     """A metric in eval mode and its zoo name, from a shipped name (``zoo.list_pretrained()``), a zoo model
     without parameters (``"ad"``, ``"census"``) or an ``ssdm fit`` checkpoint file."""
@@ -586,6 +618,10 @@ def load_weights(weights: str | Path) -> tuple[torch.nn.Module, str]:
                 f"({', '.join(zoo.list_pretrained())}) or a checkpoint file"
             )
         return metric.eval(), text
+    if Path(text).is_dir():
+        found = sorted(Path(text).rglob("*.ckpt"))
+        hint = f" (it holds {len(found)}, e.g. {str(found[0])!r})" if found else ""
+        raise ValueError(f"weights {text!r} is a folder: give a checkpoint file{hint} or a shipped name")
     if text.endswith(".ckpt"):
         if not Path(text).is_file():
             raise FileNotFoundError(f"checkpoint {text!r} does not exist")
@@ -648,7 +684,7 @@ def disparity(
         True
     """
     from datamodules.lines import pair_to_sample
-    from datamodules.pairs import StereoPair
+    from datamodules.pairs import StereoPair, check_max_disparity
 
     from .pipeline import load_pipeline_config
 
@@ -658,7 +694,10 @@ def disparity(
     width = left_gray.shape[1]
     if max_disparity is None:
         max_disparity = default_max_disparity(pipeline, width)
+    # 16.9 is not 16 and True is not 1: an int or nothing (numpy ints pass), checked against the width
+    max_disparity = check_max_disparity(max_disparity, width, "disparity()")
     metric, _ = load_weights(weights)
+    check_image_size(metric, left_gray.shape, "disparity()")
     kind = similarity_kind(metric)
     config = None if pipeline is None else load_pipeline_config(pipeline, similarity=kind)
     options = PredictOptions(dense=dense, confidence_threshold=confidence_threshold, band_rows=band_rows)

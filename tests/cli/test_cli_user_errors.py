@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 import torch
 
-from datamodules import DataError, write_pfm
+from datamodules import DataError, read_disparity_pfm, write_pfm
 from ssdm_lightning.cli import _user_error, main
 
 
@@ -96,6 +96,39 @@ def _float_tiff_with_nan(tmp: Path, fake_module) -> list[str]:
     return ["fit", *FOLDER, "--data.root", str(root), "--data.left", "*/im0.tiff", "--data.right", "*/im1.tiff"]
 
 
+def _pfm_images_with_nan(block: slice):
+    # float PFM views (a renderer's output) with NaN pixels: read_pfm's "unknown" became 0 and was matched
+    def make(tmp: Path, fake_module) -> list[str]:
+        root = _folder(tmp / "pairs", fake_module)
+        for png in root.glob("*/im[01].png"):
+            image = cv2.imread(str(png), cv2.IMREAD_GRAYSCALE).astype(np.float32)
+            if png.parent.name == "scene_a" and png.name == "im0.png":
+                image[block, block] = np.nan
+            write_pfm(png.with_suffix(".pfm"), image)
+        return ["fit", *FOLDER, "--data.root", str(root), "--data.left", "*/im0.pfm", "--data.right", "*/im1.pfm"]
+    return make
+
+
+def _predict_smaller_than_receptive_field(tmp: Path, fake_module) -> list[str]:
+    root = _folder(tmp / "pairs", fake_module)
+    for png in root.glob("*/im[01].png"):
+        _resize(png, 5, 40)
+    return ["predict", "--model.pretrained", "mccnn_fst_mb", "--data", "stereo_folder", "--data.root", str(root),
+            "--data.max_disparity", "8", "--trainer.accelerator", "cpu", "--trainer.logger", "false",
+            "--output_dir", str(tmp / "out")]
+
+
+def _gt_8_bit_png_read_as_16(root: Path) -> None:
+    for png in root.glob("*/disp0.png"):  # the true disparities (2-7 px) as 8-bit values, read at 256 per px
+        cv2.imwrite(str(png), np.round(cv2.imread(str(png), cv2.IMREAD_UNCHANGED) / 256.0).astype(np.uint8))
+
+
+def _gt_pfm_1000x(root: Path) -> None:
+    for pfm in root.glob("*/disp0.pfm"):
+        values, valid = read_disparity_pfm(pfm)
+        write_pfm(pfm, values * 1000, valid)
+
+
 def _checkpoint_case(content):
     def make(tmp: Path, fake_module) -> list[str]:
         path = tmp / "model.ckpt"
@@ -151,6 +184,10 @@ BAD_INPUTS = [
     ("batches-per-epoch-0", args_case("fit", *SYN, "--data.batches_per_epoch", "0"), 1, ["batches_per_epoch"], True),
     ("block-height-0", args_case("fit", *SYN, "--data.block_height", "0"), 1, ["block_height"], True),
     ("float-tiff-with-nan", _float_tiff_with_nan, 1, ["scene_a/im0.tiff", "1 of", "NaN or infinite", "row 3, column 4"], False),
+    ("pfm-image-nan-block", _pfm_images_with_nan(slice(2, 12)), 1, ["scene_a/im0.pfm", "100 of", "NaN or infinite", "row 2, column 2"], False),
+    ("pfm-image-all-nan", _pfm_images_with_nan(slice(None)), 1, ["scene_a/im0.pfm", "NaN or infinite", "row 0, column 0"], False),
+    ("gt-8-bit-png-at-scale-256", folder_case(_gt_8_bit_png_read_as_16, "--data.disparity", "*/disp0.png", "--data.disparity_scale", "256"), 1, ["disp0.png", "no better than disparity 0", "disparity_scale"], False),
+    ("gt-pfm-1000x", folder_case(_gt_pfm_1000x), 1, ["disp0.pfm", "disparities up to", "wide image", "wrong scale"], False),
     ("kitti-gt-8-bit", _kitti_8bit, 1, ["000001_10.png", "8-bit", "16-bit"], True),
     ("strategy-mill", args_case("fit", *SYN, "--model.strategy", "mill"), 1, ["'mill'", "contrastive_dp", "mil_contrastive"], True),
     ("strategy-short-mill", args_case("fit", "--strategy", "mill"), 2, ["'mill'", "contrastive_dp"], True),
@@ -176,6 +213,7 @@ BAD_INPUTS = [
     ("crafted-pickle-checkpoint", _checkpoint_case(_crafted_pickle), 1, ["model.ckpt", "refused"], True),
     ("missing-checkpoint", args_case("test", *SYN, "--ckpt_path", "nothing.ckpt"), 2, ["nothing.ckpt", "does not exist"], True),
     ("last-of-another-net", _newest_run_other_net, 1, ["net='l2_embedding'", "pass its path"], True),
+    ("predict-smaller-than-receptive-field", _predict_smaller_than_receptive_field, 1, ["40x5", "smaller than the receptive field 11x11"], True),
     ("predict-existing-output", _predict_existing, 1, ["001.pfm exists", "--overwrite"], True),
     ("predict-into-a-file", _predict_into_file, 1, ["out.txt", "is a file"], True),
     ("untrainable-model", args_case("fit", *SYN, "--model", "ad"), 1, ["no parameters to train"], True),

@@ -347,7 +347,9 @@ def test_middlebury_resolution_families_and_scale(fake_root):
     only = MiddleburyDataModule(root, resolution="Q", families=["2001"])
     assert names(only.pairs("train")) == ["middlebury/v2/tsukuba"]
     scaled = MiddleburyDataModule(root, families=["2005"], legacy_disparity_scale=1.5)
-    assert scaled.pairs("val")[0].load().disparity.max() == 8.0  # 12 / 1.5
+    assert scaled.pairs("val")[0].load_gt()[0].max() == 8.0  # 12 / 1.5
+    with pytest.raises(DataError, match="Art/disp1.png fits the images no better than disparity 0"):
+        scaled.pairs("val")[0].load()  # (the scene's true scale is 3: 8 px misses every match)
     with pytest.raises(ValueError, match=r"unknown Middlebury families \['2003'\]"):
         MiddleburyDataModule(root, families=["2003"])
     with pytest.raises(DatasetNotFoundError, match=r"no scene folder found .*MiddEval3 folders found: \['testQ', 'trainingQ'\]; resolution='F'"):

@@ -108,6 +108,48 @@ def test_disparity_rejects_untrained_and_unknown_weights(synthetic):
         disparity(pair.left, holed, weights="ad")
 
 
+@pytest.mark.parametrize("value", [16.9, True, float("nan"), "16"])
+def test_disparity_refuses_a_max_disparity_that_is_not_an_int(synthetic, value):
+    pair = synthetic[0]  # 16.9 was truncated to 16, True taken as 1, NaN "cannot convert float NaN to integer"
+    with pytest.raises(ValueError, match=r"disparity\(\): max_disparity must be an int >= 1, got"):
+        disparity(pair.left, pair.right, weights="ad", max_disparity=value)
+
+
+def test_disparity_refuses_an_image_smaller_than_the_receptive_field(synthetic):
+    pair = synthetic[0]
+    with pytest.raises(ValueError, match="is 40x5 .*smaller than the receptive field 11x11"):
+        disparity(pair.left[:5, :40], pair.right[:5, :40], weights="mccnn_fst_mb", pipeline=None, max_disparity=8)
+
+
+@pytest.mark.parametrize("weights", ["ad", "mccnn_fst_kitti"])
+def test_a_flat_pair_has_no_valid_pixel(weights):
+    flat = np.full((40, 60), 100, np.uint8)  # every cost 0: the ratio 0 / 0 counted as confident (97%)
+    for pipeline in (None, "kitti2015"):
+        _, mask = disparity(flat, flat, weights, pipeline, max_disparity=8, device="cpu", return_mask=True)
+        assert not mask.any()
+
+
+def test_a_pfm_image_with_nan_pixels_is_refused(tmp_path, synthetic):
+    from datamodules import write_pfm
+
+    pair = synthetic[0]
+    for name, block in (("block", (slice(2, 12), slice(2, 12))), ("all", (slice(None), slice(None)))):
+        image = pair.left.astype(np.float32).copy()
+        image[block] = np.nan
+        write_pfm(tmp_path / f"{name}.pfm", image)  # read_pfm made NaN 0: all-NaN gave d = 0, 99% "valid"
+        with pytest.raises(ValueError, match=f"{name}.pfm: .* pixels are NaN or infinite"):
+            disparity(str(tmp_path / f"{name}.pfm"), pair.right, weights="ad", max_disparity=8)
+
+
+def test_a_folder_given_as_weights_says_so(tmp_path, synthetic):
+    pair = synthetic[0]
+    (tmp_path / "run" / "checkpoints").mkdir(parents=True)
+    for weights in (tmp_path / "run", tmp_path / "run.ckpt"):
+        weights.mkdir(exist_ok=True)
+        with pytest.raises(ValueError, match="is a folder"):
+            disparity(pair.left, pair.right, weights=str(weights), max_disparity=8)
+
+
 def test_predict_equals_disparity_call(tmp_path, monkeypatch, synthetic):
     """`ssdm predict` on a folder of pairs and `disparity()` on the same files give the same numbers."""
     pair = synthetic[0]
