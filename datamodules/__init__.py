@@ -27,6 +27,7 @@ from .middlebury import MiddleburyDataModule
 from .mixture import MixtureDataModule, shared_images
 from .motorcycle import MotorcycleDataModule, load_motorcycle
 from .occlusion import occluded_from_disparity
+from .pools import POOLS, PoolDataModule, gt_fits, list_pools
 from .pairs import DataError, DatasetNotFoundError, LazyStereoPair, check_max_disparity, StereoPair, normalize_image, photometric_error, to_gray
 from .sampling import LineBatchSampler
 from .synthetic import SyntheticDataModule, make_synthetic_pair
@@ -42,6 +43,7 @@ DATAMODULES: dict[str, type[StereoDataModule]] = {
     "stereo_folder": StereoFolderDataModule,
     "synthetic": SyntheticDataModule,
     "mixture": MixtureDataModule,
+    "pool": PoolDataModule,
 }
 
 
@@ -71,6 +73,10 @@ __all__ = [
     "Kitti2015ExtDataModule",
     "MiddleburyDataModule",
     "MixtureDataModule",
+    "PoolDataModule",
+    "POOLS",
+    "list_pools",
+    "gt_fits",
     "shared_images",
     "StereoFolderDataModule",
     "MotorcycleDataModule",

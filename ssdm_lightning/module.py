@@ -438,6 +438,10 @@ class SSDMModule(L.LightningModule):
                 row[f"{source}_error"] = float(
                     bad_pixel_rate(result[source], gt, mask, self.wta_threshold, names)[0]
                 )
+                # every GT pixel, occluded ones included: what a user sees of a dense map (the pools' second score)
+                row[f"{source}_error_all"] = float(
+                    bad_pixel_rate(result[source], gt, valid, self.wta_threshold, names)[0]
+                )
         row["wta_lr_consistent"] = float(shares[0])
         if stage == "test":
             self.results.add(names[0] if names else f"pair{len(self.results.rows)}", **row)
@@ -474,7 +478,9 @@ class SSDMModule(L.LightningModule):
         self.pipeline_workspace.clear()
 
     def on_test_epoch_start(self) -> None:
-        columns = ["wta_error"] + (["pipeline_error"] if self.pipeline_config is not None else []) + ["wta_lr_consistent"]
+        sources = ["wta"] + (["pipeline"] if self.pipeline_config is not None else [])
+        # bad-3 on non-occluded pixels (the paper's), then on every GT pixel
+        columns = [f"{s}_error" for s in sources] + [f"{s}_error_all" for s in sources] + ["wta_lr_consistent"]
         # a parameter-free baseline (ad, census) was trained by no strategy: its name alone
         title = f"{self.net_name} ({strategy_name(self.strategy)})" if self.metric.trainable else self.net_name
         self.results = ResultsTable(columns, title=title)

@@ -16,11 +16,10 @@ init_args:
       init_args: {root: kitti2015/testing, left: image_2/*_10.png, right: image_3/*_10.png, max_disparity: 228}
   # by pairs: 45, 4, 2, 2
   weights: [45, 4, 2, 2]
+  # the driving validation pool (configs/data/pool_driving.yaml): the 4 labelled KITTI training frames
   evaluate:
-    - class_path: datamodules.Kitti2012DataModule
-      init_args: {root: kitti2012}
-    - class_path: datamodules.Kitti2015DataModule
-      init_args: {root: kitti2015}
+    - class_path: datamodules.PoolDataModule
+      init_args: {pool: driving, root: ., strip_height: 9}
   lines_per_batch: 32
   block_height: 4
   pairs_per_batch: 8

@@ -1,5 +1,5 @@
 # Unlabelled indoor pairs of ../shared/data: MiddEval3 trainingQ (15), ETH3D two-view (27) and the OAK-D camera (12);
-# validated and tested on Middlebury 2001 tsukuba and venus and on Motorcycle, which training never sees.
+# validated and tested on the indoor validation pool (11 labelled Middlebury pairs), which training never sees.
 #   --data configs/data/mixture_indoor.yaml --data.root <folder of the datasets>
 class_path: datamodules.MixtureDataModule
 init_args:
@@ -12,12 +12,12 @@ init_args:
     - class_path: datamodules.StereoFolderDataModule
       init_args: {root: oakd, left: "*_left.png", right: "*_right.png", max_disparity: 96}
   weights: [15, 27, 12]
+  # the indoor validation pool (configs/data/pool_indoor.yaml): 11 labelled Middlebury pairs
   evaluate:
-    - class_path: datamodules.MiddleburyDataModule
-      init_args: {root: middlebury/v2, families: ["2001"]}
-    - class_path: datamodules.MotorcycleDataModule
+    - class_path: datamodules.PoolDataModule
+      init_args: {pool: indoor, root: .}
   strip_height: 11
-  # MiddEval3 trainingQ holds Motorcycle, a test image: training leaves it out (and says so)
+  # MiddEval3 trainingQ holds Motorcycle, a pool image: training leaves it out (and says so)
   drop_shared: true
   lines_per_batch: 32
   block_height: 4

@@ -60,7 +60,8 @@ def test_fit_then_test_reproduces_number(tmp_path, monkeypatch, capsys):
     # the per-image table is printed and written into the test run's folder
     assert (runs[1] / "test_results.csv").is_file() and (runs[1] / "test_results.json").is_file()
     header = (runs[1] / "test_results.csv").read_text().splitlines()[0]
-    assert header.split(",")[1:] == ["wta_error", "pipeline_error", "wta_lr_consistent", "n"]
+    assert header.split(",")[1:] == ["wta_error", "pipeline_error", "wta_error_all", "pipeline_error_all",
+                                     "wta_lr_consistent", "n"]
 
 
 def test_predict_writes_disparities_and_refuses_to_overwrite(tmp_path, monkeypatch, capsys):
