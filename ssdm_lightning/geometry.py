@@ -94,6 +94,8 @@ class StereoCalibration:
 
 
 def _read_text(path: Path, what: str) -> str:
+    if path.is_dir():
+        raise CalibrationError(f"calibration {str(path)!r} is a folder, not a calibration file")
     if not path.is_file():
         raise CalibrationError(f"calibration file {str(path)!r} does not exist")
     try:
@@ -107,6 +109,38 @@ def _numbers(text: str, path: Path, key: str) -> list[float]:
         return [float(v) for v in re.split(r"[\s;,\[\]]+", text.strip()) if v]
     except ValueError:
         raise CalibrationError(f"{path}: {key} is not a list of numbers: {text.strip()!r}") from None
+
+
+def _first_number(values: dict[str, str], key: str, path: Path) -> float:
+    """The first number of ``key``'s value (``baseline=`` with nothing after it is refused, not an IndexError)."""
+    numbers = _numbers(values.get(key, ""), path, key)
+    if not numbers:
+        raise CalibrationError(f"{path}: {key} has no value (got {values.get(key, '')!r}); expected a number")
+    return numbers[0]
+
+
+def _json_number(values: dict, key: str, path: Path) -> float:
+    """A JSON number: ``true`` is not 1 px, ``"800"`` is text, NaN and infinities are no focal length."""
+    value = values[key]
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not np.isfinite(value):
+        raise CalibrationError(f"{path}: {key} must be a finite number, got {json.dumps(value)}")
+    return float(value)
+
+
+def _json_region(values: dict, path: Path) -> tuple[float, float, float, float] | None:
+    """``left_image_rect_normalized`` as ``(x0, y0, x1, y1)`` fractions with ``x0 < x1``, ``y0 < y1``; None if absent."""
+    region = values.get("left_image_rect_normalized")
+    if region is None:
+        return None
+    ok = isinstance(region, list) and len(region) == 4 and all(
+        not isinstance(v, bool) and isinstance(v, (int, float)) and 0 <= v <= 1 for v in region
+    )
+    if not ok or not (region[0] < region[2] and region[1] < region[3]):
+        raise CalibrationError(
+            f"{path}: left_image_rect_normalized must be 4 numbers [x0, y0, x1, y1] in [0, 1] with x0 < x1 and "
+            f"y0 < y1, got {json.dumps(region)}"
+        )
+    return tuple(float(v) for v in region)
 
 
 def _key_values(text: str, separator: str) -> dict[str, str]:
@@ -129,11 +163,10 @@ def read_middlebury_calib(path: str | Path) -> StereoCalibration:
     cam0 = _numbers(values["cam0"], path, "cam0")
     if len(cam0) != 9:
         raise CalibrationError(f"{path}: cam0 must be a 3x3 matrix, got {len(cam0)} numbers")
-    doffs = _numbers(values.get("doffs", "0"), path, "doffs")
-    baseline = _numbers(values["baseline"], path, "baseline")
+    doffs = _first_number(values, "doffs", path) if "doffs" in values else 0.0
+    baseline = _first_number(values, "baseline", path)
     return StereoCalibration(
-        focal=cam0[0], baseline=baseline[0] / 1000.0, cx=cam0[2], cy=cam0[5], doffs=doffs[0] if doffs else 0.0,
-        source=str(path),
+        focal=cam0[0], baseline=baseline / 1000.0, cx=cam0[2], cy=cam0[5], doffs=doffs, source=str(path),
     )
 
 
@@ -170,18 +203,12 @@ def read_oakd_json(path: str | Path) -> StereoCalibration:
     missing = [k for k in ("fx", "baseline_meters", "cx0", "cy") if k not in values]
     if missing:
         raise CalibrationError(f"{path}: missing key(s) {', '.join(missing)} (an OAK-D JSON has fx, baseline_meters, cx0, cx1, cy)")
-    try:
-        cx0 = float(values["cx0"])
-        region = values.get("left_image_rect_normalized")
-        return StereoCalibration(
-            focal=float(values["fx"]), baseline=float(values["baseline_meters"]), cx=cx0, cy=float(values["cy"]),
-            doffs=float(values.get("cx1", cx0)) - cx0, source=str(path),
-            valid_region=None if region is None else tuple(float(v) for v in region),
-        )
-    except (TypeError, ValueError) as err:
-        if isinstance(err, CalibrationError):
-            raise
-        raise CalibrationError(f"{path}: fx, baseline_meters, cx0, cx1 and cy must be numbers: {err}") from None
+    number = {key: _json_number(values, key, path) for key in ("fx", "baseline_meters", "cx0", "cx1", "cy") if key in values}
+    cx0 = number["cx0"]
+    return StereoCalibration(
+        focal=number["fx"], baseline=number["baseline_meters"], cx=cx0, cy=number["cy"],
+        doffs=number.get("cx1", cx0) - cx0, source=str(path), valid_region=_json_region(values, path),
+    )
 
 
 def read_calibration(path: str | Path) -> StereoCalibration:

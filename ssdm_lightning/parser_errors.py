@@ -85,6 +85,8 @@ def _reason(lines: list[str]) -> str:
         names = [_type_name(item) for item in _top_level_items(inside[1:-1] if inside[:1] in ("[", "(") else inside)]
         if names and given:
             text = f"expected {' or '.join(names)}, got {given[13:]!r}"
+            if "float" in names and given[13:].strip().lower().lstrip("+-") in ("nan", "inf", "infinity"):
+                text += " (a finite number)"
             # a container's refusal of an item (a plain int or str's refusal only repeats the above)
             if any("[" in name for name in names):
                 items = [line[2:] for line in lines if line.startswith("- ") and "NoneType" not in line]
@@ -123,8 +125,7 @@ def condense_parser_error(message: str) -> str:
             inner = [line.strip() for line in problem.string[problem.end(2):].strip().splitlines()]
             return f"--{key}.{nested.group(1)}: {_reason(inner)}"
         return f"--{key} ({class_path.rpartition('.')[2]}): {reason}"
-    first = next((line.strip() for line in rest.splitlines() if line.strip()), "invalid value")
-    return f"--{key}: {first}"
+    return f"--{key}: {_reason([line.strip() for line in rest.splitlines() if line.strip()])}"
 
 
 def _setting_of_a_name(key: str, name: str, setting: str, value: str) -> str:

@@ -282,7 +282,8 @@ class DisparityWriter(BasePredictionWriter):
             if not (self.overwrite or self.skip_existing):
                 for path in paths.values():
                     if path.exists():
-                        raise FileExistsError(f"{path} exists; pass overwrite=True to replace it")
+                        raise FileExistsError(f"{path} exists; pass --overwrite true (in Python: DisparityWriter("
+                                              "overwrite=True)) to replace it, or --skip_existing true to keep it")
             for path in paths.values():
                 path.parent.mkdir(parents=True, exist_ok=True)
             d, v = disparity[k], valid[k]

@@ -6,6 +6,7 @@ for an argument the parser refuses), no traceback, and, where the headers or the
 
 from __future__ import annotations
 
+import json
 import os
 from pathlib import Path
 
@@ -118,6 +119,18 @@ def _predict_smaller_than_receptive_field(tmp: Path, fake_module) -> list[str]:
             "--output_dir", str(tmp / "out")]
 
 
+def _predict_with_calibration(name: str, text: str | None):
+    def make(tmp: Path, fake_module) -> list[str]:
+        path = tmp / name
+        path.mkdir() if text is None else path.write_text(text)
+        return ["predict", "--model", "ad", *SYN, "--trainer.logger", "false", "--output_dir", str(tmp / "out"),
+                "--calibration", str(path)]
+    return make
+
+
+OAKD = {"fx": 451.0, "baseline_meters": 0.075, "cx0": 299.0, "cx1": 299.0, "cy": 240.0}
+
+
 def _gt_8_bit_png_read_as_16(root: Path) -> None:
     for png in root.glob("*/disp0.png"):  # the true disparities (2-7 px) as 8-bit values, read at 256 per px
         cv2.imwrite(str(png), np.round(cv2.imread(str(png), cv2.IMREAD_UNCHANGED) / 256.0).astype(np.uint8))
@@ -214,6 +227,11 @@ BAD_INPUTS = [
     ("missing-checkpoint", args_case("test", *SYN, "--ckpt_path", "nothing.ckpt"), 2, ["nothing.ckpt", "does not exist"], True),
     ("last-of-another-net", _newest_run_other_net, 1, ["net='l2_embedding'", "pass its path"], True),
     ("predict-smaller-than-receptive-field", _predict_smaller_than_receptive_field, 1, ["40x5", "smaller than the receptive field 11x11"], True),
+    ("calibration-empty-baseline", _predict_with_calibration("calib.txt", "cam0=[100 0 10; 0 100 10; 0 0 1]\nbaseline=\n"), 1, ["calib.txt", "baseline has no value"], True),
+    ("calibration-fx-true", _predict_with_calibration("c.json", json.dumps({**OAKD, "fx": True})), 1, ["c.json", "fx must be a finite number, got true"], True),
+    ("calibration-region-of-3", _predict_with_calibration("c.json", json.dumps({**OAKD, "left_image_rect_normalized": [0, 0, 1]})), 1, ["c.json", "left_image_rect_normalized must be 4 numbers"], True),
+    ("calibration-a-folder", _predict_with_calibration("calib", None), 1, ["calib", "is a folder"], True),
+    ("focal-nan", args_case("predict", "--model", "ad", *SYN, "--focal", "nan", "--baseline", "0.1"), 2, ["--focal: expected float or null, got 'nan' (a finite number)"], True),
     ("predict-existing-output", _predict_existing, 1, ["001.pfm exists", "--overwrite"], True),
     ("predict-into-a-file", _predict_into_file, 1, ["out.txt", "is a file"], True),
     ("untrainable-model", args_case("fit", *SYN, "--model", "ad"), 1, ["no parameters to train"], True),

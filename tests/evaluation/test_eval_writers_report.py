@@ -54,7 +54,7 @@ def test_pfm_round_trip(tmp_path):
 def test_refuses_to_overwrite(tmp_path):
     pred = _prediction(["a"])
     DisparityWriter(str(tmp_path), format="pfm").write(pred)
-    with pytest.raises(FileExistsError, match=r"a\.pfm"):
+    with pytest.raises(FileExistsError, match=r"a\.pfm exists; pass --overwrite true"):  # the command's spelling first
         DisparityWriter(str(tmp_path), format="pfm").write(pred)
     DisparityWriter(str(tmp_path), format="pfm", overwrite=True).write(pred)
 

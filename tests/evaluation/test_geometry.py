@@ -107,6 +107,7 @@ def test_ply_and_depth_png(tmp_path):
         ("cam0=[0 0 100; 0 0 50; 0 0 1]\nbaseline=100\n", "focal must be > 0, got 0.0"),
         ("cam0=[1000 0 100; 0 1000 50; 0 0 1]\nbaseline=-3\n", "baseline must be > 0"),
         ("cam0=[1000 0 100; 0 1000 x; 0 0 1]\nbaseline=1\n", "cam0 is not a list of numbers"),
+        ("cam0=[1000 0 100; 0 1000 50; 0 0 1]\nbaseline=\n", "baseline has no value"),  # was an IndexError
     ],
 )
 def test_bad_text_calibrations(tmp_path, content, needle):
@@ -121,13 +122,23 @@ def test_bad_text_calibrations(tmp_path, content, needle):
 @pytest.mark.parametrize(
     "content, needle",
     [("{", "not valid JSON"), (json.dumps({"fx": 1.0, "cx0": 1, "cy": 1}), "missing key(s) baseline_meters"),
-     (json.dumps({**OAKD, "fx": 0}), "focal must be > 0")],
+     (json.dumps({**OAKD, "fx": 0}), "focal must be > 0"),
+     # true was taken as 1 px (depths of 5-75 mm); a 3-number region raised after a pair was computed
+     (json.dumps({**OAKD, "fx": True}), "fx must be a finite number, got true"),
+     (json.dumps({**OAKD, "cy": "240"}), 'cy must be a finite number, got "240"'),
+     (json.dumps({**OAKD, "left_image_rect_normalized": [0.0, 0.1, 0.9]}), "left_image_rect_normalized must be 4 numbers"),
+     (json.dumps({**OAKD, "left_image_rect_normalized": [0.9, 0.1, 0.1, 0.9]}), "with x0 < x1")],
 )  # fmt: skip
 def test_bad_json_calibrations(tmp_path, content, needle):
     path = tmp_path / "c.json"
     path.write_text(content)
     with pytest.raises(CalibrationError, match=needle.replace("(", r"\(").replace(")", r"\)")):
         read_calibration(path)
+
+
+def test_a_folder_as_calibration_says_so(tmp_path):
+    with pytest.raises(CalibrationError, match="is a folder, not a calibration file"):
+        read_calibration(tmp_path)
 
 
 def test_unreadable_calibration(tmp_path):
