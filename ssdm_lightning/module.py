@@ -187,7 +187,9 @@ class SSDMModule(L.LightningModule):
         self.pipeline_workspace = PipelineWorkspace()  # scratch volumes reused over a loop of images
         if pipeline is not None:
             try:
-                self.pipeline_config = load_pipeline_config(pipeline, similarity=self.metric.similarity_kind)
+                # shipped weights carry the settings chosen for them on the validation pool (zoo.pipeline_settings)
+                self.pipeline_config = load_pipeline_config(pipeline, weights=pretrained,
+                                                            similarity=self.metric.similarity_kind)
             except (ValueError, OSError) as error:
                 raise ConfigurationError(f"model.pipeline {pipeline!r}: {error}") from None
         self.eval_metrics = nn.ModuleDict(

@@ -11,7 +11,7 @@ from .base import StereoMetric
 from .embedding import L2Embedding, SiameseUnshared
 from .handcrafted import AbsoluteDifference, Census
 from .mccnn import ACRT_HEAD_INITS, MCCNNAcrt, MCCNNFst, MCCNNFstSkip, bilateral_pool, guide_weights, guided_conv2d
-from .pretrained import PRETRAINED, list_pretrained, model_card, pretrained
+from .pretrained import PIPELINE_SETTINGS, PRETRAINED, list_pretrained, model_card, pipeline_settings, pretrained
 from .registry import build_from_config, object_config, registered_name
 from .similarity import band_similarity, band_to_dense
 
@@ -41,6 +41,8 @@ __all__ = [
     "list_pretrained",
     "model_card",
     "PRETRAINED",
+    "PIPELINE_SETTINGS",
+    "pipeline_settings",
 ]
 
 MODELS: dict[str, type[StereoMetric]] = {

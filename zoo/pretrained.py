@@ -8,7 +8,7 @@ import torch
 
 from .base import StereoMetric
 
-__all__ = ["PRETRAINED", "pretrained", "list_pretrained", "model_card"]
+__all__ = ["PRETRAINED", "PIPELINE_SETTINGS", "pretrained", "list_pretrained", "model_card", "pipeline_settings"]
 
 # name -> (zoo model, its constructor arguments, weights file, model card) inside zoo/weights/
 PRETRAINED: dict[str, tuple[str, dict, str, str]] = {
@@ -23,6 +23,25 @@ PRETRAINED: dict[str, tuple[str, dict, str, str]] = {
         "mccnn_fst_skip", {"preset": "middlebury", "guide_gamma": 1.0}, "mccnn_fst_mb_guided.pt", "mccnn_fst_mb_guided.md"
     ),
 }
+
+
+# shipped weights -> pipeline preset -> the settings chosen for these weights on the preset's validation pool
+# (benchmarks/pool_select.py --tune, by the rule of docs/selection.md); plain PipelineConfig field values that
+# replace the preset's. MC-CNN tuned its post-processing per data set and network; a preset not named here keeps
+# MC-CNN's own settings.
+PIPELINE_SETTINGS: dict[str, dict[str, dict]] = {}
+
+
+def pipeline_settings(name: str, preset: str) -> dict:
+    """The pipeline settings chosen for shipped weights ``name`` under ``preset`` (``{}``: the preset's own).
+
+    Raises:
+        ValueError: an unknown weights name (the message lists the valid ones).
+    """
+    if name not in PRETRAINED:
+        raise ValueError(f"unknown pretrained metric {name!r}; valid: {', '.join(list_pretrained())}")
+    base = preset[: -len("_ext")] if preset.endswith("_ext") else preset
+    return dict(PIPELINE_SETTINGS.get(name, {}).get(base, {}))
 
 
 def list_pretrained() -> list[str]:

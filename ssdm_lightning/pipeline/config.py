@@ -173,9 +173,16 @@ PRESETS["middlebury_asw"] = dict(PRESETS["middlebury"], asw=True)
 PRESETS["middlebury_shift_asw"] = dict(PRESETS["middlebury_asw"], shift_radius=5)
 
 
-def load_pipeline_config(name_or_path: str | Path, **overrides: Any) -> PipelineConfig:
-    """A preset name (``"kitti2015"``) or the path of a YAML file (``"configs/pipeline/kitti2015.yaml"``)."""
+def load_pipeline_config(name_or_path: str | Path, weights: str | None = None, **overrides: Any) -> PipelineConfig:
+    """A preset name (``"kitti2015"``) or the path of a YAML file (``"configs/pipeline/kitti2015.yaml"``).
+
+    ``weights``: the name of shipped weights (``zoo.list_pretrained()``) whose own settings for this preset
+    (``zoo.pipeline_settings``: chosen for them on the validation pool) replace the preset's; a YAML file, a name
+    that is no shipped weights (a checkpoint path) or None leaves the preset as published."""
     text = str(name_or_path)
     if text.endswith((".yaml", ".yml")):
         return dataclasses.replace(PipelineConfig.from_yaml(text), **overrides)
-    return PipelineConfig.preset(text, **overrides)
+    import zoo  # local: keeps this module free of torch at import time
+
+    own = zoo.pipeline_settings(str(weights), text) if weights is not None and str(weights) in zoo.PRETRAINED else {}
+    return PipelineConfig.preset(text, **{**own, **overrides})

@@ -351,3 +351,26 @@ def test_right_volume_from_left_layouts_and_wide_ranges(ndisp, inner):
     assert torch.equal(out, expected)
     cost = cost_from_similarity(left)
     assert torch.equal(cost, 1.0 - 2.0 * left.contiguous())
+
+
+def test_shipped_weights_carry_their_own_pipeline_settings(monkeypatch, tmp_path):
+    # settings chosen for shipped weights on the validation pool replace the preset's for those weights only
+    import zoo
+    from ssdm_lightning.module import SSDMModule
+    from ssdm_lightning.pipeline import PipelineConfig, load_pipeline_config
+
+    monkeypatch.setitem(zoo.PIPELINE_SETTINGS, "mccnn_fst_mb", {"middlebury": {"pi1": 1.15, "sgm": False}})
+    own = load_pipeline_config("middlebury", weights="mccnn_fst_mb")
+    assert (own.pi1, own.sgm, own.pi2) == (1.15, False, PipelineConfig.preset("middlebury").pi2)
+    assert zoo.pipeline_settings("mccnn_fst_mb", "kitti2015") == {}  # another preset keeps MC-CNN's
+    assert load_pipeline_config("middlebury", weights="mccnn_fst_kitti") == PipelineConfig.preset("middlebury")
+    assert load_pipeline_config("middlebury", weights=str(tmp_path / "run.ckpt")) == PipelineConfig.preset("middlebury")
+    # an explicit setting still wins, and a YAML file is the user's own: taken as written
+    assert load_pipeline_config("middlebury", weights="mccnn_fst_mb", sgm=True).sgm is True
+    yaml_file = tmp_path / "mine.yaml"
+    yaml_file.write_text("sgm: true\npi1: 3.0\n")
+    assert load_pipeline_config(yaml_file, weights="mccnn_fst_mb").pi1 == 3.0
+    module = SSDMModule(net="mccnn_fst_skip", preset="middlebury", pretrained="mccnn_fst_mb", pipeline="middlebury")
+    assert module.pipeline_config.pi1 == 1.15 and module.pipeline_config.sgm is False
+    with pytest.raises(ValueError, match="unknown pretrained metric 'nope'; valid: .*mccnn_fst_mb"):
+        zoo.pipeline_settings("nope", "middlebury")

@@ -1,0 +1,357 @@
+"""Scores candidate metrics on a labelled validation pool and applies the selection rule of docs/selection.md.
+
+    SSDM_DATA_ROOT=../shared/data python benchmarks/pool_select.py --pool indoor \\
+        --candidate today=pretrained:mccnn_fst_mb --candidate fe0a880=old_mb.pt@mccnn_fst:middlebury \\
+        --against today
+
+A candidate is ``LABEL=WEIGHTS``: ``pretrained:NAME`` (the shipped weights, with their own pipeline settings,
+``zoo.pipeline_settings``), an ``ssdm fit`` checkpoint, or a state dict ``FILE.pt@MODEL:PRESET`` (``zoo.get_model``'s
+name and preset: weights from an older commit). Per pool pair: bad-3 % of the WTA map and of the map after the
+pipeline (the pool's preset: ``middlebury`` indoors, ``kitti2012`` / ``kitti2015`` on KITTI) on the non-occluded GT
+pixels (``noc``) and on every GT pixel (``all``), beside AD 9x9's WTA and OpenCV SGBM (3WAY, blockSize 5, P1 8·25,
+P2 32·25, its invalid pixels filled from the background: the smaller of the nearest valid disparities on the row) on
+the same pixels; the mean and the worst pair. ``--against LABEL`` applies the rule: a candidate replaces LABEL only if
+it is better on the mean in WTA and after the pipeline (every GT pixel) and not worse by more than 0.5 points on any
+pair; within one point on a mean, 3 seeds decide (said, not run). ``--tune LABEL`` searches that candidate's pipeline
+settings on the pool (a coordinate search over the settings that follow the similarity's scale, two rounds, from the
+preset), scores the best and applies the rule to it against the preset's settings: a kept result is what
+``zoo.PIPELINE_SETTINGS`` stores. ``--settings LABEL=JSON`` scores a candidate with given settings instead of its own.
+Writes ``pool.json`` and ``pool.md`` into a new dated folder of ``--out``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import json
+import os
+import platform
+import subprocess
+import sys
+from datetime import datetime
+from pathlib import Path
+
+import numpy as np
+import torch
+
+REPO = Path(__file__).resolve().parent.parent
+TOLERANCE = 0.5  # points: no pair worse by more than this (docs/selection.md, rule 1)
+SEEDS_WITHIN = 1.0  # points: means closer than this need 3 seeds (rule 2)
+
+# The coordinate search of --tune (docs/selection.md, rule 3), written before its runs: each setting in turn takes
+# each of its values with the others at the best found so far; two rounds. The SGM penalties move together (their
+# ratio is MC-CNN's), as a factor of the preset's.
+SEARCH: dict[str, tuple] = {
+    "penalty_scale": (0.25, 0.5, 1.0, 2.0),
+    "sgm": (True, False),
+    "tau_so": (0.02, 0.08, 0.3),
+    "alpha1": (1.0, 1.5, 2.5),
+    "lr_check": (False, True),
+    "asw": (False, True),
+}
+
+
+def pool_preset(pool: str, name: str) -> str:
+    if pool == "indoor":
+        return "middlebury"
+    return "kitti2015" if "kitti2015" in name else "kitti2012"
+
+
+def load_candidate(spec: str):
+    """``(metric, shipped name or None)`` of a candidate's weights."""
+    import zoo
+
+    if spec.startswith("pretrained:"):
+        name = spec.split(":", 1)[1]
+        return zoo.pretrained(name).eval(), name
+    if "@" in spec:
+        path, _, arch = spec.rpartition("@")
+        model, _, preset = arch.partition(":")
+        metric = zoo.get_model(model, **({"preset": preset} if preset else {}))
+        metric.load_state_dict(torch.load(path, map_location="cpu", weights_only=True))
+        return metric.eval(), None
+    from ssdm_lightning.module import metric_from_checkpoint
+
+    return metric_from_checkpoint(spec).eval(), None
+
+
+def sgbm_filled(left: np.ndarray, right: np.ndarray, max_disparity: int) -> np.ndarray:
+    """OpenCV SGBM 3WAY ``(H, W)`` with every invalid pixel filled from the background: the smaller of the nearest
+    valid disparities to its left and right on its row (0 on a row without any)."""
+    import cv2
+
+    ndisp = int(np.ceil((max_disparity + 1) / 16) * 16)
+    matcher = cv2.StereoSGBM_create(minDisparity=0, numDisparities=ndisp, blockSize=5, P1=8 * 25, P2=32 * 25,
+                                    uniquenessRatio=10, speckleWindowSize=100, speckleRange=2, disp12MaxDiff=1,
+                                    mode=cv2.STEREO_SGBM_MODE_SGBM_3WAY)  # fmt: skip
+    out = matcher.compute(left.astype(np.uint8), right.astype(np.uint8)).astype(np.float32) / 16.0
+    valid = out >= 0
+    width = out.shape[1]
+    columns = np.broadcast_to(np.arange(width), out.shape)
+    rows = np.arange(out.shape[0])[:, None]
+    before = np.maximum.accumulate(np.where(valid, columns, -1), axis=1)  # nearest valid column to the left
+    after = np.minimum.accumulate(np.where(valid, columns, width)[:, ::-1], axis=1)[:, ::-1]  # to the right
+    from_left = np.where(before >= 0, out[rows, np.clip(before, 0, width - 1)], np.inf)
+    from_right = np.where(after < width, out[rows, np.clip(after, 0, width - 1)], np.inf)
+    fill = np.minimum(from_left, from_right)
+    return np.where(valid, out, np.where(np.isfinite(fill), fill, 0.0)).astype(np.float32)
+
+
+def bad3(disparity: np.ndarray, gt: np.ndarray, mask: np.ndarray) -> float:
+    return 100.0 * float(((np.abs(disparity - gt) > 3.0) & mask).sum() / max(int(mask.sum()), 1))
+
+
+class Pool:
+    """The pool's pairs, loaded once, with their GT masks, normalised images and baselines."""
+
+    def __init__(self, pool: str, root: str) -> None:
+        from datamodules import PoolDataModule
+        from datamodules.pairs import normalize_image
+
+        import zoo
+
+        self.name = pool
+        module = PoolDataModule(pool=pool, root=root)
+        self.pairs = []
+        ad = zoo.get_model("ad", preset="kitti")
+        for lazy in module.pairs("test"):
+            pair = lazy.load()
+            left = torch.from_numpy(normalize_image(pair.left))[None, None]
+            right = torch.from_numpy(normalize_image(pair.right))[None, None]
+            masks = {"noc": pair.nonocc & pair.valid, "all": pair.valid}
+            entry = {"name": pair.name, "gt": pair.disparity, "masks": masks, "left": left, "right": right,
+                     "d": pair.max_disparity, "preset": pool_preset(pool, pair.name)}
+            with torch.inference_mode():
+                from ssdm_lightning.metrics import wta_disparity
+
+                ad_map = wta_disparity(ad.cost_volume(left, right, pair.max_disparity))[0].numpy()
+            sgbm = sgbm_filled(pair.left, pair.right, pair.max_disparity)
+            entry["baselines"] = {f"{what}_{m}": bad3(image, pair.disparity, mask)
+                                  for what, image in (("ad_9x9", ad_map), ("sgbm", sgbm)) for m, mask in masks.items()}
+            self.pairs.append(entry)
+            print(f"  {pair.name}: AD 9x9 {entry['baselines']['ad_9x9_all']:.2f}, SGBM {entry['baselines']['sgbm_all']:.2f}"
+                  " (every GT pixel)", flush=True)
+        self.left_out = module.left_out
+
+
+def pipeline_config(preset: str, settings: dict):
+    """The preset's :class:`~ssdm_lightning.pipeline.PipelineConfig` with ``settings`` (``penalty_scale`` multiplies
+    pi1 and pi2)."""
+    from ssdm_lightning.pipeline import PipelineConfig
+
+    settings = dict(settings)
+    scale = settings.pop("penalty_scale", 1.0)
+    config = PipelineConfig.preset(preset, similarity="cosine01", **settings)
+    config.pi1, config.pi2 = config.pi1 * scale, config.pi2 * scale
+    return config
+
+
+def volumes(metric, pool: Pool) -> list[torch.Tensor]:
+    with torch.inference_mode():
+        return [metric.cost_volume(p["left"], p["right"], p["d"]) for p in pool.pairs]
+
+
+def score(pool: Pool, volume_list: list[torch.Tensor], settings: dict | None, wta: bool = True) -> dict:
+    """Per pair: ``wta_noc``, ``wta_all``, ``pipeline_noc``, ``pipeline_all`` (bad-3 %)."""
+    from ssdm_lightning.metrics import wta_disparity
+    from ssdm_lightning.pipeline import PipelineWorkspace, run_pipeline
+
+    workspace = PipelineWorkspace()
+    rows = {}
+    for pair, volume in zip(pool.pairs, volume_list):
+        row = {}
+        with torch.inference_mode():
+            if wta:
+                wta_map = wta_disparity(volume)[0].numpy()
+                row.update({f"wta_{m}": bad3(wta_map, pair["gt"], mask) for m, mask in pair["masks"].items()})
+            config = pipeline_config(pair["preset"], settings or {})
+            out = run_pipeline(volume, None, pair["left"], pair["right"], config, workspace)[0].numpy()
+        row.update({f"pipeline_{m}": bad3(out, pair["gt"], mask) for m, mask in pair["masks"].items()})
+        rows[pair["name"]] = row
+    workspace.clear()
+    return rows
+
+
+def mean(rows: dict, column: str) -> float:
+    return float(np.mean([r[column] for r in rows.values()]))
+
+
+def verdict(candidate: dict, shipped: dict, columns=("wta_all", "pipeline_all")) -> tuple[bool, str]:
+    """The rule of docs/selection.md: better on every column's mean, no pair worse by more than TOLERANCE."""
+    reasons, close = [], []
+    for column in columns:
+        a, b = mean(candidate, column), mean(shipped, column)
+        if not a < b:
+            reasons.append(f"{column} mean {a:.2f} is not below {b:.2f}")
+        if abs(a - b) < SEEDS_WITHIN:
+            close.append(column)
+        worse = [(name, candidate[name][column] - shipped[name][column]) for name in shipped
+                 if candidate[name][column] - shipped[name][column] > TOLERANCE]
+        if worse:
+            name, by = max(worse, key=lambda w: w[1])
+            reasons.append(f"{column}: {len(worse)} pair(s) worse by more than {TOLERANCE} (most: {name}, +{by:.2f})")
+    if reasons:
+        return False, "; ".join(reasons)
+    if close:
+        return True, f"passes, but within {SEEDS_WITHIN} point on {', '.join(close)}: 3 seeds decide (rule 2)"
+    return True, "passes"
+
+
+def tune(pool: Pool, volume_list: list[torch.Tensor], start: dict, log) -> tuple[dict, dict, list]:
+    """The coordinate search of :data:`SEARCH` (objective: mean pipeline bad-3 on every GT pixel); the best
+    settings, their rows and every tried ``(settings, mean)``."""
+    best = dict(start)
+    cache: dict[str, tuple[dict, float]] = {}
+
+    def objective(settings: dict) -> tuple[dict, float]:
+        key = json.dumps(settings, sort_keys=True)
+        if key not in cache:
+            rows = score(pool, volume_list, settings, wta=False)
+            cache[key] = (rows, mean(rows, "pipeline_all"))
+            log(f"    {key}: {cache[key][1]:.2f}")
+        return cache[key]
+
+    best_rows, best_value = objective(best)
+    for _ in range(2):
+        for name, values in SEARCH.items():
+            for value in values:
+                trial = {**best, name: value}
+                rows, value_mean = objective(trial)
+                if value_mean < best_value - 1e-9:
+                    best, best_rows, best_value = trial, rows, value_mean
+    tried = [(json.loads(k), v) for k, (_, v) in cache.items()]
+    return best, best_rows, tried
+
+
+def table(title: str, pool: Pool, results: dict) -> str:
+    """One Markdown table: per pair and per candidate WTA / pipeline on every GT pixel (non-occluded in
+    brackets), AD 9x9 and SGBM; mean and worst rows; ratios to AD and SGBM on the mean."""
+    labels = list(results)
+    heads = ["pair", "AD 9x9", "SGBM"] + [f"{label} WTA" for label in labels] + [f"{label} pipeline" for label in labels]
+    lines = [f"**{title}**", "", "bad-3 % on every GT pixel (non-occluded in brackets).", "",
+             "| " + " | ".join(heads) + " |", "|---" * len(heads) + "|"]
+
+    def cell(all_value: float, noc_value: float) -> str:
+        return f"{all_value:.2f} ({noc_value:.2f})"
+
+    for pair in pool.pairs:
+        name, base = pair["name"], pair["baselines"]
+        cells = [cell(base["ad_9x9_all"], base["ad_9x9_noc"]), cell(base["sgbm_all"], base["sgbm_noc"])]
+        cells += [cell(results[l][name]["wta_all"], results[l][name]["wta_noc"]) for l in labels]
+        cells += [cell(results[l][name]["pipeline_all"], results[l][name]["pipeline_noc"]) for l in labels]
+        lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    base_rows = {p["name"]: p["baselines"] for p in pool.pairs}
+    for label_row, reduce in (("mean", np.mean), ("worst", np.max)):
+        cells = [cell(float(reduce([b[f"{k}_all"] for b in base_rows.values()])),
+                      float(reduce([b[f"{k}_noc"] for b in base_rows.values()]))) for k in ("ad_9x9", "sgbm")]
+        for source in ("wta", "pipeline"):
+            cells += [cell(float(reduce([r[f"{source}_all"] for r in results[l].values()])),
+                           float(reduce([r[f"{source}_noc"] for r in results[l].values()]))) for l in labels]
+        lines.append(f"| **{label_row}** | " + " | ".join(cells) + " |")
+    ad, sgbm = (float(np.mean([b[k] for b in base_rows.values()])) for k in ("ad_9x9_all", "sgbm_all"))
+    lines += ["", "| candidate | WTA / AD 9x9 (mean) | pipeline / SGBM (mean) | pipeline below SGBM |", "|---|---|---|---|"]
+    for label in labels:
+        below = sum(results[label][n]["pipeline_all"] < base_rows[n]["sgbm_all"] for n in base_rows)
+        lines.append(f"| {label} | {mean(results[label], 'wta_all') / ad:.2f} | "
+                     f"{mean(results[label], 'pipeline_all') / sgbm:.2f} | {below}/{len(base_rows)} |")
+    return "\n".join(lines) + "\n"
+
+
+def machine() -> str:
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    try:
+        commit = subprocess.run(["git", "-C", str(REPO), "rev-parse", "--short", "HEAD"], capture_output=True,
+                                text=True, check=False).stdout.strip()
+    except OSError:
+        commit = "?"
+    return f"{datetime.now():%Y-%m-%d}, {cpu}, {os.cpu_count()} cores, torch {torch.__version__}, commit {commit}"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--pool", choices=("indoor", "driving"), required=True)
+    parser.add_argument("--candidate", action="append", default=[], metavar="LABEL=WEIGHTS", required=True)
+    parser.add_argument("--settings", action="append", default=[], metavar="LABEL=JSON",
+                        help="pipeline settings for a candidate instead of its own (e.g. '{\"penalty_scale\": 0.5}')")
+    parser.add_argument("--against", default=None, metavar="LABEL", help="apply the rule against this candidate")
+    parser.add_argument("--tune", action="append", default=[], metavar="LABEL", help="search LABEL's pipeline settings")
+    parser.add_argument("--data-root", default=os.environ.get("SSDM_DATA_ROOT"))
+    parser.add_argument("--out", type=Path, default=Path("runs/pool"))
+    args = parser.parse_args()
+    if not args.data_root or not Path(args.data_root).is_dir():
+        sys.exit("pool_select.py: set SSDM_DATA_ROOT (or --data-root) to the folder of real data")
+    candidates = {}
+    for item in args.candidate:
+        label, sep, spec = item.partition("=")
+        if not sep or not label or not spec:
+            parser.error(f"--candidate takes LABEL=WEIGHTS, got {item!r}")
+        candidates[label] = spec
+    given = {}
+    for item in args.settings:
+        label, _, text = item.partition("=")
+        if label not in candidates:
+            parser.error(f"--settings names {label!r}, not a candidate ({', '.join(candidates)})")
+        given[label] = json.loads(text)
+    for label in [args.against, *args.tune]:
+        if label is not None and label not in candidates:
+            parser.error(f"{label!r} is not a candidate ({', '.join(candidates)})")
+    import zoo
+
+    print(f"pool {args.pool}: {machine()}", flush=True)
+    pool = Pool(args.pool, args.data_root)
+    results, settings_used, tuned = {}, {}, {}
+    for label, spec in candidates.items():
+        metric, shipped = load_candidate(spec)
+        presets = sorted({p["preset"] for p in pool.pairs})
+        own = given.get(label)
+        if own is None and shipped is not None and len(presets) == 1:
+            own = zoo.pipeline_settings(shipped, presets[0])
+        settings_used[label] = own or {}
+        print(f"{label} ({spec}), pipeline settings {settings_used[label] or 'of the preset'}:", flush=True)
+        volume_list = volumes(metric, pool)
+        results[label] = score(pool, volume_list, settings_used[label])
+        for name, row in results[label].items():
+            print(f"  {name}: " + ", ".join(f"{k} {v:.2f}" for k, v in row.items()), flush=True)
+        if label in args.tune:
+            preset_rows = score(pool, volume_list, {})
+            best, best_rows, tried = tune(pool, volume_list, {}, print)
+            for name in best_rows:
+                best_rows[name].update({k: v for k, v in preset_rows[name].items() if k.startswith("wta_")})
+            keep, why = verdict(best_rows, preset_rows, columns=("pipeline_all",))
+            tuned[label] = {"best": best, "kept": keep, "why": why, "tried": tried}
+            results[f"{label} (preset)"] = preset_rows
+            results[f"{label} (tuned)"] = best_rows
+            print(f"{label}: tuned settings {best}: {'kept' if keep else 'not kept'} ({why})", flush=True)
+        del volume_list
+    text = table(f"validation pool {args.pool}: {machine()}", pool, results)
+    if pool.left_out:
+        text += "\nLeft out (GT does not fit its images): " + ", ".join(name for name, _ in pool.left_out) + "\n"
+    if args.against is not None:
+        text += f"\nThe rule (docs/selection.md) against {args.against}:\n\n"
+        for label in results:
+            if label != args.against:
+                keep, why = verdict(results[label], results[args.against])
+                text += f"- {label}: {'replaces it' if keep else 'does not replace it'} ({why})\n"
+    for label, found in tuned.items():
+        text += (f"\nTuned pipeline settings of {label}: {json.dumps(found['best'])}, "
+                 f"{'kept' if found['kept'] else 'not kept'} against the preset's ({found['why']}).\n")
+    out = args.out / datetime.now().strftime("%Y%m%d-%H%M%S")
+    out.mkdir(parents=True, exist_ok=False)
+    record = {"pool": args.pool, "machine": machine(), "candidates": candidates, "settings": settings_used,
+              "baselines": {p["name"]: p["baselines"] for p in pool.pairs}, "results": results, "tuned": tuned,
+              "left_out": pool.left_out}
+    (out / "pool.json").write_text(json.dumps(record, indent=2))
+    (out / "pool.md").write_text(text)
+    print(text)
+    print("written to", out)
+
+
+if __name__ == "__main__":
+    main()
