@@ -342,6 +342,8 @@ def main(args: Sequence[str] | None = None) -> SSDMCLI | None:
     except Exception as err:
         user_error = _user_error(err)
         init_error = class_init_error(err) if user_error is None else None
+        if user_error is None and init_error is None:
+            init_error = _trainer_error(err)
         if (user_error is None and init_error is None) or os.environ.get("SSDM_DEBUG"):
             raise
         if init_error is not None:  # an injected class refused one of its arguments
@@ -351,6 +353,22 @@ def main(args: Sequence[str] | None = None) -> SSDMCLI | None:
         where = "model.strategy: " if isinstance(user_error, StrategyArgumentError) else ""
         print(f"ssdm: error: {where}{_one_line(user_error)}", file=sys.stderr)
         raise SystemExit(1) from None
+
+
+def _trainer_error(error: BaseException) -> str | None:
+    """A Trainer setting that Lightning refuses (``--trainer.devices 0``, ``--trainer.max_steps -5``, a GPU
+    asked for where there is none, ``val_check_interval`` beyond an epoch) as one line, or None."""
+    from lightning.fabric.utilities.exceptions import MisconfigurationException
+
+    for link in error_chain(error):
+        message = _one_line(link)
+        if isinstance(link, MisconfigurationException):
+            if "No supported gpu backend" in message or "GPUAccelerator can not run" in message:
+                message += " (no CUDA GPU is visible here: --trainer.accelerator cpu, or auto)"
+            return f"--trainer: {message}"
+        if isinstance(link, ValueError) and "`val_check_interval`" in message:
+            return f"--trainer.val_check_interval: {message.strip()}"
+    return None
 
 
 def _user_error(error: BaseException | None) -> BaseException | None:

@@ -66,6 +66,26 @@ def test_errors_exit_1_or_2_with_one_line(ssdm, tmp_path, args, code, needle):
     assert not (tmp_path / "runs").exists()  # refused before a run folder was made
 
 
+@pytest.mark.parametrize(
+    "args, needle",
+    [
+        (["--trainer.accelerator", "gpu"], "--trainer: No supported gpu backend found! (no CUDA GPU is visible here"),
+        (["--trainer.devices", "0"], "--trainer: `Trainer(devices='0')` value is not a valid input"),
+        (["--trainer.max_steps", "-5"], "--trainer: `max_steps` must be a non-negative integer or -1"),
+        (["--trainer.val_check_interval", "50"], "--trainer.val_check_interval: `val_check_interval` (50) must be less"),
+    ],
+    ids=["gpu-without-gpu", "devices-0", "max-steps-negative", "val-check-beyond-an-epoch"],
+)
+def test_a_trainer_setting_lightning_refuses_is_one_line(ssdm, tmp_path, args, needle):
+    """Each was a Lightning traceback (MisconfigurationException, or ValueError at the fit's start)."""
+    if "gpu" in args and __import__("torch").cuda.is_available():
+        pytest.skip("this machine has a GPU")
+    done = _run(ssdm, ["fit", *QUICK, "--trainer.max_steps", "3", "--trainer.logger", "false", *args], tmp_path)
+    lines = done.stderr.strip().splitlines()
+    assert done.returncode == 1 and lines[-1].startswith("ssdm: error: ") and needle in lines[-1], done.stderr[-2000:]
+    assert "Traceback" not in done.stderr
+
+
 def test_a_pair_too_large_for_memory_exits_1_with_one_line_and_bands_then_fit(ssdm, tmp_path, monkeypatch):
     monkeypatch.setenv("SSDM_MEMORY_LIMIT", "2M")  # the volumes' share of memory, as on a small machine
     args = ["predict", "--model", "ad", *QUICK, "--data.height", "400", "--trainer.logger", "false",
