@@ -346,6 +346,13 @@ def image_header(path: PathLike) -> ImageHeader:
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"missing file: {path}")
+    try:
+        return _image_header(path)
+    except PermissionError as error:
+        raise UnreadableFileError(f"{path}: cannot be read ({error.strerror or 'permission denied'}): check its permissions") from None
+
+
+def _image_header(path: Path) -> ImageHeader:
     with open(path, "rb") as f:
         magic = f.read(8)
     if magic == _PNG_SIGNATURE:
@@ -387,6 +394,8 @@ def read_image(path: PathLike) -> np.ndarray:
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"missing file: {path}")
+    if not os.access(path, os.R_OK):  # OpenCV would say only that it cannot decode it
+        raise UnreadableFileError(f"{path}: cannot be read (permission denied): check its permissions")
     if path.suffix.lower() == ".pfm":
         data, valid = read_pfm(path)
         data[~valid] = np.nan  # an image has no "unknown" pixels: kept, for to_gray to refuse with their place

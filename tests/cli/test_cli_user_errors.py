@@ -262,6 +262,31 @@ def test_bad_input_is_one_line(make, code, needles, before_run, tmp_path, monkey
         assert not runs, f"a run folder was made before the error: {runs}"
 
 
+@pytest.mark.parametrize("command", ["fit", "predict"])
+def test_an_image_without_read_permission_is_one_line(command, tmp_path, monkeypatch, capsys, fake_module):
+    """``chmod 000`` (emulated: the tests may run as root, whom permissions do not stop) was a traceback."""
+    import builtins
+
+    from datamodules import formats
+
+    monkeypatch.chdir(tmp_path)
+    root = _folder(tmp_path / "pairs", fake_module)
+    locked = root / "scene_b" / "im1.png"
+
+    def guarded(file, *args, **kwargs):
+        if Path(file) == locked:
+            raise PermissionError(13, "Permission denied", str(file))
+        return builtins.open(file, *args, **kwargs)
+
+    monkeypatch.setattr(formats, "open", guarded, raising=False)
+    extra = ["--output_dir", str(tmp_path / "out"), "--model", "ad"] if command == "predict" else []
+    with pytest.raises(SystemExit) as exit_info:
+        main([command, *FOLDER, "--data.root", str(root), *extra])
+    err = capsys.readouterr().err.strip()
+    assert exit_info.value.code == 1 and err.startswith("ssdm: error: ") and len(err.splitlines()) == 1, err
+    assert "scene_b/im1.png: cannot be read (Permission denied)" in err
+
+
 def test_debug_shows_the_traceback(tmp_path, monkeypatch, fake_module):
     monkeypatch.chdir(tmp_path)
     monkeypatch.setenv("SSDM_DEBUG", "1")
