@@ -173,6 +173,13 @@ class StereoFolderDataModule(FileStereoDataModule):
         return "\n".join(lines)
 
     def _glob(self, root: Path, pattern: str) -> list[str]:
+        if Path(pattern).is_absolute():  # pathlib's glob takes relative patterns only
+            parts = Path(pattern).parts
+            literal = next((k for k, part in enumerate(parts) if _WILDCARD.search(part)), len(parts) - 1)
+            raise DataError(
+                f"{self.dataset}: the pattern {pattern!r} is absolute; patterns are relative to root {str(root)!r} "
+                f"(e.g. --data.root {Path(*parts[:literal])} --data.left '{Path(*parts[literal:]).as_posix()}')"
+            )
         return sorted(p.relative_to(root).as_posix() for p in root.glob(pattern) if p.is_file())
 
     def discover(self, part: str) -> list[LazyStereoPair]:

@@ -135,6 +135,14 @@ def _check_memory_of_pairs(cli: Any, options: PredictOptions) -> None:
                          options.band_for(height), margin)
 
 
+def _input_folders(datamodule: Any) -> list[str]:
+    """The folders that hold the predict pairs' files (read from the file list, nothing decoded)."""
+    if not hasattr(datamodule, "pairs"):
+        return []
+    datamodule.setup("predict")  # reads the file list and headers only; pairs decode lazily
+    return sorted({str(Path(file).parent) for pair in datamodule.pairs("predict") for file in getattr(pair, "files", ())})
+
+
 def install_predict_writer(cli: Any) -> DisparityWriter:
     """Check the predict run and add its writer to the trainer; raises ConfigurationError before any work."""
     config = cli.config_init["predict"]
@@ -155,8 +163,10 @@ def install_predict_writer(cli: Any) -> DisparityWriter:
             method=config.get("output_method") or "ssdm",
             calibration=calibration_from(config),
             point_cloud=bool(config.get("point_cloud", True)),
-            # known before any work, so that an output folder inside the dataset is one line, not a traceback
-            forbidden_roots=[str(datamodule.root)] if getattr(datamodule, "root", None) is not None else None,
+            # known before any work, so that an output folder inside the dataset is one line, not a traceback;
+            # the input files' own folders too (a pattern may reach outside the root: --data.left '../x/*.png')
+            forbidden_roots=([str(datamodule.root)] if getattr(datamodule, "root", None) is not None else [])
+            + _input_folders(datamodule),
         )
         if writer.layout != "default" and hasattr(datamodule, "pairs"):
             datamodule.setup("predict")  # reads the file list only; pairs decode lazily
@@ -166,7 +176,10 @@ def install_predict_writer(cli: Any) -> DisparityWriter:
     if writer.skip_existing and hasattr(datamodule, "pairs"):
         datamodule.setup("predict")  # reads the file list only; pairs decode lazily
         names = [pair.name for pair in datamodule.pairs("predict")]
-        finished = writer.finished_pairs(names)
+        try:  # a name that cannot be a path under output_dir (a file named '..\\x_left.png')
+            finished = writer.finished_pairs(names)
+        except ValueError as err:
+            raise ConfigurationError(str(err)) from None
         left = datamodule.leave_out("predict", finished)
         if finished:
             print(f"[ssdm] {len(finished)} of {len(names)} pairs have every output in "

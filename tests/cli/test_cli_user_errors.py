@@ -131,6 +131,32 @@ def _predict_with_calibration(name: str, text: str | None):
 OAKD = {"fx": 451.0, "baseline_meters": 0.075, "cx0": 299.0, "cx1": 299.0, "cy": 240.0}
 
 
+PREDICT_FOLDER = ["predict", "--model", "ad", "--data", "stereo_folder", "--data.max_disparity", "8",
+                  "--trainer.accelerator", "cpu", "--trainer.logger", "false"]
+
+
+def _output_among_inputs_outside_the_root(tmp: Path, fake_module) -> list[str]:
+    # the guard looked at the root only: a pattern reaching out of it wrote predictions among the images
+    _folder(tmp / "victim", fake_module)
+    (tmp / "decoy").mkdir()
+    return [*PREDICT_FOLDER, "--data.root", str(tmp / "decoy"), "--data.left", "../victim/*/im0.png",
+            "--data.right", "../victim/*/im1.png", "--output_dir", str(tmp / "victim" / "scene_a")]
+
+
+def _absolute_pattern(tmp: Path, fake_module) -> list[str]:
+    root = _folder(tmp / "pairs", fake_module)
+    return ["fit", *FOLDER, "--data.root", str(root), "--data.left", f"{root}/*/im0.png"]
+
+
+def _dotdot_name_with_skip_existing(tmp: Path, fake_module) -> list[str]:
+    root = _folder(tmp / "pairs", fake_module)
+    for view in ("im0", "im1"):
+        (root / "scene_b" / f"{view}.png").rename(root / f"..\\b_{view}.png")
+        (root / "scene_a" / f"{view}.png").rename(root / f"a_{view}.png")
+    return [*PREDICT_FOLDER, "--data.root", str(root), "--data.left", "*_im0.png", "--data.right", "*_im1.png",
+            "--output_dir", str(tmp / "out"), "--skip_existing", "true"]
+
+
 def _gt_8_bit_png_read_as_16(root: Path) -> None:
     for png in root.glob("*/disp0.png"):  # the true disparities (2-7 px) as 8-bit values, read at 256 per px
         cv2.imwrite(str(png), np.round(cv2.imread(str(png), cv2.IMREAD_UNCHANGED) / 256.0).astype(np.uint8))
@@ -232,6 +258,9 @@ BAD_INPUTS = [
     ("calibration-region-of-3", _predict_with_calibration("c.json", json.dumps({**OAKD, "left_image_rect_normalized": [0, 0, 1]})), 1, ["c.json", "left_image_rect_normalized must be 4 numbers"], True),
     ("calibration-a-folder", _predict_with_calibration("calib", None), 1, ["calib", "is a folder"], True),
     ("focal-nan", args_case("predict", "--model", "ad", *SYN, "--focal", "nan", "--baseline", "0.1"), 2, ["--focal: expected float or null, got 'nan' (a finite number)"], True),
+    ("output-among-inputs-outside-the-root", _output_among_inputs_outside_the_root, 1, ["victim/scene_a is inside the dataset folder"], True),
+    ("absolute-pattern", _absolute_pattern, 1, ["is absolute", "patterns are relative to root", "--data.left '*/im0.png'"], True),
+    ("dotdot-backslash-name-skip-existing", _dotdot_name_with_skip_existing, 1, ["pair name 'stereo_folder/..", "must be a relative path without '..'"], True),
     ("predict-existing-output", _predict_existing, 1, ["001.pfm exists", "--overwrite"], True),
     ("predict-into-a-file", _predict_into_file, 1, ["out.txt", "is a file"], True),
     ("untrainable-model", args_case("fit", *SYN, "--model", "ad"), 1, ["no parameters to train"], True),
