@@ -202,15 +202,19 @@ def score(metric, datamodule, bench, asw: bool = False, pool: tuple[int, ...] = 
             bad = (np.abs(disparity - gt) > 3.0) & mask
             return 100.0 * float((bad if where is None else bad & where).sum() / mask.sum())
 
+        def error_all(disparity: np.ndarray) -> float:  # every GT pixel, occluded ones included
+            return 100.0 * float(((np.abs(disparity - gt) > 3.0) & pair.valid).sum() / pair.valid.sum())
+
         with torch.inference_mode():
             volume = metric.cost_volume(left, right, d)
             wta = wta_disparity(volume)[0].numpy()
-            row = {"wta": error(wta), "wta_edges": error(wta, band)}
+            row = {"wta": error(wta), "wta_edges": error(wta, band), "wta_all": error_all(wta)}
             for column, variant in variants.items():
                 wta_variant = wta_disparity(variant.cost_volume(left, right, d))[0].numpy()
                 row[column], row[f"{column}_edges"] = error(wta_variant), error(wta_variant, band)
             config = load_pipeline_config(pipeline_preset(pair.name), similarity="cosine01")
-            row["pipeline"] = error(run_pipeline(volume, None, left, right, config, workspace)[0].numpy())
+            pipeline_map = run_pipeline(volume, None, left, right, config, workspace)[0].numpy()
+            row["pipeline"], row["pipeline_all"] = error(pipeline_map), error_all(pipeline_map)
             if asw:
                 aggregated = wta_disparity(adaptive_support(volume, left, right, *support))[0].numpy()
                 row["wta_asw"], row["wta_asw_edges"] = error(aggregated), error(aggregated, band)
@@ -232,13 +236,15 @@ def score(metric, datamodule, bench, asw: bool = False, pool: tuple[int, ...] = 
                 base_volume = base.cost_volume(left, right, d)
                 base_wta = wta_disparity(base_volume)[0].numpy()
                 row[f"{name}_9x9"], row[f"{name}_9x9_edges"] = error(base_wta), error(base_wta, band)
+                row[f"{name}_9x9_all"] = error_all(base_wta)
                 if asw:
                     base_wta = wta_disparity(adaptive_support(base_volume, left, right, *support))[0].numpy()
                     row[f"{name}_9x9_asw"], row[f"{name}_9x9_asw_edges"] = error(base_wta), error(base_wta, band)
                 if shift:
                     base_wta = wta_disparity(shiftable_windows(base_volume, shift))[0].numpy()
                     row[f"{name}_9x9_shift"] = error(base_wta)
-        row["sgbm"] = error(bench.sgbm(pair.left, pair.right, d))
+        sgbm_map = bench.sgbm(pair.left, pair.right, d)
+        row["sgbm"], row["sgbm_all"] = error(sgbm_map), error_all(sgbm_map)
         rows[pair.name] = row
         print(f"  {pair.name}: " + ", ".join(f"{k} {v:.2f}" for k, v in row.items()), flush=True)
     workspace.clear()
@@ -251,6 +257,10 @@ def table(result: dict) -> str:
              "of the WTA: within 5 px of a GT edge", "of AD 9x9: within 5 px of a GT edge"]
     ratios = [("wta", "ad_9x9", "WTA / AD")]
     rows = result["pairs"]
+    if all("wta_all" in r for r in rows.values()):  # every GT pixel, occluded ones included (the pools' second score)
+        columns += ["wta_all", "pipeline_all", "ad_9x9_all", "sgbm_all"]
+        heads += ["trained WTA, every GT pixel", "trained + pipeline, every GT pixel", "AD 9x9, every GT pixel",
+                  "OpenCV SGBM, every GT pixel"]
     if all("wta_asw" in r for r in rows.values()):  # disjoint.py --asw
         columns += ["wta_asw", "ad_9x9_asw", "census_9x9_asw", "pipeline_asw", "wta_asw_edges"]
         heads += ["trained WTA after ASW", "AD 9x9 after ASW", "Census 9x9 after ASW", "trained + ASW + pipeline",
