@@ -23,6 +23,7 @@ __all__ = [
     "band_to_dense",
     "check_max_disparity",
     "band_dot_into",
+    "band_block",
     "pair_similarity",
     "band_dtype",
     "BAND_METRICS",
@@ -86,7 +87,7 @@ def band_similarity(
     pos: torch.Tensor,
     max_disparity: int,
     metric: str = "dot",
-    block: int = 64,
+    block: int | None = None,
     *,
     scale: float = 1.0,
     offset: float = 0.0,
@@ -98,7 +99,8 @@ def band_similarity(
         pos: positive descriptors ``(B, F, W)`` (right image).
         max_disparity: D, with ``0 <= D < W``.
         metric: ``"dot"`` (dot product), ``"l1"`` (minus L1 distance) or ``"l2"`` (minus L2 distance).
-        block: tile of pixels per matrix product (``"dot"`` only).
+        block: tile of pixels per matrix product (``"dot"`` only); None: 64 with autograd, else
+            :func:`band_block`.
         scale, offset: ``"dot"`` only: return ``scale * dot + offset`` (fused; e.g. ``(cos + 1) / 2``).
 
     Returns:
@@ -118,7 +120,7 @@ def band_similarity(
     check_max_disparity(max_disparity, width)
     if metric == "dot":
         if torch.is_grad_enabled() and (ref.requires_grad or pos.requires_grad):
-            band = _band_dot(ref * scale if scale != 1.0 else ref, pos, max_disparity, block)
+            band = _band_dot(ref * scale if scale != 1.0 else ref, pos, max_disparity, block or 64)
             band = band + offset if offset else band
             return band.float() if band.dtype in REDUCED_DTYPES else band
         out = ref.new_empty(batch, width, max_disparity + 1, dtype=band_dtype(ref.dtype))
@@ -164,31 +166,45 @@ def _band_dot(ref: torch.Tensor, pos: torch.Tensor, max_disparity: int, block: i
     return band.masked_fill(invalid, float("-inf"))
 
 
+# rows of lines per batched product (CPU): the product buffer, rows x block x (block + D) floats, stays near
+# the cache; on CUDA every line goes in one product (fewer launches)
+_ROWS_PER_PRODUCT = 16
+
+
+def band_block(max_disparity: int) -> int:
+    """Reference pixels per tile of :func:`band_dot_into` for a range ``D``: the products cost ``(block + D) /
+    (D + 1)`` times the band's FLOPs, and a small block multiplies slower. Measured on a KITTI pair (AMD EPYC,
+    AVX2, float32, 96 maps, 2026-12-24): 48 at D 228 (1.2x the band's FLOPs), 32 at D 96 (1.3x)."""
+    return 32 if max_disparity <= 128 else 48
+
+
 def band_dot_into(
     ref: torch.Tensor,
     pos: torch.Tensor,
     max_disparity: int,
     out: torch.Tensor,
-    block: int = 64,
+    block: int | None = None,
     scale: float = 1.0,
     offset: float = 0.0,
 ) -> torch.Tensor:
     """Dot-product band ``scale * (ref . pos) + offset`` written into ``out``, without autograd (inference).
 
-    The line is cut into tiles of ``block`` pixels. Reference tile ``t`` meets positive tiles ``t - j``,
-    ``j = 0..J`` with ``J = ceil(D / block)``, in ``J + 1`` batched ``block x block`` products written side
-    by side into one buffer row per reference pixel; with each positive tile stored reversed, entry
-    ``[k, d]`` of the band lies at column ``d - k + block - 1`` of row ``k``, so the band is a strided view
-    of the buffer with positive strides, read once. Unlike :func:`_band_dot`, nothing of size
-    ``W * (block + D) * F`` is copied, and one line's buffer (``W * (J + 1) * block`` floats) stays in
-    cache. The products cost ``(J + 1) * block / (D + 1)`` times the band's FLOPs.
+    The lines are cut into tiles of ``block`` reference pixels. Tile ``t`` (pixels ``x0 .. x0 + block - 1``)
+    meets the ``block + D`` positive pixels it can match, ``x0 - D .. x0 + block - 1``, in one matrix product,
+    batched over lines. The positive lines are stored reversed (one copy of ``pos``, zero-padded), so that
+    entry ``[k, d]`` of the band lies at column ``block - 1 - k + d`` of the product's row ``k``: the band is
+    a strided view of the product with positive strides, read once into ``out`` (with the offset added, and
+    ``-inf`` where ``x < d``, in the same pass). The products cost ``(block + D) / (D + 1)`` times the band's
+    FLOPs, at the rate of a ``block x F x (block + D)`` matrix product; besides ``out``, only a group of
+    lines (16 on CPU) is held at a time: its reversed copy of ``pos`` and one product buffer.
 
     Args:
         ref, pos: ``(B, F, W)`` descriptors (a channels-last ``(B, W, F)`` tensor transposed is cheapest).
         max_disparity: D, ``0 <= D < W`` (not checked here: see :func:`band_similarity`).
         out: ``(B, W, D+1)``, written and returned.
-        block: tile size.
-        scale: multiplies ``ref`` first; a power of two keeps the result bitwise equal to scaling after.
+        block: tile size; None: :func:`band_block`.
+        scale: multiplies the products (in the matrix product: a power of two gives the same bits as
+            scaling after).
         offset: added to every finite entry.
 
     Returns:
@@ -198,39 +214,52 @@ def band_dot_into(
         raise ValueError(f"out must be {(ref.shape[0], ref.shape[2], max_disparity + 1)}, got {tuple(out.shape)}")
     batch, feats, width = ref.shape
     n_disp = max_disparity + 1
+    block = band_block(max_disparity) if block is None else block
     n_tiles = -(-width // block)
-    padded = n_tiles * block
-    back = -(-max_disparity // block)  # J: how many tiles back a reference tile reaches
-    cols = (back + 1) * block
-    full = width // block
+    front = n_tiles * block - width  # the reversed lines are padded in front to whole tiles
+    win = block + max_disparity
+    rows = batch if ref.device.type == "cuda" else min(batch, _ROWS_PER_PRODUCT)
     with torch.no_grad(), torch.autocast(ref.device.type, enabled=False):
         if ref.dtype in REDUCED_DTYPES or pos.dtype in REDUCED_DTYPES:
             # reduced-precision descriptors (autocast's convolutions) are compared in float32: one rounding
             # of each descriptor, none of the products or sums
             ref, pos = ref.to(out.dtype), pos.to(out.dtype)
-        ref_w = ref.transpose(1, 2)
-        if scale != 1.0:
-            ref_w = ref_w * scale
-        ref_t = F.pad(ref_w, (0, 0, 0, padded - width)).reshape(batch, n_tiles, block, feats)
-        # J zero tiles in front (pos_{i-d} with i < d), each tile reversed so the band has positive strides
-        pos_t = F.pad(pos.transpose(1, 2), (0, 0, back * block, padded - width))
-        pos_t = pos_t.reshape(batch, n_tiles + back, block, feats).flip(2).transpose(2, 3)  # (B, T+J, F, block)
-        buf = out.new_empty(n_tiles, block, cols)
-        # [t, k, d] = buf[t, k, d - k + block - 1]
-        diag = buf.as_strided((n_tiles, block, n_disp), (block * cols, cols - 1, 1), buf.storage_offset() + block - 1)
-        def write(dest: torch.Tensor, source: torch.Tensor) -> None:
-            torch.add(source, offset, out=dest) if offset else dest.copy_(source)
-
-        for b in range(batch):
-            for j in range(back + 1):
-                torch.bmm(ref_t[b], pos_t[b, back - j : back - j + n_tiles], out=buf[:, :, j * block : (j + 1) * block])
-            if full:
-                write(out[b, : full * block].view(full, block, n_disp), diag[:full])
-            if full < n_tiles:
-                write(out[b, full * block :], diag[full, : width - full * block])
-        rows = min(max_disparity, width)
-        tri = torch.arange(rows, device=ref.device)[:, None] < torch.arange(n_disp, device=ref.device)[None, :]
-        out[:, :rows].masked_fill_(tri, float("-inf"))
+        ref_w = ref.transpose(1, 2)  # (B, W, F)
+        pos_w = pos.transpose(1, 2)
+        # rev[r, front + j] = pos[r0 + r, W - 1 - j]; zeros stand for the pixels x < 0 (D of them, at the end)
+        # and x >= W (front): rev[:, u * block : u * block + win] are the pixels tile T - 1 - u can match.
+        # One group of lines at a time, so that it is reused from group to group (and stays below glibc's
+        # mmap threshold: no fresh pages per call)
+        rev = ref_w.new_zeros(rows, front + width + max_disparity, feats, dtype=out.dtype)
+        buf = out.new_empty(rows, block, win)
+        # [r, k, d] = buf[r, k, block - 1 - k + d]
+        band = buf.as_strided((rows, block, n_disp), (block * win, win - 1, 1), buf.storage_offset() + block - 1)
+        # added to the first tiles instead of the offset: -inf where x < d
+        edge = min(max_disparity, width)
+        x = torch.arange(edge, device=ref.device)[:, None]
+        d = torch.arange(n_disp, device=ref.device)[None, :]
+        left_edge = torch.full((edge, n_disp), float(offset), dtype=out.dtype, device=ref.device)
+        left_edge.masked_fill_(x < d, float("-inf"))
+        for r0 in range(0, batch, rows):
+            r1 = min(batch, r0 + rows)
+            n = r1 - r0
+            rev[:n, front : front + width].copy_(pos_w[r0:r1].flip(1))
+            for t in range(n_tiles):
+                x0, u = t * block, n_tiles - 1 - t
+                size = min(block, width - x0)
+                product, source = buf[:n, :size], band[:n, :size]
+                positive = rev[:n, u * block : u * block + win].transpose(1, 2)  # (n, F, win)
+                torch.baddbmm(product, ref_w[r0:r1, x0 : x0 + size], positive, beta=0, alpha=scale, out=product)
+                dest = out[r0:r1, x0 : x0 + size]
+                if x0 < edge:
+                    lim = min(size, edge - x0)
+                    torch.add(source[:, :lim], left_edge[x0 : x0 + lim], out=dest[:, :lim])
+                    if lim < size:
+                        torch.add(source[:, lim:], offset, out=dest[:, lim:])
+                elif offset:
+                    torch.add(source, offset, out=dest)
+                else:
+                    dest.copy_(source)
     return out
 
 
