@@ -14,6 +14,7 @@ import zoo
 from .geometry import CalibrationError, StereoCalibration, read_calibration
 from .inference import PredictOptions, band_margin, check_image_size, check_memory, naming_pair
 from .module import ConfigurationError
+from .progress import PairsPerSecond
 from .writers import FORMATS, LAYOUTS, DisparityWriter
 
 __all__ = ["expand_pretrained", "add_predict_arguments", "install_predict_writer"]
@@ -72,6 +73,9 @@ def add_predict_arguments(parser: Any) -> None:
                         help="predict: rows per band for images whose similarity volume does not fit in memory "
                              "(null: whole images; WTA maps are unchanged, a pipeline's may differ near the "
                              "bands' borders)")
+    parser.add_argument("--precision", type=str, default=defaults.precision,
+                        help="predict: the towers' precision: 32 (float32), bf16 (bf16 autocast) or auto (bf16 "
+                             "where the CPU or GPU computes it natively, else float32, said in one line)")
     parser.add_argument("--calibration", type=Optional[str], default=None,
                         help="predict: also write depth and point clouds, from a Middlebury calib.txt, a KITTI "
                              "calibration (P2, P3) or an OAK-D-style JSON")
@@ -151,7 +155,8 @@ def install_predict_writer(cli: Any) -> DisparityWriter:
     try:
         options = PredictOptions(dense=bool(config.get("dense", True)),
                                  confidence_threshold=float(config.get("confidence_threshold", 0.85)),
-                                 band_rows=config.get("band_rows"))
+                                 band_rows=config.get("band_rows"),
+                                 precision=str(config.get("precision", "32")))
         output_dir = config.get("output_dir") or str(Path(cli.trainer.log_dir) / "predictions")
         writer = DisparityWriter(
             output_dir,
@@ -196,5 +201,6 @@ def install_predict_writer(cli: Any) -> DisparityWriter:
     if writer.save_cost_volume:
         model.hparams.keep_cost_volume = True
     cli.trainer.callbacks.append(writer)
+    cli.trainer.callbacks.append(PairsPerSecond())  # after the writer: its time counts
     print(f"[ssdm] predictions go to {Path(output_dir).resolve()}")
     return writer
