@@ -165,9 +165,11 @@ def atomic_write(path: PathLike, write: Callable[[BinaryIO], object], fsync: boo
             if hasattr(os, "fchmod"):  # mkstemp's 0600: give the file the mode a plain open() would
                 os.fchmod(f.fileno(), 0o666 & ~_umask())
         os.replace(temp, path)
-    except BaseException:
+    except BaseException as error:
         with contextlib.suppress(FileNotFoundError):
             os.unlink(temp)
+        if isinstance(error, OSError) and error.filename is None:  # a failed write names no file: this one
+            error.filename = str(path)
         raise
     if not fsync:
         return path

@@ -33,6 +33,7 @@ __all__ = [
     "SSDMCheckpoint",
     "AtomicCheckpointIO",
     "CheckpointError",
+    "CheckpointSaveError",
     "atomic_save",
     "load_checkpoint",
     "check_saved_classes",
@@ -45,9 +46,32 @@ class CheckpointError(ValueError):
     """A checkpoint file that cannot be used: truncated, corrupt, not a checkpoint, or holding code."""
 
 
+class CheckpointSaveError(OSError):
+    """A checkpoint that could not be written (a full or read-only disk); the one before it is kept whole."""
+
+
 def atomic_save(obj: Any, path: str | os.PathLike) -> Path:
-    """``torch.save(obj)`` to ``path`` atomically and fsynced (:func:`datamodules.formats.atomic_write`)."""
-    return atomic_write(path, lambda f: torch.save(obj, f))
+    """``torch.save(obj)`` to ``path`` atomically and fsynced (:func:`datamodules.formats.atomic_write`).
+
+    Raises:
+        CheckpointSaveError: the write failed (torch's zip writer says only "file write failed"); ``path``
+            is as it was.
+    """
+    try:
+        return atomic_write(path, lambda f: torch.save(obj, f))
+    except (OSError, RuntimeError) as error:
+        # torch's zip writer turns the OSError of a full disk into a RuntimeError ("file write failed",
+        # "unexpected pos ...") raised while handling it
+        cause = error if isinstance(error, OSError) else error.__context__
+        if not isinstance(cause, OSError) and "write" not in str(error).lower():
+            raise
+        reason = (cause.strerror or str(cause.args[0] if cause.args else cause)) if isinstance(cause, OSError) \
+            else "file write failed"
+        kept = " (the one there is kept whole)" if Path(path).exists() else ""
+        raise CheckpointSaveError(
+            f"could not save checkpoint {str(path)!r}{kept}: {reason}: a full or read-only disk? free space and "
+            "resume with --ckpt_path last"
+        ) from None
 
 
 def load_checkpoint(path: str | os.PathLike, map_location: Any = "cpu") -> dict:

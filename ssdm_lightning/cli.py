@@ -26,7 +26,7 @@ from datamodules.lightning_compat import CLIInternals
 
 from . import interrupts
 from .callbacks import SimilarityMatrixLogger
-from .checkpoint import CheckpointError, SSDMCheckpoint, load_checkpoint
+from .checkpoint import CheckpointError, CheckpointSaveError, SSDMCheckpoint, load_checkpoint
 from .cli_predict import add_predict_arguments, expand_pretrained, install_predict_writer
 from .comparison import WTAComparison
 from .config_files import resolve_config_args
@@ -37,6 +37,7 @@ from .parser_errors import OneLineErrorParser, class_init_error, error_chain
 from .progress import LineProgress, LinesPerSecond, PrecisionCheck, RunInfo, is_terminal
 from .short_forms import ShortFormError, check_paths, expand_short_forms
 from .strategies import StrategyArgumentError, list_strategies
+from .writers import OutputWriteError
 
 __all__ = [
     "main",
@@ -272,6 +273,8 @@ USER_ERRORS = (
     StrategyArgumentError,
     NotEnoughMemoryError,
     MemoryLimitError,
+    OutputWriteError,
+    CheckpointSaveError,
 )
 
 

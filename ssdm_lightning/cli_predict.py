@@ -15,7 +15,7 @@ from .geometry import CalibrationError, StereoCalibration, read_calibration
 from .inference import PredictOptions, band_margin, check_image_size, check_memory, naming_pair
 from .module import ConfigurationError
 from .progress import PairsPerSecond
-from .writers import FORMATS, LAYOUTS, DisparityWriter
+from .writers import FORMATS, LAYOUTS, DisparityWriter, check_writable
 
 __all__ = ["expand_pretrained", "add_predict_arguments", "install_predict_writer"]
 
@@ -197,6 +197,7 @@ def install_predict_writer(cli: Any) -> DisparityWriter:
     except ValueError as err:
         raise ConfigurationError(str(err)) from None
     _check_memory_of_pairs(cli, options)
+    check_writable(output_dir, "output_dir")  # a read-only or full filesystem: before the first pair, not after
     model.predict_options = options
     if writer.save_cost_volume:
         model.hparams.keep_cost_volume = True

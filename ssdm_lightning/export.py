@@ -143,6 +143,7 @@ def main(argv: list[str]) -> Path:
     import argparse
 
     from .inference import load_weights
+    from .writers import OutputWriteError, check_writable
 
     parser = argparse.ArgumentParser(prog="ssdm export", description=__doc__.split("\n\n")[0])
     parser.error = lambda message: _fail(f"ssdm export: {message}", 2)  # one line, not argparse's usage block
@@ -164,9 +165,14 @@ def main(argv: list[str]) -> Path:
         _fail(err, 2)
     path = export_path(args.output or name, args.format, name)  # a folder gets <weights>.<suffix>
     try:
+        if not path.exists() or args.overwrite:  # (an existing file is refused below, in the flag's spelling)
+            check_writable(path.parent, "output folder")  # before the tracing, not after it
         export_metric(metric, path, args.format, (args.height, args.width), overwrite=args.overwrite)
     except FileExistsError:  # export_metric's own check, in the command's spelling of the flag
         _fail(f"{path} exists; pass --overwrite true to replace it", 1)
+    except OSError as err:  # a full disk during the write: atomic_write left any earlier file whole
+        _fail(err if isinstance(err, OutputWriteError) else f"{err.filename or path}: cannot be written "
+              f"({err.strerror or (err.args or [err])[0]}); nothing was written", 1)
     except ModuleNotFoundError as err:
         _fail(err, 1)
     except ValueError as err:

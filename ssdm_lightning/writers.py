@@ -34,7 +34,7 @@ from lightning.pytorch.callbacks import BasePredictionWriter
 
 from datamodules.formats import atomic_write, write_image, write_kitti_disparity, write_pfm
 
-__all__ = ["DisparityWriter", "FORMATS", "LAYOUTS", "colorize_disparity", "LayoutError"]
+__all__ = ["DisparityWriter", "FORMATS", "LAYOUTS", "colorize_disparity", "LayoutError", "OutputWriteError", "check_writable"]
 
 FORMATS = ("auto", "kitti_png", "pfm")
 LAYOUTS = ("default", "kitti2012", "kitti2015", "middlebury")
@@ -44,6 +44,29 @@ _MIDDEVAL3_SPLIT = re.compile(r"^(training|test)[QHF]$")
 
 class LayoutError(ValueError):
     """Pair names that cannot fill an output layout (the message names the pair)."""
+
+
+class OutputWriteError(OSError):
+    """An output that cannot be written (a read-only or full filesystem); the message names the file or folder."""
+
+
+def check_writable(folder: str | Path, what: str = "output folder") -> Path:
+    """Make ``folder`` and write (and fsync) 64 KiB into an unnamed temp file in it, before any work: a
+    read-only or full filesystem is one :class:`OutputWriteError` then, not a traceback after the first pair."""
+    import os
+    import tempfile
+
+    folder = Path(folder)
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=folder) as probe:
+            probe.write(bytes(1 << 16))
+            probe.flush()
+            os.fsync(probe.fileno())
+    except OSError as err:
+        raise OutputWriteError(f"{what} {folder} is not writable ({err.strerror or err}): a read-only or full "
+                               "filesystem? give another folder") from None
+    return folder
 
 
 def colorize_disparity(disparity: np.ndarray, valid: np.ndarray, max_value: float | None = None) -> np.ndarray:
@@ -274,41 +297,54 @@ class DisparityWriter(BasePredictionWriter):
         seconds = prediction.get("seconds")
         written: list[Path] = []
         for k, name in enumerate(names):
-            paths = self.paths_for(name, with_cost=cost is not None)
-            if mask is None:
-                paths.pop("mask")
-            if seconds is None:
-                paths.pop("time", None)
-            if not (self.overwrite or self.skip_existing):
-                for path in paths.values():
-                    if path.exists():
-                        raise FileExistsError(f"{path} exists; pass --overwrite true (in Python: DisparityWriter("
-                                              "overwrite=True)) to replace it, or --skip_existing true to keep it")
-            for path in paths.values():
-                path.parent.mkdir(parents=True, exist_ok=True)
-            d, v = disparity[k], valid[k]
-            if paths["disparity"].suffix == ".png":
-                write_kitti_disparity(paths["disparity"], np.where(v, d, 0.0), v)
-            else:
-                write_pfm(paths["disparity"], np.where(v, d, 0.0), v)
-            top = None
-            if max_disp is not None:  # an int, or one per pair
-                flat = torch.as_tensor(max_disp).flatten()
-                top = float(flat[k if flat.numel() > 1 else 0])
-            write_image(paths["color"], colorize_disparity(d, v, top))
-            if mask is not None:
-                write_image(paths["mask"], mask[k].astype(np.uint8) * 255)
-            if "time" in paths:
-                flat = torch.as_tensor(seconds, dtype=torch.float64).flatten()
-                text = f"{float(flat[k if flat.numel() > 1 else 0]):.4f}\n".encode()
-                atomic_write(paths["time"], lambda f: f.write(text), fsync=False)
-            if self.calibration is not None:
-                self._write_depth(paths, d, mask[k] if mask is not None else v, None if images is None else images[k])
-            if cost is not None:
-                volume = torch.as_tensor(cost[k]).detach().float().cpu().numpy()
-                atomic_write(paths["cost_volume"], lambda f: np.save(f, volume), fsync=False)
-            written.extend(paths.values())
+            try:
+                written.extend(self._write_pair(k, name, disparity, valid, mask, cost, max_disp, seconds, images))
+            except FileExistsError:
+                raise
+            except OSError as err:  # a full disk mid-run: every file written before is whole (atomic_write)
+                raise OutputWriteError(
+                    f"{err.filename or self.output_dir}: cannot be written ({err.strerror or (err.args or [err])[0]}); the outputs "
+                    "written before it are whole: free space and rerun with --skip_existing true"
+                ) from None
         return written
+
+    def _write_pair(self, k: int, name: str, disparity: np.ndarray, valid: np.ndarray, mask: np.ndarray | None,
+                    cost: Any, max_disp: Any, seconds: Any, images: Sequence[np.ndarray] | None) -> list[Path]:
+        """Every output of pair ``k`` of a batch (see :meth:`write`); the paths written."""
+        paths = self.paths_for(name, with_cost=cost is not None)
+        if mask is None:
+            paths.pop("mask")
+        if seconds is None:
+            paths.pop("time", None)
+        if not (self.overwrite or self.skip_existing):
+            for path in paths.values():
+                if path.exists():
+                    raise FileExistsError(f"{path} exists; pass --overwrite true (in Python: DisparityWriter("
+                                          "overwrite=True)) to replace it, or --skip_existing true to keep it")
+        for path in paths.values():
+            path.parent.mkdir(parents=True, exist_ok=True)
+        d, v = disparity[k], valid[k]
+        if paths["disparity"].suffix == ".png":
+            write_kitti_disparity(paths["disparity"], np.where(v, d, 0.0), v)
+        else:
+            write_pfm(paths["disparity"], np.where(v, d, 0.0), v)
+        top = None
+        if max_disp is not None:  # an int, or one per pair
+            flat = torch.as_tensor(max_disp).flatten()
+            top = float(flat[k if flat.numel() > 1 else 0])
+        write_image(paths["color"], colorize_disparity(d, v, top))
+        if mask is not None:
+            write_image(paths["mask"], mask[k].astype(np.uint8) * 255)
+        if "time" in paths:
+            flat = torch.as_tensor(seconds, dtype=torch.float64).flatten()
+            text = f"{float(flat[k if flat.numel() > 1 else 0]):.4f}\n".encode()
+            atomic_write(paths["time"], lambda f: f.write(text), fsync=False)
+        if self.calibration is not None:
+            self._write_depth(paths, d, mask[k] if mask is not None else v, None if images is None else images[k])
+        if cost is not None:
+            volume = torch.as_tensor(cost[k]).detach().float().cpu().numpy()
+            atomic_write(paths["cost_volume"], lambda f: np.save(f, volume), fsync=False)
+        return list(paths.values())
 
     def _write_depth(self, paths: dict[str, Path], d: np.ndarray, valid: np.ndarray, image: np.ndarray | None) -> None:
         from .geometry import depth_from_disparity, point_cloud, write_depth_png, write_ply

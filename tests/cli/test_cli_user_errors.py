@@ -316,6 +316,51 @@ def test_an_image_without_read_permission_is_one_line(command, tmp_path, monkeyp
     assert "scene_b/im1.png: cannot be read (Permission denied)" in err
 
 
+def _read_only(monkeypatch) -> None:
+    """A read-only filesystem, emulated (root writes anywhere): no temp file can be made."""
+    import tempfile
+
+    def refuse(*args, **kwargs):
+        raise OSError(30, "Read-only file system")
+
+    monkeypatch.setattr(tempfile, "TemporaryFile", refuse)
+
+
+def test_predict_and_export_into_a_read_only_folder_are_one_line_before_any_work(tmp_path, monkeypatch, capsys):
+    """Both were a traceback after the first pair (or the tracing)."""
+    monkeypatch.chdir(tmp_path)
+    _read_only(monkeypatch)
+    for argv in (["predict", "--model", "ad", *SYN, "--trainer.logger", "false", "--output_dir", "out"],
+                 ["export", "--weights", "mccnn_fst_kitti", "--format", "torchscript", "--output", "out/m.pt"]):
+        with pytest.raises(SystemExit) as exit_info:
+            main(argv)
+        err = capsys.readouterr().err.strip()
+        assert exit_info.value.code == 1 and err.startswith("ssdm: error: ") and len(err.splitlines()) == 1, err
+        assert "out is not writable (Read-only file system)" in err
+    assert not list((tmp_path / "out").rglob("*.*"))
+
+
+def test_a_full_disk_mid_predict_names_the_file_and_keeps_what_is_whole(tmp_path, monkeypatch, capsys):
+    from datamodules import formats
+
+    monkeypatch.chdir(tmp_path)
+    replace = os.replace
+
+    def full(source, target):
+        if str(target).endswith("001.pfm"):  # the second pair's map: the disk is full from here on
+            raise OSError(28, "No space left on device")
+        return replace(source, target)
+
+    monkeypatch.setattr(formats.os, "replace", full)
+    with pytest.raises(SystemExit) as exit_info:
+        main(["predict", "--model", "ad", *SYN, "--data.num_pairs", "3", "--trainer.logger", "false", "--output_dir", "out"])
+    err = capsys.readouterr().err.strip()
+    assert exit_info.value.code == 1 and err.startswith("ssdm: error: ") and len(err.splitlines()) == 1, err
+    assert "synthetic/001.pfm: cannot be written (No space left on device)" in err and "--skip_existing true" in err
+    assert (tmp_path / "out" / "synthetic" / "000.pfm").is_file()  # the first pair's outputs, whole
+    assert not list((tmp_path / "out").rglob("*.tmp"))
+
+
 def test_debug_shows_the_traceback(tmp_path, monkeypatch, fake_module):
     monkeypatch.chdir(tmp_path)
     monkeypatch.setenv("SSDM_DEBUG", "1")

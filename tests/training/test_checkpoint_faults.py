@@ -245,6 +245,28 @@ def test_fit_resume_and_labels(tmp_path, monkeypatch, capsys):
     assert labels[0].startswith("mccnn_fst at resume") and not any("untrained" in k for k in labels)
 
 
+def test_a_checkpoint_save_on_a_full_disk_is_one_line(tmp_path, monkeypatch, capsys):
+    """torch's zip writer turns the full disk's OSError into "unexpected pos ..." (a traceback before)."""
+    monkeypatch.chdir(tmp_path)
+    save = torch.save
+
+    def full(obj, f, *args, **kwargs):
+        if not isinstance(f, (str, os.PathLike)) and "global_step" in obj:
+            try:
+                raise OSError(28, "No space left on device")
+            except OSError:
+                raise RuntimeError("[enforce fail at inline_container.cc:672] . unexpected pos 609664 vs 609552")
+        return save(obj, f, *args, **kwargs)
+
+    monkeypatch.setattr(torch, "save", full)
+    with pytest.raises(SystemExit) as exit_info:
+        main(["fit", *SYN, "--trainer.max_steps", "2", "--trainer.logger", "false"])
+    err = capsys.readouterr().err.strip()
+    assert exit_info.value.code == 1 and err.startswith("ssdm: error: ") and len(err.splitlines()) == 1, err
+    assert "could not save checkpoint" in err and "last.ckpt" in err and "No space left on device" in err
+    assert not list(tmp_path.rglob(f"*{TEMP_SUFFIX}"))
+
+
 def test_starting_point_labels():
     class HP(dict):
         __getattr__ = dict.__getitem__
