@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import logging
-from collections.abc import Collection
+import queue
+import threading
+from collections.abc import Collection, Iterable, Iterator
 
 import lightning as L
 from torch.utils.data import DataLoader
@@ -13,7 +15,7 @@ from .lines import LineTripletDataset, PairDataset, check_blocks
 from .pairs import DataError, StereoPair, check_max_disparity
 from .sampling import LineBatchSampler
 
-__all__ = ["StereoDataModule", "summarize_pairs"]
+__all__ = ["StereoDataModule", "summarize_pairs", "prefetched", "PrefetchingLoader"]
 
 log = logging.getLogger(__name__)
 
@@ -29,6 +31,58 @@ def summarize_pairs(pairs: list, shown: int = 8) -> str:
         listed = ", ".join(leaves[:shown]) + (f", ... ({len(leaves) - shown} more)" if len(leaves) > shown else "")
         parts.append(f"{group or '.'} x{len(leaves)} ({listed})")
     return f"{len(pairs)} pair(s): " + "; ".join(parts)
+
+
+def prefetched(items: Iterable, depth: int = 1) -> Iterator:
+    """``items`` in order, the next ``depth`` of them loaded in a thread while the current one is used.
+
+    Decoding images and normalising them release the GIL, as do torch's kernels, so the next pair of a folder
+    loads while the current one computes. An error raised while loading an item is raised here, at that
+    item's turn; stopping early (``break``, an exception in the loop) lets the thread go.
+    """
+    ready: queue.Queue = queue.Queue()
+    slots = threading.Semaphore(depth)
+    stop = threading.Event()
+    end = object()
+
+    def load() -> None:
+        source = iter(items)
+        while True:
+            while not slots.acquire(timeout=0.1):  # at most `depth` items loaded and not yet used
+                if stop.is_set():
+                    return
+            if stop.is_set():
+                return
+            try:
+                ready.put((next(source), None))
+            except StopIteration:
+                ready.put((end, None))
+                return
+            except BaseException as err:  # noqa: BLE001 - handed to the consumer, raised at its turn
+                ready.put((end, err))
+                return
+
+    thread = threading.Thread(target=load, name="ssdm-prefetch", daemon=True)
+    thread.start()
+    try:
+        while True:
+            item, err = ready.get()
+            if err is not None:
+                raise err
+            if item is end:
+                return
+            slots.release()
+            yield item
+    finally:
+        stop.set()
+
+
+class PrefetchingLoader(DataLoader):
+    """A DataLoader that, without worker processes, loads the next batch in a thread (:func:`prefetched`)."""
+
+    def __iter__(self) -> Iterator:
+        batches = super().__iter__()
+        return batches if self.num_workers > 0 else prefetched(batches)
 
 
 def _positive_int(name: str, value: object) -> None:
@@ -171,4 +225,6 @@ class StereoDataModule(L.LightningDataModule):
         return self._pair_loader("test")
 
     def predict_dataloader(self) -> DataLoader:
-        return self._pair_loader("predict")
+        # the next pair loads while the current one computes (ssdm predict over a folder)
+        return PrefetchingLoader(PairDataset(self.pairs("predict")), batch_size=1, collate_fn=_first,
+                                 num_workers=self.num_workers)

@@ -21,7 +21,7 @@ from pathlib import Path
 import torch
 
 __all__ = ["cpu_model", "cpu_flags", "cpu_has_native_bf16", "cpu_description", "matmul_rate", "bf16_warning",
-           "retain_freed_memory", "freed_memory_retained", "BF16_FLAGS"]
+           "retain_freed_memory", "freed_memory_retained", "BF16_FLAGS", "PRECISIONS", "tower_precision"]
 
 # CPU flags (Linux /proc/cpuinfo names) of native bf16 arithmetic
 BF16_FLAGS = ("amx_bf16", "avx512_bf16")
@@ -98,6 +98,51 @@ def bf16_warning(precision: str | int | None, accelerator: str) -> str | None:
         f"[ssdm] warning: --trainer.precision {precision} on a CPU without native bf16 ({cpu_model()}: none of "
         f"{', '.join(BF16_FLAGS)} in its flags) runs many times slower than float32; use --trainer.precision 32"
     )
+
+
+# inference precisions of the towers (``disparity(precision=...)``, ``ssdm predict --precision``)
+PRECISIONS = ("32", "bf16", "auto")
+
+
+def tower_precision(
+    precision: str, device: torch.device | str = "cpu", flags: set[str] | None = None
+) -> tuple[torch.dtype | None, str | None]:
+    """The autocast dtype of a metric's towers at inference, and the line to print about the choice.
+
+    ``"32"``: float32 (None). ``"bf16"``: bf16 autocast, as asked, with a warning line on a CPU without
+    native bf16 (about 40x slower than float32 on an AVX2 EPYC). ``"auto"``: bf16 where it pays, on a CPU whose flags name one of
+    :data:`BF16_FLAGS` or a CUDA device that supports bf16, else float32 with one line saying why. The
+    similarities themselves are always computed in float32 from the descriptors (:mod:`zoo.similarity`).
+
+    Args:
+        precision: one of :data:`PRECISIONS`.
+        device: where the towers run.
+        flags: the CPU's flags (tests); None reads ``/proc/cpuinfo``.
+
+    Returns:
+        ``(dtype, line)``: ``torch.bfloat16`` or None (float32), and a line to print or None.
+    """
+    if precision not in PRECISIONS:
+        raise ValueError(f"unknown precision {precision!r}; valid: {', '.join(PRECISIONS)}")
+    device = torch.device(device)
+    if precision == "32":
+        return None, None
+    if device.type == "cuda":
+        native = torch.cuda.is_bf16_supported()
+        if precision == "bf16" or native:
+            return torch.bfloat16, None
+        return None, f"[ssdm] precision auto: float32 ({torch.cuda.get_device_name(device)} has no bf16 support)"
+    if device.type != "cpu":
+        return (torch.bfloat16, None) if precision == "bf16" else (None, None)
+    native = cpu_has_native_bf16(cpu_flags() if flags is None else flags)
+    if precision == "bf16":
+        slow = (f"[ssdm] warning: precision bf16 on a CPU without native bf16 ({cpu_model()}: none of "
+                f"{', '.join(BF16_FLAGS)} in its flags) runs many times slower than float32; use precision 32 or auto")
+        return torch.bfloat16, slow if native is False else None
+    if native:
+        return torch.bfloat16, None
+    why = "its flags cannot be read" if native is None else f"none of {', '.join(BF16_FLAGS)} in its flags"
+    return None, f"[ssdm] precision auto: float32, the CPU ({cpu_model()}) has no native bf16 ({why})"
 
 
 # glibc's mallopt parameters (malloc.h)

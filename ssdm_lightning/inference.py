@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import functools
 import os
 import re
 import time
@@ -95,12 +96,16 @@ class PredictOptions:
             are the whole image's; the fills and a pipeline's SGM reach further than any margin, so theirs
             can differ near the bands' borders (a few pixels in 10,000 on Motorcycle, a few in 100 on a
             textureless wall, nearly all of them pixels the mask rejects).
+        precision: the towers' precision (:func:`~ssdm_lightning.hardware.tower_precision`): ``"32"``
+            (float32), ``"bf16"`` (bf16 autocast) or ``"auto"`` (bf16 where the CPU or GPU computes it
+            natively, else float32, said in one line). The similarities are float32 from the descriptors.
     """
 
     dense: bool = True
     confidence_threshold: float = 0.85
     lr_threshold: float = 1.1
     band_rows: int | None = None
+    precision: str = "32"
 
     def __post_init__(self) -> None:
         if not 0 < self.confidence_threshold <= 1:
@@ -111,6 +116,10 @@ class PredictOptions:
             isinstance(self.band_rows, bool) or not isinstance(self.band_rows, int) or self.band_rows < 1
         ):
             raise ValueError(f"band_rows must be an int >= 1 (or null: the whole image), got {self.band_rows!r}")
+        from .hardware import PRECISIONS
+
+        if self.precision not in PRECISIONS:
+            raise ValueError(f"precision must be one of {', '.join(PRECISIONS)}, got {self.precision!r}")
 
     def band_for(self, height: int) -> int | None:
         """The rows per band for an image of ``height`` rows; None: the whole image at once."""
@@ -537,8 +546,9 @@ def _predict_bands(
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
     """:func:`predict_pair`'s work: whole images (``band`` None) or bands of ``band`` rows."""
     batch, _, height, width = left.shape
+    towers = _tower_precision(options.precision, left.device)
     if band is None:
-        with torch.no_grad():
+        with torch.no_grad(), towers():
             volume = metric.cost_volume(left, right, max_disparity)
         disp, mask = predict_volume(volume, left, right, config, options, kind, workspace)
     else:
@@ -549,7 +559,7 @@ def _predict_bands(
             left.new_empty((batch, height, width, max_disparity + 1)).permute(0, 3, 1, 2) if keep_volume else None
         )
         for r0, r1, lo, hi in band_windows(height, band, margin):
-            with torch.no_grad():
+            with torch.no_grad(), towers():
                 part = metric.cost_volume(left[:, :, lo:hi], right[:, :, lo:hi], max_disparity)
             d, m = predict_volume(part, left[:, :, lo:hi], right[:, :, lo:hi], config, options, kind, workspace)
             disp[:, r0:r1], mask[:, r0:r1] = d[:, r0 - lo : r1 - lo], m[:, r0 - lo : r1 - lo]
@@ -557,6 +567,24 @@ def _predict_bands(
                 volume[:, :, r0:r1] = part[:, :, r0 - lo : r1 - lo]
             del part
     return disp, mask, volume
+
+
+@functools.lru_cache(maxsize=None)
+def _say_once(line: str) -> None:
+    print(line, flush=True)
+
+
+def _tower_precision(precision: str, device: torch.device):
+    """A context factory: bf16 autocast around the metric's volume where ``precision`` picks it
+    (:func:`~ssdm_lightning.hardware.tower_precision`; its line printed once per process), else nothing."""
+    from .hardware import tower_precision
+
+    dtype, line = tower_precision(precision, device)
+    if line is not None:
+        _say_once(line)
+    if dtype is None:
+        return contextlib.nullcontext
+    return lambda: torch.autocast(device.type, dtype=dtype)
 
 
 # -- one call from Python -------------------------------------------------------------------------------
@@ -646,6 +674,7 @@ def disparity(
     return_mask: bool = False,
     return_cost_volume: bool = False,
     band_rows: int | None = None,
+    precision: str = "32",
 ) -> np.ndarray | tuple[np.ndarray, ...]:
     """Disparity map of one rectified pair, in one call (the numbers of ``ssdm predict``).
 
@@ -667,6 +696,8 @@ def disparity(
         band_rows: None: the whole image at once; N: bands of N rows, for images whose similarity volume
             does not fit in memory (:class:`PredictOptions`; a :class:`NotEnoughMemoryError` names a size
             that fits).
+        precision: the towers' precision, ``"32"``, ``"bf16"`` or ``"auto"`` (bf16 autocast where the
+            hardware computes it natively, else float32: :class:`PredictOptions`).
 
     Returns:
         ``(H, W)`` float32 disparity, or a tuple ``(disparity, mask[, cost_volume])`` / ``(disparity,
@@ -701,7 +732,8 @@ def disparity(
     kind = similarity_kind(metric)
     # shipped weights carry the settings chosen for them on the validation pool (zoo.pipeline_settings)
     config = None if pipeline is None else load_pipeline_config(pipeline, weights=str(weights), similarity=kind)
-    options = PredictOptions(dense=dense, confidence_threshold=confidence_threshold, band_rows=band_rows)
+    options = PredictOptions(dense=dense, confidence_threshold=confidence_threshold, band_rows=band_rows,
+                             precision=precision)
     sample = pair_to_sample(StereoPair("pair", left_gray, right_gray, int(max_disparity)))
     device = torch.device(device if device is not None else ("cuda" if torch.cuda.is_available() else "cpu"))
     metric = metric.to(device)

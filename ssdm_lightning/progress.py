@@ -24,7 +24,8 @@ def say(message: str) -> None:
     print(message, flush=True)
 
 
-__all__ = ["RunInfo", "LinesPerSecond", "PrecisionCheck", "LineProgress", "is_terminal", "format_duration"]
+__all__ = ["RunInfo", "LinesPerSecond", "PairsPerSecond", "PrecisionCheck", "LineProgress", "is_terminal",
+           "format_duration"]
 
 
 def is_terminal(*streams: IO | None) -> bool:
@@ -94,6 +95,28 @@ class LinesPerSecond(L.Callback):
         lines = batch_lines(batch)
         pl_module.log("lines_per_s", lines / max(seconds, 1e-9), prog_bar=True, on_step=True, on_epoch=False,
                       batch_size=lines)
+
+
+class PairsPerSecond(L.Callback):
+    """At the end of ``ssdm predict``: how many pairs, in how long, and pairs per second (wall time from the
+    start of the loop to its end: loading, computing and writing)."""
+
+    def __init__(self) -> None:
+        self._start: float | None = None
+        self.pairs = 0
+
+    def on_predict_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
+        self._start, self.pairs = time.perf_counter(), 0
+
+    def on_predict_batch_end(self, trainer, pl_module, outputs, batch, batch_idx, dataloader_idx=0) -> None:
+        disparity = outputs.get("disparity") if isinstance(outputs, dict) else None
+        self.pairs += int(disparity.shape[0]) if disparity is not None and disparity.dim() == 3 else 1
+
+    def on_predict_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
+        if self._start is None or not self.pairs:
+            return
+        seconds = time.perf_counter() - self._start
+        say(f"[ssdm] predicted {self.pairs} pair(s) in {seconds:.1f} s: {self.pairs / max(seconds, 1e-9):.2f} pairs/s")
 
 
 class LineProgress(L.Callback):
