@@ -4,7 +4,7 @@
         --candidate today=pretrained:mccnn_fst_mb --candidate fe0a880=old_mb.pt@mccnn_fst:middlebury \\
         --against today
 
-A candidate is ``LABEL=WEIGHTS``: ``pretrained:NAME`` (the shipped weights, with their own pipeline settings,
+A candidate is ``LABEL=WEIGHTS``: ``ad`` or ``census`` (9x9), ``pretrained:NAME`` (the shipped weights, with their own pipeline settings,
 ``zoo.pipeline_settings``), an ``ssdm fit`` checkpoint, or a state dict ``FILE.pt@MODEL:PRESET`` (``zoo.get_model``'s
 name and preset: weights from an older commit). Per pool pair: bad-3 % of the WTA map and of the map after the
 pipeline (the pool's preset: ``middlebury`` indoors, ``kitti2012`` / ``kitti2015`` on KITTI) on the non-occluded GT
@@ -40,14 +40,15 @@ SEEDS_WITHIN = 1.0  # points: means closer than this need 3 seeds (rule 2)
 
 # The coordinate search of --tune (docs/selection.md, rule 3), written before its runs: each setting in turn takes
 # each of its values with the others at the best found so far; two rounds. The SGM penalties move together (their
-# ratio is MC-CNN's), as a factor of the preset's.
+# ratio is MC-CNN's), as a factor of the preset's. Adaptive support weights were in the first list and are left out:
+# on the indoor pool they cost about 30 times the rest of the pipeline (6 minutes for 11 pairs on 2 cores), for 0.34
+# points on today's mccnn_fst_mb; they stay the user's choice (`middlebury_asw`).
 SEARCH: dict[str, tuple] = {
     "penalty_scale": (0.25, 0.5, 1.0, 2.0),
     "sgm": (True, False),
     "tau_so": (0.02, 0.08, 0.3),
     "alpha1": (1.0, 1.5, 2.5),
     "lr_check": (False, True),
-    "asw": (False, True),
 }
 
 
@@ -64,6 +65,8 @@ def load_candidate(spec: str):
     if spec.startswith("pretrained:"):
         name = spec.split(":", 1)[1]
         return zoo.pretrained(name).eval(), name
+    if spec in zoo.list_models() and not zoo.get_model(spec).trainable:  # ad, census: no weights
+        return zoo.get_model(spec, preset="kitti").eval(), None
     if "@" in spec:
         path, _, arch = spec.rpartition("@")
         model, _, preset = arch.partition(":")
@@ -104,14 +107,14 @@ def bad3(disparity: np.ndarray, gt: np.ndarray, mask: np.ndarray) -> float:
 class Pool:
     """The pool's pairs, loaded once, with their GT masks, normalised images and baselines."""
 
-    def __init__(self, pool: str, root: str) -> None:
+    def __init__(self, pool: str, root: str, max_disparity: int | None = None) -> None:
         from datamodules import PoolDataModule
         from datamodules.pairs import normalize_image
 
         import zoo
 
         self.name = pool
-        module = PoolDataModule(pool=pool, root=root)
+        module = PoolDataModule(pool=pool, root=root, max_disparity=max_disparity)
         self.pairs = []
         ad = zoo.get_model("ad", preset="kitti")
         for lazy in module.pairs("test"):
@@ -146,6 +149,22 @@ def pipeline_config(preset: str, settings: dict):
     return config
 
 
+def stored_settings(settings: dict, presets: list[str]) -> dict[str, dict]:
+    """What ``zoo.PIPELINE_SETTINGS`` stores for tuned ``settings``: per preset, plain PipelineConfig fields
+    (``penalty_scale`` becomes that preset's pi1 and pi2)."""
+    from ssdm_lightning.pipeline import PipelineConfig
+
+    out = {}
+    for preset in presets:
+        fields = dict(settings)
+        scale = fields.pop("penalty_scale", 1.0)
+        if scale != 1.0:
+            base = PipelineConfig.preset(preset)
+            fields.update(pi1=round(base.pi1 * scale, 4), pi2=round(base.pi2 * scale, 4))
+        out[preset] = fields
+    return out
+
+
 def volumes(metric, pool: Pool) -> list[torch.Tensor]:
     with torch.inference_mode():
         return [metric.cost_volume(p["left"], p["right"], p["d"]) for p in pool.pairs]
@@ -176,6 +195,10 @@ def mean(rows: dict, column: str) -> float:
     return float(np.mean([r[column] for r in rows.values()]))
 
 
+def ratio(a: float, b: float) -> float:
+    return a / b if b > 0 else float("nan")  # a perfect baseline (a fake pair) has no ratio
+
+
 def verdict(candidate: dict, shipped: dict, columns=("wta_all", "pipeline_all")) -> tuple[bool, str]:
     """The rule of docs/selection.md: better on every column's mean, no pair worse by more than TOLERANCE."""
     reasons, close = [], []
@@ -200,10 +223,20 @@ def verdict(candidate: dict, shipped: dict, columns=("wta_all", "pipeline_all"))
 def tune(pool: Pool, volume_list: list[torch.Tensor], start: dict, log) -> tuple[dict, dict, list]:
     """The coordinate search of :data:`SEARCH` (objective: mean pipeline bad-3 on every GT pixel); the best
     settings, their rows and every tried ``(settings, mean)``."""
-    best = dict(start)
+    from ssdm_lightning.pipeline import PipelineConfig
+
+    presets = [PipelineConfig.preset(p) for p in sorted({pair["preset"] for pair in pool.pairs})]
+
+    def canonical(settings: dict) -> dict:
+        """Without the settings every preset of the pool already has (the same run under another name)."""
+        return {k: v for k, v in settings.items()
+                if not (v == 1.0 if k == "penalty_scale" else all(getattr(c, k) == v for c in presets))}
+
+    best = canonical(start)
     cache: dict[str, tuple[dict, float]] = {}
 
     def objective(settings: dict) -> tuple[dict, float]:
+        settings = canonical(settings)
         key = json.dumps(settings, sort_keys=True)
         if key not in cache:
             rows = score(pool, volume_list, settings, wta=False)
@@ -215,7 +248,7 @@ def tune(pool: Pool, volume_list: list[torch.Tensor], start: dict, log) -> tuple
     for _ in range(2):
         for name, values in SEARCH.items():
             for value in values:
-                trial = {**best, name: value}
+                trial = canonical({**best, name: value})
                 rows, value_mean = objective(trial)
                 if value_mean < best_value - 1e-9:
                     best, best_rows, best_value = trial, rows, value_mean
@@ -252,8 +285,8 @@ def table(title: str, pool: Pool, results: dict) -> str:
     lines += ["", "| candidate | WTA / AD 9x9 (mean) | pipeline / SGBM (mean) | pipeline below SGBM |", "|---|---|---|---|"]
     for label in labels:
         below = sum(results[label][n]["pipeline_all"] < base_rows[n]["sgbm_all"] for n in base_rows)
-        lines.append(f"| {label} | {mean(results[label], 'wta_all') / ad:.2f} | "
-                     f"{mean(results[label], 'pipeline_all') / sgbm:.2f} | {below}/{len(base_rows)} |")
+        lines.append(f"| {label} | {ratio(mean(results[label], 'wta_all'), ad):.2f} | "
+                     f"{ratio(mean(results[label], 'pipeline_all'), sgbm):.2f} | {below}/{len(base_rows)} |")
     return "\n".join(lines) + "\n"
 
 
@@ -284,6 +317,7 @@ def main() -> None:
     parser.add_argument("--tune", action="append", default=[], metavar="LABEL", help="search LABEL's pipeline settings")
     parser.add_argument("--data-root", default=os.environ.get("SSDM_DATA_ROOT"))
     parser.add_argument("--out", type=Path, default=Path("runs/pool"))
+    parser.add_argument("--max-disparity", type=int, default=None, help="one range for every pair (default: each own)")
     args = parser.parse_args()
     if not args.data_root or not Path(args.data_root).is_dir():
         sys.exit("pool_select.py: set SSDM_DATA_ROOT (or --data-root) to the folder of real data")
@@ -305,7 +339,7 @@ def main() -> None:
     import zoo
 
     print(f"pool {args.pool}: {machine()}", flush=True)
-    pool = Pool(args.pool, args.data_root)
+    pool = Pool(args.pool, args.data_root, args.max_disparity)
     results, settings_used, tuned = {}, {}, {}
     for label, spec in candidates.items():
         metric, shipped = load_candidate(spec)
@@ -339,9 +373,11 @@ def main() -> None:
             if label != args.against:
                 keep, why = verdict(results[label], results[args.against])
                 text += f"- {label}: {'replaces it' if keep else 'does not replace it'} ({why})\n"
+    presets = sorted({p["preset"] for p in pool.pairs})
     for label, found in tuned.items():
         text += (f"\nTuned pipeline settings of {label}: {json.dumps(found['best'])}, "
-                 f"{'kept' if found['kept'] else 'not kept'} against the preset's ({found['why']}).\n")
+                 f"{'kept' if found['kept'] else 'not kept'} against the preset's ({found['why']}); "
+                 f"as zoo.PIPELINE_SETTINGS stores them: {json.dumps(stored_settings(found['best'], presets))}.\n")
     out = args.out / datetime.now().strftime("%Y%m%d-%H%M%S")
     out.mkdir(parents=True, exist_ok=False)
     record = {"pool": args.pool, "machine": machine(), "candidates": candidates, "settings": settings_used,
