@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import logging
 import os
+import re
 import sys
 import warnings
 from pathlib import Path
@@ -26,7 +27,7 @@ from datamodules.lightning_compat import CLIInternals
 
 from . import interrupts
 from .callbacks import SimilarityMatrixLogger
-from .checkpoint import CheckpointError, CheckpointSaveError, SSDMCheckpoint, load_checkpoint
+from .checkpoint import TEMP_SUFFIX, CheckpointError, CheckpointSaveError, SSDMCheckpoint, load_checkpoint
 from .cli_predict import add_predict_arguments, expand_pretrained, install_predict_writer
 from .comparison import WTAComparison
 from .config_files import resolve_config_args
@@ -79,6 +80,27 @@ def _architecture(model) -> dict:
     return {"net": net, "preset": preset}
 
 
+# what a resumed fit continues besides the architecture: another value is another experiment
+RESUME_KEYS = ("lr", "strategy", "lr_drop_at", "lr_drop_factor", "pretrained")
+
+
+def _comparable(key: str, value):
+    """A training setting in one form for both sides: a strategy as its full ``class_path`` / ``init_args``."""
+    if key != "strategy":
+        return value
+    from .strategies import build_strategy, strategy_config
+
+    try:
+        return strategy_config(build_strategy(_plain(value)))
+    except (ValueError, TypeError):
+        return value
+
+
+def _training_settings(model) -> dict:
+    """The command's values of :data:`RESUME_KEYS` (those it holds)."""
+    return {key: _comparable(key, _plain(model.get(key))) for key in RESUME_KEYS if key in model}
+
+
 NAMES_HELP = (
     "Short forms: --model NAME ({models}); --strategy NAME ({strategies}) is the learning method, not "
     "Lightning's distributed --trainer.strategy; --data NAME ({data}). A value ending in .yaml is a config file."
@@ -101,20 +123,55 @@ def find_last_checkpoint(runs_root: str | Path) -> Path:
     return max(candidates, key=lambda p: p.stat().st_mtime)
 
 
-def _newest_first(runs_root: Path) -> list[Path]:
-    """The checkpoints of the runs under ``runs_root``, the run with the newest checkpoint first; in a run
-    ``last.ckpt`` first, then the periodic ones, newest first (temp files of unfinished writes are skipped)."""
+_VERSION = re.compile(r"^version_(\d+)$")
+_STEP = re.compile(r"step(\d+)")
+
+
+def _number(pattern: re.Pattern, name: str) -> int:
+    match = pattern.search(name)
+    return int(match.group(1)) if match else -1
+
+
+def _newest_first(runs_root: Path, any_logger: bool = False) -> list[Path]:
+    """The checkpoints of the runs under ``runs_root``, the newest run first; in a run ``last.ckpt`` first,
+    then the periodic ones, the highest step first (temp files of unfinished writes are skipped).
+
+    The newest run is the highest ``version_N`` (the logger numbers runs as they start), not the newest file
+    time: ``cp -r`` of a run folder gives every copy a new time. ``any_logger`` (a run without a logger of its
+    own: ``--trainer.logger false``) also looks one level down (``runs/ssdm/version_N``, the default logger's
+    runs) and at ``<runs_root>/checkpoints``, where a run without a logger saves.
+    """
+    runs_root = Path(runs_root)
+    folders = list(runs_root.glob("version_*"))
+    if any_logger:
+        folders += list(runs_root.glob("*/version_*")) + [runs_root]
     runs = []
-    for run in Path(runs_root).glob("version_*"):
+    for run in folders:
         files = [p for p in (run / "checkpoints").glob("*.ckpt") if not p.name.startswith(".")]
         if files:
-            files.sort(key=lambda p: (p.name == "last.ckpt", p.stat().st_mtime, p.name), reverse=True)
-            runs.append((max(p.stat().st_mtime for p in files), files))
+            files.sort(key=lambda p: (p.name == "last.ckpt", _number(_STEP, p.name), p.stat().st_mtime), reverse=True)
+            runs.append(((_number(_VERSION, run.name), max(p.stat().st_mtime for p in files)), files))
     runs.sort(key=lambda item: item[0], reverse=True)
     return [path for _, files in runs for path in files]
 
 
-def find_loadable_checkpoint(runs_root: str | Path) -> tuple[Path, dict, list[tuple[Path, str]]]:
+def remove_stale_temp_files(folder: Path, older_than: float = 600.0) -> list[Path]:
+    """Remove the temp files (``.<name>.*.tmp``) that killed saves left in ``folder``, those untouched for
+    ``older_than`` seconds (a save in progress in another run is never that old); the paths removed."""
+    import time
+
+    removed = []
+    for temp in Path(folder).glob(f".*{TEMP_SUFFIX}"):
+        try:
+            if time.time() - temp.stat().st_mtime > older_than:
+                temp.unlink()
+                removed.append(temp)
+        except OSError:  # gone meanwhile, or not ours to remove
+            continue
+    return removed
+
+
+def find_loadable_checkpoint(runs_root: str | Path, any_logger: bool = False) -> tuple[Path, dict, list[tuple[Path, str]]]:
     """The newest checkpoint under ``runs_root`` that loads: ``(path, its dict, [(skipped path, why)])``.
 
     A kill can leave the newest run without a readable ``last.ckpt`` (an interrupted copy, a full disk);
@@ -124,7 +181,7 @@ def find_loadable_checkpoint(runs_root: str | Path) -> tuple[Path, dict, list[tu
         LastCheckpointNotFoundError: naming the folder, when none loads.
     """
     skipped: list[tuple[Path, str]] = []
-    for path in _newest_first(Path(runs_root)):
+    for path in _newest_first(Path(runs_root), any_logger):
         try:
             return path, load_checkpoint(path), skipped
         except (CheckpointError, OSError) as error:
@@ -185,25 +242,36 @@ class SSDMCLI(CLIInternals, LightningCLI):
         config = self.config[self.config.subcommand]
         ckpt_path = config.get("ckpt_path")
         if ckpt_path == "last":
-            path, saved, skipped = find_loadable_checkpoint(self._runs_root(config))
+            trainer = config.get("trainer") or {}
+            logger = trainer.get("logger") if hasattr(trainer, "get") else None
+            path, saved, skipped = find_loadable_checkpoint(self._runs_root(config), any_logger=logger in (False, None))
             config["ckpt_path"] = ckpt_path = str(path)
+            run = path.parent.parent.name if path.parent.name == "checkpoints" else path.parent.name
+            which = f"{ckpt_path} (run {run}, step {saved.get('global_step', '?')})"
             if skipped:
-                print(f"[ssdm] --ckpt_path last: {skipped[0][0]} does not load; using {ckpt_path}, the newest "
+                print(f"[ssdm] --ckpt_path last: {skipped[0][0]} does not load; using {which}, the newest "
                       f"checkpoint that does ({len(skipped)} skipped)")
             else:
-                print(f"[ssdm] --ckpt_path last: {ckpt_path}")
+                print(f"[ssdm] --ckpt_path last: {which}")
             hp = saved.get("hyper_parameters", {})
             ours = _architecture(config["model"])
             other = [k for k in ARCHITECTURE_KEYS if k in hp and ours[k] != hp[k]]
+            if self.config.subcommand == "fit":  # a resume continues that run: its training settings too
+                ours.update(_training_settings(config["model"]))
+                other += [k for k in RESUME_KEYS if k in hp and k in ours and _comparable(k, hp[k]) != ours[k]]
             if other:
                 # "last" means the newest run; when that is another experiment, resuming it under this
                 # run's arguments would be a surprise: the user names it
                 raise ConfigurationError(
                     f"--ckpt_path last: the newest checkpoint {ckpt_path} is "
-                    + ", ".join(f"{k}={hp[k]!r}" for k in other) + ", this run has "
+                    + ", ".join(f"{k}={_comparable(k, hp[k])!r}" for k in other) + ", this run has "
                     + ", ".join(f"{k}={ours[k]!r}" for k in other)
                     + "; pass its path to --ckpt_path to use it anyway"
                 )
+            if self.config.subcommand == "fit":
+                removed = remove_stale_temp_files(path.parent)
+                if removed:
+                    print(f"[ssdm] removed {len(removed)} temp file(s) of interrupted saves from {path.parent}")
             return
         if not ckpt_path or not Path(ckpt_path).is_file():
             return

@@ -267,6 +267,33 @@ def test_a_checkpoint_save_on_a_full_disk_is_one_line(tmp_path, monkeypatch, cap
     assert not list(tmp_path.rglob(f"*{TEMP_SUFFIX}"))
 
 
+def test_ckpt_path_last_is_the_newest_run_by_version_says_its_step_and_refuses_another_experiment(tmp_path, monkeypatch, capsys):
+    """After ``cp -r`` every file time is the copy's: the run is chosen by its version, and the line names the
+    run and step. A run with another ``--model.lr`` is refused, naming it; stale temp files of killed saves
+    go when the run resumes; ``--trainer.logger false`` finds the default logger's runs."""
+    monkeypatch.chdir(tmp_path)
+    main(["fit", *SYN, "--trainer.max_steps", "2", "--checkpoint.every_n_train_steps", "1"])
+    main(["fit", *SYN, "--trainer.max_steps", "1"])
+    runs = tmp_path / "runs" / "ssdm"
+    for path in (runs / "version_0").rglob("*"):  # as a later copy of version_0 (cp -r) would leave it
+        os.utime(path, (time.time() + 100, time.time() + 100))
+    stale = runs / "version_1" / "checkpoints" / f".step000001.ckpt.x1y2{TEMP_SUFFIX}"
+    stale.write_bytes(b"half a checkpoint")
+    os.utime(stale, (time.time() - 3600, time.time() - 3600))
+    capsys.readouterr()
+    with pytest.raises(SystemExit):
+        main(["fit", *SYN, "--trainer.max_steps", "3", "--ckpt_path", "last", "--model.lr", "0.001"])
+    captured = capsys.readouterr()
+    assert "(run version_1, step 1)" in captured.out
+    assert "version_1/checkpoints/last.ckpt is lr=0.0001, this run has lr=0.001; pass its path" in captured.err
+    cli = main(["fit", *SYN, "--trainer.max_steps", "3", "--ckpt_path", "last"])
+    out = capsys.readouterr().out
+    assert "version_1/checkpoints/last.ckpt (run version_1, step 1)" in out and cli.trainer.global_step == 3
+    assert "removed 1 temp file(s)" in out and not stale.exists()
+    main(["test", *SYN, "--trainer.logger", "false", "--ckpt_path", "last"])  # was "no run under runs has a checkpoint"
+    assert "version_2/checkpoints/last.ckpt (run version_2, step 3)" in capsys.readouterr().out
+
+
 def test_starting_point_labels():
     class HP(dict):
         __getattr__ = dict.__getitem__
