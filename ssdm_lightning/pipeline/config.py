@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import numbers
 from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any
@@ -16,6 +17,11 @@ __all__ = ["PipelineConfig", "STEPS", "PRESETS", "load_pipeline_config"]
 # volume after adaptive support weights (when ``asw`` is on);
 # "occlusion" and "mismatch" are the two fills after the left-right check.
 STEPS = ("cost", "shift", "asw", "cbca1", "sgm", "cbca2", "occlusion", "mismatch", "subpixel", "median", "bilateral")
+
+
+# what each field's annotation admits (``from __future__ import annotations``: annotations are strings)
+_FIELD_TYPES = {"int": (numbers.Integral,), "float": (numbers.Real,), "bool": (bool,), "str": (str,)}
+_FIELD_NAMES = {"int": "an integer", "float": "a number", "bool": "true or false", "str": "a name"}
 
 
 @dataclass
@@ -86,6 +92,14 @@ class PipelineConfig:
     backend: str = "auto"
 
     def __post_init__(self) -> None:
+        for field in fields(self):  # a YAML's `median_size: five` was a TypeError in the comparisons below
+            value, kinds = getattr(self, field.name), _FIELD_TYPES.get(str(field.type))
+            if field.type == "bool" and type(value).__module__ == "numpy" and type(value).__name__ in ("bool", "bool_"):
+                # numpy's bool, from a tuning script
+                setattr(self, field.name, bool(value))
+                continue
+            if kinds and (not isinstance(value, kinds) or (isinstance(value, bool) and field.type != "bool")):
+                raise ValueError(f"pipeline setting {field.name} must be {_FIELD_NAMES[str(field.type)]}, got {value!r}")
         if self.stop_after not in STEPS:
             raise ValueError(f"unknown stop_after {self.stop_after!r}; valid: {', '.join(STEPS)}")
         from .volume import SIMILARITY_KINDS  # local: keeps this module free of torch at import time

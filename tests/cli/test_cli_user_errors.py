@@ -157,6 +157,13 @@ def _dotdot_name_with_skip_existing(tmp: Path, fake_module) -> list[str]:
             "--output_dir", str(tmp / "out"), "--skip_existing", "true"]
 
 
+def _pipeline_yaml(text: str):
+    def make(tmp: Path, fake_module) -> list[str]:
+        (tmp / "pipe.yaml").write_text(text)
+        return ["test", "--model", "ad", *SYN, "--trainer.logger", "false", "--model.pipeline", str(tmp / "pipe.yaml")]
+    return make
+
+
 def _gt_8_bit_png_read_as_16(root: Path) -> None:
     for png in root.glob("*/disp0.png"):  # the true disparities (2-7 px) as 8-bit values, read at 256 per px
         cv2.imwrite(str(png), np.round(cv2.imread(str(png), cv2.IMREAD_UNCHANGED) / 256.0).astype(np.uint8))
@@ -261,6 +268,8 @@ BAD_INPUTS = [
     ("output-among-inputs-outside-the-root", _output_among_inputs_outside_the_root, 1, ["victim/scene_a is inside the dataset folder"], True),
     ("absolute-pattern", _absolute_pattern, 1, ["is absolute", "patterns are relative to root", "--data.left '*/im0.png'"], True),
     ("dotdot-backslash-name-skip-existing", _dotdot_name_with_skip_existing, 1, ["pair name 'stereo_folder/..", "must be a relative path without '..'"], True),
+    ("pipeline-yaml-median-size-five", _pipeline_yaml("median_size: five\n"), 1, ["pipe.yaml", "median_size must be an integer, got 'five'"], True),
+    ("pipeline-yaml-sgm-yes-please", _pipeline_yaml("sgm: 'yes please'\n"), 1, ["pipe.yaml", "sgm must be true or false"], True),
     ("predict-existing-output", _predict_existing, 1, ["001.pfm exists", "--overwrite"], True),
     ("predict-into-a-file", _predict_into_file, 1, ["out.txt", "is a file"], True),
     ("untrainable-model", args_case("fit", *SYN, "--model", "ad"), 1, ["no parameters to train"], True),
