@@ -131,7 +131,9 @@ class SSDMModule(L.LightningModule):
             ``middlebury``; ``middlebury_asw`` with adaptive support weights first, ``middlebury_shift_asw``
             with shiftable windows before those) or a YAML file
             (``configs/pipeline/*.yaml``); None evaluates WTA only. Its error is
-            logged as ``test/pipeline_error`` and its disparities are what ``ssdm predict`` writes.
+            logged as ``test/pipeline_error`` and its disparities are what ``ssdm predict`` writes. With
+            ``pretrained`` weights, a preset takes the settings chosen for those weights on the validation
+            pool (``zoo.pipeline_settings``); a YAML file is taken as written.
         pipeline_in_validation: also run the pipeline at every validation (slow on a CPU).
         keep_cost_volume: ``predict`` also returns the similarity volume (for ``--save_cost_volume``).
         pretrained: start from shipped weights (``zoo.list_pretrained()``, e.g. ``mccnn_fst_kitti``); they are
