@@ -166,16 +166,17 @@ def cost_ratio(similarity: torch.Tensor, disparity: torch.Tensor, kind: str = "c
     perfect = _PERFECT_COST[kind]
     ndisp = similarity.shape[1]
     d_hat = disparity.round().long().clamp(0, ndisp - 1)
-    steps = torch.arange(ndisp, device=similarity.device).view(1, ndisp, 1, 1)
     out = torch.empty(disparity.shape, dtype=torch.float32, device=similarity.device)
+    inf = float("inf")
     for y0 in range(0, similarity.shape[2], rows):
         part = similarity[:, :, y0 : y0 + rows].float()
-        cost = (part * scale + (offset - perfect)).clamp_min_(0.0)
-        cost = torch.where(torch.isfinite(part), cost, torch.full_like(cost, float("inf")))
+        # one temporary of the rows' volume, written in place: non-finite similarities (-inf: x < d) cost inf
+        cost = (part * scale + (offset - perfect)).nan_to_num_(nan=inf, posinf=inf, neginf=inf).clamp_min_(0.0)
         chosen = d_hat[:, None, y0 : y0 + rows]
         c_hat = cost.gather(1, chosen)[:, 0]
-        near = (steps - chosen).abs() <= 1
-        c_alt = cost.masked_fill(near, float("inf")).amin(dim=1)
+        # the choice and its two neighbours are no alternative
+        near = torch.cat([(chosen - 1).clamp_min(0), chosen, (chosen + 1).clamp_max(ndisp - 1)], dim=1)
+        c_alt = cost.scatter_(1, near, inf).amin(dim=1)
         # an alternative that matches perfectly too (c_alt 0: a flat image, where every cost is 0) leaves the
         # choice unconfirmed: inf, never the 0 / 0 that the clamp made confident
         ratio = torch.where(c_alt > 0, c_hat / c_alt.clamp_min(1e-12), torch.full_like(c_hat, float("inf")))
@@ -685,8 +686,8 @@ def disparity(
             ``"mccnn_fst_mb"`` indoors, ...), ``"ad"`` / ``"census"``, or an ``ssdm fit`` checkpoint (``.ckpt``).
         pipeline: MC-CNN post-processing preset (``kitti2012``, ``kitti2015``, ``middlebury``; ``middlebury_asw``
             with adaptive support weights first, ``middlebury_shift_asw`` with shiftable windows before those) or
-            YAML file;
-            None: winner-take-all.
+            YAML file; with shipped ``weights`` a preset takes the settings chosen for them on the validation
+            pool (``zoo.pipeline_settings``); None: winner-take-all.
         max_disparity: largest disparity searched; None: :func:`default_max_disparity`.
         dense: fill every pixel (see the module docstring); False: the preset's exact output.
         confidence_threshold: the mask's best / second-best cost ratio (:class:`PredictOptions`).

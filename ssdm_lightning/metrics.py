@@ -165,8 +165,11 @@ def wta_disparity(volume: torch.Tensor, rows: int = 32) -> torch.Tensor:
     out = torch.empty((volume.shape[0], *volume.shape[2:]), dtype=torch.float32, device=volume.device)
     for r0 in range(0, volume.shape[2], rows):
         part = volume[:, :, r0 : r0 + rows].float()
-        clean = torch.nan_to_num(part, nan=float("-inf"), posinf=float("inf"), neginf=float("-inf"))
-        out[:, r0 : r0 + rows] = clean.argmax(dim=1)
+        best = part.argmax(dim=1, keepdim=True)
+        # argmax takes a NaN for the largest value: only rows where it did are cleaned (a copy of those rows)
+        if torch.isnan(part.gather(1, best)).any():
+            best = torch.nan_to_num(part, nan=float("-inf")).argmax(dim=1, keepdim=True)
+        out[:, r0 : r0 + rows] = best[:, 0]
     return out
 
 
