@@ -78,7 +78,7 @@ def test_configs_resolve_by_name(tmp_path, monkeypatch):
     for value in ("demo", "demo.yaml", "configs/demo.yaml"):
         assert Path(resolve_config(value)).resolve() == demo
     assert "experiments/kitti2012_mil" in shipped_configs() and "demo" in shipped_configs()
-    assert resolve_config_args(["fit", "--config=demo", "-c", "model/ad"])[1].endswith("demo.yaml")
+    assert resolve_config_args(["fit", "--config=demo", "-c", "experiments/kitti2012_mil"])[1].endswith("demo.yaml")
     assert resolve_config("nope") == "nope"
     (tmp_path / "demo.yaml").write_text("seed_everything: 1\n")
     assert resolve_config("demo.yaml") == "demo.yaml"  # a file that exists wins

@@ -164,6 +164,13 @@ def _pipeline_yaml(text: str):
     return make
 
 
+def _config_file(text: str):
+    def make(tmp: Path, fake_module) -> list[str]:
+        (tmp / "c.yaml").write_text(text)
+        return ["fit", "--config", str(tmp / "c.yaml")]
+    return make
+
+
 def _gt_8_bit_png_read_as_16(root: Path) -> None:
     for png in root.glob("*/disp0.png"):  # the true disparities (2-7 px) as 8-bit values, read at 256 per px
         cv2.imwrite(str(png), np.round(cv2.imread(str(png), cv2.IMREAD_UNCHANGED) / 256.0).astype(np.uint8))
@@ -270,6 +277,10 @@ BAD_INPUTS = [
     ("dotdot-backslash-name-skip-existing", _dotdot_name_with_skip_existing, 1, ["pair name 'stereo_folder/..", "must be a relative path without '..'"], True),
     ("pipeline-yaml-median-size-five", _pipeline_yaml("median_size: five\n"), 1, ["pipe.yaml", "median_size must be an integer, got 'five'"], True),
     ("pipeline-yaml-sgm-yes-please", _pipeline_yaml("sgm: 'yes please'\n"), 1, ["pipe.yaml", "sgm must be true or false"], True),
+    ("config-empty", _config_file(""), 2, ["c.yaml: the file is empty", "configs/demo.yaml"], True),  # "Unexpected config:"
+    ("config-of-data-only", args_case("fit", "--config", "data/synthetic"), 2, ["data/synthetic.yaml is a data config (datamodules.SyntheticDataModule)", "pass it as --data"], True),
+    ("config-of-the-model-group", args_case("fit", "--config", "model/mccnn_fst_mb"), 2, ["is a model config", "pass it as --model"], True),
+    ("config-of-a-strategy", args_case("fit", "--config", "strategy/mil"), 2, ["is a strategy config", "pass it as --strategy"], True),
     ("predict-existing-output", _predict_existing, 1, ["001.pfm exists", "--overwrite"], True),
     ("predict-into-a-file", _predict_into_file, 1, ["out.txt", "is a file"], True),
     ("untrainable-model", args_case("fit", *SYN, "--model", "ad"), 1, ["no parameters to train"], True),
@@ -368,6 +379,19 @@ def test_a_full_disk_mid_predict_names_the_file_and_keeps_what_is_whole(tmp_path
     assert "synthetic/001.pfm: cannot be written (No space left on device)" in err and "--skip_existing true" in err
     assert (tmp_path / "out" / "synthetic" / "000.pfm").is_file()  # the first pair's outputs, whole
     assert not list((tmp_path / "out").rglob("*.tmp"))
+
+
+def test_an_option_a_later_config_replaces_gets_a_warning(tmp_path, monkeypatch, capsys):
+    """``--data.max_disparity 12 --config syn.yaml`` with 16 in the file ran at 16 without a word."""
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "syn.yaml").write_text("data:\n  class_path: datamodules.SyntheticDataModule\n  init_args:\n"
+                                       "    max_disparity: 16\n")
+    cli = main(["fit", "--data.max_disparity", "12", "--config", "syn.yaml", *SYN[2:], "--trainer.logger", "false"])
+    err = capsys.readouterr().err
+    assert cli.datamodule.scene_max_disparity == 16  # LightningCLI's order, kept, and said:
+    assert "[ssdm] warning: --data.max_disparity 12 is replaced by syn.yaml's data.max_disparity: 16" in err
+    main(["fit", "--config", "syn.yaml", "--data.max_disparity", "12", *SYN[2:], "--trainer.logger", "false"])
+    assert "warning" not in capsys.readouterr().err  # after it, the option wins: nothing to say
 
 
 def test_debug_shows_the_traceback(tmp_path, monkeypatch, fake_module):
