@@ -342,8 +342,10 @@ class ConvTower(nn.Module):
         guide_gamma: float = 0.0,
     ) -> None:
         super().__init__()
-        if num_layers < 1:
-            raise ValueError(f"num_layers must be >= 1, got {num_layers}")
+        for name, value in (("num_layers", num_layers), ("features", features), ("in_channels", in_channels)):
+            # (features -5 reached torch as "Trying to create tensor with negative dimension")
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ValueError(f"{name} must be an int >= 1, got {value!r}")
         if kernel_size % 2 != 1:
             raise ValueError(f"kernel_size must be odd, got {kernel_size}")
         self.kernel_size = kernel_size

@@ -281,6 +281,7 @@ BAD_INPUTS = [
     ("config-of-data-only", args_case("fit", "--config", "data/synthetic"), 2, ["data/synthetic.yaml is a data config (datamodules.SyntheticDataModule)", "pass it as --data"], True),
     ("config-of-the-model-group", args_case("fit", "--config", "model/mccnn_fst_mb"), 2, ["is a model config", "pass it as --model"], True),
     ("config-of-a-strategy", args_case("fit", "--config", "strategy/mil"), 2, ["is a strategy config", "pass it as --strategy"], True),
+    ("net-features-negative", args_case("fit", *SYN, "--model.net", "MCCNNFst", "--model.net.features", "-5"), 1, ["MCCNNFst: features must be an int >= 1, got -5"], True),
     ("predict-existing-output", _predict_existing, 1, ["001.pfm exists", "--overwrite"], True),
     ("predict-into-a-file", _predict_into_file, 1, ["out.txt", "is a file"], True),
     ("untrainable-model", args_case("fit", *SYN, "--model", "ad"), 1, ["no parameters to train"], True),
