@@ -16,7 +16,7 @@ import os
 import re
 import tempfile
 from pathlib import Path
-from typing import BinaryIO, Callable, NamedTuple
+from typing import BinaryIO, Callable, Iterator, NamedTuple
 
 import numpy as np
 
@@ -386,6 +386,35 @@ def image_size(path: PathLike) -> tuple[int, int]:
     return header.height, header.width
 
 
+@contextlib.contextmanager
+def _libjpeg_warnings() -> Iterator[list[str]]:
+    """The lines libjpeg writes to the process's stderr (fd 2) inside the block: its "Corrupt JPEG data"
+    warnings are all a decoder tells of garbled scan data behind an intact end marker (OpenCV still returns
+    an image). Lines that are not libjpeg's are written back to stderr."""
+    import sys
+
+    lines: list[str] = []
+    try:
+        sys.stderr.flush()
+        saved = os.dup(2)
+    except (OSError, ValueError):  # no fd 2 to borrow (an embedded interpreter): decode without the check
+        yield lines
+        return
+    with tempfile.TemporaryFile() as capture:
+        os.dup2(capture.fileno(), 2)
+        try:
+            yield lines
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+            capture.seek(0)
+            text = capture.read().decode(errors="replace")
+            lines.extend(text.splitlines())
+            others = [line for line in lines if "JPEG" not in line]
+            if others:
+                print("\n".join(others), file=sys.stderr)
+
+
 def read_image(path: PathLike) -> np.ndarray:
     """Decode an image file as stored: ``(H, W)`` or ``(H, W, 3)`` RGB, uint8 or uint16; PFM as float32.
 
@@ -404,10 +433,19 @@ def read_image(path: PathLike) -> np.ndarray:
         return data
     import cv2  # heavy import only when pixels are decoded
 
+    with open(path, "rb") as f:
+        jpeg = f.read(3) == b"\xff\xd8\xff"
     try:
-        image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+        with _libjpeg_warnings() if jpeg else contextlib.nullcontext([]) as warned:
+            image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
     except cv2.error as error:  # pragma: no cover - depends on the codec
         raise UnreadableFileError(f"{path}: cannot decode: {error}") from error
+    corrupt = [line for line in warned if "Corrupt JPEG data" in line or "Premature end of JPEG" in line]
+    if corrupt:
+        raise UnreadableFileError(
+            f"{path}: corrupt JPEG data (libjpeg: {corrupt[0].strip()}): it decodes to a garbled image; "
+            "export or download it again"
+        )
     if image is None:
         raise UnreadableFileError(f"{path}: cannot decode (corrupt, truncated or not an image)")
     if image.ndim == 3:

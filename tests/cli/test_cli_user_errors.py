@@ -182,6 +182,19 @@ def _gt_pfm_1000x(root: Path) -> None:
         write_pfm(pfm, values * 1000, valid)
 
 
+def _jpeg_with_corrupt_data(tmp: Path, fake_module) -> list[str]:
+    # scan data garbled, the end marker intact: libjpeg's "Corrupt JPEG data" went by and a map was made
+    root = _folder(tmp / "pairs", fake_module)
+    for png in root.glob("*/im[01].png"):
+        cv2.imwrite(str(png.with_suffix(".jpg")), cv2.imread(str(png)))
+    path = root / "scene_a" / "im0.jpg"
+    data = bytearray(path.read_bytes())
+    middle = len(data) // 2
+    data[middle : middle + 200] = np.random.default_rng(1).integers(0, 256, 200, dtype=np.uint8).tobytes()
+    path.write_bytes(bytes(data))
+    return ["fit", *FOLDER, "--data.root", str(root), "--data.left", "*/im0.jpg", "--data.right", "*/im1.jpg"]
+
+
 def _checkpoint_case(content):
     def make(tmp: Path, fake_module) -> list[str]:
         path = tmp / "model.ckpt"
@@ -241,6 +254,7 @@ BAD_INPUTS = [
     ("pfm-image-all-nan", _pfm_images_with_nan(slice(None)), 1, ["scene_a/im0.pfm", "NaN or infinite", "row 0, column 0"], False),
     ("gt-8-bit-png-at-scale-256", folder_case(_gt_8_bit_png_read_as_16, "--data.disparity", "*/disp0.png", "--data.disparity_scale", "256"), 1, ["disp0.png", "no better than disparity 0", "disparity_scale"], False),
     ("gt-pfm-1000x", folder_case(_gt_pfm_1000x), 1, ["disp0.pfm", "disparities up to", "wide image", "wrong scale"], False),
+    ("jpeg-corrupt-data-intact-end", _jpeg_with_corrupt_data, 1, ["scene_a/im0.jpg", "corrupt JPEG data"], False),
     ("kitti-gt-8-bit", _kitti_8bit, 1, ["000001_10.png", "8-bit", "16-bit"], True),
     ("strategy-mill", args_case("fit", *SYN, "--model.strategy", "mill"), 1, ["'mill'", "contrastive_dp", "mil_contrastive"], True),
     ("strategy-short-mill", args_case("fit", "--strategy", "mill"), 2, ["'mill'", "contrastive_dp"], True),
