@@ -121,8 +121,13 @@ def check_paths(argv: Sequence[str]) -> None:
             if value not in FORMATS:
                 raise ShortFormError(f"unknown --output_format {value!r}; valid: {', '.join(FORMATS)}")
         elif option == "--ckpt_path":
+            if value not in CHECKPOINT_KEYWORDS and os.path.isdir(value):
+                raise ShortFormError(f"--ckpt_path {value!r} is a folder, not a checkpoint file (e.g. "
+                                     f"{os.path.join(value, 'checkpoints', 'last.ckpt')}, or --ckpt_path last)")
             if value not in CHECKPOINT_KEYWORDS and not os.path.isfile(value):
                 raise ShortFormError(f"checkpoint {value!r} given to --ckpt_path does not exist")
+        elif os.path.isdir(value):
+            raise ShortFormError(f"{option} {value!r} is a folder, not a config file")
         elif not value.lstrip().startswith(("{", "[")) and not os.path.isfile(value):
             raise ShortFormError(
                 f"config file {value!r} given to {option} does not exist (shipped configs by name: "

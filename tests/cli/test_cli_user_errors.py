@@ -195,6 +195,13 @@ def _jpeg_with_corrupt_data(tmp: Path, fake_module) -> list[str]:
     return ["fit", *FOLDER, "--data.root", str(root), "--data.left", "*/im0.jpg", "--data.right", "*/im1.jpg"]
 
 
+def _preset_dict_checkpoint(path: Path) -> None:  # was "unhashable type: 'dict'"
+    from ssdm_lightning.module import SSDMModule
+
+    module = SSDMModule(net="mccnn_fst")
+    torch.save({"state_dict": module.state_dict(), "hyper_parameters": {**module.hparams, "preset": {"a": 1}}}, path)
+
+
 def _checkpoint_case(content):
     def make(tmp: Path, fake_module) -> list[str]:
         path = tmp / "model.ckpt"
@@ -296,6 +303,8 @@ BAD_INPUTS = [
     ("config-of-the-model-group", args_case("fit", "--config", "model/mccnn_fst_mb"), 2, ["is a model config", "pass it as --model"], True),
     ("config-of-a-strategy", args_case("fit", "--config", "strategy/mil"), 2, ["is a strategy config", "pass it as --strategy"], True),
     ("net-features-negative", args_case("fit", *SYN, "--model.net", "MCCNNFst", "--model.net.features", "-5"), 1, ["MCCNNFst: features must be an int >= 1, got -5"], True),
+    ("checkpoint-a-folder", lambda tmp, fm: (tmp / "run").mkdir() or ["test", *SYN, "--ckpt_path", str(tmp / "run")], 2, ["--ckpt_path", "is a folder, not a checkpoint file"], True),
+    ("checkpoint-preset-a-dict", _checkpoint_case(_preset_dict_checkpoint), 1, ["model.ckpt", "preset is dict"], True),
     ("predict-existing-output", _predict_existing, 1, ["001.pfm exists", "--overwrite"], True),
     ("predict-into-a-file", _predict_into_file, 1, ["out.txt", "is a file"], True),
     ("untrainable-model", args_case("fit", *SYN, "--model", "ad"), 1, ["no parameters to train"], True),
