@@ -95,10 +95,16 @@ class StereoMetric(nn.Module):
     def _embed_rows(self, image: torch.Tensor, side: str, r0: int, r1: int) -> torch.Tensor:
         """Rows ``r0..r1-1`` of the whole-image embedding ``(B, F, r1 - r0, W)``.
 
-        Embeds the rows with a halo of ``receptive_field // 2`` rows each side: the per-layer zero padding
-        of the halo's edge reaches at most that many rows in, so the kept rows equal the full embedding's.
+        Embeds the rows with a halo of ``receptive_field // 2`` rows each side. Where the image has the whole
+        halo, the rows are embedded as a training strip (no height padding: each layer computes only the rows
+        the next one needs, about 8% fewer FLOPs than padding a 64-row chunk of an 11x11 tower), which gives
+        exactly those rows (see the module docstring). At the top and bottom the halo is cut by the border:
+        there the chunk is padded, whose zero padding reaches at most ``receptive_field // 2`` rows in, so the
+        kept rows equal the full embedding's too.
         """
         half = self.receptive_field // 2
+        if r0 - half >= 0 and r1 + half <= image.shape[2]:
+            return self._embed(image[:, :, r0 - half : r1 + half], side, False)
         lo, hi = max(0, r0 - half), min(image.shape[2], r1 + half)
         return self._embed(image[:, :, lo:hi], side, True)[:, :, r0 - lo : r1 - lo]
 
