@@ -384,6 +384,24 @@ def test_predict_and_export_into_a_read_only_folder_are_one_line_before_any_work
     assert not list((tmp_path / "out").rglob("*.*"))
 
 
+def test_export_onto_a_full_disk_is_one_line_and_keeps_the_earlier_file(tmp_path, monkeypatch, capsys):
+    from datamodules import formats
+
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "m.pt").write_bytes(b"an earlier export")
+
+    def full(source, target):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(formats.os, "replace", full)
+    with pytest.raises(SystemExit) as exit_info:
+        main(["export", "--weights", "mccnn_fst_kitti", "--format", "torchscript", "--output", "m.pt", "--overwrite"])
+    err = capsys.readouterr().err.strip()
+    assert exit_info.value.code == 1 and err.startswith("ssdm: error: ") and len(err.splitlines()) == 1, err
+    assert "m.pt: cannot be written (No space left on device)" in err
+    assert (tmp_path / "m.pt").read_bytes() == b"an earlier export" and not list(tmp_path.glob("*.tmp"))
+
+
 def test_a_full_disk_mid_predict_names_the_file_and_keeps_what_is_whole(tmp_path, monkeypatch, capsys):
     from datamodules import formats
 
