@@ -52,6 +52,13 @@ SEARCH: dict[str, tuple] = {
 }
 
 
+def _disjoint():
+    spec = importlib.util.spec_from_file_location("disjoint", REPO / "benchmarks" / "disjoint.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
 def pool_preset(pool: str, name: str) -> str:
     if pool == "indoor":
         return "middlebury"
@@ -116,8 +123,9 @@ class Pool:
         self.name = pool
         module = PoolDataModule(pool=pool, root=root, max_disparity=max_disparity)
         self.pairs = []
+        self.lazy_pairs = module.pairs("test")
         ad = zoo.get_model("ad", preset="kitti")
-        for lazy in module.pairs("test"):
+        for lazy in self.lazy_pairs:
             pair = lazy.load()
             left = torch.from_numpy(normalize_image(pair.left))[None, None]
             right = torch.from_numpy(normalize_image(pair.right))[None, None]
@@ -290,6 +298,40 @@ def table(title: str, pool: Pool, results: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
+def card_section(record: dict, label: str) -> str:
+    """A model card's pool table for candidate ``label`` of a ``pool.json`` record: per pair its WTA, its pipeline
+    with the preset's settings and with its own (where tuned), AD 9x9 and SGBM; mean and worst."""
+    rows = record["results"]
+    preset_rows = rows.get(f"{label} (preset)", rows[label])
+    own_rows = rows.get(f"{label} (tuned)")
+    heads = ["pair", "WTA", "pipeline, preset's settings"] + (["pipeline, its own settings"] if own_rows else []) + [
+        "AD 9x9", "OpenCV SGBM"]
+    lines = [f"Validation pool `{record['pool']}` ({record['machine']}; `benchmarks/pool_select.py`): bad-3 % on every "
+             "GT pixel, non-occluded in brackets.", "", "| " + " | ".join(heads) + " |", "|---" * len(heads) + "|"]
+
+    def cell(row: dict, stem: str) -> str:
+        return f"{row[f'{stem}_all']:.2f} ({row[f'{stem}_noc']:.2f})"
+
+    names = list(record["baselines"])
+    table_rows = []
+    for name in names:
+        base = record["baselines"][name]
+        values = [rows[label][name], preset_rows[name]] + ([own_rows[name]] if own_rows else [])
+        table_rows.append((name, values, base))
+        cells = [cell(values[0], "wta"), cell(values[1], "pipeline")] + (
+            [cell(values[2], "pipeline")] if own_rows else []) + [cell(base, "ad_9x9"), cell(base, "sgbm")]
+        lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    for title, reduce in (("mean", np.mean), ("worst", np.max)):
+        def summary(key: str, index: int | None = None) -> str:
+            source = [b for _, _, b in table_rows] if index is None else [v[index] for _, v, _ in table_rows]
+            return (f"{float(reduce([r[f'{key}_all'] for r in source])):.2f} "
+                    f"({float(reduce([r[f'{key}_noc'] for r in source])):.2f})")
+        cells = [summary("wta", 0), summary("pipeline", 1)] + ([summary("pipeline", 2)] if own_rows else []) + [
+            summary("ad_9x9"), summary("sgbm")]
+        lines.append(f"| **{title}** | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
 def machine() -> str:
     cpu = platform.processor() or platform.machine()
     try:
@@ -309,8 +351,8 @@ def machine() -> str:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--pool", choices=("indoor", "driving"), required=True)
-    parser.add_argument("--candidate", action="append", default=[], metavar="LABEL=WEIGHTS", required=True)
+    parser.add_argument("--pool", choices=("indoor", "driving"))
+    parser.add_argument("--candidate", action="append", default=[], metavar="LABEL=WEIGHTS")
     parser.add_argument("--settings", action="append", default=[], metavar="LABEL=JSON",
                         help="pipeline settings for a candidate instead of its own (e.g. '{\"penalty_scale\": 0.5}')")
     parser.add_argument("--against", default=None, metavar="LABEL", help="apply the rule against this candidate")
@@ -318,7 +360,14 @@ def main() -> None:
     parser.add_argument("--data-root", default=os.environ.get("SSDM_DATA_ROOT"))
     parser.add_argument("--out", type=Path, default=Path("runs/pool"))
     parser.add_argument("--max-disparity", type=int, default=None, help="one range for every pair (default: each own)")
+    parser.add_argument("--card", nargs=2, metavar=("POOL_JSON", "LABEL"), default=None,
+                        help="print a model card's pool table for LABEL from an earlier run's pool.json, and stop")
     args = parser.parse_args()
+    if args.card is not None:  # the other options are not needed for it
+        print(card_section(json.loads(Path(args.card[0]).read_text()), args.card[1]), end="")
+        return
+    if args.pool is None or not args.candidate:
+        parser.error("--pool and at least one --candidate are needed (or --card)")
     if not args.data_root or not Path(args.data_root).is_dir():
         sys.exit("pool_select.py: set SSDM_DATA_ROOT (or --data-root) to the folder of real data")
     candidates = {}
@@ -340,7 +389,7 @@ def main() -> None:
 
     print(f"pool {args.pool}: {machine()}", flush=True)
     pool = Pool(args.pool, args.data_root, args.max_disparity)
-    results, settings_used, tuned = {}, {}, {}
+    results, settings_used, tuned, shared = {}, {}, {}, {}
     for label, spec in candidates.items():
         metric, shipped = load_candidate(spec)
         presets = sorted({p["preset"] for p in pool.pairs})
@@ -348,6 +397,15 @@ def main() -> None:
         if own is None and shipped is not None and len(presets) == 1:
             own = zoo.pipeline_settings(shipped, presets[0])
         settings_used[label] = own or {}
+        if shipped is not None:  # training never reads a pool image: the card's own training images, checked
+            disjoint = _disjoint()
+            images = disjoint.card_training_images(spec)
+            if images:
+                seen, unchecked = disjoint.weights_shared(images, pool.lazy_pairs, args.data_root)
+                shared[label] = seen
+                print(f"{label}: of its {len(images)} training images (model card), showing a pool image: "
+                      + ("; ".join(f"{a} (= {b})" for a, b in seen) if seen else "none")
+                      + (f" ({len(unchecked)} not under the data root)" if unchecked else ""), flush=True)
         print(f"{label} ({spec}), pipeline settings {settings_used[label] or 'of the preset'}:", flush=True)
         volume_list = volumes(metric, pool)
         results[label] = score(pool, volume_list, settings_used[label])
@@ -367,6 +425,9 @@ def main() -> None:
     text = table(f"validation pool {args.pool}: {machine()}", pool, results)
     if pool.left_out:
         text += "\nLeft out (GT does not fit its images): " + ", ".join(name for name, _ in pool.left_out) + "\n"
+    for label, seen in shared.items():
+        text += (f"\nTraining images of {label} (its model card) showing a pool image: "
+                 + ("; ".join(f"{a} (= {b})" for a, b in seen) if seen else "none") + ".\n")
     if args.against is not None:
         text += f"\nThe rule (docs/selection.md) against {args.against}:\n\n"
         for label in results:
@@ -382,7 +443,7 @@ def main() -> None:
     out.mkdir(parents=True, exist_ok=False)
     record = {"pool": args.pool, "machine": machine(), "candidates": candidates, "settings": settings_used,
               "baselines": {p["name"]: p["baselines"] for p in pool.pairs}, "results": results, "tuned": tuned,
-              "left_out": pool.left_out}
+              "left_out": pool.left_out, "shared": shared}
     (out / "pool.json").write_text(json.dumps(record, indent=2))
     (out / "pool.md").write_text(text)
     print(text)
