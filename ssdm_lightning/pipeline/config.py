@@ -93,6 +93,8 @@ class PipelineConfig:
 
     def __post_init__(self) -> None:
         for field in fields(self):  # a YAML's `median_size: five` was a TypeError in the comparisons below
+            if field.name in ("shift_radius", "asw_radius"):  # their own checks below say type and range at once
+                continue
             value, kinds = getattr(self, field.name), _FIELD_TYPES.get(str(field.type))
             if field.type == "bool" and type(value).__module__ == "numpy" and type(value).__name__ in ("bool", "bool_"):
                 # numpy's bool, from a tuning script
