@@ -13,10 +13,11 @@ P2 32·25, its invalid pixels filled from the background: the smaller of the nea
 the same pixels; the mean and the worst pair. ``--against LABEL`` applies the rule: a candidate replaces LABEL only if
 it is better on the mean in WTA and after the pipeline (every GT pixel) and not worse by more than 0.5 points on any
 pair; within one point on a mean, 3 seeds decide (said, not run). ``--tune LABEL`` searches that candidate's pipeline
-settings on the pool (a coordinate search over the settings that follow the similarity's scale, two rounds, from the
-preset), scores the best and applies the rule to it against the preset's settings: a kept result is what
-``zoo.PIPELINE_SETTINGS`` stores. ``--settings LABEL=JSON`` scores a candidate with given settings instead of its own.
-Writes ``pool.json`` and ``pool.md`` into a new dated folder of ``--out``.
+settings on the pool (a coordinate search, two rounds, from its own settings or the preset's; ``--search scale``: the
+settings that follow the similarity's scale, ``refine``: the steps after them), scores the best and applies the rule
+to it against the settings it started from: a kept result is what ``zoo.PIPELINE_SETTINGS`` stores. ``--settings
+LABEL=JSON`` scores a candidate with given settings instead of its own. ``--card POOL_JSON LABEL`` prints a model
+card's pool table from an earlier run. Writes ``pool.json`` and ``pool.md`` into a new dated folder of ``--out``.
 """
 
 from __future__ import annotations
@@ -57,6 +58,18 @@ def _disjoint():
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module
+
+
+# A second search (--search refine), written on 2026-12-24 after the first had run and before its own runs: from a
+# weight's own settings, the refinement steps after SGM and the left-right check's threshold.
+REFINE: dict[str, tuple] = {
+    "lr_threshold": (1.1, 2.1),
+    "fill_mismatches": (True, False),
+    "median_size": (3, 5, 7),
+    "blur_t": (1.0, 2.0, 5.0),
+    "penalty_scale": (0.7, 1.0, 1.4),
+}
+SEARCHES = {"scale": SEARCH, "refine": REFINE}
 
 
 def pool_preset(pool: str, name: str) -> str:
@@ -166,8 +179,8 @@ def stored_settings(settings: dict, presets: list[str]) -> dict[str, dict]:
     for preset in presets:
         fields = dict(settings)
         scale = fields.pop("penalty_scale", 1.0)
-        if scale != 1.0:
-            base = PipelineConfig.preset(preset)
+        if scale != 1.0:  # of the settings' own penalties where they have them, else of the preset's
+            base = PipelineConfig.preset(preset, **fields)
             fields.update(pi1=round(base.pi1 * scale, 4), pi2=round(base.pi2 * scale, 4))
         out[preset] = fields
     return out
@@ -228,9 +241,10 @@ def verdict(candidate: dict, shipped: dict, columns=("wta_all", "pipeline_all"))
     return True, "passes"
 
 
-def tune(pool: Pool, volume_list: list[torch.Tensor], start: dict, log) -> tuple[dict, dict, list]:
-    """The coordinate search of :data:`SEARCH` (objective: mean pipeline bad-3 on every GT pixel); the best
-    settings, their rows and every tried ``(settings, mean)``."""
+def tune(pool: Pool, volume_list: list[torch.Tensor], start: dict, log,
+         search: dict[str, tuple] = SEARCH) -> tuple[dict, dict, list]:
+    """The coordinate search of ``search`` from ``start`` (objective: mean pipeline bad-3 on every GT pixel); the
+    best settings, their rows and every tried ``(settings, mean)``."""
     from ssdm_lightning.pipeline import PipelineConfig
 
     presets = [PipelineConfig.preset(p) for p in sorted({pair["preset"] for pair in pool.pairs})]
@@ -254,7 +268,7 @@ def tune(pool: Pool, volume_list: list[torch.Tensor], start: dict, log) -> tuple
 
     best_rows, best_value = objective(best)
     for _ in range(2):
-        for name, values in SEARCH.items():
+        for name, values in search.items():
             for value in values:
                 trial = canonical({**best, name: value})
                 rows, value_mean = objective(trial)
@@ -357,6 +371,9 @@ def main() -> None:
                         help="pipeline settings for a candidate instead of its own (e.g. '{\"penalty_scale\": 0.5}')")
     parser.add_argument("--against", default=None, metavar="LABEL", help="apply the rule against this candidate")
     parser.add_argument("--tune", action="append", default=[], metavar="LABEL", help="search LABEL's pipeline settings")
+    parser.add_argument("--search", choices=sorted(SEARCHES), default="scale",
+                        help="the settings --tune searches: scale (SGM penalties, SGM, tau_so, alpha1, the left-right "
+                             "check) or refine (the steps after them)")
     parser.add_argument("--data-root", default=os.environ.get("SSDM_DATA_ROOT"))
     parser.add_argument("--out", type=Path, default=Path("runs/pool"))
     parser.add_argument("--max-disparity", type=int, default=None, help="one range for every pair (default: each own)")
@@ -412,13 +429,14 @@ def main() -> None:
         for name, row in results[label].items():
             print(f"  {name}: " + ", ".join(f"{k} {v:.2f}" for k, v in row.items()), flush=True)
         if label in args.tune:
-            preset_rows = score(pool, volume_list, {})
-            best, best_rows, tried = tune(pool, volume_list, {}, print)
+            # from the weight's own settings (the preset's where it has none), judged against them
+            best, best_rows, tried = tune(pool, volume_list, settings_used[label], print, SEARCHES[args.search])
             for name in best_rows:
-                best_rows[name].update({k: v for k, v in preset_rows[name].items() if k.startswith("wta_")})
-            keep, why = verdict(best_rows, preset_rows, columns=("pipeline_all",))
-            tuned[label] = {"best": best, "kept": keep, "why": why, "tried": tried}
-            results[f"{label} (preset)"] = preset_rows
+                best_rows[name].update({k: v for k, v in results[label][name].items() if k.startswith("wta_")})
+            keep, why = verdict(best_rows, results[label], columns=("pipeline_all",))
+            tuned[label] = {"best": best, "kept": keep, "why": why, "tried": tried, "search": args.search}
+            if settings_used[label]:
+                results[f"{label} (preset)"] = score(pool, volume_list, {})
             results[f"{label} (tuned)"] = best_rows
             print(f"{label}: tuned settings {best}: {'kept' if keep else 'not kept'} ({why})", flush=True)
         del volume_list

@@ -60,6 +60,9 @@ def test_tuned_settings_are_stored_as_each_presets_own_fields(pool_select):
     assert stored == {"kitti2012": {"lr_check": True, "pi1": 2.0, "pi2": 27.86},
                       "kitti2015": {"lr_check": True, "pi1": 1.15, "pi2": 9.19}}
     assert pool_select.stored_settings({"sgm": False}, ["middlebury"]) == {"middlebury": {"sgm": False}}
+    # a search from a weight's own penalties scales those, not the preset's
+    own = pool_select.stored_settings({"pi1": 1.15, "pi2": 12.15, "penalty_scale": 2.0}, ["middlebury"])
+    assert own == {"middlebury": {"pi1": 2.3, "pi2": 24.3}}
 
 
 def test_a_run_on_a_fake_driving_pool_writes_its_table(fake_root, tmp_path):
