@@ -115,8 +115,8 @@ _INSTANTIATOR = "lightning.pytorch.cli.instantiate_module"
 
 
 def known_class_paths() -> dict[str, type]:
-    """Every spelling of a class of ssdm's own registries (zoo metrics, learning strategies, datamodules) that
-    a checkpoint may name: ``zoo.MCCNNFst``, ``zoo.mccnn.MCCNNFst``, ``MCCNNFst``. These classes are already
+    """Every spelling of a class of ssdm's own registries (zoo metrics, learning strategies, datamodules, and
+    the module itself) that a checkpoint may name: ``zoo.MCCNNFst``, ``zoo.mccnn.MCCNNFst``, ``MCCNNFst``. These classes are already
     imported, so resolving a saved name against this table imports nothing."""
     import datamodules
     import zoo
@@ -129,6 +129,10 @@ def known_class_paths() -> dict[str, type]:
         for cls in registry.values():
             for spelling in (f"{package}.{cls.__qualname__}", f"{cls.__module__}.{cls.__qualname__}", cls.__qualname__):
                 known[spelling] = cls
+    from .module import SSDMModule  # what LightningCLI's subclass mode saves as the model's _class_path
+
+    for spelling in ("ssdm_lightning.SSDMModule", "ssdm_lightning.module.SSDMModule"):
+        known[spelling] = SSDMModule
     return known
 
 
