@@ -81,9 +81,18 @@ class StereoMetric(nn.Module):
         rows = self._rows_per_chunk(height)
         if not pad_height or rows >= height:
             return self._embed(image, side, pad_height)
-        return torch.cat(
-            [self._embed_rows(image, side, r0, min(height, r0 + rows)) for r0 in range(0, height, rows)], dim=2
-        )
+        # no autograd here (chunks only then): each chunk is copied into one buffer in its own layout, where
+        # a cat of channels-last chunks runs several times slower on CPU
+        out = None
+        for r0 in range(0, height, rows):
+            part = self._embed_rows(image, side, r0, min(height, r0 + rows))
+            if out is None:
+                layout = torch.channels_last if part.is_contiguous(memory_format=torch.channels_last) and not \
+                    part.is_contiguous() else torch.contiguous_format
+                out = torch.empty((part.shape[0], part.shape[1], height, part.shape[3]), dtype=part.dtype,
+                                  device=part.device, memory_format=layout)
+            out[:, :, r0 : r0 + part.shape[2]].copy_(part)
+        return out
 
     def _rows_per_chunk(self, height: int) -> int:
         """Row chunk for whole images: chunks keep activations in cache; with gradients on, no chunking

@@ -303,6 +303,20 @@ class _GuidedConv(torch.autograd.Function):
         return grad_x, None, grad_w, None
 
 
+def _stack_maps(first: torch.Tensor, second: torch.Tensor, layout: torch.memory_format) -> torch.Tensor:
+    """``torch.cat([first, second], dim=1)`` in ``layout``. Without autograd, two copies into one buffer: on
+    CPU a channels-last cat interleaves the maps pixel by pixel about 4x slower (21 vs 5 ms for a 64-row chunk
+    of a KITTI image, 64 + 32 maps, one thread)."""
+    if torch.is_grad_enabled() and (first.requires_grad or second.requires_grad):
+        return torch.cat([first, second.contiguous(memory_format=layout)], dim=1)
+    batch, maps, height, width = first.shape
+    out = torch.empty((batch, maps + second.shape[1], height, width), dtype=torch.result_type(first, second),
+                      device=first.device, memory_format=layout)
+    out[:, :maps].copy_(first)
+    out[:, maps:].copy_(second)
+    return out
+
+
 def tower_memory_format(weight: torch.Tensor) -> torch.memory_format:
     """Layout of a tower's activations: NCHW while autograd records a float32 tower, else channels-last.
 
@@ -494,7 +508,7 @@ class MCCNNFst(TowerMetric):
             feats, tapped = self.tower.forward_tapped(image, pad_height, self.skip_layer)
             small = F.conv2d(tapped, self.skip.weight, self.skip.bias)
             layout = tower_memory_format(self.skip.weight)
-            descriptors = l2_normalize(torch.cat([feats, small.contiguous(memory_format=layout)], dim=1))
+            descriptors = l2_normalize(_stack_maps(feats, small, layout))
         if not self.pool_radius:
             return descriptors
         pooled = bilateral_pool(
