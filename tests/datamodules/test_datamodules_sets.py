@@ -45,7 +45,7 @@ def assert_gt_fits(pair, atol=1e-3):
 
 def test_registry_names_and_errors():
     assert dm.list_datamodules() == sorted(
-        ["motorcycle", "kitti2012", "kitti2015", "kitti2012_ext", "kitti2015_ext", "middlebury", "mixture", "stereo_folder", "synthetic"]
+        ["motorcycle", "kitti2012", "kitti2015", "kitti2012_ext", "kitti2015_ext", "middlebury", "mixture", "pool", "stereo_folder", "synthetic"]
     )
     with pytest.raises(ValueError, match=r"unknown datamodule 'kitti'; valid: \['kitti2012', 'kitti2012_ext'"):
         dm.get_datamodule("kitti")
