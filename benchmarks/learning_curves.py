@@ -120,7 +120,10 @@ def evaluate(path: Path, tests: list[str], data_root: str | None) -> list[dict]:
     import zoo
     from ssdm_lightning.comparison import evaluate_wta
 
-    saved = torch.load(path, weights_only=True)
+    from ssdm_lightning.checkpoint import check_saved_classes, load_checkpoint
+
+    saved = load_checkpoint(path)  # weights only, one line for a file that is not ssdm's
+    check_saved_classes({"net": saved["net"]}, path)  # a saved class path is ssdm's own before any import
     metric = zoo.build_metric(saved["net"], preset=saved["preset"])  # a name or an injected net's config
     sets = {}
     for name in tests:
