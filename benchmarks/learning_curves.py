@@ -120,9 +120,9 @@ def evaluate(path: Path, tests: list[str], data_root: str | None) -> list[dict]:
     import zoo
     from ssdm_lightning.comparison import evaluate_wta
 
-    from ssdm_lightning.checkpoint import check_saved_classes, load_checkpoint
+    from ssdm_lightning.checkpoint import check_saved_classes
 
-    saved = load_checkpoint(path)  # weights only, one line for a file that is not ssdm's
+    saved = torch.load(path, weights_only=True)  # the snapshots file this script wrote: no state_dict of its own
     check_saved_classes({"net": saved["net"]}, path)  # a saved class path is ssdm's own before any import
     metric = zoo.build_metric(saved["net"], preset=saved["preset"])  # a name or an injected net's config
     sets = {}
