@@ -34,6 +34,9 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # the other benchmarks
+from pool_select import sgbm_filled  # noqa: E402  (OpenCV SGBM 3WAY with background fill, as the pools score it)
+
 CASES = (
     # name, left, right (relative to the data root), weights, pipeline, max disparity, writer
     ("kitti2015 000000_10", "kitti2015/training/image_2/000000_10.png", "kitti2015/training/image_3/000000_10.png",
@@ -80,27 +83,6 @@ def tower_flops(metric, height: int, width: int) -> float:
     if skip is not None:
         total += 2.0 * height * width * skip.out_channels * skip.in_channels
     return total
-
-
-def sgbm_filled(left: np.ndarray, right: np.ndarray, max_disparity: int) -> np.ndarray:
-    """OpenCV SGBM 3WAY, invalid pixels filled with the smaller of the nearest valid disparities on the row."""
-    import cv2
-
-    ndisp = int(np.ceil((max_disparity + 1) / 16) * 16)
-    matcher = cv2.StereoSGBM_create(minDisparity=0, numDisparities=ndisp, blockSize=5, P1=8 * 25, P2=32 * 25,
-                                    uniquenessRatio=10, speckleWindowSize=100, speckleRange=2, disp12MaxDiff=1,
-                                    mode=cv2.STEREO_SGBM_MODE_SGBM_3WAY)  # fmt: skip
-    out = matcher.compute(left.astype(np.uint8), right.astype(np.uint8)).astype(np.float32) / 16.0
-    valid = out >= 0
-    width = out.shape[1]
-    columns = np.broadcast_to(np.arange(width), out.shape)
-    rows = np.arange(out.shape[0])[:, None]
-    before = np.maximum.accumulate(np.where(valid, columns, -1), axis=1)
-    after = np.minimum.accumulate(np.where(valid, columns, width)[:, ::-1], axis=1)[:, ::-1]
-    from_left = np.where(before >= 0, out[rows, np.clip(before, 0, width - 1)], np.inf)
-    from_right = np.where(after < width, out[rows, np.clip(after, 0, width - 1)], np.inf)
-    fill = np.minimum(from_left, from_right)
-    return np.where(valid, out, np.where(np.isfinite(fill), fill, 0.0)).astype(np.float32)
 
 
 def run_case(case: tuple, root: Path, precision: str, repeat: int, mm32: float) -> dict | None:
