@@ -23,10 +23,8 @@ card's pool table from an earlier run. Writes ``pool.json`` and ``pool.md`` into
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import json
 import os
-import platform
 import subprocess
 import sys
 from datetime import datetime
@@ -51,13 +49,6 @@ SEARCH: dict[str, tuple] = {
     "alpha1": (1.0, 1.5, 2.5),
     "lr_check": (False, True),
 }
-
-
-def _disjoint():
-    spec = importlib.util.spec_from_file_location("disjoint", REPO / "benchmarks" / "disjoint.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
 
 
 # A second search (--search refine), written on 2026-12-24 after the first had run and before its own runs: from a
@@ -220,8 +211,11 @@ def ratio(a: float, b: float) -> float:
     return a / b if b > 0 else float("nan")  # a perfect baseline (a fake pair) has no ratio
 
 
-def verdict(candidate: dict, shipped: dict, columns=("wta_all", "pipeline_all")) -> tuple[bool, str]:
-    """The rule of docs/selection.md: better on every column's mean, no pair worse by more than TOLERANCE."""
+def verdict(candidate: dict, shipped: dict, columns=("wta_all", "pipeline_all"),
+            settings: bool = False) -> tuple[bool, str]:
+    """The rule of docs/selection.md: better on every column's mean, no pair worse by more than TOLERANCE.
+    ``settings``: the candidate is pipeline settings of the same weights, which have no seeds to run, so a
+    gain within SEEDS_WITHIN keeps the settings they are compared with."""
     reasons, close = [], []
     for column in columns:
         a, b = mean(candidate, column), mean(shipped, column)
@@ -236,6 +230,9 @@ def verdict(candidate: dict, shipped: dict, columns=("wta_all", "pipeline_all"))
             reasons.append(f"{column}: {len(worse)} pair(s) worse by more than {TOLERANCE} (most: {name}, +{by:.2f})")
     if reasons:
         return False, "; ".join(reasons)
+    if close and settings:
+        return False, (f"gain within {SEEDS_WITHIN} point on {', '.join(close)}: settings of fixed weights have no "
+                       "seeds, so the settings compared with stay (docs/selection.md)")
     if close:
         return True, f"passes, but within {SEEDS_WITHIN} point on {', '.join(close)}: 3 seeds decide (rule 2)"
     return True, "passes"
@@ -347,14 +344,9 @@ def card_section(record: dict, label: str) -> str:
 
 
 def machine() -> str:
-    cpu = platform.processor() or platform.machine()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
+    from ssdm_lightning.hardware import cpu_model
+
+    cpu = cpu_model()
     try:
         commit = subprocess.run(["git", "-C", str(REPO), "rev-parse", "--short", "HEAD"], capture_output=True,
                                 text=True, check=False).stdout.strip()
@@ -404,7 +396,8 @@ def main() -> None:
             parser.error(f"{label!r} is not a candidate ({', '.join(candidates)})")
     import zoo
 
-    print(f"pool {args.pool}: {machine()}", flush=True)
+    facts = machine()  # date, CPU, torch, commit: once for the header, the table and the record
+    print(f"pool {args.pool}: {facts}", flush=True)
     pool = Pool(args.pool, args.data_root, args.max_disparity)
     results, settings_used, tuned, shared = {}, {}, {}, {}
     for label, spec in candidates.items():
@@ -415,7 +408,8 @@ def main() -> None:
             own = zoo.pipeline_settings(shipped, presets[0])
         settings_used[label] = own or {}
         if shipped is not None:  # training never reads a pool image: the card's own training images, checked
-            disjoint = _disjoint()
+            sys.path.insert(0, str(REPO / "benchmarks"))  # the other benchmarks
+            import disjoint
             images = disjoint.card_training_images(spec)
             if images:
                 seen, unchecked = disjoint.weights_shared(images, pool.lazy_pairs, args.data_root)
@@ -433,14 +427,14 @@ def main() -> None:
             best, best_rows, tried = tune(pool, volume_list, settings_used[label], print, SEARCHES[args.search])
             for name in best_rows:
                 best_rows[name].update({k: v for k, v in results[label][name].items() if k.startswith("wta_")})
-            keep, why = verdict(best_rows, results[label], columns=("pipeline_all",))
+            keep, why = verdict(best_rows, results[label], columns=("pipeline_all",), settings=True)
             tuned[label] = {"best": best, "kept": keep, "why": why, "tried": tried, "search": args.search}
             if settings_used[label]:
                 results[f"{label} (preset)"] = score(pool, volume_list, {})
             results[f"{label} (tuned)"] = best_rows
             print(f"{label}: tuned settings {best}: {'kept' if keep else 'not kept'} ({why})", flush=True)
         del volume_list
-    text = table(f"validation pool {args.pool}: {machine()}", pool, results)
+    text = table(f"validation pool {args.pool}: {facts}", pool, results)
     if pool.left_out:
         text += "\nLeft out (GT does not fit its images): " + ", ".join(name for name, _ in pool.left_out) + "\n"
     for label, seen in shared.items():
@@ -451,7 +445,7 @@ def main() -> None:
         for label in results:
             if label != args.against:
                 keep, why = verdict(results[label], results[args.against])
-                text += f"- {label}: {'replaces it' if keep else 'does not replace it'} ({why})\n"
+                text += f"- {label}: {'passes rule 1' if keep else 'does not replace it'} ({why})\n"
     presets = sorted({p["preset"] for p in pool.pairs})
     for label, found in tuned.items():
         text += (f"\nTuned pipeline settings of {label}: {json.dumps(found['best'])}, "
@@ -459,7 +453,7 @@ def main() -> None:
                  f"as zoo.PIPELINE_SETTINGS stores them: {json.dumps(stored_settings(found['best'], presets))}.\n")
     out = args.out / datetime.now().strftime("%Y%m%d-%H%M%S")
     out.mkdir(parents=True, exist_ok=False)
-    record = {"pool": args.pool, "machine": machine(), "candidates": candidates, "settings": settings_used,
+    record = {"pool": args.pool, "machine": facts, "candidates": candidates, "settings": settings_used,
               "baselines": {p["name"]: p["baselines"] for p in pool.pairs}, "results": results, "tuned": tuned,
               "left_out": pool.left_out, "shared": shared}
     (out / "pool.json").write_text(json.dumps(record, indent=2))

@@ -38,6 +38,10 @@ def test_the_rule_needs_a_better_mean_in_both_and_no_pair_worse_by_half_a_point(
     close = _rows({"a": (9.8, 7.8), "b": (19.8, 11.8), "c": (29.8, 15.8)})
     keep, why = pool_select.verdict(close, shipped)
     assert keep and "3 seeds decide" in why
+    # settings of the same weights have no seeds: a gain within a point keeps what they are compared with
+    keep, why = pool_select.verdict(close, shipped, columns=("pipeline_all",), settings=True)
+    assert not keep and "settings of fixed weights have no seeds" in why
+    assert pool_select.verdict(better, shipped, columns=("pipeline_all",), settings=True) == (True, "passes")
 
 
 def test_sgbm_fill_takes_the_background_of_each_hole(pool_select, monkeypatch):
