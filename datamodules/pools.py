@@ -108,6 +108,7 @@ class PoolDataModule(StereoDataModule):
         self.root = root
         self.check_gt = check_gt
         self.left_out: list[tuple[str, dict[str, float]]] = []  # (pair, photometric errors) whose GT does not fit
+        self._checked: list[StereoPair] | None = None
 
     def members(self) -> list[StereoDataModule]:
         """The pool's datamodules over ``root`` (built when asked: the root may be set after construction)."""
@@ -131,6 +132,11 @@ class PoolDataModule(StereoDataModule):
             )
         if split not in ("val", "test", "predict"):
             raise DataError(f"unknown split {split!r}; valid: ['predict', 'test', 'train', 'val']")
+        if self._checked is None:  # every split holds the same pairs: read and checked once, said once
+            self._checked = self._checked_pairs()
+        return list(self._checked)
+
+    def _checked_pairs(self) -> list[StereoPair]:
         pairs = []
         for member in self.members():
             for pair in member.pairs("test"):

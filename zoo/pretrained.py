@@ -30,10 +30,9 @@ PRETRAINED: dict[str, tuple[str, dict, str, str]] = {
 # replace the preset's. MC-CNN tuned its post-processing per data set and network; a preset not named here keeps
 # MC-CNN's own settings.
 PIPELINE_SETTINGS: dict[str, dict[str, dict]] = {
-    # 2026-12-24, the indoor pool (docs/results.md "Validation pools"): bad-3 on every GT pixel after the pipeline
-    # 12.12 -> 7.44 (1.05x -> 0.64x OpenCV SGBM), no pair worse; the left-right check's occlusion fill does most
+    # the indoor pool's search for each (its model card and docs/results.md "Validation pools" give the tables);
+    # the left-right check's occlusion fill does most of the gain
     "mccnn_fst_mb": {"middlebury": {"alpha1": 1.0, "lr_check": True, "pi1": 1.15, "pi2": 12.15}},
-    # the same search: 11.96 -> 7.20 (0.62x SGBM), no pair worse
     "mccnn_fst_mb_guided": {"middlebury": {"alpha1": 1.0, "lr_check": True, "pi1": 1.15, "pi2": 12.15, "tau_so": 0.3}},
 }
 

@@ -51,6 +51,8 @@ def test_indoor_pool_reads_every_layout_and_leaves_out_a_gt_that_does_not_fit(fr
     names = [p.name for p in pairs]
     assert names == ["middlebury/tsukuba", "middlebury2014/Motorcycle-quarter", "middlebury/Dolls"]
     assert [name for name, _ in pool.left_out] == ["middlebury/Baby1", "middlebury/Monopoly"]
+    # the test split holds the same pairs, checked once: no second warning, no second entry
+    assert [p.name for p in pool.pairs("test")] == names and len(pool.left_out) == 2
     baby, monopoly = [r.getMessage() for r in caplog.records if "left out" in r.getMessage()]
     assert "middlebury/Baby1 left out: middlebury/Baby1: ground truth" in baby and "no better than disparity 0" in baby
     assert "middlebury/Monopoly left out: its GT does not fit its images" in monopoly and "at d = 0" in monopoly
