@@ -82,12 +82,16 @@ def main() -> None:
 
     step()  # warm-up (allocations, cudnn autotune)
     step_s = _timed(step, steps, sync)
-    to_device_s = _timed(lambda: [item[k].to(device) for k in ("reference", "positive", "negative")], args.repeats, sync)
+    to_device_s = _timed(
+        lambda: [item[k].to(device) for k in ("reference", "positive", "negative")], args.repeats, sync
+    )
 
     width = ref.shape[-1]
-    print(f"machine: {platform.machine()} {platform.processor() or ''} {os.cpu_count()} CPU(s); device {device}"
-          f"{' ' + torch.cuda.get_device_name(device) if device.type == 'cuda' else ''}; "
-          f"torch {torch.__version__}, numpy {np.__version__}, threads {torch.get_num_threads()}")
+    print(
+        f"machine: {platform.machine()} {platform.processor() or ''} {os.cpu_count()} CPU(s); device {device}"
+        f"{' ' + torch.cuda.get_device_name(device) if device.type == 'cuda' else ''}; "
+        f"torch {torch.__version__}, numpy {np.__version__}, threads {torch.get_num_threads()}"
+    )
     print(f"data: {args.root}: {num_pairs} training pairs (training + testing), {args.lines} lines x 9 rows x {width}")
     rows = [
         ("setup (header checks of all files)", setup_s),

@@ -37,10 +37,25 @@ def pairs(root: Path, oakd: int, kitti_pairs: bool = True):
     kitti = root / "kitti2015" / "training"
     gt, valid = read_kitti_disparity(kitti / "disp_occ_0" / "000000_10.png")
     if kitti_pairs:
-        yield ("kitti2015/000000_10", read_gray(kitti / "image_2" / "000000_10.png"),
-               read_gray(kitti / "image_3" / "000000_10.png"), np.where(valid, gt, np.nan), "mccnn_fst_kitti_9x9", "kitti2015", 228)
+        yield (
+            "kitti2015/000000_10",
+            read_gray(kitti / "image_2" / "000000_10.png"),
+            read_gray(kitti / "image_3" / "000000_10.png"),
+            np.where(valid, gt, np.nan),
+            "mccnn_fst_kitti_9x9",
+            "kitti2015",
+            228,
+        )
     moto = load_motorcycle(64)
-    yield ("motorcycle", moto.left, moto.right, np.where(moto.valid, moto.disparity, np.nan), "mccnn_fst_mb", "middlebury", 64)
+    yield (
+        "motorcycle",
+        moto.left,
+        moto.right,
+        np.where(moto.valid, moto.disparity, np.nan),
+        "mccnn_fst_mb",
+        "middlebury",
+        64,
+    )
     for left in sorted((root / "oakd").glob("*_left.png"))[:oakd]:
         right = left.with_name(left.name.replace("_left", "_right"))
         yield (f"oakd/{left.name[:-9]}", read_gray(left), read_gray(right), None, "mccnn_fst_mb", "middlebury", 64)
@@ -76,7 +91,9 @@ def main() -> None:
     root = os.environ.get("SSDM_DATA_ROOT")
     if not root:
         sys.exit("SSDM_DATA_ROOT is unset: this benchmark needs the real pairs")
-    print(f"# {platform.machine()}, {os.cpu_count()} cores, python {platform.python_version()}, torch {torch.__version__}")
+    print(
+        f"# {platform.machine()}, {os.cpu_count()} cores, python {platform.python_version()}, torch {torch.__version__}"
+    )
     header = "| pair | dense | LR-consistent % | " + " | ".join(f"mask % / bad-3 mask (t {t})" for t in args.thresholds)
     print(header + " | bad-3 all | bad-3 left border | SGBM valid % | s |")
     rows = []

@@ -35,7 +35,6 @@ from datamodules.pairs import normalize_image
 from ssdm_lightning.metrics import bad_pixel_rate, wta_disparity
 from ssdm_lightning.pipeline import PipelineConfig, PipelineWorkspace, run_pipeline
 
-
 # the shipped weights for each preset's pairs (the KITTI ones are an 11x11 fst_skip: no longer matched by preset)
 AUTO_WEIGHTS = {"kitti": "mccnn_fst_kitti", "middlebury": "mccnn_fst_mb"}
 
@@ -124,8 +123,15 @@ def step_timings(pair: dict, max_disparity: int, device: torch.device, backend: 
 
     import zoo
     from ssdm_lightning.pipeline import (
-        bilateral_filter, cost_from_similarity, fill_mismatches, fill_occlusions, lr_check, median_filter,
-        right_volume_from_left, sgm, subpixel,
+        bilateral_filter,
+        cost_from_similarity,
+        fill_mismatches,
+        fill_occlusions,
+        lr_check,
+        median_filter,
+        right_volume_from_left,
+        sgm,
+        subpixel,
     )  # fmt: skip
     from ssdm_lightning.pipeline.sgm import aggregate_similarity, use_numba
 
@@ -166,7 +172,7 @@ def step_timings(pair: dict, max_disparity: int, device: torch.device, backend: 
         d = step("fill_occlusions", lambda: fill_occlusions(disp[0], labels))
         d = step("fill_mismatches", lambda: fill_mismatches(d, labels, backend=backend))
         d = step("subpixel", lambda: subpixel(d, agg_l))
-        del agg_l
+        agg_l = None  # freed (a del would leave the timed closures above unbound)
         d = step("median", lambda: median_filter(d, cfg.median_size, backend=backend))
         step("bilateral", lambda: bilateral_filter(d, cfg.blur_sigma, cfg.blur_t, backend=backend))
         workspace = PipelineWorkspace()  # as ssdm test / predict keep over their images
@@ -190,12 +196,19 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=0,
                         help="torch CPU threads (0: torch's default; 1 is much faster on a shared, busy CPU)")  # fmt: skip
     parser.add_argument("--steps", action="store_true", help="per-step timings on the first KITTI pair, D = 228")
-    parser.add_argument("--backend", default="auto", choices=["auto", "torch", "numba"],
-                        help="pipeline kernels: numba (compiled, CPU), torch, or auto (numba on CPU when installed)")
+    parser.add_argument(
+        "--backend",
+        default="auto",
+        choices=["auto", "torch", "numba"],
+        help="pipeline kernels: numba (compiled, CPU), torch, or auto (numba on CPU when installed)",
+    )
     parser.add_argument("--repeat", type=int, default=3, help="runs per timing; the fastest is reported")
-    parser.add_argument("--metric", default="census",
-                        help="census, ad or any zoo name, pretrained:mccnn_fst_kitti, pretrained:auto (each preset's "
-                             "shipped weights), or an ssdm checkpoint (.ckpt)")
+    parser.add_argument(
+        "--metric",
+        default="census",
+        help="census, ad or any zoo name, pretrained:mccnn_fst_kitti, pretrained:auto (each preset's "
+        "shipped weights), or an ssdm checkpoint (.ckpt)",
+    )
     args = parser.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -206,6 +219,7 @@ def main() -> None:
         sys.exit("set SSDM_DATA_ROOT (or --root) to the folder of real pairs, e.g. /work/shared/data")
     device = torch.device(args.device)
     import cv2
+
     import zoo
 
     cv2.setNumThreads(cv2_threads)
@@ -219,7 +233,9 @@ def main() -> None:
     dev_name = torch.cuda.get_device_name(device) if device.type == "cuda" else platform.processor() or "cpu"
     print(f"# machine: {platform.node()} {dev_name}, {torch.get_num_threads()} threads; torch {torch.__version__}, "
           f"opencv {cv2.__version__}, python {platform.python_version()}")  # fmt: skip
-    print("# bad-3 (%) over GT pixels (non-occluded: Middlebury v2 by its mask, Motorcycle by its GT); s/MP = seconds per megapixel")
+    print(
+        "# bad-3 (%) over GT pixels (non-occluded: Middlebury v2 by its mask, Motorcycle by its GT); s/MP = seconds per megapixel"
+    )
     print(f"# metric: {args.metric}; pipeline backend: {args.backend}; times: best of {args.repeat} runs")
     head = (f"{'pair':34s} {'HxW':>9s} {'D':>4s} | {'SGBM bad3':>9s} {'s/MP':>6s} | {'WTA bad3':>10s} "
             f"{'pipe bad3':>9s} {'vol s/MP':>8s} {'pipe s/MP':>9s} {'pipe/vol':>8s} | {'fst vol s/MP':>12s}")  # fmt: skip
@@ -241,7 +257,7 @@ def main() -> None:
         cfg = PipelineConfig.preset(p["preset"], backend=args.backend)
         disp, t_pipe, _ = best_of(lambda: run_pipeline(vol, None, left, right, cfg, workspace), device, args.repeat)
         pipe_err = float(bad_pixel_rate(disp.cpu(), gt, mask))
-        del vol
+        vol = None  # freed (a del would leave the timed closures above unbound)
         with torch.no_grad():
             _, t_fst, _ = best_of(lambda: fst.cost_volume(left, right, p["max_disparity"]), device, args.repeat)
         print(f"{p['name']:34s} {h:4d}x{w:<4d} {p['max_disparity']:4d} | {100 * sg_err:9.2f} {t_sg / mp:6.2f} | "

@@ -27,8 +27,8 @@ import os
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 import torch
@@ -98,6 +98,7 @@ def run_case(case: tuple, root: Path, precision: str, repeat: int, mm32: float) 
     try:
         from ssdm_lightning.hardware import tower_precision
     except ImportError:  # a tree from before precision="auto" (a before / after comparison): float32
+
         def tower_precision(precision, device):
             return None, None
 
@@ -143,7 +144,7 @@ def run_case(case: tuple, root: Path, precision: str, repeat: int, mm32: float) 
         _, t_band = best(band, repeat)
         flops_band = 2.0 * feats * (max_disp + 1) * height * width
         stages.append(("similarity (band, from descriptors)", t_band, flops_band))
-        del fl, fr, volume
+        fl = fr = volume = None  # freed (a del would leave the timed closures above unbound)
 
         def cost_volume():
             with towers():
@@ -153,7 +154,7 @@ def run_case(case: tuple, root: Path, precision: str, repeat: int, mm32: float) 
         stages.append(("volume as predict (towers + band)", t_vol, flops_towers + flops_band))
         _, t_argmax = best(lambda: wta_disparity(vol), repeat)
         stages.append(("argmax (wta_disparity)", t_argmax, None))
-        del vol
+        vol = None  # freed (a del would leave the timed closures above unbound)
         _, t_wta = best(lambda: wta_disparity(cost_volume()), repeat)
         stages.append(("WTA map (volume + argmax)", t_wta, flops_towers + flops_band))
         vol = cost_volume()
@@ -164,7 +165,9 @@ def run_case(case: tuple, root: Path, precision: str, repeat: int, mm32: float) 
         for step in PIPELINE_STEPS:
             # from SGM on (the compiled SGM reads the similarities: the cost is part of it), each step timed as
             # the pipeline up to it less the pipeline up to the step before
-            cfg = dataclasses.replace(config, stop_after=step, lr_check=True, fill_occlusions=True, fill_mismatches=True)
+            cfg = dataclasses.replace(
+                config, stop_after=step, lr_check=True, fill_occlusions=True, fill_mismatches=True
+            )
             _, t = best(lambda: run_pipeline(vol, None, left, right, cfg, workspace, details={}), repeat)
             label = "SGM, both views, and the left-right check" if step == "sgm" else step
             stages.append((f"pipeline: {label}", max(t - previous, 0.0), None))
@@ -174,10 +177,11 @@ def run_case(case: tuple, root: Path, precision: str, repeat: int, mm32: float) 
         stages.append(("pipeline + mask (predict_volume)", t_pred, None))
         _, t_tex = best(lambda: textured(left, metric.receptive_field), repeat)
         stages.append(("mask: textured", t_tex, None))
-        del vol
+        vol = None  # freed (a del would leave the timed closures above unbound)
 
     d, m = disp[0].numpy(), mask[0].numpy()
     with tempfile.TemporaryDirectory() as tmp:
+
         def write():
             if writer == "kitti":
                 write_kitti_disparity(Path(tmp) / "000000_10.png", d)
@@ -188,7 +192,9 @@ def run_case(case: tuple, root: Path, precision: str, repeat: int, mm32: float) 
         _, t_write = best(write, repeat)
     stages.append(("writing (map + mask)", t_write, None))
 
-    kwargs = dict(weights=weights, max_disparity=max_disp, device="cpu", **({"precision": precision} if precision != "32" else {}))
+    kwargs = dict(
+        weights=weights, max_disparity=max_disp, device="cpu", **({"precision": precision} if precision != "32" else {})
+    )
     _, t_disp_wta = best(lambda: disparity(str(left_path), str(right_path), pipeline=None, **kwargs), repeat)
     _, t_disp = best(lambda: disparity(str(left_path), str(right_path), pipeline=pipeline, **kwargs), repeat)
     stages.append(("disparity(pipeline=None): WTA + mask + fills", t_disp_wta, None))
@@ -200,30 +206,44 @@ def run_case(case: tuple, root: Path, precision: str, repeat: int, mm32: float) 
 
     # the faster of the towers' row chunk and the whole image, and the matmul again after the stages: on a
     # shared machine one short measurement can fall in a busy moment, and the floor is what the CPU can do
-    rate = max(conv_rate(width, chunk + metric.receptive_field - 1, dtype, repeat), conv_rate(width, height, dtype, repeat))
+    rate = max(
+        conv_rate(width, chunk + metric.receptive_field - 1, dtype, repeat), conv_rate(width, height, dtype, repeat)
+    )
     mm32 = max(mm32, matmul_rate(torch.float32))
     floor = flops_towers / rate / 1e9 + flops_band / mm32 / 1e9
-    print(f"\n## {name}: {width}x{height}, D {max_disp}, weights {weights}, pipeline {pipeline}, "
-          f"towers {'float32' if dtype is None else 'bf16 autocast'}, best of {repeat}")
-    print(f"# floor: towers {flops_towers / 1e9:.0f} GFLOP at {rate:.0f} GFLOP/s (3x3 64-map conv, the faster of "
-          f"{chunk + metric.receptive_field - 1}x{width} and {height}x{width}) + band {flops_band / 1e9:.1f} GFLOP at {mm32:.0f} GFLOP/s "
-          f"(float32 matmul) = {floor:.2f} s")
+    print(
+        f"\n## {name}: {width}x{height}, D {max_disp}, weights {weights}, pipeline {pipeline}, "
+        f"towers {'float32' if dtype is None else 'bf16 autocast'}, best of {repeat}"
+    )
+    print(
+        f"# floor: towers {flops_towers / 1e9:.0f} GFLOP at {rate:.0f} GFLOP/s (3x3 64-map conv, the faster of "
+        f"{chunk + metric.receptive_field - 1}x{width} and {height}x{width}) + band {flops_band / 1e9:.1f} GFLOP at {mm32:.0f} GFLOP/s "
+        f"(float32 matmul) = {floor:.2f} s"
+    )
     print(f"{'stage':48s} {'s':>7s} {'GFLOP/s':>8s} {'x floor':>8s}")
-    floors = {"towers (both images)": flops_towers / rate / 1e9, "similarity (band, from descriptors)": flops_band / mm32 / 1e9}
+    floors = {
+        "towers (both images)": flops_towers / rate / 1e9,
+        "similarity (band, from descriptors)": flops_band / mm32 / 1e9,
+    }
     for label, seconds, flops in stages:
         gflops = f"{flops / seconds / 1e9:8.1f}" if flops else f"{'':8s}"
         own = floors.get(label, floor if flops else None)
         ratio = f"{seconds / own:8.2f}" if own else ""
         print(f"{label:48s} {seconds:7.3f} {gflops} {ratio}")
-    print(f"# WTA map {t_wta:.2f} s = {t_wta / floor:.2f}x the floor; with the pipeline {t_disp:.2f} s "
-          f"({1 / t_disp:.2f} pairs/s); SGBM + fill {t_sgbm:.2f} s")
+    print(
+        f"# WTA map {t_wta:.2f} s = {t_wta / floor:.2f}x the floor; with the pipeline {t_disp:.2f} s "
+        f"({1 / t_disp:.2f} pairs/s); SGBM + fill {t_sgbm:.2f} s"
+    )
     return {"wta": t_wta, "floor": floor, "pipeline": t_disp, "sgbm": t_sgbm}
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--data-root", default=os.environ.get("SSDM_DATA_ROOT", ""),
-                        help="folder with kitti2015/ and oakd/ (default: $SSDM_DATA_ROOT)")
+    parser.add_argument(
+        "--data-root",
+        default=os.environ.get("SSDM_DATA_ROOT", ""),
+        help="folder with kitti2015/ and oakd/ (default: $SSDM_DATA_ROOT)",
+    )
     parser.add_argument("--threads", type=int, default=0, help="torch and OpenCV threads (0: their defaults)")
     parser.add_argument("--repeat", type=int, default=2, help="runs per stage; the fastest is reported")
     parser.add_argument("--precision", default="32", choices=["32", "bf16", "auto"], help="the towers' precision")
@@ -241,8 +261,10 @@ def main() -> None:
     retain_freed_memory()  # as the ssdm command does: each pair's volume reuses the last one's pages
     mm32 = matmul_rate(torch.float32)
     print(f"# CPU: {cpu_description()}; torch {torch.__version__}, opencv {cv2.__version__}")
-    print(f"# float32 matmul {mm32:.0f} GFLOP/s (2048^2)" + (
-        f", bf16 matmul {matmul_rate(torch.bfloat16, n=1024, repeats=2):.0f}" if args.precision != "32" else ""))
+    print(
+        f"# float32 matmul {mm32:.0f} GFLOP/s (2048^2)"
+        + (f", bf16 matmul {matmul_rate(torch.bfloat16, n=1024, repeats=2):.0f}" if args.precision != "32" else "")
+    )
     for case in CASES:
         if args.cases and not any(case[0].startswith(c) for c in args.cases):
             continue

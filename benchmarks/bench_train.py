@@ -49,10 +49,17 @@ def real_pairs(preset: str, width: int, max_disparity: int) -> list | None:
         return None
     try:
         if preset == "kitti":
-            module = datamodules.get_datamodule("kitti2012", root=str(Path(root) / "kitti2012"), max_disparity=max_disparity)
+            module = datamodules.get_datamodule(
+                "kitti2012", root=str(Path(root) / "kitti2012"), max_disparity=max_disparity
+            )
         else:
-            module = datamodules.get_datamodule("middlebury", root=str(Path(root) / "middlebury"), resolution="Q",
-                                                strip_height=11, max_disparity=max_disparity)
+            module = datamodules.get_datamodule(
+                "middlebury",
+                root=str(Path(root) / "middlebury"),
+                resolution="Q",
+                strip_height=11,
+                max_disparity=max_disparity,
+            )
         module.setup("fit")
     except (FileNotFoundError, ValueError) as err:
         print(f"# {preset}: no real pairs ({err}); synthetic instead")
@@ -98,7 +105,9 @@ class _Timer:
             self.seconds += time.perf_counter() - start
 
 
-def time_step(metric, strategy, optimizer, dataset, key: int, precision: str, path: str) -> tuple[dict[str, float], int]:
+def time_step(
+    metric, strategy, optimizer, dataset, key: int, precision: str, path: str
+) -> tuple[dict[str, float], int]:
     """Seconds per phase of one training step on dataset item ``key`` as ``SSDMModule.training_step``
     runs it, and the DP iterations. ``path``: ``"select"`` (bands without autograd, the strategy's cells
     recomputed with it: the training step's way) or ``"dense"`` (bands with autograd and the strategy's
@@ -161,8 +170,9 @@ def bench(preset: str, block: int, precision: str, path: str, args, pairs: list)
     strategy = ContrastiveDP()
     optimizer = torch.optim.Adam(metric.parameters(), lr=1e-4)
     groups = max(1, min(args.pairs_per_batch, args.lines // block))
-    dataset = datamodules.LineTripletDataset(pairs, metric.receptive_field, args.lines, 10_000, seed=0,
-                                             block_height=block, pairs_per_batch=groups)
+    dataset = datamodules.LineTripletDataset(
+        pairs, metric.receptive_field, args.lines, 10_000, seed=0, block_height=block, pairs_per_batch=groups
+    )
     step = lambda key: time_step(metric, strategy, optimizer, dataset, key, precision, path)  # noqa: E731
     step(0)  # warm-up: kernels compiled, caches filled
     runs = [step(1 + r) for r in range(args.repeat)]
@@ -170,9 +180,17 @@ def bench(preset: str, block: int, precision: str, path: str, args, pairs: list)
     total = sum(phases.values())
     flops = step_flops(metric, line_groups(dataset[1]))
     return {
-        "preset": preset, "block_height": block, "precision": precision, "path": path, "lines": args.lines,
-        "pairs_per_batch": groups, "step_s": total, "lines_per_s": args.lines / total,
-        "gflops": flops / 1e9, "gflop_per_s": flops / total / 1e9, "phases_s": phases,
+        "preset": preset,
+        "block_height": block,
+        "precision": precision,
+        "path": path,
+        "lines": args.lines,
+        "pairs_per_batch": groups,
+        "step_s": total,
+        "lines_per_s": args.lines / total,
+        "gflops": flops / 1e9,
+        "gflop_per_s": flops / total / 1e9,
+        "phases_s": phases,
     }
 
 
@@ -217,8 +235,12 @@ def baseline_step(checkout: Path, preset: str, precision: str, lines: int) -> fl
     root = os.environ.get("SSDM_DATA_ROOT")
     if not root:
         return None
-    proc = subprocess.run([sys.executable, "-c", BASELINE_SNIPPET, preset, precision, str(lines), root],
-                          env=dict(os.environ, PYTHONPATH=str(checkout)), capture_output=True, text=True)
+    proc = subprocess.run(
+        [sys.executable, "-c", BASELINE_SNIPPET, preset, precision, str(lines), root],
+        env=dict(os.environ, PYTHONPATH=str(checkout)),
+        capture_output=True,
+        text=True,
+    )
     if proc.returncode != 0:
         print(f"# baseline {checkout} failed: {proc.stderr.strip().splitlines()[-1:]}")
         return None
@@ -229,27 +251,40 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--presets", nargs="+", default=list(PRESETS), choices=list(PRESETS))
     parser.add_argument("--blocks", nargs="+", type=int, default=[1, 4, 16, 64])
-    parser.add_argument("--paths", nargs="+", default=["dense", "select"], choices=["dense", "select"],
-                        help="dense: bands with autograd and the strategy's forward (before line blocks); "
-                             "select: the strategy's cells recomputed with autograd (the training step)")
+    parser.add_argument(
+        "--paths",
+        nargs="+",
+        default=["dense", "select"],
+        choices=["dense", "select"],
+        help="dense: bands with autograd and the strategy's forward (before line blocks); "
+        "select: the strategy's cells recomputed with autograd (the training step)",
+    )
     parser.add_argument("--precisions", nargs="+", default=["float32", "bf16"], choices=["float32", "bf16"])
     parser.add_argument("--lines", type=int, default=64)
     parser.add_argument("--pairs-per-batch", type=int, default=4, help="groups per batch (capped at the blocks)")
     parser.add_argument("--repeat", type=int, default=3)
     parser.add_argument("--json", type=Path, default=None, help="also write the rows here")
-    parser.add_argument("--baseline-checkout", type=Path, default=None,
-                        help="also time the training step of this checkout (e.g. a worktree of the commit before "
-                             "line blocks) on the same pairs; lines/s are then also given against it")
+    parser.add_argument(
+        "--baseline-checkout",
+        type=Path,
+        default=None,
+        help="also time the training step of this checkout (e.g. a worktree of the commit before "
+        "line blocks) on the same pairs; lines/s are then also given against it",
+    )
     args = parser.parse_args()
     torch.manual_seed(0)
     print(f"# {cpu_description()}")
-    print(f"# {torch.get_num_threads()} threads, torch {torch.__version__}, python {platform.python_version()}, "
-          f"{args.lines} lines a step in up to {args.pairs_per_batch} pairs, CONTRASTIVE-DP, MC-CNN fst (shipped weights)")
+    print(
+        f"# {torch.get_num_threads()} threads, torch {torch.__version__}, python {platform.python_version()}, "
+        f"{args.lines} lines a step in up to {args.pairs_per_batch} pairs, CONTRASTIVE-DP, MC-CNN fst (shipped weights)"
+    )
     rates = {p: matmul_rate(torch.bfloat16 if p == "bf16" else torch.float32) for p in args.precisions}
     print("# matmul 2048^3: " + ", ".join(f"{p} {r:.0f} GFLOP/s" for p, r in rates.items()))
     rows = []
-    header = (f"{'preset':<11}{'path':>7}{'k':>4}{'prec':>8}{'step s':>8}{'lines/s':>9}{'x base':>7}{'GFLOP/s':>9}"
-              f"{'%mm':>6}" + "".join(f"{p[:6]:>8}" for p in PHASES))
+    header = (
+        f"{'preset':<11}{'path':>7}{'k':>4}{'prec':>8}{'step s':>8}{'lines/s':>9}{'x base':>7}{'GFLOP/s':>9}"
+        f"{'%mm':>6}" + "".join(f"{p[:6]:>8}" for p in PHASES)
+    )
     print(header)
     baselines = {}
     for preset in args.presets:
@@ -261,12 +296,15 @@ def main() -> None:
                 seconds = baseline_step(args.baseline_checkout, preset, precision, args.lines)
                 if seconds is not None:
                     baselines[preset, precision] = args.lines / seconds
-                    print(f"{preset:<11}{'before':>7}{1:>4}{precision:>8}{seconds:>8.2f}{args.lines / seconds:>9.1f}"
-                          f"   (the training step of {args.baseline_checkout}, real pairs of the preset)", flush=True)
+                    print(
+                        f"{preset:<11}{'before':>7}{1:>4}{precision:>8}{seconds:>8.2f}{args.lines / seconds:>9.1f}"
+                        f"   (the training step of {args.baseline_checkout}, real pairs of the preset)",
+                        flush=True,
+                    )
         for precision in args.precisions:
             for path in args.paths:
                 # the dense path is the step before line blocks: single-line strips only
-                for block in ([1] if path == "dense" and len(args.paths) > 1 else args.blocks):
+                for block in [1] if path == "dense" and len(args.paths) > 1 else args.blocks:
                     row = bench(preset, block, precision, path, args, pairs)
                     row["matmul_gflop_per_s"] = rates[precision]
                     row["share_of_matmul"] = row["gflop_per_s"] / rates[precision]
@@ -276,16 +314,29 @@ def main() -> None:
                     row["speedup_vs_before_float32"] = None if before is None else row["lines_per_s"] / before
                     rows.append(row)
                     shares = "".join(f"{100 * row['phases_s'][p] / row['step_s']:>7.0f}%" for p in PHASES)
-                    print(f"{preset:<11}{path:>7}{block:>4}{precision:>8}{row['step_s']:>8.2f}{row['lines_per_s']:>9.1f}"
-                          f"{row['speedup_vs_base']:>7.1f}{row['gflop_per_s']:>9.0f}{100 * row['share_of_matmul']:>5.0f}%"
-                          f"{shares}" + (f"  {row['speedup_vs_before_float32']:.1f}x before" if before else ""),
-                          flush=True)
-    print("# x base: lines/s against the preset's first row (float32, dense, k = 1: the step before line blocks, "
-          "with today's DP kernel); %mm: GFLOP/s against the matmul rate of the row's precision; phase columns: share "
-          "of the step (select: the strategy's maxima and cell lists, without the DP)")
+                    print(
+                        f"{preset:<11}{path:>7}{block:>4}{precision:>8}{row['step_s']:>8.2f}{row['lines_per_s']:>9.1f}"
+                        f"{row['speedup_vs_base']:>7.1f}{row['gflop_per_s']:>9.0f}{100 * row['share_of_matmul']:>5.0f}%"
+                        f"{shares}" + (f"  {row['speedup_vs_before_float32']:.1f}x before" if before else ""),
+                        flush=True,
+                    )
+    print(
+        "# x base: lines/s against the preset's first row (float32, dense, k = 1: the step before line blocks, "
+        "with today's DP kernel); %mm: GFLOP/s against the matmul rate of the row's precision; phase columns: share "
+        "of the step (select: the strategy's maxima and cell lists, without the DP)"
+    )
     if args.json:
-        args.json.write_text(json.dumps({"cpu": cpu_description(), "matmul": rates, "rows": rows,
-                                         "before": {f"{p}/{q}": v for (p, q), v in baselines.items()}}, indent=2))
+        args.json.write_text(
+            json.dumps(
+                {
+                    "cpu": cpu_description(),
+                    "matmul": rates,
+                    "rows": rows,
+                    "before": {f"{p}/{q}": v for (p, q), v in baselines.items()},
+                },
+                indent=2,
+            )
+        )
 
 
 if __name__ == "__main__":

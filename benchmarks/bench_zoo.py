@@ -19,7 +19,7 @@ import argparse
 import platform
 import statistics
 import time
-from typing import Callable
+from collections.abc import Callable
 
 import torch
 
@@ -124,8 +124,10 @@ def main() -> None:
         # on a shared, oversubscribed machine every parallel op waits for a descheduled thread: 1 is honest
         torch.set_num_threads(args.threads)
     torch.manual_seed(0)
-    print(f"# {platform.processor() or platform.machine()}, {torch.get_num_threads()} threads, "
-          f"torch {torch.__version__}, python {platform.python_version()}")
+    print(
+        f"# {platform.processor() or platform.machine()}, {torch.get_num_threads()} threads, "
+        f"torch {torch.__version__}, python {platform.python_version()}"
+    )
     print(f"# pair {HEIGHT}x{WIDTH}, D={DISP}; training step on {args.train_lines} lines")
     header = (
         f"{'model':<17}{'mm GF/s':>8}{'WTA s':>9}{'embed s':>9}{'band %':>8}{'GFLOP':>10}{'GFLOP/s':>9}"
@@ -160,9 +162,11 @@ def main() -> None:
             gfs = train_flops / t_train / 1e9
             line += f"{t_train:>8.2f}{mark}{train_flops / 1e9:>9.0f}{gfs:>8.0f}{100 * gfs / rate:>6.0f}%"
         print(line, flush=True)
-    print("# mm GF/s = float32 2048^3 matmul measured just before the row; x bound = WTA time / (FLOPs at "
-          "that rate); band % = (cost volume - embed) / WTA; tr %mm = training GFLOP/s / matmul rate; "
-          "* = scaled from a few rows/lines")
+    print(
+        "# mm GF/s = float32 2048^3 matmul measured just before the row; x bound = WTA time / (FLOPs at "
+        "that rate); band % = (cost volume - embed) / WTA; tr %mm = training GFLOP/s / matmul rate; "
+        "* = scaled from a few rows/lines"
+    )
 
 
 if __name__ == "__main__":

@@ -119,8 +119,9 @@ def experiment_datamodule(config: str, data_root: str | None, script: str, stage
         sys.exit(f"{script}: set SSDM_DATA_ROOT (or --data-root) to the folder of real data")
     from ssdm_lightning.cli import build_cli
 
-    cli = build_cli(["--config", config, "--data.root", str(Path(data_root).resolve()),
-                     "--trainer.logger", "false"], run=False)
+    cli = build_cli(
+        ["--config", config, "--data.root", str(Path(data_root).resolve()), "--trainer.logger", "false"], run=False
+    )
     for stage in stages:
         cli.datamodule.setup(stage)
     return cli.datamodule
@@ -174,17 +175,31 @@ def guided_metric(metric, gamma: float):
 
 def variant_columns(result: dict) -> list[tuple[str, str, str]]:
     """The ``(column, heading, short name)`` of each ``--pool`` radius and ``--guide`` scale of a result."""
-    return ([(f"wta_pool{r}", f"descriptors pooled r{r}", f"pooled r{r}") for r in result.get("pool", [])]
-            + [(f"wta_guide{g:g}", f"guided convolutions {g:g}", f"guided {g:g}") for g in result.get("guide", [])])
+    return [(f"wta_pool{r}", f"descriptors pooled r{r}", f"pooled r{r}") for r in result.get("pool", [])] + [
+        (f"wta_guide{g:g}", f"guided convolutions {g:g}", f"guided {g:g}") for g in result.get("guide", [])
+    ]
 
 
-def score(metric, datamodule, bench, asw: bool = False, pool: tuple[int, ...] = (), guide: tuple[float, ...] = (),
-          shift: int = 0) -> dict:
+def score(
+    metric,
+    datamodule,
+    bench,
+    asw: bool = False,
+    pool: tuple[int, ...] = (),
+    guide: tuple[float, ...] = (),
+    shift: int = 0,
+) -> dict:
     """Per test pair: WTA, pipeline, AD 9x9, Census 9x9 and SGBM bad-3 % on the pair's non-occluded GT pixels."""
     import zoo
     from ssdm_lightning.metrics import wta_disparity
-    from ssdm_lightning.pipeline import (PipelineConfig, PipelineWorkspace, adaptive_support, load_pipeline_config,
-                                         run_pipeline, shiftable_windows)
+    from ssdm_lightning.pipeline import (
+        PipelineConfig,
+        PipelineWorkspace,
+        adaptive_support,
+        load_pipeline_config,
+        run_pipeline,
+        shiftable_windows,
+    )
 
     baselines = {"ad": zoo.get_model("ad", preset="kitti"), "census": zoo.get_model("census", preset="kitti")}
     defaults = PipelineConfig()  # the pipeline's adaptive-support settings
@@ -253,49 +268,95 @@ def score(metric, datamodule, bench, asw: bool = False, pool: tuple[int, ...] = 
 
 def table(result: dict) -> str:
     columns = ["wta", "pipeline", "ad_9x9", "census_9x9", "sgbm", "wta_edges", "ad_9x9_edges"]
-    heads = ["trained WTA", "trained + pipeline", "AD 9x9", "Census 9x9", "OpenCV SGBM",
-             "of the WTA: within 5 px of a GT edge", "of AD 9x9: within 5 px of a GT edge"]
+    heads = [
+        "trained WTA",
+        "trained + pipeline",
+        "AD 9x9",
+        "Census 9x9",
+        "OpenCV SGBM",
+        "of the WTA: within 5 px of a GT edge",
+        "of AD 9x9: within 5 px of a GT edge",
+    ]
     ratios = [("wta", "ad_9x9", "WTA / AD")]
     rows = result["pairs"]
     if all("wta_all" in r for r in rows.values()):  # every GT pixel, occluded ones included (the pools' second score)
         columns += ["wta_all", "pipeline_all", "ad_9x9_all", "sgbm_all"]
-        heads += ["trained WTA, every GT pixel", "trained + pipeline, every GT pixel", "AD 9x9, every GT pixel",
-                  "OpenCV SGBM, every GT pixel"]
+        heads += [
+            "trained WTA, every GT pixel",
+            "trained + pipeline, every GT pixel",
+            "AD 9x9, every GT pixel",
+            "OpenCV SGBM, every GT pixel",
+        ]
     if all("wta_asw" in r for r in rows.values()):  # disjoint.py --asw
         columns += ["wta_asw", "ad_9x9_asw", "census_9x9_asw", "pipeline_asw", "wta_asw_edges"]
-        heads += ["trained WTA after ASW", "AD 9x9 after ASW", "Census 9x9 after ASW", "trained + ASW + pipeline",
-                  "of the WTA after ASW: within 5 px of a GT edge"]
+        heads += [
+            "trained WTA after ASW",
+            "AD 9x9 after ASW",
+            "Census 9x9 after ASW",
+            "trained + ASW + pipeline",
+            "of the WTA after ASW: within 5 px of a GT edge",
+        ]
         ratios += [("wta_asw", "ad_9x9", "WTA after ASW / AD"), ("wta_asw", "ad_9x9_asw", "/ AD after ASW")]
     if all("wta_shift" in r for r in rows.values()):  # disjoint.py --shift
         radius = result["shift"]
         columns += ["wta_shift", "wta_shift_edges", "ad_9x9_shift", "census_9x9_shift", "pipeline_shift"]
-        heads += [f"trained WTA after shiftable windows r{radius}", "of it: within 5 px of a GT edge",
-                  f"AD 9x9 after shiftable windows r{radius}", f"Census 9x9 after shiftable windows r{radius}",
-                  f"trained + shiftable windows r{radius} + pipeline"]
+        heads += [
+            f"trained WTA after shiftable windows r{radius}",
+            "of it: within 5 px of a GT edge",
+            f"AD 9x9 after shiftable windows r{radius}",
+            f"Census 9x9 after shiftable windows r{radius}",
+            f"trained + shiftable windows r{radius} + pipeline",
+        ]
         if all("pipeline_shift_asw" in row for row in rows.values()):
             columns.append("pipeline_shift_asw")
             heads.append(f"trained + shiftable windows r{radius} + ASW + pipeline")
-        ratios += [("wta_shift", "ad_9x9", f"WTA after shiftable windows r{radius} / AD"),
-                   ("wta_shift", "ad_9x9_shift", f"/ AD after shiftable windows r{radius}")]
+        ratios += [
+            ("wta_shift", "ad_9x9", f"WTA after shiftable windows r{radius} / AD"),
+            ("wta_shift", "ad_9x9_shift", f"/ AD after shiftable windows r{radius}"),
+        ]
     for column, heading, short in variant_columns(result):  # disjoint.py --pool, --guide
         columns += [column, f"{column}_edges"]
         heads += [f"trained WTA, {heading}", "of it: within 5 px of a GT edge"]
         ratios += [(column, "ad_9x9", f"{short} / AD")]
     mean = {c: float(np.mean([r[c] for r in rows.values()])) for c in columns}
-    lines = [f"**{result['title']}**", "",
-             (f"The config trains on {result['training']}." if result.get("weights_training") is not None
-              else f"Trained on {result['training']}."), f"Tested on {', '.join(rows)}.", ""]
+    lines = [
+        f"**{result['title']}**",
+        "",
+        (
+            f"The config trains on {result['training']}."
+            if result.get("weights_training") is not None
+            else f"Trained on {result['training']}."
+        ),
+        f"Tested on {', '.join(rows)}.",
+        "",
+    ]
     if result.get("weights_training") is not None:  # a shipped metric: its card names what it trained on
         own = result["weights_shared"]
-        lines += [f"The weights' own training images (model card): {result['weights_training']}; showing a test "
-                  "image: " + ("; ".join(f"{a} (= {b})" for a, b in own) if own else "none")
-                  + (f" ({len(result['weights_unchecked'])} not under the data root, not checked)"
-                     if result["weights_unchecked"] else "") + ".", ""]
+        lines += [
+            f"The weights' own training images (model card): {result['weights_training']}; showing a test "
+            "image: "
+            + ("; ".join(f"{a} (= {b})" for a, b in own) if own else "none")
+            + (
+                f" ({len(result['weights_unchecked'])} not under the data root, not checked)"
+                if result["weights_unchecked"]
+                else ""
+            )
+            + ".",
+            "",
+        ]
     if result["dropped"]:
-        lines += ["Left out of training because they show a test image: "
-                  + "; ".join(f"{a} (= {b})" for a, b in result["dropped"]) + ".", ""]
-    lines += ["Training images that are also test images: "
-              + ("; ".join(f"{a} (= {b})" for a, b in result["shared"]) if result["shared"] else "none") + ".", ""]
+        lines += [
+            "Left out of training because they show a test image: "
+            + "; ".join(f"{a} (= {b})" for a, b in result["dropped"])
+            + ".",
+            "",
+        ]
+    lines += [
+        "Training images that are also test images: "
+        + ("; ".join(f"{a} (= {b})" for a, b in result["shared"]) if result["shared"] else "none")
+        + ".",
+        "",
+    ]
     heads += [head for _, _, head in ratios]
     lines += ["| pair | " + " | ".join(heads) + " |", "|---" * (len(heads) + 1) + "|"]
     for name, r in [*rows.items(), ("mean", mean)]:
@@ -309,15 +370,35 @@ def main() -> None:
     add_experiment_arguments(parser)
     parser.add_argument("--title", default=None)
     parser.add_argument("--out", type=Path, default=Path("runs/disjoint"))
-    parser.add_argument("--asw", action="store_true",
-                        help="also every metric's WTA after adaptive support weights, and the pipeline after them")
-    parser.add_argument("--pool", type=int, nargs="+", default=[], metavar="R",
-                        help="also the trained WTA with descriptors pooled over radius R (zoo.bilateral_pool; R >= 1)")
-    parser.add_argument("--guide", type=float, nargs="+", default=[], metavar="G",
-                        help="also the trained WTA with guided convolutions of scale G (guide_gamma; 0: plain)")
-    parser.add_argument("--shift", type=int, default=0, metavar="R",
-                        help="also the trained and AD 9x9 WTA after shiftable windows of radius R, and the pipeline "
-                             "after them (ssdm_lightning.pipeline.shiftable_windows; 0: none)")
+    parser.add_argument(
+        "--asw",
+        action="store_true",
+        help="also every metric's WTA after adaptive support weights, and the pipeline after them",
+    )
+    parser.add_argument(
+        "--pool",
+        type=int,
+        nargs="+",
+        default=[],
+        metavar="R",
+        help="also the trained WTA with descriptors pooled over radius R (zoo.bilateral_pool; R >= 1)",
+    )
+    parser.add_argument(
+        "--guide",
+        type=float,
+        nargs="+",
+        default=[],
+        metavar="G",
+        help="also the trained WTA with guided convolutions of scale G (guide_gamma; 0: plain)",
+    )
+    parser.add_argument(
+        "--shift",
+        type=int,
+        default=0,
+        metavar="R",
+        help="also the trained and AD 9x9 WTA after shiftable windows of radius R, and the pipeline "
+        "after them (ssdm_lightning.pipeline.shiftable_windows; 0: none)",
+    )
     args = parser.parse_args()
     if args.shift < 0:
         parser.error(f"--shift must be >= 0, got {args.shift}")
@@ -334,14 +415,26 @@ def main() -> None:
     own, unchecked = weights_shared(images, datamodule.pairs("test"), args.data_root) if images else ([], [])
     result = {
         "title": args.title or f"{Path(args.config).stem}: {args.weights}",
-        "config": args.config, "weights": args.weights,
+        "config": args.config,
+        "weights": args.weights,
         "training": summarize_pairs(datamodule.pairs("train"), shown=60),
-        "dropped": getattr(datamodule, "dropped", []), "shared": getattr(datamodule, "shared", []),
+        "dropped": getattr(datamodule, "dropped", []),
+        "shared": getattr(datamodule, "shared", []),
         "weights_training": None if images is None else f"{len(images)} images",
-        "weights_shared": own, "weights_unchecked": unchecked,
-        "pool": args.pool, "guide": args.guide, "shift": args.shift,
-        "pairs": score(metric, datamodule, _bench_pipeline(), asw=args.asw, pool=tuple(args.pool),
-                       guide=tuple(args.guide), shift=args.shift),
+        "weights_shared": own,
+        "weights_unchecked": unchecked,
+        "pool": args.pool,
+        "guide": args.guide,
+        "shift": args.shift,
+        "pairs": score(
+            metric,
+            datamodule,
+            _bench_pipeline(),
+            asw=args.asw,
+            pool=tuple(args.pool),
+            guide=tuple(args.guide),
+            shift=args.shift,
+        ),
     }
     write_result(result, table(result), args.out, "disjoint")
 

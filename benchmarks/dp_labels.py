@@ -67,20 +67,30 @@ def label_rows(metric, pair, edge_radius: int, edge_jump: int) -> dict:
 
 
 COLUMNS = [
-    ("band", "GT edge band, % of the mask"), ("labelled", "pixels with a kept label, %"),
-    ("labels_edges", "label error: edges"), ("wta_edges", "WTA error there"),
-    ("labels_rest", "label error: rest"), ("wta_rest", "WTA error there"),
-    ("dropped", "edge rule: % of labels dropped"), ("dropped_error", "their error"),
-    ("wrong_removed", "% of wrong labels removed"), ("labels_before", "label error before"),
+    ("band", "GT edge band, % of the mask"),
+    ("labelled", "pixels with a kept label, %"),
+    ("labels_edges", "label error: edges"),
+    ("wta_edges", "WTA error there"),
+    ("labels_rest", "label error: rest"),
+    ("wta_rest", "WTA error there"),
+    ("dropped", "edge rule: % of labels dropped"),
+    ("dropped_error", "their error"),
+    ("wrong_removed", "% of wrong labels removed"),
+    ("labels_before", "label error before"),
     ("labels_after", "after"),
 ]
 
 
 def table(result: dict) -> str:
-    lines = [f"**{result['title']}**", "",
-             f"Edge rule: edge_radius {result['edge_radius']}, edge_jump {result['edge_jump']}. "
-             "Errors are bad-3 % of the labelled non-occluded GT pixels.", "",
-             "| pair | " + " | ".join(head for _, head in COLUMNS) + " |", "|---" * (len(COLUMNS) + 1) + "|"]
+    lines = [
+        f"**{result['title']}**",
+        "",
+        f"Edge rule: edge_radius {result['edge_radius']}, edge_jump {result['edge_jump']}. "
+        "Errors are bad-3 % of the labelled non-occluded GT pixels.",
+        "",
+        "| pair | " + " | ".join(head for _, head in COLUMNS) + " |",
+        "|---" * (len(COLUMNS) + 1) + "|",
+    ]
     for name, row in result["pairs"].items():
         lines.append(f"| {name} | " + " | ".join(f"{row[key]:.1f}" for key, _ in COLUMNS) + " |")
     return "\n".join(lines) + "\n"
@@ -100,9 +110,14 @@ def main() -> None:
         pair = pair.load()
         pairs[pair.name] = label_rows(metric, pair, args.edge_radius, args.edge_jump)
         print(f"  {pair.name}: " + ", ".join(f"{k} {v:.1f}" for k, v in pairs[pair.name].items()), flush=True)
-    result = {"title": f"CONTRASTIVE-DP labels of {args.weights} on the test pairs of {Path(args.config).stem}",
-              "config": args.config, "weights": args.weights, "edge_radius": args.edge_radius,
-              "edge_jump": args.edge_jump, "pairs": pairs}
+    result = {
+        "title": f"CONTRASTIVE-DP labels of {args.weights} on the test pairs of {Path(args.config).stem}",
+        "config": args.config,
+        "weights": args.weights,
+        "edge_radius": args.edge_radius,
+        "edge_jump": args.edge_jump,
+        "pairs": pairs,
+    }
     write_result(result, table(result), args.out, "dp_labels")
 
 

@@ -19,7 +19,7 @@ EXPERIMENTS = Path(__file__).resolve().parents[1] / "configs" / "experiments"
 STRATEGIES = ("mil", "contrastive", "mil_contrastive", "contrastive_dp")
 
 # what every row shares: the budget (reproduce.py's --minutes overrides max_time), the network and the lr
-RUN = '''\
+RUN = """\
 seed_everything: 0
 trainer:
   max_time: "00:00:{minutes:02d}:00"
@@ -32,9 +32,9 @@ model:
   preset: kitti
   strategy: {strategy}
   lr: 0.001
-'''
+"""
 
-TRANSDUCTIVE = '''\
+TRANSDUCTIVE = """\
 # One row of the results tables (benchmarks/reproduce.py): MC-CNN fst (KITTI preset) trained by {strategy} on
 # {title} as ../shared/data holds it (its 2 training pairs: the same images for every strategy and the supervised baseline), WTA error on
 # the training pairs with GT. Run alone: ssdm fit --config configs/experiments/{row}.yaml --data.root DIR
@@ -50,15 +50,15 @@ TRANSDUCTIVE = '''\
     pairs_per_batch: 8
     batches_per_epoch: 1000
     seed: 0
-'''
+"""
 
-DISJOINT = '''\
+DISJOINT = """\
 # Disjoint KITTI row (benchmarks/reproduce.py, the "unseen images" tables): MC-CNN fst (KITTI preset) trained by {strategy} on
 # every unlabelled driving pair of ../shared/data (configs/data/mixture_driving.yaml: 45 KITTI object frames, 4 libelas
 # urban pairs, the KITTI 2012 / 2015 testing pairs) and tested on the four labelled KITTI 2012 / 2015 training pairs,
 # which it never sees. Run alone: ssdm fit --config configs/experiments/{row}.yaml --data.root DIR
 {run}data: ../data/mixture_driving.yaml
-'''
+"""
 
 KITTI = {"kitti2012": ("KITTI 2012", "Kitti2012DataModule"), "kitti2015": ("KITTI 2015", "Kitti2015DataModule")}
 
@@ -70,8 +70,9 @@ def grid() -> dict[str, str]:
         for strategy in STRATEGIES + ("supervised",):
             row = f"{dataset}_{strategy}"
             run = RUN.format(minutes=4, max_steps=100000, strategy=strategy)
-            files[f"{row}.yaml"] = TRANSDUCTIVE.format(strategy=strategy, title=title, row=row, dataset=dataset,
-                                                       datamodule=datamodule, run=run)
+            files[f"{row}.yaml"] = TRANSDUCTIVE.format(
+                strategy=strategy, title=title, row=row, dataset=dataset, datamodule=datamodule, run=run
+            )
     for strategy in STRATEGIES:
         row = f"kitti_disjoint_{strategy}"
         run = RUN.format(minutes=8, max_steps=1000000, strategy=strategy)
@@ -81,8 +82,9 @@ def grid() -> dict[str, str]:
 
 def stale(folder: Path = EXPERIMENTS) -> list[str]:
     """The generated files that are missing from ``folder`` or differ from their template."""
-    return [name for name, text in grid().items()
-            if not (folder / name).is_file() or (folder / name).read_text() != text]
+    return [
+        name for name, text in grid().items() if not (folder / name).is_file() or (folder / name).read_text() != text
+    ]
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -27,19 +27,45 @@ REPO = Path(__file__).resolve().parents[1]
 
 def fit_args(steps: int, interval: int) -> list[str]:
     return [
-        "fit", "--model", "mccnn_fst", "--strategy", "contrastive_dp", "--data", "synthetic",
-        "--data.lines_per_batch", "4", "--data.batches_per_epoch", "5",
-        "--trainer.max_steps", str(steps), "--trainer.accelerator", "cpu",
-        "--trainer.enable_progress_bar", "false", "--trainer.limit_val_batches", "0",
-        "--trainer.num_sanity_val_steps", "0", "--model.lr", "0.01",
-        "--checkpoint.every_n_train_steps", str(interval), "--checkpoint.save_top_k", "-1",
+        "fit",
+        "--model",
+        "mccnn_fst",
+        "--strategy",
+        "contrastive_dp",
+        "--data",
+        "synthetic",
+        "--data.lines_per_batch",
+        "4",
+        "--data.batches_per_epoch",
+        "5",
+        "--trainer.max_steps",
+        str(steps),
+        "--trainer.accelerator",
+        "cpu",
+        "--trainer.enable_progress_bar",
+        "false",
+        "--trainer.limit_val_batches",
+        "0",
+        "--trainer.num_sanity_val_steps",
+        "0",
+        "--model.lr",
+        "0.01",
+        "--checkpoint.every_n_train_steps",
+        str(interval),
+        "--checkpoint.save_top_k",
+        "-1",
     ]
 
 
 def launch(cwd: Path, args: list[str]) -> subprocess.Popen:
     env = dict(os.environ, PYTHONPATH=str(REPO))
-    return subprocess.Popen([sys.executable, "-m", "ssdm_lightning.cli", *args], cwd=cwd, env=env,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT)
+    return subprocess.Popen(
+        [sys.executable, "-m", "ssdm_lightning.cli", *args],
+        cwd=cwd,
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.STDOUT,
+    )
 
 
 def newest_step(cwd: Path) -> int:
@@ -94,12 +120,18 @@ def main() -> None:
         final_step, weights = last_weights(faulty)
         diff = max((weights[k] - reference[k]).abs().max().item() for k in reference)
 
-    print(f"machine: {platform.machine()} {os.cpu_count()} cores, python {platform.python_version()}, "
-          f"torch {torch.__version__}")
-    print("| kills at steps | kills survived | steps lost beyond interval | final step | max |w - w_ref| "
-          "| time faulty / straight |")
-    print(f"| {targets} | {survived} / {opts.kills} | {sum(lost)} | {final_step} / {opts.steps} | {diff:.3g} "
-          f"| {faulty_seconds / straight_seconds:.2f} |")
+    print(
+        f"machine: {platform.machine()} {os.cpu_count()} cores, python {platform.python_version()}, "
+        f"torch {torch.__version__}"
+    )
+    print(
+        "| kills at steps | kills survived | steps lost beyond interval | final step | max |w - w_ref| "
+        "| time faulty / straight |"
+    )
+    print(
+        f"| {targets} | {survived} / {opts.kills} | {sum(lost)} | {final_step} / {opts.steps} | {diff:.3g} "
+        f"| {faulty_seconds / straight_seconds:.2f} |"
+    )
 
 
 if __name__ == "__main__":

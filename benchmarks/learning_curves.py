@@ -96,11 +96,25 @@ def parse_run(spec: str) -> dict:
 
 
 def train(run: dict, data_root: str | None, minutes: float, every: float, out: Path) -> Path:
-    argv = ["--config", str(Path(run["config"]).resolve()), *run["overrides"],
-            "--trainer.max_time", f"00:00:{int(minutes) + 5:02d}:00", "--trainer.max_steps", "1000000",
-            "--trainer.limit_val_batches", "0", "--trainer.num_sanity_val_steps", "0",
-            "--trainer.enable_progress_bar", "false", "--trainer.logger", "false",
-            "--checkpoint.every_n_train_steps", "100000000"]  # no periodic save inside the timed steps
+    argv = [
+        "--config",
+        str(Path(run["config"]).resolve()),
+        *run["overrides"],
+        "--trainer.max_time",
+        f"00:00:{int(minutes) + 5:02d}:00",
+        "--trainer.max_steps",
+        "1000000",
+        "--trainer.limit_val_batches",
+        "0",
+        "--trainer.num_sanity_val_steps",
+        "0",
+        "--trainer.enable_progress_bar",
+        "false",
+        "--trainer.logger",
+        "false",
+        "--checkpoint.every_n_train_steps",
+        "100000000",
+    ]  # no periodic save inside the timed steps
     if data_root and Path(run["config"]).parent.name == "experiments":
         from reproduce import row_root  # the data root of a mixture row, else its dataset's folder
 
@@ -118,9 +132,8 @@ def evaluate(path: Path, tests: list[str], data_root: str | None) -> list[dict]:
     from reproduce import test_set  # the test sets' datamodules and roots, as in the reproduction tables
 
     import zoo
-    from ssdm_lightning.comparison import evaluate_wta
-
     from ssdm_lightning.checkpoint import check_saved_classes
+    from ssdm_lightning.comparison import evaluate_wta
 
     saved = torch.load(path, weights_only=True)  # the snapshots file this script wrote: no state_dict of its own
     check_saved_classes({"net": saved["net"]}, path)  # a saved class path is ssdm's own before any import
@@ -137,8 +150,11 @@ def evaluate(path: Path, tests: list[str], data_root: str | None) -> list[dict]:
         with torch.inference_mode():
             errors = {name: evaluate_wta(metric, loader) for name, loader in sets.items()}
         points.append({"seconds": snap["seconds"], "step": snap["step"], "lines": snap["lines"], "wta": errors})
-        print(f"  {path.stem}: {snap['seconds'] / 60:5.1f} min, step {snap['step']:5d}, lines {snap['lines']:7d}: "
-              + ", ".join(f"{k} {v:.2f}" for k, v in errors.items()), flush=True)
+        print(
+            f"  {path.stem}: {snap['seconds'] / 60:5.1f} min, step {snap['step']:5d}, lines {snap['lines']:7d}: "
+            + ", ".join(f"{k} {v:.2f}" for k, v in errors.items()),
+            flush=True,
+        )
     return points
 
 
@@ -153,8 +169,9 @@ def plot(curves: dict, tests: list[str], out: Path, title: str | None = None) ->
         return None
     fig, axes = plt.subplots(len(tests), 2, figsize=(11, 3.6 * len(tests)), squeeze=False)
     for row, test in enumerate(tests):
-        for col, (key, xlabel, scale) in enumerate((("seconds", "training wall time (min)", 60.0),
-                                                    ("lines", "lines seen (thousands)", 1000.0))):
+        for col, (key, xlabel, scale) in enumerate(
+            (("seconds", "training wall time (min)", 60.0), ("lines", "lines seen (thousands)", 1000.0))
+        ):
             ax = axes[row][col]
             later = []
             for label, info in curves.items():
@@ -182,15 +199,21 @@ def plot(curves: dict, tests: list[str], out: Path, title: str | None = None) ->
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--run", action="append", default=[], help="LABEL:CONFIG[@CHECKOUT][+key=value...]")
-    parser.add_argument("--tests", nargs="+", default=["kitti2012"],
-                        choices=["kitti2012", "kitti2015", "middlebury_v2", "motorcycle"])
+    parser.add_argument(
+        "--tests", nargs="+", default=["kitti2012"], choices=["kitti2012", "kitti2015", "middlebury_v2", "motorcycle"]
+    )
     parser.add_argument("--minutes", type=float, default=16)
     parser.add_argument("--every", type=float, default=2)
     parser.add_argument("--out", type=Path, required=True)
     parser.add_argument("--evaluate-only", action="store_true", help="score the snapshots already in --out")
     parser.add_argument("--plot-only", action="store_true", help="redraw curves.png from --out/curves.json")
-    parser.add_argument("--legend", action="append", default=[], metavar="LABEL=TEXT",
-                        help="legend text of a run in the plot (default: its label)")
+    parser.add_argument(
+        "--legend",
+        action="append",
+        default=[],
+        metavar="LABEL=TEXT",
+        help="legend text of a run in the plot (default: its label)",
+    )
     args = parser.parse_args()
     legends = dict(item.partition("=")[::2] for item in args.legend)
     if args.plot_only:
@@ -217,10 +240,18 @@ def main() -> None:
             train(run, data_root, args.minutes, args.every, args.out)
             print(f"[curves] {run['label']}: {(time.time() - start) / 60:.1f} min in all", flush=True)
         curves[run["label"]] = {"spec": spec, "points": evaluate(path, args.tests, data_root)}
-    result = {"machine": cpu_description(), "python": platform.python_version(), "minutes": args.minutes,
-              "every": args.every, "tests": args.tests, "curves": curves}
+    result = {
+        "machine": cpu_description(),
+        "python": platform.python_version(),
+        "minutes": args.minutes,
+        "every": args.every,
+        "tests": args.tests,
+        "curves": curves,
+    }
     (args.out / "curves.json").write_text(json.dumps(result, indent=2))
-    figure = plot({legends.get(label, label): info for label, info in curves.items()}, args.tests, args.out, result["machine"])
+    figure = plot(
+        {legends.get(label, label): info for label, info in curves.items()}, args.tests, args.out, result["machine"]
+    )
     print(f"[curves] wrote {args.out / 'curves.json'}" + (f" and {figure}" if figure else ""))
 
 

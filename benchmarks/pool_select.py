@@ -119,10 +119,9 @@ class Pool:
     """The pool's pairs, loaded once, with their GT masks, normalised images and baselines."""
 
     def __init__(self, pool: str, root: str, max_disparity: int | None = None) -> None:
+        import zoo
         from datamodules import PoolDataModule
         from datamodules.pairs import normalize_image
-
-        import zoo
 
         self.name = pool
         module = PoolDataModule(pool=pool, root=root, max_disparity=max_disparity)
@@ -134,18 +133,31 @@ class Pool:
             left = torch.from_numpy(normalize_image(pair.left))[None, None]
             right = torch.from_numpy(normalize_image(pair.right))[None, None]
             masks = {"noc": pair.nonocc & pair.valid, "all": pair.valid}
-            entry = {"name": pair.name, "gt": pair.disparity, "masks": masks, "left": left, "right": right,
-                     "d": pair.max_disparity, "preset": pool_preset(pool, pair.name)}
+            entry = {
+                "name": pair.name,
+                "gt": pair.disparity,
+                "masks": masks,
+                "left": left,
+                "right": right,
+                "d": pair.max_disparity,
+                "preset": pool_preset(pool, pair.name),
+            }
             with torch.inference_mode():
                 from ssdm_lightning.metrics import wta_disparity
 
                 ad_map = wta_disparity(ad.cost_volume(left, right, pair.max_disparity))[0].numpy()
             sgbm = sgbm_filled(pair.left, pair.right, pair.max_disparity)
-            entry["baselines"] = {f"{what}_{m}": bad3(image, pair.disparity, mask)
-                                  for what, image in (("ad_9x9", ad_map), ("sgbm", sgbm)) for m, mask in masks.items()}
+            entry["baselines"] = {
+                f"{what}_{m}": bad3(image, pair.disparity, mask)
+                for what, image in (("ad_9x9", ad_map), ("sgbm", sgbm))
+                for m, mask in masks.items()
+            }
             self.pairs.append(entry)
-            print(f"  {pair.name}: AD 9x9 {entry['baselines']['ad_9x9_all']:.2f}, SGBM {entry['baselines']['sgbm_all']:.2f}"
-                  " (every GT pixel)", flush=True)
+            print(
+                f"  {pair.name}: AD 9x9 {entry['baselines']['ad_9x9_all']:.2f}, SGBM {entry['baselines']['sgbm_all']:.2f}"
+                " (every GT pixel)",
+                flush=True,
+            )
         self.left_out = module.left_out
 
 
@@ -211,8 +223,9 @@ def ratio(a: float, b: float) -> float:
     return a / b if b > 0 else float("nan")  # a perfect baseline (a fake pair) has no ratio
 
 
-def verdict(candidate: dict, shipped: dict, columns=("wta_all", "pipeline_all"),
-            settings: bool = False) -> tuple[bool, str]:
+def verdict(
+    candidate: dict, shipped: dict, columns=("wta_all", "pipeline_all"), settings: bool = False
+) -> tuple[bool, str]:
     """The rule of docs/selection.md: better on every column's mean, no pair worse by more than TOLERANCE.
     ``settings``: the candidate is pipeline settings of the same weights, which have no seeds to run, so a
     gain within SEEDS_WITHIN keeps the settings they are compared with."""
@@ -223,23 +236,29 @@ def verdict(candidate: dict, shipped: dict, columns=("wta_all", "pipeline_all"),
             reasons.append(f"{column} mean {a:.2f} is not below {b:.2f}")
         if abs(a - b) < SEEDS_WITHIN:
             close.append(column)
-        worse = [(name, candidate[name][column] - shipped[name][column]) for name in shipped
-                 if candidate[name][column] - shipped[name][column] > TOLERANCE]
+        worse = [
+            (name, candidate[name][column] - shipped[name][column])
+            for name in shipped
+            if candidate[name][column] - shipped[name][column] > TOLERANCE
+        ]
         if worse:
             name, by = max(worse, key=lambda w: w[1])
             reasons.append(f"{column}: {len(worse)} pair(s) worse by more than {TOLERANCE} (most: {name}, +{by:.2f})")
     if reasons:
         return False, "; ".join(reasons)
     if close and settings:
-        return False, (f"gain within {SEEDS_WITHIN} point on {', '.join(close)}: settings of fixed weights have no "
-                       "seeds, so the settings compared with stay (docs/selection.md)")
+        return False, (
+            f"gain within {SEEDS_WITHIN} point on {', '.join(close)}: settings of fixed weights have no "
+            "seeds, so the settings compared with stay (docs/selection.md)"
+        )
     if close:
         return True, f"passes, but within {SEEDS_WITHIN} point on {', '.join(close)}: 3 seeds decide (rule 2)"
     return True, "passes"
 
 
-def tune(pool: Pool, volume_list: list[torch.Tensor], start: dict, log,
-         search: dict[str, tuple] = SEARCH) -> tuple[dict, dict, list]:
+def tune(
+    pool: Pool, volume_list: list[torch.Tensor], start: dict, log, search: dict[str, tuple] = SEARCH
+) -> tuple[dict, dict, list]:
     """The coordinate search of ``search`` from ``start`` (objective: mean pipeline bad-3 on every GT pixel); the
     best settings, their rows and every tried ``(settings, mean)``."""
     from ssdm_lightning.pipeline import PipelineConfig
@@ -248,8 +267,11 @@ def tune(pool: Pool, volume_list: list[torch.Tensor], start: dict, log,
 
     def canonical(settings: dict) -> dict:
         """Without the settings every preset of the pool already has (the same run under another name)."""
-        return {k: v for k, v in settings.items()
-                if not (v == 1.0 if k == "penalty_scale" else all(getattr(c, k) == v for c in presets))}
+        return {
+            k: v
+            for k, v in settings.items()
+            if not (v == 1.0 if k == "penalty_scale" else all(getattr(c, k) == v for c in presets))
+        }
 
     best = canonical(start)
     cache: dict[str, tuple[dict, float]] = {}
@@ -279,9 +301,17 @@ def table(title: str, pool: Pool, results: dict) -> str:
     """One Markdown table: per pair and per candidate WTA / pipeline on every GT pixel (non-occluded in
     brackets), AD 9x9 and SGBM; mean and worst rows; ratios to AD and SGBM on the mean."""
     labels = list(results)
-    heads = ["pair", "AD 9x9", "SGBM"] + [f"{label} WTA" for label in labels] + [f"{label} pipeline" for label in labels]
-    lines = [f"**{title}**", "", "bad-3 % on every GT pixel (non-occluded in brackets).", "",
-             "| " + " | ".join(heads) + " |", "|---" * len(heads) + "|"]
+    heads = (
+        ["pair", "AD 9x9", "SGBM"] + [f"{label} WTA" for label in labels] + [f"{label} pipeline" for label in labels]
+    )
+    lines = [
+        f"**{title}**",
+        "",
+        "bad-3 % on every GT pixel (non-occluded in brackets).",
+        "",
+        "| " + " | ".join(heads) + " |",
+        "|---" * len(heads) + "|",
+    ]
 
     def cell(all_value: float, noc_value: float) -> str:
         return f"{all_value:.2f} ({noc_value:.2f})"
@@ -289,23 +319,39 @@ def table(title: str, pool: Pool, results: dict) -> str:
     for pair in pool.pairs:
         name, base = pair["name"], pair["baselines"]
         cells = [cell(base["ad_9x9_all"], base["ad_9x9_noc"]), cell(base["sgbm_all"], base["sgbm_noc"])]
-        cells += [cell(results[l][name]["wta_all"], results[l][name]["wta_noc"]) for l in labels]
-        cells += [cell(results[l][name]["pipeline_all"], results[l][name]["pipeline_noc"]) for l in labels]
+        cells += [cell(results[label][name]["wta_all"], results[label][name]["wta_noc"]) for label in labels]
+        cells += [cell(results[label][name]["pipeline_all"], results[label][name]["pipeline_noc"]) for label in labels]
         lines.append(f"| {name} | " + " | ".join(cells) + " |")
     base_rows = {p["name"]: p["baselines"] for p in pool.pairs}
     for label_row, reduce in (("mean", np.mean), ("worst", np.max)):
-        cells = [cell(float(reduce([b[f"{k}_all"] for b in base_rows.values()])),
-                      float(reduce([b[f"{k}_noc"] for b in base_rows.values()]))) for k in ("ad_9x9", "sgbm")]
+        cells = [
+            cell(
+                float(reduce([b[f"{k}_all"] for b in base_rows.values()])),
+                float(reduce([b[f"{k}_noc"] for b in base_rows.values()])),
+            )
+            for k in ("ad_9x9", "sgbm")
+        ]
         for source in ("wta", "pipeline"):
-            cells += [cell(float(reduce([r[f"{source}_all"] for r in results[l].values()])),
-                           float(reduce([r[f"{source}_noc"] for r in results[l].values()]))) for l in labels]
+            cells += [
+                cell(
+                    float(reduce([r[f"{source}_all"] for r in results[label].values()])),
+                    float(reduce([r[f"{source}_noc"] for r in results[label].values()])),
+                )
+                for label in labels
+            ]
         lines.append(f"| **{label_row}** | " + " | ".join(cells) + " |")
     ad, sgbm = (float(np.mean([b[k] for b in base_rows.values()])) for k in ("ad_9x9_all", "sgbm_all"))
-    lines += ["", "| candidate | WTA / AD 9x9 (mean) | pipeline / SGBM (mean) | pipeline below SGBM |", "|---|---|---|---|"]
+    lines += [
+        "",
+        "| candidate | WTA / AD 9x9 (mean) | pipeline / SGBM (mean) | pipeline below SGBM |",
+        "|---|---|---|---|",
+    ]
     for label in labels:
         below = sum(results[label][n]["pipeline_all"] < base_rows[n]["sgbm_all"] for n in base_rows)
-        lines.append(f"| {label} | {ratio(mean(results[label], 'wta_all'), ad):.2f} | "
-                     f"{ratio(mean(results[label], 'pipeline_all'), sgbm):.2f} | {below}/{len(base_rows)} |")
+        lines.append(
+            f"| {label} | {ratio(mean(results[label], 'wta_all'), ad):.2f} | "
+            f"{ratio(mean(results[label], 'pipeline_all'), sgbm):.2f} | {below}/{len(base_rows)} |"
+        )
     return "\n".join(lines) + "\n"
 
 
@@ -315,10 +361,18 @@ def card_section(record: dict, label: str) -> str:
     rows = record["results"]
     preset_rows = rows.get(f"{label} (preset)", rows[label])
     own_rows = rows.get(f"{label} (tuned)")
-    heads = ["pair", "WTA", "pipeline, preset's settings"] + (["pipeline, its own settings"] if own_rows else []) + [
-        "AD 9x9", "OpenCV SGBM"]
-    lines = [f"Validation pool `{record['pool']}` ({record['machine']}; `benchmarks/pool_select.py`): bad-3 % on every "
-             "GT pixel, non-occluded in brackets.", "", "| " + " | ".join(heads) + " |", "|---" * len(heads) + "|"]
+    heads = (
+        ["pair", "WTA", "pipeline, preset's settings"]
+        + (["pipeline, its own settings"] if own_rows else [])
+        + ["AD 9x9", "OpenCV SGBM"]
+    )
+    lines = [
+        f"Validation pool `{record['pool']}` ({record['machine']}; `benchmarks/pool_select.py`): bad-3 % on every "
+        "GT pixel, non-occluded in brackets.",
+        "",
+        "| " + " | ".join(heads) + " |",
+        "|---" * len(heads) + "|",
+    ]
 
     def cell(row: dict, stem: str) -> str:
         return f"{row[f'{stem}_all']:.2f} ({row[f'{stem}_noc']:.2f})"
@@ -329,16 +383,26 @@ def card_section(record: dict, label: str) -> str:
         base = record["baselines"][name]
         values = [rows[label][name], preset_rows[name]] + ([own_rows[name]] if own_rows else [])
         table_rows.append((name, values, base))
-        cells = [cell(values[0], "wta"), cell(values[1], "pipeline")] + (
-            [cell(values[2], "pipeline")] if own_rows else []) + [cell(base, "ad_9x9"), cell(base, "sgbm")]
+        cells = (
+            [cell(values[0], "wta"), cell(values[1], "pipeline")]
+            + ([cell(values[2], "pipeline")] if own_rows else [])
+            + [cell(base, "ad_9x9"), cell(base, "sgbm")]
+        )
         lines.append(f"| {name} | " + " | ".join(cells) + " |")
     for title, reduce in (("mean", np.mean), ("worst", np.max)):
+
         def summary(key: str, index: int | None = None) -> str:
             source = [b for _, _, b in table_rows] if index is None else [v[index] for _, v, _ in table_rows]
-            return (f"{float(reduce([r[f'{key}_all'] for r in source])):.2f} "
-                    f"({float(reduce([r[f'{key}_noc'] for r in source])):.2f})")
-        cells = [summary("wta", 0), summary("pipeline", 1)] + ([summary("pipeline", 2)] if own_rows else []) + [
-            summary("ad_9x9"), summary("sgbm")]
+            return (
+                f"{float(reduce([r[f'{key}_all'] for r in source])):.2f} "
+                f"({float(reduce([r[f'{key}_noc'] for r in source])):.2f})"
+            )
+
+        cells = (
+            [summary("wta", 0), summary("pipeline", 1)]
+            + ([summary("pipeline", 2)] if own_rows else [])
+            + [summary("ad_9x9"), summary("sgbm")]
+        )
         lines.append(f"| **{title}** | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
@@ -348,8 +412,9 @@ def machine() -> str:
 
     cpu = cpu_model()
     try:
-        commit = subprocess.run(["git", "-C", str(REPO), "rev-parse", "--short", "HEAD"], capture_output=True,
-                                text=True, check=False).stdout.strip()
+        commit = subprocess.run(
+            ["git", "-C", str(REPO), "rev-parse", "--short", "HEAD"], capture_output=True, text=True, check=False
+        ).stdout.strip()
     except OSError:
         commit = "?"
     return f"{datetime.now():%Y-%m-%d}, {cpu}, {os.cpu_count()} cores, torch {torch.__version__}, commit {commit}"
@@ -359,18 +424,32 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--pool", choices=("indoor", "driving"))
     parser.add_argument("--candidate", action="append", default=[], metavar="LABEL=WEIGHTS")
-    parser.add_argument("--settings", action="append", default=[], metavar="LABEL=JSON",
-                        help="pipeline settings for a candidate instead of its own (e.g. '{\"penalty_scale\": 0.5}')")
+    parser.add_argument(
+        "--settings",
+        action="append",
+        default=[],
+        metavar="LABEL=JSON",
+        help="pipeline settings for a candidate instead of its own (e.g. '{\"penalty_scale\": 0.5}')",
+    )
     parser.add_argument("--against", default=None, metavar="LABEL", help="apply the rule against this candidate")
     parser.add_argument("--tune", action="append", default=[], metavar="LABEL", help="search LABEL's pipeline settings")
-    parser.add_argument("--search", choices=sorted(SEARCHES), default="scale",
-                        help="the settings --tune searches: scale (SGM penalties, SGM, tau_so, alpha1, the left-right "
-                             "check) or refine (the steps after them)")
+    parser.add_argument(
+        "--search",
+        choices=sorted(SEARCHES),
+        default="scale",
+        help="the settings --tune searches: scale (SGM penalties, SGM, tau_so, alpha1, the left-right "
+        "check) or refine (the steps after them)",
+    )
     parser.add_argument("--data-root", default=os.environ.get("SSDM_DATA_ROOT"))
     parser.add_argument("--out", type=Path, default=Path("runs/pool"))
     parser.add_argument("--max-disparity", type=int, default=None, help="one range for every pair (default: each own)")
-    parser.add_argument("--card", nargs=2, metavar=("POOL_JSON", "LABEL"), default=None,
-                        help="print a model card's pool table for LABEL from an earlier run's pool.json, and stop")
+    parser.add_argument(
+        "--card",
+        nargs=2,
+        metavar=("POOL_JSON", "LABEL"),
+        default=None,
+        help="print a model card's pool table for LABEL from an earlier run's pool.json, and stop",
+    )
     args = parser.parse_args()
     if args.card is not None:  # the other options are not needed for it
         print(card_section(json.loads(Path(args.card[0]).read_text()), args.card[1]), end="")
@@ -410,13 +489,17 @@ def main() -> None:
         if shipped is not None:  # training never reads a pool image: the card's own training images, checked
             sys.path.insert(0, str(REPO / "benchmarks"))  # the other benchmarks
             import disjoint
+
             images = disjoint.card_training_images(spec)
             if images:
                 seen, unchecked = disjoint.weights_shared(images, pool.lazy_pairs, args.data_root)
                 shared[label] = seen
-                print(f"{label}: of its {len(images)} training images (model card), showing a pool image: "
-                      + ("; ".join(f"{a} (= {b})" for a, b in seen) if seen else "none")
-                      + (f" ({len(unchecked)} not under the data root)" if unchecked else ""), flush=True)
+                print(
+                    f"{label}: of its {len(images)} training images (model card), showing a pool image: "
+                    + ("; ".join(f"{a} (= {b})" for a, b in seen) if seen else "none")
+                    + (f" ({len(unchecked)} not under the data root)" if unchecked else ""),
+                    flush=True,
+                )
         print(f"{label} ({spec}), pipeline settings {settings_used[label] or 'of the preset'}:", flush=True)
         volume_list = volumes(metric, pool)
         results[label] = score(pool, volume_list, settings_used[label])
@@ -438,8 +521,11 @@ def main() -> None:
     if pool.left_out:
         text += "\nLeft out (GT does not fit its images): " + ", ".join(name for name, _ in pool.left_out) + "\n"
     for label, seen in shared.items():
-        text += (f"\nTraining images of {label} (its model card) showing a pool image: "
-                 + ("; ".join(f"{a} (= {b})" for a, b in seen) if seen else "none") + ".\n")
+        text += (
+            f"\nTraining images of {label} (its model card) showing a pool image: "
+            + ("; ".join(f"{a} (= {b})" for a, b in seen) if seen else "none")
+            + ".\n"
+        )
     if args.against is not None:
         text += f"\nThe rule (docs/selection.md) against {args.against}:\n\n"
         for label in results:
@@ -448,14 +534,24 @@ def main() -> None:
                 text += f"- {label}: {'passes rule 1' if keep else 'does not replace it'} ({why})\n"
     presets = sorted({p["preset"] for p in pool.pairs})
     for label, found in tuned.items():
-        text += (f"\nTuned pipeline settings of {label}: {json.dumps(found['best'])}, "
-                 f"{'kept' if found['kept'] else 'not kept'} against the preset's ({found['why']}); "
-                 f"as zoo.PIPELINE_SETTINGS stores them: {json.dumps(stored_settings(found['best'], presets))}.\n")
+        text += (
+            f"\nTuned pipeline settings of {label}: {json.dumps(found['best'])}, "
+            f"{'kept' if found['kept'] else 'not kept'} against the preset's ({found['why']}); "
+            f"as zoo.PIPELINE_SETTINGS stores them: {json.dumps(stored_settings(found['best'], presets))}.\n"
+        )
     out = args.out / datetime.now().strftime("%Y%m%d-%H%M%S")
     out.mkdir(parents=True, exist_ok=False)
-    record = {"pool": args.pool, "machine": facts, "candidates": candidates, "settings": settings_used,
-              "baselines": {p["name"]: p["baselines"] for p in pool.pairs}, "results": results, "tuned": tuned,
-              "left_out": pool.left_out, "shared": shared}
+    record = {
+        "pool": args.pool,
+        "machine": facts,
+        "candidates": candidates,
+        "settings": settings_used,
+        "baselines": {p["name"]: p["baselines"] for p in pool.pairs},
+        "results": results,
+        "tuned": tuned,
+        "left_out": pool.left_out,
+        "shared": shared,
+    }
     (out / "pool.json").write_text(json.dumps(record, indent=2))
     (out / "pool.md").write_text(text)
     print(text)

@@ -23,18 +23,19 @@ import platform
 import subprocess
 import sys
 import time
+from collections.abc import Sequence
 from datetime import datetime
 from pathlib import Path
-from typing import Sequence
 
 import numpy as np
 import torch
 
-REPO = Path(__file__).resolve().parents[1]
 import datamodules
 import zoo
 from ssdm_lightning.comparison import evaluate_wta
 from ssdm_lightning.module import metric_from_checkpoint
+
+REPO = Path(__file__).resolve().parents[1]
 
 # training rows: experiment YAML -> (table label, the test sets it is evaluated on)
 KITTI_TESTS = ("kitti2012", "kitti2015", "middlebury_v2", "motorcycle")
@@ -49,7 +50,10 @@ ROWS = {
     "kitti2015_mil_contrastive": ("MIL-CONTRASTIVE", ("kitti2015",)),
     "kitti2015_contrastive_dp": ("CONTRASTIVE-DP", ("kitti2015",)),
     "kitti2015_supervised": ("supervised MC-CNN fst", ("kitti2015",)),
-    "middlebury_contrastive_dp": ("CONTRASTIVE-DP (Middlebury)", ("middlebury_v2", "motorcycle", "kitti2012", "kitti2015")),
+    "middlebury_contrastive_dp": (
+        "CONTRASTIVE-DP (Middlebury)",
+        ("middlebury_v2", "motorcycle", "kitti2012", "kitti2015"),
+    ),
     "eth3d_contrastive_dp": ("CONTRASTIVE-DP (ETH3D)", ("middlebury_v2", "motorcycle", "kitti2012", "kitti2015")),
     # disjoint rows: trained on unlabelled pairs that include no test image (configs/data/mixture_*.yaml)
     "kitti_disjoint_mil": ("MIL", ("kitti2012", "kitti2015")),
@@ -58,15 +62,29 @@ ROWS = {
     # the row behind the shipped mccnn_fst_kitti_9x9 (mccnn_fst_kitti until 2026-12-23): its card also gives the indoor sets
     "kitti_disjoint_contrastive_dp": ("CONTRASTIVE-DP", ("kitti2012", "kitti2015", "middlebury_v2", "motorcycle")),
     # KITTI too: the one labelled set that neither Middlebury network saw, to compare them on
-    "middlebury_disjoint_contrastive_dp": ("CONTRASTIVE-DP (indoor, unseen)",
-                                           ("middlebury_v2", "motorcycle", "kitti2012", "kitti2015")),
+    "middlebury_disjoint_contrastive_dp": (
+        "CONTRASTIVE-DP (indoor, unseen)",
+        ("middlebury_v2", "motorcycle", "kitti2012", "kitti2015"),
+    ),
 }
 # the shipped weights each training row may be exported as
-EXPORTS = {"kitti2012_contrastive_dp": "mccnn_fst_kitti_9x9", "kitti_disjoint_contrastive_dp": "mccnn_fst_kitti_9x9",
-           "middlebury_contrastive_dp": "mccnn_fst_mb", "middlebury_disjoint_contrastive_dp": "mccnn_fst_mb"}
+EXPORTS = {
+    "kitti2012_contrastive_dp": "mccnn_fst_kitti_9x9",
+    "kitti_disjoint_contrastive_dp": "mccnn_fst_kitti_9x9",
+    "middlebury_contrastive_dp": "mccnn_fst_mb",
+    "middlebury_disjoint_contrastive_dp": "mccnn_fst_mb",
+}
 # the paper's KITTI 2012 WTA errors (Tables 1 and 2), for reference
-PAPER = {"untrained": 42.01, "MIL": 18.45, "CONTRASTIVE": 17.63, "MIL-CONTRASTIVE": 16.12, "CONTRASTIVE-DP": 14.61,
-         "supervised MC-CNN fst": 15.44, "AD 9x9": 32.36, "Census 9x9": 53.52}
+PAPER = {
+    "untrained": 42.01,
+    "MIL": 18.45,
+    "CONTRASTIVE": 17.63,
+    "MIL-CONTRASTIVE": 16.12,
+    "CONTRASTIVE-DP": 14.61,
+    "supervised MC-CNN fst": 15.44,
+    "AD 9x9": 32.36,
+    "Census 9x9": 53.52,
+}
 
 
 def test_set(name: str, data_root: Path, strip_height: int) -> datamodules.StereoDataModule | None:
@@ -104,8 +122,9 @@ def training_images(row: str, data_root: Path) -> list[str]:
     from ssdm_lightning.cli import build_cli
 
     config = REPO / "configs" / "experiments" / f"{row}.yaml"
-    cli = build_cli(["--config", str(config), "--data.root", str(row_root(row, data_root)), "--trainer.logger", "false"],
-                    run=False)
+    cli = build_cli(
+        ["--config", str(config), "--data.root", str(row_root(row, data_root)), "--trainer.logger", "false"], run=False
+    )
     cli.datamodule.setup("fit")
     root = data_root.resolve()
     images = []
@@ -116,17 +135,43 @@ def training_images(row: str, data_root: Path) -> list[str]:
     return images
 
 
-def train(row: str, data_root: Path, minutes: float, out: Path, precision: str = "32", seed: int = 0,
-          settings: Sequence[str] = ()) -> tuple[Path, dict]:
+def train(
+    row: str,
+    data_root: Path,
+    minutes: float,
+    out: Path,
+    precision: str = "32",
+    seed: int = 0,
+    settings: Sequence[str] = (),
+) -> tuple[Path, dict]:
     """``ssdm fit`` of one experiment YAML for the budget (``settings``: ``KEY=VALUE`` given to it as
     ``--KEY VALUE``, after the YAML); returns its last checkpoint and facts."""
     config = REPO / "configs" / "experiments" / f"{row}.yaml"
     budget = time.strftime("%H:%M:%S", time.gmtime(minutes * 60))
-    args = [sys.executable, "-m", "ssdm_lightning.cli", "fit", "--config", str(config),
-            "--data.root", str(row_root(row, data_root)), "--trainer.max_time", f"{int(minutes // 1440):02d}:{budget}",
-            "--trainer.precision", precision, "--seed_everything", str(seed), "--data.seed", str(seed),
-            "--trainer.enable_progress_bar", "false", "--trainer.logger.init_args.save_dir", str(out / "runs"),
-            "--trainer.logger.init_args.name", row]
+    args = [
+        sys.executable,
+        "-m",
+        "ssdm_lightning.cli",
+        "fit",
+        "--config",
+        str(config),
+        "--data.root",
+        str(row_root(row, data_root)),
+        "--trainer.max_time",
+        f"{int(minutes // 1440):02d}:{budget}",
+        "--trainer.precision",
+        precision,
+        "--seed_everything",
+        str(seed),
+        "--data.seed",
+        str(seed),
+        "--trainer.enable_progress_bar",
+        "false",
+        "--trainer.logger.init_args.save_dir",
+        str(out / "runs"),
+        "--trainer.logger.init_args.name",
+        row,
+    ]
     for setting in settings:
         key, _, value = setting.partition("=")
         args += [f"--{key}", value]
@@ -138,9 +183,14 @@ def train(row: str, data_root: Path, minutes: float, out: Path, precision: str =
     ckpt = max((out / "runs" / row).glob("version_*/checkpoints/last.ckpt"), key=lambda p: p.stat().st_mtime)
     state = torch.load(ckpt, map_location="cpu", weights_only=True)
     trained_on = [line.split("train: ", 1)[1] for line in proc.stdout.splitlines() if line.startswith("[ssdm] train: ")]
-    return ckpt, {"steps": int(state["global_step"]), "seconds": round(time.time() - start, 1),
-                  "hparams": {k: v for k, v in state["hyper_parameters"].items() if not k.startswith("_")},
-                  "trained_on": trained_on[:1], "precision": precision, "seed": seed}
+    return ckpt, {
+        "steps": int(state["global_step"]),
+        "seconds": round(time.time() - start, 1),
+        "hparams": {k: v for k, v in state["hyper_parameters"].items() if not k.startswith("_")},
+        "trained_on": trained_on[:1],
+        "precision": precision,
+        "seed": seed,
+    }
 
 
 def architecture_label(metric: zoo.StereoMetric) -> str:
@@ -157,8 +207,10 @@ def earlier_run(row: str, run: Path) -> tuple[Path, dict, str]:
     ckpts = sorted((run / "runs" / row).glob("version_*/checkpoints/last.ckpt"), key=lambda p: p.stat().st_mtime)
     results = run / "results.json"
     if not ckpts or not results.is_file():
-        raise FileNotFoundError(f"{run}: no {row} checkpoint (runs/{row}/version_*/checkpoints/last.ckpt) "
-                                "or no results.json: not a reproduce.py folder holding that row")
+        raise FileNotFoundError(
+            f"{run}: no {row} checkpoint (runs/{row}/version_*/checkpoints/last.ckpt) "
+            "or no results.json: not a reproduce.py folder holding that row"
+        )
     earlier = json.loads(results.read_text())
     facts = earlier["rows"].get(row)
     if facts is None:
@@ -238,8 +290,8 @@ def figure(before: zoo.StereoMetric, after: zoo.StereoMetric, dm: datamodules.St
     panels = []
     with torch.inference_mode():
         for metric in (before, after):
-            strip_l = left[:, :, row - half: row + half + 1]
-            strip_r = right[:, :, row - half: row + half + 1]
+            strip_l = left[:, :, row - half : row + half + 1]
+            strip_r = right[:, :, row - half : row + half + 1]
             band = metric.line_similarity(strip_l, strip_r, max_disparity)
             x0, x1 = 300, 556  # a 256-pixel window of the line keeps the matrix legible
             window = band[:, x0:x1].clone()
@@ -270,15 +322,29 @@ def main() -> None:
     parser.add_argument("--rows", nargs="*", default=list(ROWS), choices=list(ROWS))
     parser.add_argument("--out", default="runs/reproduce")
     parser.add_argument("--export-weights", action="store_true", help="write zoo/weights/*.pt and model cards")
-    parser.add_argument("--from-run", nargs="*", default=[], metavar="DIR",
-                        help="score the checkpoints of earlier run folders again instead of training")
-    parser.add_argument("--figure-only", action="store_true",
-                        help="only draw the figure, from the shipped mccnn_fst_kitti_9x9 weights")
-    parser.add_argument("--precision", default="auto",
-                        help="trainer precision: auto (bf16-mixed on a CPU with native bf16, else 32), 32, bf16-mixed")
+    parser.add_argument(
+        "--from-run",
+        nargs="*",
+        default=[],
+        metavar="DIR",
+        help="score the checkpoints of earlier run folders again instead of training",
+    )
+    parser.add_argument(
+        "--figure-only", action="store_true", help="only draw the figure, from the shipped mccnn_fst_kitti_9x9 weights"
+    )
+    parser.add_argument(
+        "--precision",
+        default="auto",
+        help="trainer precision: auto (bf16-mixed on a CPU with native bf16, else 32), 32, bf16-mixed",
+    )
     parser.add_argument("--seed", type=int, default=0, help="seed_everything and the line sampler's seed")
-    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                        help="a setting for every trained row, after its YAML (model.lr_drop_at=0.8); repeatable")
+    parser.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="a setting for every trained row, after its YAML (model.lr_drop_at=0.8); repeatable",
+    )
     opts = parser.parse_args()
     if not opts.data_root or not Path(opts.data_root).is_dir():
         sys.exit("reproduce.py: set SSDM_DATA_ROOT (or --data-root) to the folder of real data, e.g. ../shared/data")
@@ -288,7 +354,10 @@ def main() -> None:
     torch.manual_seed(0)
     if opts.figure_only:
         untrained = zoo.get_model("mccnn_fst").eval()
-        print("figure:", figure(untrained, zoo.pretrained("mccnn_fst_kitti_9x9"), test_set("kitti2012", data_root, 9), out))
+        print(
+            "figure:",
+            figure(untrained, zoo.pretrained("mccnn_fst_kitti_9x9"), test_set("kitti2012", data_root, 9), out),
+        )
         return
 
     from ssdm_lightning.hardware import cpu_has_native_bf16, cpu_model
@@ -296,8 +365,11 @@ def main() -> None:
     precision = opts.precision
     if precision == "auto":
         precision = "bf16-mixed" if cpu_has_native_bf16() else "32"
-    results: dict = {"machine": f"{cpu_model()} ({platform.machine()}), {os.cpu_count()} cores, python "
-                                f"{platform.python_version()}, torch {torch.__version__}", "rows": {}}
+    results: dict = {
+        "machine": f"{cpu_model()} ({platform.machine()}), {os.cpu_count()} cores, python "
+        f"{platform.python_version()}, torch {torch.__version__}",
+        "rows": {},
+    }
     ckpts = {}
     for row in opts.rows:
         if opts.from_run:
@@ -337,9 +409,13 @@ def main() -> None:
         # each is measured once per window and test set
         entry["baselines"] = {}
         ad = zoo.get_model("ad", preset=preset)
-        for base, metric in (("untrained", untrained), ("ad", ad), ("census", zoo.get_model("census", preset=preset)),
-                             ("ad_9x9", zoo.get_model("ad", preset="kitti")),
-                             ("census_9x9", zoo.get_model("census", preset="kitti"))):
+        for base, metric in (
+            ("untrained", untrained),
+            ("ad", ad),
+            ("census", zoo.get_model("census", preset=preset)),
+            ("ad_9x9", zoo.get_model("ad", preset="kitti")),
+            ("census_9x9", zoo.get_model("census", preset="kitti")),
+        ):
             kind = f"untrained_{preset}" if base == "untrained" else f"{base.split('_')[0]}_{metric.window}"
             for name in sets:
                 if (kind, name) not in baselines:
@@ -351,9 +427,11 @@ def main() -> None:
     budgets = sorted({results["rows"][r]["minutes"] for r in opts.rows})
     results["minutes_per_row"] = budgets[0] if len(budgets) == 1 else budgets
     budget = " or ".join(f"{m:g}" for m in budgets)
-    tables = [f"Machine: {results['machine']}; budget {budget} min of CPU training per row; WTA error in % "
-              "(bad-3, mean over images, non-occluded pixels: the dataset's mask, else derived from its GT "
-              "where the GT is dense, as Motorcycle's).\n"]
+    tables = [
+        f"Machine: {results['machine']}; budget {budget} min of CPU training per row; WTA error in % "
+        "(bad-3, mean over images, non-occluded pixels: the dataset's mask, else derived from its GT "
+        "where the GT is dense, as Motorcycle's).\n"
+    ]
     for dataset, title, paper in (("kitti2012", "KITTI 2012", PAPER), ("kitti2015", "KITTI 2015", {})):
         rows = [r for r in opts.rows if r.startswith(f"{dataset}_")]
         if not rows:
@@ -361,12 +439,26 @@ def main() -> None:
         base = results["rows"][rows[0]]["baselines"]
         images = ", ".join(results["rows"][rows[0]]["tested_on"].get(dataset, []))
         body = [["untrained", "—", fmt(base["untrained"].get(dataset)), fmt(paper.get("untrained"))]]
-        body += [[results["rows"][r]["label"], str(results["rows"][r]["steps"]), fmt(results["rows"][r]["wta"].get(dataset)),
-                  fmt(paper.get(results["rows"][r]["label"]))] for r in rows]
-        body += [["AD 9x9", "—", fmt(base["ad_9x9"].get(dataset)), fmt(paper.get("AD 9x9"))],
-                 ["Census 9x9", "—", fmt(base["census_9x9"].get(dataset)), fmt(paper.get("Census 9x9"))]]
-        tables.append(markdown(f"Tables 1 and 2: {title}, trained and tested on {images}",
-                               ["method", "steps", "ours", "paper (389 images, GPU)" if paper else "paper"], body))
+        body += [
+            [
+                results["rows"][r]["label"],
+                str(results["rows"][r]["steps"]),
+                fmt(results["rows"][r]["wta"].get(dataset)),
+                fmt(paper.get(results["rows"][r]["label"])),
+            ]
+            for r in rows
+        ]
+        body += [
+            ["AD 9x9", "—", fmt(base["ad_9x9"].get(dataset)), fmt(paper.get("AD 9x9"))],
+            ["Census 9x9", "—", fmt(base["census_9x9"].get(dataset)), fmt(paper.get("Census 9x9"))],
+        ]
+        tables.append(
+            markdown(
+                f"Tables 1 and 2: {title}, trained and tested on {images}",
+                ["method", "steps", "ours", "paper (389 images, GPU)" if paper else "paper"],
+                body,
+            )
+        )
     for prefix, title in (("kitti_disjoint_", "KITTI"), ("middlebury_disjoint_", "Middlebury")):
         rows = [r for r in opts.rows if r.startswith(prefix)]
         if not rows:
@@ -375,21 +467,52 @@ def main() -> None:
         tests = list(first["wta"])
         base = first["baselines"]
         body = [["untrained", "—", *(fmt(base["untrained"].get(t)) for t in tests)]]
-        body += [[results["rows"][r]["label"], str(results["rows"][r]["steps"]),
-                  *(fmt(results["rows"][r]["wta"].get(t)) for t in tests)] for r in rows]
-        body += [[f"{b.split('_')[0].upper() if b.startswith('ad') else 'Census'} 9x9", "—",
-                  *(fmt(base[b].get(t)) for t in tests)] for b in ("ad_9x9", "census_9x9")]
+        body += [
+            [
+                results["rows"][r]["label"],
+                str(results["rows"][r]["steps"]),
+                *(fmt(results["rows"][r]["wta"].get(t)) for t in tests),
+            ]
+            for r in rows
+        ]
+        body += [
+            [
+                f"{b.split('_')[0].upper() if b.startswith('ad') else 'Census'} 9x9",
+                "—",
+                *(fmt(base[b].get(t)) for t in tests),
+            ]
+            for b in ("ad_9x9", "census_9x9")
+        ]
         images = "; ".join(f"{t}: {', '.join(first['tested_on'][t])}" for t in tests)
-        tables.append(markdown(f"{title} on unseen images: trained on {first['trained_on'][0] if first['trained_on'] else rows[0]}; "
-                               f"tested on {images}", ["method", "steps", *tests], body))
+        tables.append(
+            markdown(
+                f"{title} on unseen images: trained on {first['trained_on'][0] if first['trained_on'] else rows[0]}; "
+                f"tested on {images}",
+                ["method", "steps", *tests],
+                body,
+            )
+        )
     cross = [r for r in opts.rows if len(ROWS[r][1]) > 1 and "_disjoint_" not in r]
     for r in cross:
         entry = results["rows"][r]
-        body = [[name, fmt(entry["wta"][name]), fmt(entry["baselines"]["untrained"][name]), *baseline_cells(entry, name),
-                 ", ".join(entry["tested_on"][name])] for name in entry["wta"]]
-        tables.append(markdown(f"Table 4: {entry['label']} trained on {r.split('_')[0]} ({entry['minutes']:g} min, "
-                               f"{entry['steps']} steps), tested on",
-                               ["test set", "trained", "untrained", *baseline_header(entry), "images"], body))
+        body = [
+            [
+                name,
+                fmt(entry["wta"][name]),
+                fmt(entry["baselines"]["untrained"][name]),
+                *baseline_cells(entry, name),
+                ", ".join(entry["tested_on"][name]),
+            ]
+            for name in entry["wta"]
+        ]
+        tables.append(
+            markdown(
+                f"Table 4: {entry['label']} trained on {r.split('_')[0]} ({entry['minutes']:g} min, "
+                f"{entry['steps']} steps), tested on",
+                ["test set", "trained", "untrained", *baseline_header(entry), "images"],
+                body,
+            )
+        )
     text = "\n".join(tables)
     print(text)
     (out / "tables.md").write_text(text)
@@ -397,15 +520,24 @@ def main() -> None:
 
     if "kitti2012_contrastive_dp" in ckpts and cache.get(("kitti2012", 9)) is not None:
         torch.manual_seed(0)
-        print("figure:", figure(zoo.get_model("mccnn_fst").eval(), metric_from_checkpoint(ckpts["kitti2012_contrastive_dp"]),
-                                cache["kitti2012", 9], out))
+        print(
+            "figure:",
+            figure(
+                zoo.get_model("mccnn_fst").eval(),
+                metric_from_checkpoint(ckpts["kitti2012_contrastive_dp"]),
+                cache["kitti2012", 9],
+                out,
+            ),
+        )
     if opts.export_weights:
         chosen: dict[str, str] = {}
         for row, name in EXPORTS.items():
             if row not in ckpts:
                 continue
             if name in chosen:
-                sys.exit(f"reproduce.py: --export-weights: rows {chosen[name]} and {row} would both write {name}; run one")
+                sys.exit(
+                    f"reproduce.py: --export-weights: rows {chosen[name]} and {row} would both write {name}; run one"
+                )
             chosen[name] = row
         for name, row in chosen.items():
             target = REPO / "zoo" / "weights"
@@ -413,23 +545,42 @@ def main() -> None:
             torch.save(exported.state_dict(), target / f"{name}.pt")
             entry = results["rows"][row]
             settings = lr_drop_settings(entry["hparams"])
-            card = [f"# {name}", "", f"{architecture_label(exported)} trained by ssdm's "
-                    f"`{strategy_label(entry['hparams']['strategy'])}` strategy, without ground truth, for {entry['steps']} steps "
-                    f"({entry['minutes']:g} min on {results['machine']}), lr {lr_text(entry['hparams'])}, seed 0.",
-                    "", f"Trained on: {'; '.join(entry['trained_on']) or row}.", "",
-                    f"Every training image ({len(images := training_images(row, data_root))}): {', '.join(images)}.", "",
-                    f"Precision: {entry.get('precision', '32')}; block height, lines per batch and pairs per batch as "
-                    f"`configs/experiments/{row}.yaml`.", "", "WTA error (%, bad-3):", ""]
-            card += [f"- {k}: {fmt(v)} (untrained {fmt(entry['baselines']['untrained'][k])}, "
-                     + ", ".join(f"{h} {c}" for h, c in zip(baseline_header(entry), baseline_cells(entry, k)))
-                     + f") on {', '.join(entry['tested_on'][k])}" for k, v in entry["wta"].items()]
-            card += ["", "Training never reads GT. " + (
-                     "No test image is among the training images (disjoint: the test pairs were never seen)."
-                     if "_disjoint_" in row else
-                     "A test pair that is also a training pair was seen without its GT (transductive, as the "
-                     "paper's own evaluation on its training images)."),
-                     "", f"Reproduce: `SSDM_DATA_ROOT=../shared/data python benchmarks/reproduce.py --rows {row} "
-                     f"--minutes {entry['minutes']:g}{''.join(f' --set {s}' for s in settings)} --export-weights`."]
+            card = [
+                f"# {name}",
+                "",
+                f"{architecture_label(exported)} trained by ssdm's "
+                f"`{strategy_label(entry['hparams']['strategy'])}` strategy, without ground truth, for {entry['steps']} steps "
+                f"({entry['minutes']:g} min on {results['machine']}), lr {lr_text(entry['hparams'])}, seed 0.",
+                "",
+                f"Trained on: {'; '.join(entry['trained_on']) or row}.",
+                "",
+                f"Every training image ({len(images := training_images(row, data_root))}): {', '.join(images)}.",
+                "",
+                f"Precision: {entry.get('precision', '32')}; block height, lines per batch and pairs per batch as "
+                f"`configs/experiments/{row}.yaml`.",
+                "",
+                "WTA error (%, bad-3):",
+                "",
+            ]
+            card += [
+                f"- {k}: {fmt(v)} (untrained {fmt(entry['baselines']['untrained'][k])}, "
+                + ", ".join(f"{h} {c}" for h, c in zip(baseline_header(entry), baseline_cells(entry, k)))
+                + f") on {', '.join(entry['tested_on'][k])}"
+                for k, v in entry["wta"].items()
+            ]
+            card += [
+                "",
+                "Training never reads GT. "
+                + (
+                    "No test image is among the training images (disjoint: the test pairs were never seen)."
+                    if "_disjoint_" in row
+                    else "A test pair that is also a training pair was seen without its GT (transductive, as the "
+                    "paper's own evaluation on its training images)."
+                ),
+                "",
+                f"Reproduce: `SSDM_DATA_ROOT=../shared/data python benchmarks/reproduce.py --rows {row} "
+                f"--minutes {entry['minutes']:g}{''.join(f' --set {s}' for s in settings)} --export-weights`.",
+            ]
             (target / f"{name}.md").write_text("\n".join(card) + "\n")
             print("exported", target / f"{name}.pt")
     print("results in", out)

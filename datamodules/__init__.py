@@ -13,22 +13,37 @@ from .formats import (
     UnreadableFileError,
     image_header,
     image_size,
+    read_disparity_pfm,
     read_gray,
     read_image,
     read_kitti_disparity,
-    read_disparity_pfm,
     read_pfm,
     write_kitti_disparity,
     write_pfm,
 )
-from .kitti import KittiDataModule, Kitti2012DataModule, Kitti2012ExtDataModule, Kitti2015DataModule, Kitti2015ExtDataModule
+from .kitti import (
+    Kitti2012DataModule,
+    Kitti2012ExtDataModule,
+    Kitti2015DataModule,
+    Kitti2015ExtDataModule,
+    KittiDataModule,
+)
 from .lines import LineTripletDataset, PairDataset, pair_to_sample
 from .middlebury import MiddleburyDataModule
 from .mixture import MixtureDataModule, shared_images
 from .motorcycle import MotorcycleDataModule, load_motorcycle
 from .occlusion import occluded_from_disparity
+from .pairs import (
+    DataError,
+    DatasetNotFoundError,
+    LazyStereoPair,
+    StereoPair,
+    check_max_disparity,
+    normalize_image,
+    photometric_error,
+    to_gray,
+)
 from .pools import POOLS, PoolDataModule, gt_fits, list_pools
-from .pairs import DataError, DatasetNotFoundError, LazyStereoPair, check_max_disparity, StereoPair, normalize_image, photometric_error, to_gray
 from .sampling import LineBatchSampler
 from .synthetic import SyntheticDataModule, make_synthetic_pair
 

@@ -182,8 +182,14 @@ class StereoDataModule(L.LightningDataModule):
 
     def train_dataset(self) -> LineTripletDataset:
         return LineTripletDataset(
-            self.pairs("train"), self.strip_height, self.lines_per_batch, self.batches_per_epoch, self.seed,
-            block_height=self.block_height, pairs_per_batch=self.pairs_per_batch, pair_weights=self.pair_weights(),
+            self.pairs("train"),
+            self.strip_height,
+            self.lines_per_batch,
+            self.batches_per_epoch,
+            self.seed,
+            block_height=self.block_height,
+            pairs_per_batch=self.pairs_per_batch,
+            pair_weights=self.pair_weights(),
         )
 
     def pair_weights(self) -> list[float] | None:
@@ -226,5 +232,6 @@ class StereoDataModule(L.LightningDataModule):
 
     def predict_dataloader(self) -> DataLoader:
         # the next pair loads while the current one computes (ssdm predict over a folder)
-        return PrefetchingLoader(PairDataset(self.pairs("predict")), batch_size=1, collate_fn=_first,
-                                 num_workers=self.num_workers)
+        return PrefetchingLoader(
+            PairDataset(self.pairs("predict")), batch_size=1, collate_fn=_first, num_workers=self.num_workers
+        )

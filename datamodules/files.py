@@ -8,9 +8,9 @@ error naming the root, the first offending path and the expected layout.
 from __future__ import annotations
 
 import logging
+from collections.abc import Callable, Sequence
 from functools import partial
 from pathlib import Path
-from typing import Callable, Sequence
 
 import numpy as np
 
@@ -96,9 +96,7 @@ def make_pair(
                 f"{shape[1]}x{shape[0]} (width x height)"
             )
     if max_disparity is None:
-        raise DataError(
-            f"{dataset}: {name}: no disparity range known (no calib.txt ndisp, no GT): set max_disparity"
-        )
+        raise DataError(f"{dataset}: {name}: no disparity range known (no calib.txt ndisp, no GT): set max_disparity")
     return LazyStereoPair(
         name,
         shape,
@@ -169,8 +167,16 @@ class FileStereoDataModule(StereoDataModule):
         pairs_per_batch: int | None = 1,
         max_unlabelled_val: int | None = 8,
     ) -> None:
-        super().__init__(strip_height, lines_per_batch, batches_per_epoch, max_disparity, num_workers, seed,
-                         block_height=block_height, pairs_per_batch=pairs_per_batch)
+        super().__init__(
+            strip_height,
+            lines_per_batch,
+            batches_per_epoch,
+            max_disparity,
+            num_workers,
+            seed,
+            block_height=block_height,
+            pairs_per_batch=pairs_per_batch,
+        )
         if max_unlabelled_val is not None and max_unlabelled_val < 1:
             raise DataError(f"max_unlabelled_val must be at least 1 (or None for all pairs), got {max_unlabelled_val}")
         self.max_unlabelled_val = max_unlabelled_val
@@ -197,16 +203,24 @@ class FileStereoDataModule(StereoDataModule):
         training = self.part("training")
         labelled = [p for p in training if p.has_gt]
         if not labelled:
-            log.warning("%s: no training pair has ground truth: %s can give no error (ssdm logs the "
-                        "left-right consistent share of the WTA instead)", self.dataset,
-                        "validation" if capped else "the test")
+            log.warning(
+                "%s: no training pair has ground truth: %s can give no error (ssdm logs the "
+                "left-right consistent share of the WTA instead)",
+                self.dataset,
+                "validation" if capped else "the test",
+            )
             labelled = training
             cap = self.max_unlabelled_val if capped else None
             if self.val_names is None and self.num_val is None and cap is not None and len(labelled) > cap:
                 # evenly spaced rather than the first ones: consecutive frames of a video look alike
                 labelled = [labelled[k] for k in np.linspace(0, len(labelled) - 1, cap).round().astype(int)]
-                log.warning("%s: validating on %d of the %d pairs (evenly spaced; max_unlabelled_val sets how "
-                            "many, None for all)", self.dataset, cap, len(training))
+                log.warning(
+                    "%s: validating on %d of the %d pairs (evenly spaced; max_unlabelled_val sets how "
+                    "many, None for all)",
+                    self.dataset,
+                    cap,
+                    len(training),
+                )
         if self.val_names is not None:
             labelled = select_pairs(labelled, self.val_names, f"{self.dataset} val_names")
         if self.num_val is not None:
@@ -242,5 +256,7 @@ class FileStereoDataModule(StereoDataModule):
         if split == "predict":
             if self.part("testing"):
                 return self.part("testing")
-            return self._validation() if self.val_names is not None or self.num_val is not None else self.part("training")
+            return (
+                self._validation() if self.val_names is not None or self.num_val is not None else self.part("training")
+            )
         raise DataError(f"unknown split {split!r}; valid: ['predict', 'test', 'train', 'val']")

@@ -83,7 +83,7 @@ def pair_name(pattern: str, relative: str) -> str:
         parts += [g for g in match.groups()[:folder_groups] if g]
     wildcards = list(_WILDCARD.finditer(file_pattern))
     if wildcards:
-        tail = file_pattern[wildcards[-1].end():]
+        tail = file_pattern[wildcards[-1].end() :]
         stem = file[: len(file) - len(tail)] if tail and file.endswith(tail) else file.rsplit(".", 1)[0]
         parts.append(stem)
     return "/".join(parts) or relative.rsplit(".", 1)[0]
@@ -153,9 +153,21 @@ class StereoFolderDataModule(FileStereoDataModule):
         max_unlabelled_val: int | None = 8,
     ) -> None:
         super().__init__(
-            root, False, False, val_names, num_val, train_on_val, max_disparity,
-            strip_height, lines_per_batch, batches_per_epoch, num_workers, seed,
-            block_height=block_height, pairs_per_batch=pairs_per_batch, max_unlabelled_val=max_unlabelled_val,
+            root,
+            False,
+            False,
+            val_names,
+            num_val,
+            train_on_val,
+            max_disparity,
+            strip_height,
+            lines_per_batch,
+            batches_per_epoch,
+            num_workers,
+            seed,
+            block_height=block_height,
+            pairs_per_batch=pairs_per_batch,
+            max_unlabelled_val=max_unlabelled_val,
         )
         self.left = left
         self.right = right
@@ -203,8 +215,11 @@ class StereoFolderDataModule(FileStereoDataModule):
             if any(keys):
                 k = keys.index(True)
                 log.warning(
-                    "%s: sorted order pairs %s with %s %s although their names differ", self.dataset,
-                    lefts[k], what, files[k],
+                    "%s: sorted order pairs %s with %s %s although their names differ",
+                    self.dataset,
+                    lefts[k],
+                    what,
+                    files[k],
                 )
             matched[what] = files
         if self.disparity and not self.disparity.lower().endswith(".pfm") and self.disparity_scale is None:
@@ -224,8 +239,15 @@ class StereoFolderDataModule(FileStereoDataModule):
             name = f"{self.dataset}/{pair_name(self.left, left)}"
             pairs.append(
                 make_pair(
-                    name, root / left, root / matched["right"][k], self.max_disparity, gt_files, load_gt,
-                    dataset=self.dataset, root=root, layout=self.layout,
+                    name,
+                    root / left,
+                    root / matched["right"][k],
+                    self.max_disparity,
+                    gt_files,
+                    load_gt,
+                    dataset=self.dataset,
+                    root=root,
+                    layout=self.layout,
                 )
             )
         return pairs

@@ -15,8 +15,9 @@ import logging
 import os
 import re
 import tempfile
+from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import BinaryIO, Callable, Iterator, NamedTuple
+from typing import BinaryIO, NamedTuple
 
 import numpy as np
 
@@ -133,7 +134,8 @@ def read_disparity_pfm(path: PathLike) -> tuple[np.ndarray, np.ndarray]:
     if negative.any():
         log.warning(
             "%s: %d negative disparities left out of the GT (ssdm's convention: x_right = x_left - d, d >= 0)",
-            path, int(negative.sum()),
+            path,
+            int(negative.sum()),
         )
         valid &= ~negative
     return data, valid
@@ -208,13 +210,13 @@ def write_image(path: PathLike, image: np.ndarray) -> Path:
     except cv2.error:
         ok = False
     if not ok:
-        raise OSError(f"could not write {path}: OpenCV cannot encode a {image.dtype} {image.shape} image as {path.suffix!r}")
+        raise OSError(
+            f"could not write {path}: OpenCV cannot encode a {image.dtype} {image.shape} image as {path.suffix!r}"
+        )
     return atomic_write(path, lambda f: f.write(encoded.tobytes()), fsync=False)
 
 
-def write_pfm(
-    path: PathLike, data: np.ndarray, valid: np.ndarray | None = None, little_endian: bool = True
-) -> None:
+def write_pfm(path: PathLike, data: np.ndarray, valid: np.ndarray | None = None, little_endian: bool = True) -> None:
     """Write ``data`` ``(H, W)`` (``Pf``) or ``(H, W, 3)`` (``PF``) as PFM; ``inf`` where ``valid`` is False.
 
     The inverse of :func:`read_pfm` for finite values.
@@ -330,7 +332,11 @@ def _jpeg_header(path: PathLike) -> ImageHeader:
             break
         marker, length = data[k + 1], int.from_bytes(data[k + 2 : k + 4], "big")
         if marker in _JPEG_SOF:
-            depth, height, width, channels = data[k + 4], *(int.from_bytes(data[j : j + 2], "big") for j in (k + 5, k + 7)), data[k + 9]
+            depth, height, width, channels = (
+                data[k + 4],
+                *(int.from_bytes(data[j : j + 2], "big") for j in (k + 5, k + 7)),
+                data[k + 9],
+            )
             if b"\xff\xd9" not in tail:
                 raise UnreadableFileError(f"{path}: truncated JPEG (no end-of-image marker at its end)")
             return ImageHeader(height, width, channels, depth)
@@ -351,7 +357,9 @@ def image_header(path: PathLike) -> ImageHeader:
     try:
         return _image_header(path)
     except PermissionError as error:
-        raise UnreadableFileError(f"{path}: cannot be read ({error.strerror or 'permission denied'}): check its permissions") from None
+        raise UnreadableFileError(
+            f"{path}: cannot be read ({error.strerror or 'permission denied'}): check its permissions"
+        ) from None
 
 
 def _image_header(path: Path) -> ImageHeader:
@@ -372,7 +380,9 @@ def _image_header(path: Path) -> ImageHeader:
     if magic[:3] == b"\xff\xd8\xff":
         return _jpeg_header(path)
     image = read_image(path)
-    return ImageHeader(image.shape[0], image.shape[1], 1 if image.ndim == 2 else image.shape[2], image.dtype.itemsize * 8)
+    return ImageHeader(
+        image.shape[0], image.shape[1], 1 if image.ndim == 2 else image.shape[2], image.dtype.itemsize * 8
+    )
 
 
 def image_size(path: PathLike) -> tuple[int, int]:

@@ -24,7 +24,6 @@ from functools import partial
 from pathlib import Path
 from typing import Literal
 
-
 from .files import FileStereoDataModule, check_root, make_pair, raise_missing
 from .formats import read_kitti_disparity
 from .pairs import GroundTruth, LazyStereoPair
@@ -218,7 +217,10 @@ class KittiDataModule(FileStereoDataModule):
         if split == "training" and not gt_dirs:
             log.warning(
                 "%s: no %s/ or %s/ under %s: training pairs have no ground truth",
-                self.dataset, self.kitti.disp_occ, self.kitti.disp_noc, split_dir,
+                self.dataset,
+                self.kitti.disp_occ,
+                self.kitti.disp_noc,
+                split_dir,
             )
         return pairs
 
@@ -245,11 +247,16 @@ class KittiDataModule(FileStereoDataModule):
                 )
         if one_view:
             log.warning(
-                "%s: skipped %d multi-view frame(s) with only one view, e.g. %s", self.dataset, len(one_view), one_view[0]
+                "%s: skipped %d multi-view frame(s) with only one view, e.g. %s",
+                self.dataset,
+                len(one_view),
+                one_view[0],
             )
         if not pairs:
             raise_missing(
-                [root / "training" / self.kitti.views[0][0] / "000000_00.png"], f"{self.dataset} multi-view", root,
+                [root / "training" / self.kitti.views[0][0] / "000000_00.png"],
+                f"{self.dataset} multi-view",
+                root,
                 self.layout + "\n  (use_multiview=True needs the multi-view extension, NNNNNN_XX.png, XX != 10)",
             )
         log.info("%s: %d multi-view pair(s) from %s", self.dataset, len(pairs), ", ".join(parts))

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from collections import OrderedDict
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 import torch
@@ -11,7 +11,15 @@ from torch.utils.data import Dataset
 
 from .pairs import DataError, StereoPair, normalize_image
 
-__all__ = ["LineTripletDataset", "PairDataset", "pair_to_sample", "check_blocks", "line_groups", "batch_lines", "pair_probabilities"]
+__all__ = [
+    "LineTripletDataset",
+    "PairDataset",
+    "pair_to_sample",
+    "check_blocks",
+    "line_groups",
+    "batch_lines",
+    "pair_probabilities",
+]
 
 
 def _normalised(pair: StereoPair) -> tuple[np.ndarray, np.ndarray]:
@@ -121,13 +129,15 @@ class LineTripletDataset(Dataset):
             )
         check_blocks(pairs, strip_height, block_height)
         if lines_per_batch % block_height:
-            raise DataError(
-                f"lines_per_batch {lines_per_batch} is not a multiple of block_height {block_height}"
-            )
+            raise DataError(f"lines_per_batch {lines_per_batch} is not a multiple of block_height {block_height}")
         blocks = lines_per_batch // block_height
         if pairs_per_batch is None:
             pairs_per_batch = min(8, blocks)
-        if isinstance(pairs_per_batch, bool) or not isinstance(pairs_per_batch, int) or not 1 <= pairs_per_batch <= blocks:
+        if (
+            isinstance(pairs_per_batch, bool)
+            or not isinstance(pairs_per_batch, int)
+            or not 1 <= pairs_per_batch <= blocks
+        ):
             raise DataError(
                 f"pairs_per_batch must be an int in [1, {blocks}] (the blocks per batch: lines_per_batch "
                 f"{lines_per_batch} / block_height {block_height}), got {pairs_per_batch!r}"

@@ -95,7 +95,9 @@ def load_png_gt(disp: str, scale: float, nonocc_mask: str | None) -> GroundTruth
     value = _channel0(disp)
     valid = value > 0
     disparity = value.astype(np.float32) / np.float32(scale)
-    nonocc = nonoccluded_from_disparity(disparity, valid) if nonocc_mask is None else (_channel0(nonocc_mask) == 255) & valid
+    nonocc = (
+        nonoccluded_from_disparity(disparity, valid) if nonocc_mask is None else (_channel0(nonocc_mask) == 255) & valid
+    )
     return disparity, valid, nonocc
 
 
@@ -147,9 +149,21 @@ class MiddleburyDataModule(FileStereoDataModule):
         max_unlabelled_val: int | None = 8,
     ) -> None:
         super().__init__(
-            root, use_test_images, False, val_names, num_val, train_on_val, max_disparity,
-            strip_height, lines_per_batch, batches_per_epoch, num_workers, seed,
-            block_height=block_height, pairs_per_batch=pairs_per_batch, max_unlabelled_val=max_unlabelled_val,
+            root,
+            use_test_images,
+            False,
+            val_names,
+            num_val,
+            train_on_val,
+            max_disparity,
+            strip_height,
+            lines_per_batch,
+            batches_per_epoch,
+            num_workers,
+            seed,
+            block_height=block_height,
+            pairs_per_batch=pairs_per_batch,
+            max_unlabelled_val=max_unlabelled_val,
         )
         if resolution not in ("Q", "H", "F"):
             raise DataError(f"resolution must be 'Q', 'H' or 'F', got {resolution!r}")
@@ -173,8 +187,15 @@ class MiddleburyDataModule(FileStereoDataModule):
             disparity, valid, _ = load_gt()
             max_disparity = int(math.ceil(float(disparity[valid].max()))) if valid.any() else None
         return make_pair(
-            name, left, right, max_disparity, tuple(gt_files), load_gt,
-            dataset=self.dataset, root=root, layout=self.layout,
+            name,
+            left,
+            right,
+            max_disparity,
+            tuple(gt_files),
+            load_gt,
+            dataset=self.dataset,
+            root=root,
+            layout=self.layout,
         )
 
     def _legacy_scale(self, folder: Path, left: Path) -> float:
@@ -231,9 +252,7 @@ class MiddleburyDataModule(FileStereoDataModule):
                     mask = folder / "nonocc.png" if "nonocc.png" in files else None
                     gt_files = [folder / "groundtruth.png"] + ([mask] if mask else [])
                     load_gt = partial(load_png_gt, str(folder / "groundtruth.png"), scale, str(mask) if mask else None)
-                pair = self._pair(
-                    root, name, folder / left_name, folder / right_name, max_disparity, gt_files, load_gt
-                )
+                pair = self._pair(root, name, folder / left_name, folder / right_name, max_disparity, gt_files, load_gt)
                 return "training", pair
         return None
 
@@ -255,7 +274,11 @@ class MiddleburyDataModule(FileStereoDataModule):
             if scene is not None:
                 found[scene[0]].append(scene[1])
         if not found["training"] and not found["testing"]:
-            hint = f" (MiddEval3 folders found: {sorted(eval3_sizes)}; resolution={self.resolution!r})" if eval3_sizes else ""
+            hint = (
+                f" (MiddEval3 folders found: {sorted(eval3_sizes)}; resolution={self.resolution!r})"
+                if eval3_sizes
+                else ""
+            )
             raise DatasetNotFoundError(
                 f"{self.dataset}: no scene folder found under {str(root)!r}{hint}. Expected any of:\n{self.layout}"
             )

@@ -25,8 +25,8 @@ from __future__ import annotations
 
 import logging
 import math
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Sequence
 
 import numpy as np
 
@@ -53,8 +53,9 @@ def thumbnail(image: np.ndarray, size: tuple[int, int] = (24, 8)) -> np.ndarray:
     return small / max(float(np.linalg.norm(small)), 1e-6)
 
 
-def shared_indices(train: Sequence, test: Sequence, similarity: float = 0.995,
-                   every: bool = False) -> list[tuple[int, int]]:
+def shared_indices(
+    train: Sequence, test: Sequence, similarity: float = 0.995, every: bool = False
+) -> list[tuple[int, int]]:
     """``(test index, training index)`` of every test pair whose left image is also a training pair's: the
     same file, or a thumbnail correlation above ``similarity`` (the same picture stored differently, or
     the same scene under another exposure). One training pair per test pair (the same file, else the
@@ -81,8 +82,9 @@ def shared_indices(train: Sequence, test: Sequence, similarity: float = 0.995,
     return found
 
 
-def shared_images(train: Sequence, test: Sequence, similarity: float = 0.995,
-                  every: bool = False) -> list[tuple[str, str]]:
+def shared_images(
+    train: Sequence, test: Sequence, similarity: float = 0.995, every: bool = False
+) -> list[tuple[str, str]]:
     """``(test pair, training pair)`` names of :func:`shared_indices`."""
     return [(test[t].name, train[k].name) for t, k in shared_indices(train, test, similarity, every)]
 
@@ -118,8 +120,16 @@ class MixtureDataModule(StereoDataModule):
         pairs_per_batch: int | None = 8,
         drop_shared: bool = False,
     ) -> None:
-        super().__init__(strip_height, lines_per_batch, batches_per_epoch, max_disparity, num_workers, seed,
-                         block_height=block_height, pairs_per_batch=pairs_per_batch)
+        super().__init__(
+            strip_height,
+            lines_per_batch,
+            batches_per_epoch,
+            max_disparity,
+            num_workers,
+            seed,
+            block_height=block_height,
+            pairs_per_batch=pairs_per_batch,
+        )
         if not train:
             raise DataError("MixtureDataModule: train needs at least one datamodule")
         for k, member in enumerate([*train, *(evaluate or [])]):
@@ -130,8 +140,10 @@ class MixtureDataModule(StereoDataModule):
                 raise DataError(f"MixtureDataModule: {len(weights)} weight(s) for {len(train)} train member(s)")
             for k, w in enumerate(weights):
                 if isinstance(w, bool) or not isinstance(w, (int, float)) or not math.isfinite(w) or w < 0:
-                    raise DataError(f"MixtureDataModule: weight {w!r} of member {k} ({_describe(train[k])}) "
-                                     "must be a finite number >= 0")
+                    raise DataError(
+                        f"MixtureDataModule: weight {w!r} of member {k} ({_describe(train[k])}) "
+                        "must be a finite number >= 0"
+                    )
             if not any(w > 0 for w in weights):
                 raise DataError(f"MixtureDataModule: every weight is zero ({list(weights)}): no pair could be drawn")
         self.train = list(train)
@@ -163,14 +175,19 @@ class MixtureDataModule(StereoDataModule):
                 shared = {k: t for t, k in shared_indices(pairs, tests, every=True)}
                 self.dropped = [(pairs[k].name, tests[t].name) for k, t in sorted(shared.items())]
                 for train_name, test_name in self.dropped:
-                    log.warning("MixtureDataModule: training pair %s left out: it shows evaluation pair %s",
-                                train_name, test_name)
+                    log.warning(
+                        "MixtureDataModule: training pair %s left out: it shows evaluation pair %s",
+                        train_name,
+                        test_name,
+                    )
                 kept = [k for k in range(len(pairs)) if k not in shared]
                 pairs, members = [pairs[k] for k in kept], [members[k] for k in kept]
                 for k in range(len(self.train)):
                     if k not in members:
-                        raise DataError(f"MixtureDataModule: train member {k} ({_describe(self.train[k])}) has no "
-                                         "training pair left once the pairs showing evaluation images are dropped")
+                        raise DataError(
+                            f"MixtureDataModule: train member {k} ({_describe(self.train[k])}) has no "
+                            "training pair left once the pairs showing evaluation images are dropped"
+                        )
             self._members = members
             return pairs
         members = self.evaluate if self.evaluate is not None else self.train

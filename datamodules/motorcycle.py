@@ -55,8 +55,16 @@ class MotorcycleDataModule(StereoDataModule):
         block_height: int = 1,
         pairs_per_batch: int | None = 1,
     ) -> None:
-        super().__init__(strip_height, lines_per_batch, batches_per_epoch, max_disparity, num_workers, seed,
-                         block_height=block_height, pairs_per_batch=pairs_per_batch)
+        super().__init__(
+            strip_height,
+            lines_per_batch,
+            batches_per_epoch,
+            max_disparity,
+            num_workers,
+            seed,
+            block_height=block_height,
+            pairs_per_batch=pairs_per_batch,
+        )
 
     def load_pairs(self, split: str) -> list[StereoPair]:
         return [load_motorcycle(self.max_disparity if self.max_disparity is not None else 64)]

@@ -4,12 +4,23 @@ from __future__ import annotations
 
 import numbers
 from collections import OrderedDict
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 
-__all__ = ["check_max_disparity", "StereoPair", "LazyStereoPair", "GroundTruth", "photometric_error", "check_gt_scale", "to_gray", "normalize_image", "DatasetNotFoundError", "DataError"]
+__all__ = [
+    "check_max_disparity",
+    "StereoPair",
+    "LazyStereoPair",
+    "GroundTruth",
+    "photometric_error",
+    "check_gt_scale",
+    "to_gray",
+    "normalize_image",
+    "DatasetNotFoundError",
+    "DataError",
+]
 
 # (disparity, valid, nonocc), each (H, W): what a ground-truth loader returns
 GroundTruth = tuple[np.ndarray, np.ndarray, np.ndarray]
@@ -79,9 +90,7 @@ class StereoPair:
         for field in ("disparity", "valid", "nonocc"):
             value = getattr(self, field)
             if value is not None and value.shape != self.left.shape:
-                raise DataError(
-                    f"{self.name}: {field} has size {value.shape}, the images {self.left.shape}"
-                )
+                raise DataError(f"{self.name}: {field} has size {value.shape}, the images {self.left.shape}")
         if self.disparity is not None and self.valid is None:
             self.valid = self.disparity > 0
         if self.valid is not None and self.nonocc is None:
@@ -96,7 +105,7 @@ class StereoPair:
         """``(H, W)`` of the images."""
         return self.left.shape
 
-    def load(self) -> "StereoPair":
+    def load(self) -> StereoPair:
         """The decoded pair: itself (a :class:`LazyStereoPair` decodes its files here)."""
         return self
 
@@ -149,9 +158,7 @@ class LazyStereoPair:
         disparity = valid = nonocc = None
         if self.load_gt is not None:
             disparity, valid, nonocc = self.load_gt()
-        pair = StereoPair(
-            self.name, self.load_left(), self.load_right(), self.max_disparity, disparity, valid, nonocc
-        )
+        pair = StereoPair(self.name, self.load_left(), self.load_right(), self.max_disparity, disparity, valid, nonocc)
         if pair.shape != self.shape:
             raise DataError(f"{self.name}: decoded size {pair.shape} differs from the header's {self.shape}")
         if pair.has_gt:

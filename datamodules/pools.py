@@ -148,8 +148,10 @@ class PoolDataModule(StereoDataModule):
             for pair in pairs:
                 try:
                     fits, errors = gt_fits(pair)
-                    why = ("its GT does not fit its images (mean |L - R| at the GT {:.2f}, at d = 0 {:.2f}, "
-                           "0.8 GT {:.2f}, 1.25 GT {:.2f})".format(*errors.values()))
+                    why = (
+                        "its GT does not fit its images (mean |L - R| at the GT {:.2f}, at d = 0 {:.2f}, "
+                        "0.8 GT {:.2f}, 1.25 GT {:.2f})".format(*errors.values())
+                    )
                 except DataError as err:  # the loader's own check refused the GT (a scale that cannot be right)
                     fits, errors, why = False, {}, str(err)
                 if fits:

@@ -17,9 +17,7 @@ def _check_scene_disparity(max_disparity: int, width: int) -> None:
         raise DataError(f"max_disparity must be in [2, width // 2 = {width // 2}), got {max_disparity}")
 
 
-def make_synthetic_pair(
-    height: int, width: int, max_disparity: int, seed: int, name: str = "synthetic"
-) -> StereoPair:
+def make_synthetic_pair(height: int, width: int, max_disparity: int, seed: int, name: str = "synthetic") -> StereoPair:
     """A textured left image and the right image it implies under a layered disparity map.
 
     The scene is a background plane and a nearer rectangle; the right image is drawn from the left by
@@ -81,8 +79,16 @@ class SyntheticDataModule(StereoDataModule):
         block_height: int = 1,
         pairs_per_batch: int | None = 1,
     ) -> None:
-        super().__init__(strip_height, lines_per_batch, batches_per_epoch, None, num_workers, seed,
-                         block_height=block_height, pairs_per_batch=pairs_per_batch)
+        super().__init__(
+            strip_height,
+            lines_per_batch,
+            batches_per_epoch,
+            None,
+            num_workers,
+            seed,
+            block_height=block_height,
+            pairs_per_batch=pairs_per_batch,
+        )
         self.height = height
         self.width = width
         self.num_pairs = num_pairs

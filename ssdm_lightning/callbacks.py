@@ -17,7 +17,9 @@ KEPT_COLOUR = (1.0, 0.1, 0.1)
 OCCLUDED_COLOUR = (0.1, 0.4, 1.0)
 
 
-def similarity_image(band: torch.Tensor, path: torch.Tensor | None = None, kept: torch.Tensor | None = None) -> torch.Tensor:
+def similarity_image(
+    band: torch.Tensor, path: torch.Tensor | None = None, kept: torch.Tensor | None = None
+) -> torch.Tensor:
     """One line's dense similarity matrix as an RGB image, like the paper's figure.
 
     Args:
@@ -82,7 +84,9 @@ class SimilarityMatrixLogger(L.Callback):
                 return logger.experiment
         return None
 
-    def on_train_batch_end(self, trainer: L.Trainer, pl_module: L.LightningModule, outputs: Any, batch: Any, batch_idx: int) -> None:
+    def on_train_batch_end(
+        self, trainer: L.Trainer, pl_module: L.LightningModule, outputs: Any, batch: Any, batch_idx: int
+    ) -> None:
         if trainer.global_step % self.every_n_steps != 0 or not trainer.is_global_zero:
             return
         writer = self._tensorboard(trainer)

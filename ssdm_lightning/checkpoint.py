@@ -15,8 +15,9 @@ from __future__ import annotations
 import os
 import signal
 import warnings
+from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import Any, Callable, Iterator, Optional
+from typing import Any
 
 import lightning as L
 import torch
@@ -65,8 +66,11 @@ def atomic_save(obj: Any, path: str | os.PathLike) -> Path:
         cause = error if isinstance(error, OSError) else error.__context__
         if not isinstance(cause, OSError) and "write" not in str(error).lower():
             raise
-        reason = (cause.strerror or str(cause.args[0] if cause.args else cause)) if isinstance(cause, OSError) \
+        reason = (
+            (cause.strerror or str(cause.args[0] if cause.args else cause))
+            if isinstance(cause, OSError)
             else "file write failed"
+        )
         kept = " (the one there is kept whole)" if Path(path).exists() else ""
         raise CheckpointSaveError(
             f"could not save checkpoint {str(path)!r}{kept}: {reason}: a full or read-only disk? free space and "
@@ -124,8 +128,11 @@ def known_class_paths() -> dict[str, type]:
     from . import strategies
 
     known: dict[str, type] = {}
-    for registry, package in ((zoo.MODELS, "zoo"), (strategies.STRATEGIES, strategies.__name__),
-                              (datamodules.DATAMODULES, "datamodules")):
+    for registry, package in (
+        (zoo.MODELS, "zoo"),
+        (strategies.STRATEGIES, strategies.__name__),
+        (datamodules.DATAMODULES, "datamodules"),
+    ):
         for cls in registry.values():
             for spelling in (f"{package}.{cls.__qualname__}", f"{cls.__module__}.{cls.__qualname__}", cls.__qualname__):
                 known[spelling] = cls
@@ -190,13 +197,16 @@ def check_saved_classes(hyper_parameters: Any, path: str | os.PathLike) -> None:
 class AtomicCheckpointIO(TorchCheckpointIO):
     """Lightning's checkpoint I/O with :func:`atomic_save` and :func:`load_checkpoint` (``weights_only``)."""
 
-    def save_checkpoint(self, checkpoint: dict[str, Any], path: Any, storage_options: Optional[Any] = None) -> None:
+    def save_checkpoint(self, checkpoint: dict[str, Any], path: Any, storage_options: Any | None = None) -> None:
         if storage_options is not None:
             return super().save_checkpoint(checkpoint, path, storage_options)
         atomic_save(checkpoint, path)
 
     def load_checkpoint(
-        self, path: Any, map_location: Optional[Callable] = lambda storage, loc: storage, weights_only: Optional[bool] = None
+        self,
+        path: Any,
+        map_location: Callable | None = lambda storage, loc: storage,
+        weights_only: bool | None = None,
     ) -> dict[str, Any]:
         return load_checkpoint(path, map_location)
 
@@ -220,12 +230,15 @@ class SSDMCheckpoint(ModelCheckpoint):
     def on_train_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
         interrupts.defer(True)
 
-    def on_train_batch_end(self, trainer: L.Trainer, pl_module: L.LightningModule, outputs, batch, batch_idx: int) -> None:
+    def on_train_batch_end(
+        self, trainer: L.Trainer, pl_module: L.LightningModule, outputs, batch, batch_idx: int
+    ) -> None:
         super().on_train_batch_end(trainer, pl_module, outputs, batch, batch_idx)
         self._stop_if_asked(trainer)
 
-    def on_validation_batch_end(self, trainer: L.Trainer, pl_module: L.LightningModule, outputs, batch, batch_idx: int,
-                                dataloader_idx: int = 0) -> None:
+    def on_validation_batch_end(
+        self, trainer: L.Trainer, pl_module: L.LightningModule, outputs, batch, batch_idx: int, dataloader_idx: int = 0
+    ) -> None:
         if trainer.training or trainer.state.fn == "fit":
             self._stop_if_asked(trainer)
 

@@ -11,11 +11,11 @@ import torch
 
 import zoo
 
+from .inference import wta_disparities
+from .metrics import BadPixelRate, LRConsistentShare, lr_consistent_share_of
 from .module import pair_images
 from .progress import say
 from .strategies import strategy_name
-from .inference import wta_disparities
-from .metrics import BadPixelRate, LRConsistentShare, lr_consistent_share_of
 
 __all__ = ["WTAComparison", "evaluate_pairs", "evaluate_wta", "starting_point"]
 
@@ -107,8 +107,13 @@ class WTAComparison(L.Callback):
         self.pairs = 0
 
     def _measure(self, label: str, metric: zoo.StereoMetric, pl_module: L.LightningModule, trainer: L.Trainer) -> None:
-        measured = evaluate_pairs(metric, self._loader(trainer), pl_module.hparams.wta_threshold, pl_module.device,
-                                  max_unlabelled=self.max_unlabelled)
+        measured = evaluate_pairs(
+            metric,
+            self._loader(trainer),
+            pl_module.hparams.wta_threshold,
+            pl_module.device,
+            max_unlabelled=self.max_unlabelled,
+        )
         self.results[label], self.consistent[label] = measured["wta_error"], measured["wta_lr_consistent"]
         self.pairs = measured["pairs"]
 
@@ -141,14 +146,18 @@ class WTAComparison(L.Callback):
         if all(v is None for v in measured.values()):
             # unlabelled validation pairs (a user's own rig, ETH3D two-view): no error can be measured, and a
             # table of NaN would read as a failure of the metric
-            lines = ["no validation pair has ground truth, so no WTA error: each WTA's left-right consistent "
-                     "share instead (higher is better; it is not an error rate)",
-                     f"{'metric':<{width}}  {share_head}"]
+            lines = [
+                "no validation pair has ground truth, so no WTA error: each WTA's left-right consistent "
+                "share instead (higher is better; it is not an error rate)",
+                f"{'metric':<{width}}  {share_head}",
+            ]
             lines += [f"{k:<{width}}  {v:6.2f}" for k, v in self.consistent.items()]
         else:
             error_head = f"WTA error (% of valid GT pixels off by > {hp.wta_threshold:g} px)"
             lines = [f"{'metric':<{width}}  {error_head}  {share_head}"]
-            lines += [f"{k:<{width}}  {v:>{len(error_head)}.2f}  {self.consistent[k]:6.2f}" for k, v in self.results.items()]
+            lines += [
+                f"{k:<{width}}  {v:>{len(error_head)}.2f}  {self.consistent[k]:6.2f}" for k, v in self.results.items()
+            ]
         say("[ssdm] " + "\n[ssdm] ".join(lines))
         if log_dir is not None:
             for name, values in (("comparison.json", measured), ("comparison_lr_consistent.json", consistent)):

@@ -8,10 +8,18 @@ keeps it at the repository root, beside ``ssdm_lightning/``. A path that exists 
 from __future__ import annotations
 
 import os
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
-__all__ = ["config_roots", "shipped_configs", "describe_shipped", "resolve_config", "resolve_config_args", "check_config"]
+__all__ = [
+    "config_roots",
+    "shipped_configs",
+    "describe_shipped",
+    "resolve_config",
+    "resolve_config_args",
+    "check_config",
+]
 
 _PACKAGE = Path(__file__).resolve().parent
 _CONFIG_OPTIONS = ("--config", "-c")
@@ -75,8 +83,18 @@ def resolve_config_args(argv: Sequence[str]) -> list[str]:
 
 
 # the top-level keys of a whole config (LightningCLI's groups and options), as opposed to one group's fragment
-_GROUPS = {"model", "data", "trainer", "seed_everything", "ckpt_path", "optimizer", "lr_scheduler", "checkpoint",
-           "similarity_logger", "config"}
+_GROUPS = {
+    "model",
+    "data",
+    "trainer",
+    "seed_everything",
+    "ckpt_path",
+    "optimizer",
+    "lr_scheduler",
+    "checkpoint",
+    "similarity_logger",
+    "config",
+}
 
 
 def _load_yaml(path: str) -> Any:
@@ -105,21 +123,33 @@ def check_config(path: str) -> dict | None:
     if values is ...:
         return None
     if values is None or values == {}:
-        raise ShortFormError(f"--config {path}: the file is empty; a config is a YAML mapping of groups "
-                             "(model:, data:, trainer: ...), see configs/demo.yaml")
+        raise ShortFormError(
+            f"--config {path}: the file is empty; a config is a YAML mapping of groups "
+            "(model:, data:, trainer: ...), see configs/demo.yaml"
+        )
     if not isinstance(values, dict):
         return None
     if "class_path" in values and not set(values) & _GROUPS:
         target = str(values["class_path"])
-        option = ("--data" if target.startswith("datamodules") else "--strategy" if ".strategies" in target
-                  else "--model.net" if target.startswith("zoo") else None)
+        option = (
+            "--data"
+            if target.startswith("datamodules")
+            else "--strategy"
+            if ".strategies" in target
+            else "--model.net"
+            if target.startswith("zoo")
+            else None
+        )
         if option is not None:
             what = {"--data": "a data", "--strategy": "a strategy", "--model.net": "a network"}[option]
-            raise ShortFormError(f"--config {path} is {what} config ({target}), not a whole config: pass it as "
-                                 f"{option} {path}")
+            raise ShortFormError(
+                f"--config {path} is {what} config ({target}), not a whole config: pass it as {option} {path}"
+            )
     if not set(values) & _GROUPS and set(values) <= set(_model_arguments()):
-        raise ShortFormError(f"--config {path} is a model config (its keys are the model's: "
-                             f"{', '.join(sorted(values))}), not a whole config: pass it as --model {path}")
+        raise ShortFormError(
+            f"--config {path} is a model config (its keys are the model's: "
+            f"{', '.join(sorted(values))}), not a whole config: pass it as --model {path}"
+        )
     return values
 
 
@@ -159,5 +189,8 @@ def _warn_overridden(before: Sequence[str], path: str, values: dict) -> None:
             value = before[k + 1]
         saved = _setting(values, option[2:])
         if saved is not ... and str(saved) != value:
-            print(f"[ssdm] warning: {option} {value} is replaced by {path}'s {option[2:]}: {saved} (arguments apply "
-                  f"in order: give {option} after --config to keep it)", file=sys.stderr)
+            print(
+                f"[ssdm] warning: {option} {value} is replaced by {path}'s {option[2:]}: {saved} (arguments apply "
+                f"in order: give {option} after --config to keep it)",
+                file=sys.stderr,
+            )

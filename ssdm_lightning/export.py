@@ -125,7 +125,9 @@ def export_metric(
         ))  # fmt: skip
 
 
-def similarity_from_descriptors(metric: nn.Module, left: torch.Tensor, right: torch.Tensor, max_disparity: int) -> torch.Tensor:
+def similarity_from_descriptors(
+    metric: nn.Module, left: torch.Tensor, right: torch.Tensor, max_disparity: int
+) -> torch.Tensor:
     """The ``(B, D+1, H, W)`` similarity volume from exported descriptors ``(B, F, H, W)`` of both views,
     with the metric's own banded comparison (``-inf`` where ``x < d``): what ``metric.cost_volume`` gives."""
     return metric._rows_band(left.contiguous(), right.contiguous(), max_disparity).permute(0, 3, 1, 2)
@@ -147,14 +149,26 @@ def main(argv: list[str]) -> Path:
 
     parser = argparse.ArgumentParser(prog="ssdm export", description=__doc__.split("\n\n")[0])
     parser.error = lambda message: _fail(f"ssdm export: {message}", 2)  # one line, not argparse's usage block
-    parser.add_argument("--weights", "--model.pretrained", "--ckpt_path", dest="weights", default="mccnn_fst_kitti",
-                        help="shipped weights (zoo.list_pretrained()) or an `ssdm fit` checkpoint (.ckpt)")
+    parser.add_argument(
+        "--weights",
+        "--model.pretrained",
+        "--ckpt_path",
+        dest="weights",
+        default="mccnn_fst_kitti",
+        help="shipped weights (zoo.list_pretrained()) or an `ssdm fit` checkpoint (.ckpt)",
+    )
     parser.add_argument("--format", default="onnx", help=f"one of {', '.join(FORMATS)}")
     parser.add_argument("--output", default=None, help="output file (default: <weights name>.<onnx|pt>)")
     parser.add_argument("--height", type=_positive_int, default=64, help="tracing example height (any size runs later)")
     parser.add_argument("--width", type=_positive_int, default=96, help="tracing example width")
-    parser.add_argument("--overwrite", type=_true_or_false, nargs="?", const=True, default=False,
-                        help="replace an existing output file (default: refuse)")
+    parser.add_argument(
+        "--overwrite",
+        type=_true_or_false,
+        nargs="?",
+        const=True,
+        default=False,
+        help="replace an existing output file (default: refuse)",
+    )
     args = parser.parse_args(argv)
     name = Path(str(args.weights)).stem
     try:  # the arguments first (exit 2), then what the machine holds (exit 1, in export_metric)
@@ -171,8 +185,13 @@ def main(argv: list[str]) -> Path:
     except FileExistsError:  # export_metric's own check, in the command's spelling of the flag
         _fail(f"{path} exists; pass --overwrite true to replace it", 1)
     except OSError as err:  # a full disk during the write: atomic_write left any earlier file whole
-        _fail(err if isinstance(err, OutputWriteError) else f"{err.filename or path}: cannot be written "
-              f"({err.strerror or (err.args or [err])[0]}); nothing was written", 1)
+        _fail(
+            err
+            if isinstance(err, OutputWriteError)
+            else f"{err.filename or path}: cannot be written "
+            f"({err.strerror or (err.args or [err])[0]}); nothing was written",
+            1,
+        )
     except ModuleNotFoundError as err:
         _fail(err, 1)
     except ValueError as err:

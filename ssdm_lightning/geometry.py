@@ -132,8 +132,10 @@ def _json_region(values: dict, path: Path) -> tuple[float, float, float, float] 
     region = values.get("left_image_rect_normalized")
     if region is None:
         return None
-    ok = isinstance(region, list) and len(region) == 4 and all(
-        not isinstance(v, bool) and isinstance(v, (int, float)) and 0 <= v <= 1 for v in region
+    ok = (
+        isinstance(region, list)
+        and len(region) == 4
+        and all(not isinstance(v, bool) and isinstance(v, (int, float)) and 0 <= v <= 1 for v in region)
     )
     if not ok or not (region[0] < region[2] and region[1] < region[3]):
         raise CalibrationError(
@@ -159,14 +161,21 @@ def read_middlebury_calib(path: str | Path) -> StereoCalibration:
     values = _key_values(_read_text(path, "Middlebury"), "=")
     missing = [k for k in ("cam0", "baseline") if k not in values]
     if missing:
-        raise CalibrationError(f"{path}: missing key(s) {', '.join(missing)} (a Middlebury calib.txt has cam0, doffs, baseline)")
+        raise CalibrationError(
+            f"{path}: missing key(s) {', '.join(missing)} (a Middlebury calib.txt has cam0, doffs, baseline)"
+        )
     cam0 = _numbers(values["cam0"], path, "cam0")
     if len(cam0) != 9:
         raise CalibrationError(f"{path}: cam0 must be a 3x3 matrix, got {len(cam0)} numbers")
     doffs = _first_number(values, "doffs", path) if "doffs" in values else 0.0
     baseline = _first_number(values, "baseline", path)
     return StereoCalibration(
-        focal=cam0[0], baseline=baseline / 1000.0, cx=cam0[2], cy=cam0[5], doffs=doffs, source=str(path),
+        focal=cam0[0],
+        baseline=baseline / 1000.0,
+        cx=cam0[2],
+        cy=cam0[5],
+        doffs=doffs,
+        source=str(path),
     )
 
 
@@ -202,12 +211,21 @@ def read_oakd_json(path: str | Path) -> StereoCalibration:
         raise CalibrationError(f"{path}: expected a JSON object with fx, baseline_meters, cx0, cy")
     missing = [k for k in ("fx", "baseline_meters", "cx0", "cy") if k not in values]
     if missing:
-        raise CalibrationError(f"{path}: missing key(s) {', '.join(missing)} (an OAK-D JSON has fx, baseline_meters, cx0, cx1, cy)")
-    number = {key: _json_number(values, key, path) for key in ("fx", "baseline_meters", "cx0", "cx1", "cy") if key in values}
+        raise CalibrationError(
+            f"{path}: missing key(s) {', '.join(missing)} (an OAK-D JSON has fx, baseline_meters, cx0, cx1, cy)"
+        )
+    number = {
+        key: _json_number(values, key, path) for key in ("fx", "baseline_meters", "cx0", "cx1", "cy") if key in values
+    }
     cx0 = number["cx0"]
     return StereoCalibration(
-        focal=number["fx"], baseline=number["baseline_meters"], cx=cx0, cy=number["cy"],
-        doffs=number.get("cx1", cx0) - cx0, source=str(path), valid_region=_json_region(values, path),
+        focal=number["fx"],
+        baseline=number["baseline_meters"],
+        cx=cx0,
+        cy=number["cy"],
+        doffs=number.get("cx1", cx0) - cx0,
+        source=str(path),
+        valid_region=_json_region(values, path),
     )
 
 
@@ -313,8 +331,14 @@ def write_ply(path: str | Path, points: np.ndarray, colors: np.ndarray | None = 
     path = Path(path)
     points = np.asarray(points, dtype="<f4").reshape(-1, 3)
     fields = [("x", "<f4"), ("y", "<f4"), ("z", "<f4")]
-    header = ["ply", "format binary_little_endian 1.0", f"element vertex {len(points)}",
-              "property float x", "property float y", "property float z"]
+    header = [
+        "ply",
+        "format binary_little_endian 1.0",
+        f"element vertex {len(points)}",
+        "property float x",
+        "property float y",
+        "property float z",
+    ]
     if colors is not None:
         colors = np.asarray(colors, dtype=np.uint8).reshape(-1, 3)
         if len(colors) != len(points):
@@ -326,7 +350,9 @@ def write_ply(path: str | Path, points: np.ndarray, colors: np.ndarray | None = 
     rows["x"], rows["y"], rows["z"] = points[:, 0], points[:, 1], points[:, 2]
     if colors is not None:
         rows["red"], rows["green"], rows["blue"] = colors[:, 0], colors[:, 1], colors[:, 2]
-    return atomic_write(path, lambda f: f.write(("\n".join(header) + "\n").encode("ascii") + rows.tobytes()), fsync=False)
+    return atomic_write(
+        path, lambda f: f.write(("\n".join(header) + "\n").encode("ascii") + rows.tobytes()), fsync=False
+    )
 
 
 def write_depth_png(path: str | Path, depth: np.ndarray) -> Path:

@@ -20,8 +20,19 @@ from pathlib import Path
 
 import torch
 
-__all__ = ["cpu_model", "cpu_flags", "cpu_has_native_bf16", "cpu_description", "matmul_rate", "bf16_warning",
-           "retain_freed_memory", "freed_memory_retained", "BF16_FLAGS", "PRECISIONS", "tower_precision"]
+__all__ = [
+    "cpu_model",
+    "cpu_flags",
+    "cpu_has_native_bf16",
+    "cpu_description",
+    "matmul_rate",
+    "bf16_warning",
+    "retain_freed_memory",
+    "freed_memory_retained",
+    "BF16_FLAGS",
+    "PRECISIONS",
+    "tower_precision",
+]
 
 # CPU flags (Linux /proc/cpuinfo names) of native bf16 arithmetic
 BF16_FLAGS = ("amx_bf16", "avx512_bf16")
@@ -64,8 +75,10 @@ def cpu_description() -> str:
     flags = cpu_flags()
     native = [f for f in BF16_FLAGS if f in flags]
     simd = [f for f in ("avx2", "avx512f", "amx_tile") if f in flags]
-    return (f"{cpu_model()}, {torch.get_num_threads()} torch threads, SIMD {' '.join(simd) or 'unknown'}, "
-            f"bf16 flags: {' '.join(native) or 'none'}")
+    return (
+        f"{cpu_model()}, {torch.get_num_threads()} torch threads, SIMD {' '.join(simd) or 'unknown'}, "
+        f"bf16 flags: {' '.join(native) or 'none'}"
+    )
 
 
 def matmul_rate(dtype: torch.dtype = torch.float32, n: int = 2048, repeats: int = 5, device: str = "cpu") -> float:
@@ -136,8 +149,10 @@ def tower_precision(
         return (torch.bfloat16, None) if precision == "bf16" else (None, None)
     native = cpu_has_native_bf16(cpu_flags() if flags is None else flags)
     if precision == "bf16":
-        slow = (f"[ssdm] warning: precision bf16 on a CPU without native bf16 ({cpu_model()}: none of "
-                f"{', '.join(BF16_FLAGS)} in its flags) runs many times slower than float32; use precision 32 or auto")
+        slow = (
+            f"[ssdm] warning: precision bf16 on a CPU without native bf16 ({cpu_model()}: none of "
+            f"{', '.join(BF16_FLAGS)} in its flags) runs many times slower than float32; use precision 32 or auto"
+        )
         return torch.bfloat16, slow if native is False else None
     if native:
         return torch.bfloat16, None

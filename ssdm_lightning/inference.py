@@ -28,16 +28,25 @@ import functools
 import os
 import re
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Iterator, Union
+from typing import Any
 
 import numpy as np
 import torch
 
 import zoo
 
-from .pipeline import CORRECT, PipelineConfig, PipelineWorkspace, fill_mismatches, fill_occlusions, lr_check, run_pipeline
+from .pipeline import (
+    CORRECT,
+    PipelineConfig,
+    PipelineWorkspace,
+    fill_mismatches,
+    fill_occlusions,
+    lr_check,
+    run_pipeline,
+)
 from .pipeline.volume import SIMILARITY_KINDS
 
 __all__ = [
@@ -138,7 +147,9 @@ class Prediction:
 
 
 @torch.no_grad()
-def cost_ratio(similarity: torch.Tensor, disparity: torch.Tensor, kind: str = "cosine01", rows: int = 16) -> torch.Tensor:
+def cost_ratio(
+    similarity: torch.Tensor, disparity: torch.Tensor, kind: str = "cosine01", rows: int = 16
+) -> torch.Tensor:
     """Cost at the chosen disparity over the lowest cost more than one pixel away from it.
 
     Args:
@@ -385,9 +396,18 @@ def available_memory(device: torch.device) -> int | None:
 
 
 def check_memory(
-    batch: int, height: int, width: int, max_disparity: int, config: PipelineConfig | None,
-    device: torch.device, band_rows: int | None = None, margin: int = 0, available: int | None = None,
-    hint: str | None = None, ran_out: bool = False, keep_volume: bool = False,
+    batch: int,
+    height: int,
+    width: int,
+    max_disparity: int,
+    config: PipelineConfig | None,
+    device: torch.device,
+    band_rows: int | None = None,
+    margin: int = 0,
+    available: int | None = None,
+    hint: str | None = None,
+    ran_out: bool = False,
+    keep_volume: bool = False,
 ) -> None:
     """Refuse, before any work, a prediction whose volumes would not fit in free memory.
 
@@ -417,7 +437,8 @@ def check_memory(
     if hint is None:
         fits = _rows_that_fit(available - kept, factor * cells, margin)
         hint = (
-            f"predict in bands of rows: band_rows {min(fits, height)} (--band_rows in `ssdm predict`)" if fits >= 1
+            f"predict in bands of rows: band_rows {min(fits, height)} (--band_rows in `ssdm predict`)"
+            if fits >= 1
             else "not even one band row fits: lower max_disparity or downscale the images"
         )
     shape = f"{height}x{width}" + (f" (bands of {band_rows} rows + {margin} each side)" if band_rows else "")
@@ -521,8 +542,9 @@ def predict_pair(
     margin = band_margin(metric, config, options.dense)
     check_memory(batch, height, width, max_disparity, config, left.device, band, margin, keep_volume=keep_volume)
     try:
-        disp, mask, volume = _predict_bands(metric, left, right, max_disparity, config, options, kind, workspace,
-                                            keep_volume, band, margin)
+        disp, mask, volume = _predict_bands(
+            metric, left, right, max_disparity, config, options, kind, workspace, keep_volume, band, margin
+        )
     except torch.OutOfMemoryError:
         # CUDA's allocator ran out (the estimate is CPU's): the same refusal as before the work, with a band
         # that fits in what was free before the attempt
@@ -531,8 +553,19 @@ def predict_pair(
         if left.device.type == "cuda":
             torch.cuda.empty_cache()
         free = available_memory(left.device) or 0
-        check_memory(batch, height, width, max_disparity, config, left.device, band, margin, free, ran_out=True,
-                     keep_volume=keep_volume)
+        check_memory(
+            batch,
+            height,
+            width,
+            max_disparity,
+            config,
+            left.device,
+            band,
+            margin,
+            free,
+            ran_out=True,
+            keep_volume=keep_volume,
+        )
         raise  # not reached: check_memory raised
     mask &= textured(left, int(getattr(metric, "receptive_field", 1)))
     if disp.device.type == "cuda":
@@ -541,9 +574,17 @@ def predict_pair(
 
 
 def _predict_bands(
-    metric: torch.nn.Module, left: torch.Tensor, right: torch.Tensor, max_disparity: int,
-    config: PipelineConfig | None, options: PredictOptions, kind: str, workspace: PipelineWorkspace | None,
-    keep_volume: bool, band: int | None, margin: int,
+    metric: torch.nn.Module,
+    left: torch.Tensor,
+    right: torch.Tensor,
+    max_disparity: int,
+    config: PipelineConfig | None,
+    options: PredictOptions,
+    kind: str,
+    workspace: PipelineWorkspace | None,
+    keep_volume: bool,
+    band: int | None,
+    margin: int,
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
     """:func:`predict_pair`'s work: whole images (``band`` None) or bands of ``band`` rows."""
     batch, _, height, width = left.shape
@@ -556,9 +597,7 @@ def _predict_bands(
         disp = torch.empty((batch, height, width), dtype=torch.float32, device=left.device)
         mask = torch.empty((batch, height, width), dtype=torch.bool, device=left.device)
         # the zoo's layout (disparity innermost), so that the bands copy in row blocks
-        volume = (
-            left.new_empty((batch, height, width, max_disparity + 1)).permute(0, 3, 1, 2) if keep_volume else None
-        )
+        volume = left.new_empty((batch, height, width, max_disparity + 1)).permute(0, 3, 1, 2) if keep_volume else None
         for r0, r1, lo, hi in band_windows(height, band, margin):
             with torch.no_grad(), towers():
                 part = metric.cost_volume(left[:, :, lo:hi], right[:, :, lo:hi], max_disparity)
@@ -570,7 +609,7 @@ def _predict_bands(
     return disp, mask, volume
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _say_once(line: str) -> None:
     print(line, flush=True)
 
@@ -589,7 +628,7 @@ def _tower_precision(precision: str, device: torch.device):
 
 
 # -- one call from Python -------------------------------------------------------------------------------
-ImageLike = Union[str, Path, np.ndarray, torch.Tensor]
+ImageLike = str | Path | np.ndarray | torch.Tensor
 
 # the datamodules' KITTI range; other pipelines search a quarter of the width
 _KITTI_MAX_DISPARITY = 228
@@ -733,8 +772,9 @@ def disparity(
     kind = similarity_kind(metric)
     # shipped weights carry the settings chosen for them on the validation pool (zoo.pipeline_settings)
     config = None if pipeline is None else load_pipeline_config(pipeline, weights=str(weights), similarity=kind)
-    options = PredictOptions(dense=dense, confidence_threshold=confidence_threshold, band_rows=band_rows,
-                             precision=precision)
+    options = PredictOptions(
+        dense=dense, confidence_threshold=confidence_threshold, band_rows=band_rows, precision=precision
+    )
     sample = pair_to_sample(StereoPair("pair", left_gray, right_gray, int(max_disparity)))
     device = torch.device(device if device is not None else ("cuda" if torch.cuda.is_available() else "cpu"))
     metric = metric.to(device)

@@ -11,7 +11,17 @@ from __future__ import annotations
 
 import signal
 
-__all__ = ["StopRequested", "install", "defer", "received", "record_stop", "stop", "reset", "exit_status", "EXIT_STATUS"]
+__all__ = [
+    "StopRequested",
+    "install",
+    "defer",
+    "received",
+    "record_stop",
+    "stop",
+    "reset",
+    "exit_status",
+    "EXIT_STATUS",
+]
 
 # the shell's convention: 128 + the signal number
 EXIT_STATUS = {signal.SIGINT: 130, signal.SIGTERM: 143}

@@ -87,9 +87,7 @@ def _d1(pred: torch.Tensor, gt: torch.Tensor) -> torch.Tensor:
     return ((err > 3.0) & (err > 0.05 * gt.float().abs())).float()
 
 
-def _per_image(
-    error: torch.Tensor, mask: torch.Tensor, names: Sequence[str] | None, what: str
-) -> torch.Tensor:
+def _per_image(error: torch.Tensor, mask: torch.Tensor, names: Sequence[str] | None, what: str) -> torch.Tensor:
     """Mean of ``error`` over ``mask`` per image: ``(B, H, W)`` -> ``(B,)``, NaN (with a warning) where empty."""
     count = mask.flatten(1).sum(1)
     total = torch.where(mask, error, torch.zeros_like(error)).flatten(1).sum(1)
@@ -258,7 +256,9 @@ def discontinuity_band(gt: torch.Tensor, valid: torch.Tensor, radius: int = 5, j
     if radius < 0:
         raise ValueError(f"radius must be >= 0, got {radius}")
     if gt.dim() != 3 or valid.shape != gt.shape:
-        raise ValueError(f"expected (B, H, W) gt and valid of the same shape, got {tuple(gt.shape)} and {tuple(valid.shape)}")
+        raise ValueError(
+            f"expected (B, H, W) gt and valid of the same shape, got {tuple(gt.shape)} and {tuple(valid.shape)}"
+        )
     g = gt.float()
     edge = torch.zeros_like(valid, dtype=torch.bool)
     across = ((g[:, :, 1:] - g[:, :, :-1]).abs() > jump) & valid[:, :, 1:] & valid[:, :, :-1]
@@ -409,11 +409,7 @@ class StereoMetrics(nn.Module):
         self.source = source
         self.stem = "" if source == "wta" else f"{source}_"
         self.metrics = nn.ModuleDict(
-            {
-                f"{stat}_{mask}": cls(reduction=reduction, **kw)
-                for stat, (cls, kw) in _STATS.items()
-                for mask in _MASKS
-            }
+            {f"{stat}_{mask}": cls(reduction=reduction, **kw) for stat, (cls, kw) in _STATS.items() for mask in _MASKS}
         )
 
     @property

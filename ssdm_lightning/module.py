@@ -71,7 +71,7 @@ def metric_from_checkpoint(path: str | Path, map_location: str | torch.device = 
     hp = state["hyper_parameters"]
     metric = zoo.build_metric(hp["net"], hp["preset"])
     prefix = "metric."
-    metric.load_state_dict({k[len(prefix):]: v for k, v in state["state_dict"].items() if k.startswith(prefix)})
+    metric.load_state_dict({k[len(prefix) :]: v for k, v in state["state_dict"].items() if k.startswith(prefix)})
     return metric.eval()
 
 
@@ -87,7 +87,9 @@ def _pretrained_settings(pretrained: str | None, net: object, preset: str) -> di
     return {k: v for k, v in kwargs.items() if k != "preset"}
 
 
-def configured_metric(net: str | dict | zoo.StereoMetric, preset: str, pretrained: str | None = None) -> zoo.StereoMetric:
+def configured_metric(
+    net: str | dict | zoo.StereoMetric, preset: str, pretrained: str | None = None
+) -> zoo.StereoMetric:
     """The metric :class:`SSDMModule` builds from its ``net``, ``preset`` and ``pretrained`` arguments (also what
     the CLI compares with a checkpoint's): ``zoo.build_metric``, with a pretrained entry's weightless settings
     for a net given by the entry's model name."""
@@ -190,12 +192,17 @@ class SSDMModule(L.LightningModule):
         if pipeline is not None:
             try:
                 # shipped weights carry the settings chosen for them on the validation pool (zoo.pipeline_settings)
-                self.pipeline_config = load_pipeline_config(pipeline, weights=pretrained,
-                                                            similarity=self.metric.similarity_kind)
+                self.pipeline_config = load_pipeline_config(
+                    pipeline, weights=pretrained, similarity=self.metric.similarity_kind
+                )
             except (ValueError, OSError) as error:
                 raise ConfigurationError(f"model.pipeline {pipeline!r}: {error}") from None
         self.eval_metrics = nn.ModuleDict(
-            {f"{stage}_{source}": StereoMetrics(stage, source) for stage in ("val", "test") for source in ("wta", "pipeline")}
+            {
+                f"{stage}_{source}": StereoMetrics(stage, source)
+                for stage in ("val", "test")
+                for source in ("wta", "pipeline")
+            }
         )
         # measured on every pair, GT or not: the one number a user's unlabelled validation pairs give
         self.lr_consistency = nn.ModuleDict({stage: LRConsistentShare() for stage in ("val", "test")})
@@ -262,8 +269,11 @@ class SSDMModule(L.LightningModule):
         saved = checkpoint.get("hyper_parameters", {})
         for key in ARCHITECTURE_KEYS:
             if key in saved and saved[key] != self.hparams[key]:
-                fix = (f"pass --model.{key} {saved[key]}" if isinstance(saved[key], str)
-                       else f"give model.{key} the checkpoint's class_path / init_args")
+                fix = (
+                    f"pass --model.{key} {saved[key]}"
+                    if isinstance(saved[key], str)
+                    else f"give model.{key} the checkpoint's class_path / init_args"
+                )
                 raise CheckpointMismatchError(
                     f"checkpoint was trained with {key}={saved[key]!r}, but this run has {key}={self.hparams[key]!r}; {fix}"
                 )
@@ -275,8 +285,9 @@ class SSDMModule(L.LightningModule):
         if self.hparams.get("lr_drop_at") is None:  # (a checkpoint from before the schedule has no key)
             return
         # from the share of the budget spent, at every step: a resumed run takes up the same rate
-        lr = scheduled_lr(self.hparams.lr, budget_fraction(self.trainer), self.hparams.lr_drop_at,
-                          self.hparams.lr_drop_factor)
+        lr = scheduled_lr(
+            self.hparams.lr, budget_fraction(self.trainer), self.hparams.lr_drop_at, self.hparams.lr_drop_factor
+        )
         for optimizer in self.trainer.optimizers:
             for group in optimizer.param_groups:
                 group["lr"] = lr
@@ -289,7 +300,9 @@ class SSDMModule(L.LightningModule):
         strategies mask; a NaN similarity would be masked the same way and train to a silent loss of 0)."""
         return {name: (torch.isnan(t) | torch.isposinf(t)).any() for name, t in named.items()}
 
-    def _group_loss(self, group: dict, checks: dict[str, torch.Tensor] | None = None) -> tuple[StrategyOutput, torch.Tensor]:
+    def _group_loss(
+        self, group: dict, checks: dict[str, torch.Tensor] | None = None
+    ) -> tuple[StrategyOutput, torch.Tensor]:
         """The strategy's output on one group of line blocks (one pair), and its ``S(r, +)`` band.
 
         With a strategy that selects its cells (all of this package's), the bands are computed without
@@ -320,7 +333,9 @@ class SSDMModule(L.LightningModule):
             checks.update(self._non_finite({f"descriptors ({k})": v.detach() for k, v in descriptors.items()}))
         if getattr(strategy, "selects", False):
             with torch.no_grad():
-                bands = [metric.similarity(descriptors[a], descriptors[b], max_disparity) for a, b in map(pairs.get, names)]
+                bands = [
+                    metric.similarity(descriptors[a], descriptors[b], max_disparity) for a, b in map(pairs.get, names)
+                ]
             if checks is not None:
                 checks.update(self._non_finite({f"similarities ({n})": b for n, b in zip(names, bands)}))
             terms = strategy.select(*bands, disparity=disparity, valid=valid)
@@ -362,8 +377,9 @@ class SSDMModule(L.LightningModule):
         self.last_train_output = {"sim_ref_pos": sim_ref_pos.detach(), "diagnostics": out.diagnostics}
         return loss
 
-    def _stop_if_non_finite(self, loss: torch.Tensor, checked: list[tuple[dict, dict[str, torch.Tensor]]],
-                            batch_idx: int) -> None:
+    def _stop_if_non_finite(
+        self, loss: torch.Tensor, checked: list[tuple[dict, dict[str, torch.Tensor]]], batch_idx: int
+    ) -> None:
         """Raise :class:`NonFiniteError` naming the step, the pair and the first non-finite quantity, before
         the optimizer step could spread it into the weights (one device sync per step when all is finite)."""
         flags = [flag for _, checks in checked for flag in checks.values()] + [~torch.isfinite(loss.detach())]
@@ -413,8 +429,9 @@ class SSDMModule(L.LightningModule):
         # the pipeline's maps need the whole volume: refuse a pair that would not fit, before any work
         hint = "downscale the pairs, lower max_disparity, or predict them with `ssdm predict --band_rows N`"
         with naming_pair(_pair_names(batch)):
-            check_memory(left.shape[0], left.shape[2], left.shape[3], max_disparity, self.pipeline_config,
-                         left.device, hint=hint)
+            check_memory(
+                left.shape[0], left.shape[2], left.shape[3], max_disparity, self.pipeline_config, left.device, hint=hint
+            )
         volume = self(left, right, max_disparity)
         out = {"wta": wta_disparity(volume), "wta_right": right_wta_disparity(volume)}
         # the post-processing's sums and filters run in float32 whatever the precision of the metric
@@ -439,9 +456,7 @@ class SSDMModule(L.LightningModule):
                 metrics = self.eval_metrics[f"{stage}_{source}"]
                 metrics.update(result[source], gt, valid, nonocc, names)
                 mask = valid if nonocc is None else nonocc
-                row[f"{source}_error"] = float(
-                    bad_pixel_rate(result[source], gt, mask, self.wta_threshold, names)[0]
-                )
+                row[f"{source}_error"] = float(bad_pixel_rate(result[source], gt, mask, self.wta_threshold, names)[0])
                 # every GT pixel, occluded ones included: what a user sees of a dense map (the pools' second score)
                 row[f"{source}_error_all"] = float(
                     bad_pixel_rate(result[source], gt, valid, self.wta_threshold, names)[0]
@@ -501,8 +516,11 @@ class SSDMModule(L.LightningModule):
             return
         print(self.results.format(), flush=True)
         if not any("wta_error" in row for row in self.results.rows):
-            print("[ssdm] no test pair has ground truth, so every error is nan; wta_lr_consistent is the share of "
-                  "left-right consistent WTA pixels (higher is better; it is not an error rate)", flush=True)
+            print(
+                "[ssdm] no test pair has ground truth, so every error is nan; wta_lr_consistent is the share of "
+                "left-right consistent WTA pixels (higher is better; it is not an error rate)",
+                flush=True,
+            )
         if log_dir is not None:
             folder = Path(log_dir)
             folder.mkdir(parents=True, exist_ok=True)
@@ -514,8 +532,11 @@ class SSDMModule(L.LightningModule):
             csv_path = self.results.write_csv(folder / f"{stem}.csv")
             self.results.write_json(folder / f"{stem}.json")
             # Lightning's own table (and TensorBoard) shows the same rates as fractions of the pixels
-            print(f"[ssdm] test table written to {csv_path} and .json; the logged test/* error rates are "
-                  "fractions (0.05 means 5 %), EPE in px", flush=True)
+            print(
+                f"[ssdm] test table written to {csv_path} and .json; the logged test/* error rates are "
+                "fractions (0.05 means 5 %), EPE in px",
+                flush=True,
+            )
 
     def predict_step(self, batch: dict, batch_idx: int) -> dict:
         # one code path with ssdm_lightning.disparity(): the same numbers from Python and from `ssdm predict`

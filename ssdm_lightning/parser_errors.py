@@ -23,7 +23,14 @@ _NOT_ACCEPTED = re.compile(r"Option '([^']+)' is not accepted")
 _NESTED = re.compile(r"Given value: NestedArg\(key='([^']+)', val='([^']*)'\)")
 _BY_NAME = re.compile(r"Expected a dot import path string: (\S+)")
 # arguments that SSDMModule took until 0.1.0 and that belong to the strategy now (--model.strategy.margin)
-_STRATEGY_KEYS = ("margin", "suppression_radius", "occlusion_length", "positive_offset", "negative_low", "negative_high")
+_STRATEGY_KEYS = (
+    "margin",
+    "suppression_radius",
+    "occlusion_length",
+    "positive_offset",
+    "negative_low",
+    "negative_high",
+)
 _MOVED = re.compile(r"(?:--model\.|Group 'model' does not accept option ')(" + "|".join(_STRATEGY_KEYS) + r")\b")
 
 
@@ -33,8 +40,10 @@ def _moved_hint(message: str) -> str:
     if not match:
         return ""
     key = match.group(1)
-    return (f"; {key} is an argument of the strategy now: --model.strategy.{key} (in a config: "
-            f"model.strategy.init_args.{key}, with model.strategy.class_path, see configs/strategy/)")
+    return (
+        f"; {key} is an argument of the strategy now: --model.strategy.{key} (in a config: "
+        f"model.strategy.init_args.{key}, with model.strategy.class_path, see configs/strategy/)"
+    )
 
 
 def _init_arguments(class_path: str) -> list[str]:
@@ -81,7 +90,7 @@ def _reason(lines: list[str]) -> str:
     if lines[0].startswith("Does not validate against any of the Union subtypes"):
         subtypes = next((line for line in lines if line.startswith("Subtypes: ")), "")
         given = next((line for line in lines if line.startswith("Given value: ")), "")
-        inside = subtypes[len("Subtypes: "):].strip()
+        inside = subtypes[len("Subtypes: ") :].strip()
         names = [_type_name(item) for item in _top_level_items(inside[1:-1] if inside[:1] in ("[", "(") else inside)]
         if names and given:
             text = f"expected {' or '.join(names)}, got {given[13:]!r}"
@@ -122,7 +131,7 @@ def condense_parser_error(message: str) -> str:
             return f"--{key}.{option.group(1)}: not an argument of {class_path.rpartition('.')[2]}{listed}"
         nested = _KEY.match(reason)
         if nested:  # a value of one of the class's arguments: name that argument and the first reason given
-            inner = [line.strip() for line in problem.string[problem.end(2):].strip().splitlines()]
+            inner = [line.strip() for line in problem.string[problem.end(2) :].strip().splitlines()]
             return f"--{key}.{nested.group(1)}: {_reason(inner)}"
         return f"--{key} ({class_path.rpartition('.')[2]}): {reason}"
     return f"--{key}: {_reason([line.strip() for line in rest.splitlines() if line.strip()])}"
@@ -135,8 +144,10 @@ def _setting_of_a_name(key: str, name: str, setting: str, value: str) -> str:
     cls = zoo.MODELS.get(name)
     class_path = f"zoo.{cls.__name__}" if cls is not None else "CLASS_PATH"
     preset = f" --{key}.preset PRESET" if key == "model.net" else ""  # a class's preset is its own argument
-    return (f"--{key}.{setting}: --{key} is the name {name!r}, which takes no settings; give its class first: "
-            f"--{key} {class_path}{preset} --{key}.{setting} {value}")
+    return (
+        f"--{key}.{setting}: --{key} is the name {name!r}, which takes no settings; give its class first: "
+        f"--{key} {class_path}{preset} --{key}.{setting} {value}"
+    )
 
 
 _GIVEN_CLASS = re.compile(r"Given value: Namespace\(class_path='([\w.]+)'")

@@ -67,8 +67,7 @@ class ResultsTable:
         """A fixed-width text table (rates in %), per-image rows then the overall row."""
         heads = ["name"] + [f"{c} (%)" if self._is_percent(c) else c for c in self.columns]
         body = [
-            [r["name"]] + [_fmt(r.get(c, float("nan")), self._is_percent(c)) for c in self.columns]
-            for r in self.rows
+            [r["name"]] + [_fmt(r.get(c, float("nan")), self._is_percent(c)) for c in self.columns] for r in self.rows
         ]
         total = self.overall()
         foot = [f"overall ({len(self.rows)})"] + [_fmt(total[c], self._is_percent(c)) for c in self.columns]
@@ -77,7 +76,9 @@ class ResultsTable:
             c.ljust(w) if i == 0 else c.rjust(w) for i, (c, w) in enumerate(zip(cells, widths))
         )
         rule = "-" * (sum(widths) + 2 * (len(widths) - 1))
-        parts = ([self.title] if self.title else []) + [line(heads), rule] + [line(b) for b in body] + [rule, line(foot)]
+        parts = (
+            ([self.title] if self.title else []) + [line(heads), rule] + [line(b) for b in body] + [rule, line(foot)]
+        )
         return "\n".join(parts)
 
     def __str__(self) -> str:
@@ -105,7 +106,12 @@ class ResultsTable:
         """``{"title", "columns", "rows", "overall"}`` (NaN as null). FileExistsError if ``path`` exists."""
         path = self._new_file(path)
         clean = lambda row: {k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in row.items()}  # noqa: E731
-        doc = {"title": self.title, "columns": self.columns, "rows": [clean(r) for r in self.rows], "overall": clean(self.overall())}
+        doc = {
+            "title": self.title,
+            "columns": self.columns,
+            "rows": [clean(r) for r in self.rows],
+            "overall": clean(self.overall()),
+        }
         with open(path, "x") as f:
             json.dump(doc, f, indent=2)
         return path

@@ -46,9 +46,14 @@ def scheduled_lr(lr: float, fraction: float | None, drop_at: float | None, facto
 
 def check_lr_drop(drop_at: float | None, factor: float) -> None:
     """``ValueError`` naming the setting where ``drop_at`` is outside (0, 1) or ``factor`` outside (0, 1]."""
-    if drop_at is not None and (isinstance(drop_at, bool) or not isinstance(drop_at, (int, float))
-                                or not 0 < drop_at < 1):
+    if drop_at is not None and (
+        isinstance(drop_at, bool) or not isinstance(drop_at, (int, float)) or not 0 < drop_at < 1
+    ):
         raise ValueError(f"model.lr_drop_at must be a share of the budget in (0, 1), got {drop_at!r}")
-    if isinstance(factor, bool) or not isinstance(factor, (int, float)) or not math.isfinite(factor) \
-            or not 0 < factor <= 1:
+    if (
+        isinstance(factor, bool)
+        or not isinstance(factor, (int, float))
+        or not math.isfinite(factor)
+        or not 0 < factor <= 1
+    ):
         raise ValueError(f"model.lr_drop_factor must be in (0, 1], got {factor!r}")

@@ -11,7 +11,7 @@ A value ending in ``.yaml``/``.yml`` (or an inline ``{...}``) keeps its usual me
 from __future__ import annotations
 
 import os
-from typing import Sequence
+from collections.abc import Sequence
 
 import datamodules
 import zoo
@@ -106,7 +106,7 @@ def expand_short_forms(argv: Sequence[str]) -> list[str]:
 
 def _options_after(args: Sequence[str], k: int) -> set[str]:
     """The option names (before any ``=``) in ``args[k + 1:]``."""
-    return {a.partition("=")[0] for a in args[k + 1:] if a.startswith("--")}
+    return {a.partition("=")[0] for a in args[k + 1 :] if a.startswith("--")}
 
 
 def check_paths(argv: Sequence[str]) -> None:
@@ -122,8 +122,10 @@ def check_paths(argv: Sequence[str]) -> None:
                 raise ShortFormError(f"unknown --output_format {value!r}; valid: {', '.join(FORMATS)}")
         elif option == "--ckpt_path":
             if value not in CHECKPOINT_KEYWORDS and os.path.isdir(value):
-                raise ShortFormError(f"--ckpt_path {value!r} is a folder, not a checkpoint file (e.g. "
-                                     f"{os.path.join(value, 'checkpoints', 'last.ckpt')}, or --ckpt_path last)")
+                raise ShortFormError(
+                    f"--ckpt_path {value!r} is a folder, not a checkpoint file (e.g. "
+                    f"{os.path.join(value, 'checkpoints', 'last.ckpt')}, or --ckpt_path last)"
+                )
             if value not in CHECKPOINT_KEYWORDS and not os.path.isfile(value):
                 raise ShortFormError(f"checkpoint {value!r} given to --ckpt_path does not exist")
         elif os.path.isdir(value):

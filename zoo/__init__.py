@@ -111,6 +111,8 @@ def build_metric(net: str | Mapping[str, Any] | StereoMetric, preset: str = "kit
     if isinstance(net, str):
         return get_model(net, preset=preset)
     if not isinstance(net, Mapping) or "class_path" not in net:
-        raise ValueError(f"a metric is a name ({', '.join(list_models())}), a StereoMetric or a "
-                         f"{{class_path, init_args}} mapping, got {net!r}")
+        raise ValueError(
+            f"a metric is a name ({', '.join(list_models())}), a StereoMetric or a "
+            f"{{class_path, init_args}} mapping, got {net!r}"
+        )
     return build_from_config(net, StereoMetric, MODELS, __name__, "metric")

@@ -87,10 +87,17 @@ class StereoMetric(nn.Module):
         for r0 in range(0, height, rows):
             part = self._embed_rows(image, side, r0, min(height, r0 + rows))
             if out is None:
-                layout = torch.channels_last if part.is_contiguous(memory_format=torch.channels_last) and not \
-                    part.is_contiguous() else torch.contiguous_format
-                out = torch.empty((part.shape[0], part.shape[1], height, part.shape[3]), dtype=part.dtype,
-                                  device=part.device, memory_format=layout)
+                layout = (
+                    torch.channels_last
+                    if part.is_contiguous(memory_format=torch.channels_last) and not part.is_contiguous()
+                    else torch.contiguous_format
+                )
+                out = torch.empty(
+                    (part.shape[0], part.shape[1], height, part.shape[3]),
+                    dtype=part.dtype,
+                    device=part.device,
+                    memory_format=layout,
+                )
             out[:, :, r0 : r0 + part.shape[2]].copy_(part)
         return out
 
@@ -195,7 +202,9 @@ class StereoMetric(nn.Module):
             ``(G * k, F, W)``, block-major: line ``g * k + i`` is row ``i`` of block ``g``. With ``k = 1`` this
             is :meth:`embed_lines`; row ``i`` equals the whole-image embedding's row (see the module docstring).
         """
-        rows = strips.shape[2] - self.receptive_field + 1 if isinstance(strips, torch.Tensor) and strips.dim() == 4 else 0
+        rows = (
+            strips.shape[2] - self.receptive_field + 1 if isinstance(strips, torch.Tensor) and strips.dim() == 4 else 0
+        )
         if isinstance(block_height, bool) or not isinstance(block_height, int) or not 1 <= block_height <= max(rows, 1):
             raise ValueError(
                 f"block_height must be an int in [1, {max(rows, 1)}] for strips of shape "

@@ -14,7 +14,20 @@ from .base import StereoMetric
 from .similarity import band_dot_into, band_dtype, band_similarity, check_max_disparity, pair_similarity
 
 __all__ = [
-    "l2_normalize", "bilateral_pool", "guide_weights", "guided_conv2d", "tower_memory_format", "ConvTower", "MCCNNFst", "MCCNNFstSkip", "MCCNNAcrt", "PRESETS", "ACRT_PRESETS", "ACRT_HEAD_INITS", "matching_head_init", "check_preset",
+    "l2_normalize",
+    "bilateral_pool",
+    "guide_weights",
+    "guided_conv2d",
+    "tower_memory_format",
+    "ConvTower",
+    "MCCNNFst",
+    "MCCNNFstSkip",
+    "MCCNNAcrt",
+    "PRESETS",
+    "ACRT_PRESETS",
+    "ACRT_HEAD_INITS",
+    "matching_head_init",
+    "check_preset",
 ]
 
 # Conv layers per preset, from the MC-CNN paper (fst: KITTI 4 conv layers -> 9x9, Middlebury 5 -> 11x11).
@@ -83,13 +96,20 @@ def bilateral_pool(
     guide_padded = F.pad(guide, (radius, radius, pad_rows, pad_rows), value=float("nan"))
     centre = guide_padded[:, :, radius : radius + out_rows, radius : radius + width]
     side = 2 * radius + 1
-    weights = torch.stack([
-        torch.nan_to_num(torch.exp(
-            (guide_padded[:, :, dy : dy + out_rows, dx : dx + width] - centre).abs().mean(1, keepdim=True) / -gamma_color
-        ), nan=0.0)
-        * math.exp(-math.hypot(dy - radius, dx - radius) / gamma_distance)
-        for dy in range(side) for dx in range(side)
-    ])  # (side^2, B, 1, out_rows, W)
+    weights = torch.stack(
+        [
+            torch.nan_to_num(
+                torch.exp(
+                    (guide_padded[:, :, dy : dy + out_rows, dx : dx + width] - centre).abs().mean(1, keepdim=True)
+                    / -gamma_color
+                ),
+                nan=0.0,
+            )
+            * math.exp(-math.hypot(dy - radius, dx - radius) / gamma_distance)
+            for dy in range(side)
+            for dx in range(side)
+        ]
+    )  # (side^2, B, 1, out_rows, W)
     weights = weights / weights.sum(0)  # the centre weighs 1: the sum is never 0
     if torch.is_grad_enabled() and descriptors.requires_grad:
         return _WeightedShiftSum.apply(descriptors, weights, radius, pad_rows)
@@ -136,8 +156,14 @@ class _WeightedShiftSum(torch.autograd.Function):
         side = 2 * radius + 1
         rows, width = weights.shape[3], weights.shape[4]
         batch, channels, height, feat_width = ctx.feats_shape
-        grad = torch.zeros(batch, channels, height + 2 * pad_rows, feat_width + 2 * radius,
-                           dtype=grad_out.dtype, device=grad_out.device)
+        grad = torch.zeros(
+            batch,
+            channels,
+            height + 2 * pad_rows,
+            feat_width + 2 * radius,
+            dtype=grad_out.dtype,
+            device=grad_out.device,
+        )
         for k in range(side * side):
             dy, dx = divmod(k, side)
             grad[:, :, dy : dy + rows, dx : dx + width].addcmul_(weights[k], grad_out)
@@ -166,16 +192,24 @@ def guide_weights(guide: torch.Tensor, gamma: float, kernel_size: int = 3, pad_h
     width = guide.shape[3]
     padded = F.pad(guide, (half, half, pad_rows, pad_rows), value=float("nan"))
     centre = padded[:, :, half : half + rows, half : half + width]
-    taps = torch.cat([
-        (padded[:, :, dy : dy + rows, dx : dx + width] - centre).abs().mean(1, keepdim=True)
-        for dy in range(kernel_size) for dx in range(kernel_size)
-    ], dim=1)
+    taps = torch.cat(
+        [
+            (padded[:, :, dy : dy + rows, dx : dx + width] - centre).abs().mean(1, keepdim=True)
+            for dy in range(kernel_size)
+            for dx in range(kernel_size)
+        ],
+        dim=1,
+    )
     weights = torch.nan_to_num(torch.exp(taps / -gamma), nan=1.0)  # outside the image: 1
     return weights * (kernel_size * kernel_size / weights.sum(1, keepdim=True))
 
 
 def guided_conv2d(
-    x: torch.Tensor, weights: torch.Tensor, conv_weight: torch.Tensor, bias: torch.Tensor | None, padding: tuple[int, int]
+    x: torch.Tensor,
+    weights: torch.Tensor,
+    conv_weight: torch.Tensor,
+    bias: torch.Tensor | None,
+    padding: tuple[int, int],
 ) -> torch.Tensor:
     """A pixel-adaptive convolution (Su et al. 2019): each tap's input times its weight at the output pixel.
 
@@ -219,7 +253,10 @@ def _tap_regions(
     for tap in range(k * k):
         dy, dx = divmod(tap, k)
         spans = []
-        for offset, pad, length, out_length in ((dy, padding[0], size[0], out_size[0]), (dx, padding[1], size[1], out_size[1])):
+        for offset, pad, length, out_length in (
+            (dy, padding[0], size[0], out_size[0]),
+            (dx, padding[1], size[1], out_size[1]),
+        ):
             shift = offset - pad  # input index = output index + shift
             lo, hi = max(0, -shift), min(out_length, length - shift)
             spans.append((slice(lo, hi), slice(lo + shift, hi + shift)))
@@ -227,7 +264,9 @@ def _tap_regions(
     return regions
 
 
-def _guided_conv_traceable(x: torch.Tensor, weights: torch.Tensor, conv_weight: torch.Tensor, padding: tuple[int, int]) -> torch.Tensor:
+def _guided_conv_traceable(
+    x: torch.Tensor, weights: torch.Tensor, conv_weight: torch.Tensor, padding: tuple[int, int]
+) -> torch.Tensor:
     """:func:`_guided_conv` through a zero-padded copy of the products, so that every slice follows the traced
     image size (the other one's bounds are Python ints, which a trace would freeze at the example's size)."""
     with warnings.catch_warnings():  # the kernel's side is the weights' and never changes: a constant is right
@@ -244,7 +283,9 @@ def _guided_conv_traceable(x: torch.Tensor, weights: torch.Tensor, conv_weight: 
     return out
 
 
-def _guided_conv(x: torch.Tensor, weights: torch.Tensor, conv_weight: torch.Tensor, padding: tuple[int, int]) -> torch.Tensor:
+def _guided_conv(
+    x: torch.Tensor, weights: torch.Tensor, conv_weight: torch.Tensor, padding: tuple[int, int]
+) -> torch.Tensor:
     k, out_channels = conv_weight.shape[2], conv_weight.shape[0]
     batch, _, rows, width = weights.shape
     products = F.conv2d(x, _stacked_taps(conv_weight)).view(batch, k * k, out_channels, x.shape[2], x.shape[3])
@@ -292,8 +333,17 @@ class _GuidedConv(torch.autograd.Function):
             torch.mul(weights[:, tap : tap + 1, oy, ox], grad_out[:, :, oy, ox], out=grad_products[:, tap, :, iy, ix])
         stacked = _stacked_taps(conv_weight)
         grad_x, grad_stacked, _ = torch.ops.aten.convolution_backward(
-            grad_products.view(batch, k * k * out_channels, height, width), x, stacked, None,
-            [1, 1], [0, 0], [1, 1], False, [0, 0], 1, [ctx.needs_input_grad[0], ctx.needs_input_grad[2], False],
+            grad_products.view(batch, k * k * out_channels, height, width),
+            x,
+            stacked,
+            None,
+            [1, 1],
+            [0, 0],
+            [1, 1],
+            False,
+            [0, 0],
+            1,
+            [ctx.needs_input_grad[0], ctx.needs_input_grad[2], False],
         )
         grad_w = None
         if grad_stacked is not None:
@@ -310,8 +360,12 @@ def _stack_maps(first: torch.Tensor, second: torch.Tensor, layout: torch.memory_
     if torch.is_grad_enabled() and (first.requires_grad or second.requires_grad):
         return torch.cat([first, second.contiguous(memory_format=layout)], dim=1)
     batch, maps, height, width = first.shape
-    out = torch.empty((batch, maps + second.shape[1], height, width), dtype=torch.result_type(first, second),
-                      device=first.device, memory_format=layout)
+    out = torch.empty(
+        (batch, maps + second.shape[1], height, width),
+        dtype=torch.result_type(first, second),
+        device=first.device,
+        memory_format=layout,
+    )
     out[:, :maps].copy_(first)
     out[:, maps:].copy_(second)
     return out
@@ -352,7 +406,12 @@ class ConvTower(nn.Module):
     """
 
     def __init__(
-        self, in_channels: int, num_layers: int, features: int, kernel_size: int = 3, final_relu: bool = False,
+        self,
+        in_channels: int,
+        num_layers: int,
+        features: int,
+        kernel_size: int = 3,
+        final_relu: bool = False,
         guide_gamma: float = 0.0,
     ) -> None:
         super().__init__()
@@ -496,7 +555,11 @@ class MCCNNFst(TowerMetric):
         self.guide_gamma = guide_gamma
         self.tower.guide_gamma = float(guide_gamma)
         self.skip_layer, self.skip_features = skip_layer, skip_features
-        self.pool_radius, self.pool_gamma_color, self.pool_gamma_distance = pool_radius, pool_gamma_color, pool_gamma_distance
+        self.pool_radius, self.pool_gamma_color, self.pool_gamma_distance = (
+            pool_radius,
+            pool_gamma_color,
+            pool_gamma_distance,
+        )
         self.receptive_field = self.tower.receptive_field + 2 * pool_radius
         # no module at all without a skip, so MC-CNN's state dict (and the shipped weights) stay as they are
         self.skip = nn.Conv2d(features, skip_features, 1) if skip_layer else None
@@ -552,8 +615,16 @@ class MCCNNFstSkip(MCCNNFst):
         guide_gamma: float = 0.0,
     ) -> None:
         super().__init__(
-            preset, features, num_layers, in_channels, skip_layer, skip_features,
-            pool_radius, pool_gamma_color, pool_gamma_distance, guide_gamma,
+            preset,
+            features,
+            num_layers,
+            in_channels,
+            skip_layer,
+            skip_features,
+            pool_radius,
+            pool_gamma_color,
+            pool_gamma_distance,
+            guide_gamma,
         )
 
 
@@ -649,12 +720,16 @@ class MCCNNAcrt(StereoMetric):
             raise ValueError(f"pairs_per_chunk must be >= 1, got {pairs_per_chunk}")
         self.in_channels = in_channels
         self.pairs_per_chunk = pairs_per_chunk
-        self.preset, self.features, self.fc_units, self.num_layers, self.fc_layers = preset, features, fc_units, layers, hidden
+        self.preset, self.features, self.fc_units, self.num_layers, self.fc_layers = (
+            preset,
+            features,
+            fc_units,
+            layers,
+            hidden,
+        )
         self.tower = ConvTower(in_channels, layers, features, final_relu=True)
         self.receptive_field = self.tower.receptive_field
-        self.fc = nn.ModuleList(
-            nn.Linear(2 * features if k == 0 else fc_units, fc_units) for k in range(hidden)
-        )
+        self.fc = nn.ModuleList(nn.Linear(2 * features if k == 0 else fc_units, fc_units) for k in range(hidden))
         self.out = nn.Linear(fc_units, 1)
         self.head_init = head_init
         if head_init == "matching":

@@ -20,7 +20,10 @@ PRETRAINED: dict[str, tuple[str, dict, str, str]] = {
     "mccnn_fst_mb": ("mccnn_fst_skip", {"preset": "middlebury"}, "mccnn_fst_mb.pt", "mccnn_fst_mb.md"),
     # the same network fine-tuned with guided convolutions (a weightless setting: the module builds it so)
     "mccnn_fst_mb_guided": (
-        "mccnn_fst_skip", {"preset": "middlebury", "guide_gamma": 1.0}, "mccnn_fst_mb_guided.pt", "mccnn_fst_mb_guided.md"
+        "mccnn_fst_skip",
+        {"preset": "middlebury", "guide_gamma": 1.0},
+        "mccnn_fst_mb_guided.pt",
+        "mccnn_fst_mb_guided.md",
     ),
 }
 

@@ -40,8 +40,10 @@ def object_config(obj: Any, registry: Mapping[str, type], package: str) -> dict[
     missing = [name for name in init_arguments(cls) if not hasattr(obj, name)]
     if missing:
         raise TypeError(f"{cls.__name__} keeps no attribute for its argument(s) {', '.join(missing)}")
-    return {"class_path": class_path(registry, cls, package),
-            "init_args": {name: getattr(obj, name) for name in init_arguments(cls)}}
+    return {
+        "class_path": class_path(registry, cls, package),
+        "init_args": {name: getattr(obj, name) for name in init_arguments(cls)},
+    }
 
 
 def check_arguments(cls: type, args: Mapping[str, Any], what: str | None = None) -> None:
@@ -49,12 +51,14 @@ def check_arguments(cls: type, args: Mapping[str, Any], what: str | None = None)
     unknown = sorted(set(args) - set(init_arguments(cls)))
     if unknown:
         who = f"{what} ({cls.__name__})" if what else cls.__name__
-        raise ValueError(f"{who} does not take {', '.join(unknown)}; "
-                         f"valid: {', '.join(init_arguments(cls)) or 'no arguments'}")
+        raise ValueError(
+            f"{who} does not take {', '.join(unknown)}; valid: {', '.join(init_arguments(cls)) or 'no arguments'}"
+        )
 
 
-def build_from_config(config: Mapping[str, Any], base: type, registry: Mapping[str, type], package: str,
-                      what: str) -> Any:
+def build_from_config(
+    config: Mapping[str, Any], base: type, registry: Mapping[str, type], package: str, what: str
+) -> Any:
     """The object of a ``class_path`` / ``init_args`` mapping, its class a subclass of ``base``.
 
     Raises:
@@ -64,13 +68,18 @@ def build_from_config(config: Mapping[str, Any], base: type, registry: Mapping[s
     path = str(config["class_path"])
     module, _, name = path.rpartition(".")
     # a registered class by any of its spellings is taken from the registry: nothing is imported for it
-    registered = {spelling: c for c in registry.values()
-                  for spelling in (f"{package}.{c.__qualname__}", f"{c.__module__}.{c.__qualname__}", c.__qualname__)}
+    registered = {
+        spelling: c
+        for c in registry.values()
+        for spelling in (f"{package}.{c.__qualname__}", f"{c.__module__}.{c.__qualname__}", c.__qualname__)
+    }
     try:
         cls = registered[path] if path in registered else getattr(importlib.import_module(module or package), name)
     except (ImportError, AttributeError):
-        raise ValueError(f"{what} class {path!r} cannot be imported; valid: "
-                         f"{', '.join(class_path(registry, c, package) for c in registry.values())}") from None
+        raise ValueError(
+            f"{what} class {path!r} cannot be imported; valid: "
+            f"{', '.join(class_path(registry, c, package) for c in registry.values())}"
+        ) from None
     if not (isinstance(cls, type) and issubclass(cls, base)):
         raise ValueError(f"{path!r} is not a {base.__name__}")
     args = dict(config.get("init_args") or {})

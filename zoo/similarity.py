@@ -63,15 +63,18 @@ def band_dtype(descriptor_dtype: torch.dtype) -> torch.dtype:
     return torch.float32 if descriptor_dtype in REDUCED_DTYPES else descriptor_dtype
 
 
-def pair_similarity(ref: torch.Tensor, pos: torch.Tensor, metric: str = "dot", scale: float = 1.0,
-                    offset: float = 0.0) -> torch.Tensor:
+def pair_similarity(
+    ref: torch.Tensor, pos: torch.Tensor, metric: str = "dot", scale: float = 1.0, offset: float = 0.0
+) -> torch.Tensor:
     """Similarity of aligned descriptor pairs ``(N, F)`` x ``(N, F)`` -> ``(N,)``, in float32 or wider.
 
     The cells of :func:`band_similarity` one by one: ``pair_similarity(ref[:, :, i].T, pos[:, :, i - d].T)``
     equals ``band[:, i, d]`` (to summation order). Reduced-precision descriptors are compared in float32.
     """
     if ref.shape != pos.shape or ref.dim() != 2:
-        raise ValueError(f"expected two (N, F) descriptor sets of one shape, got {tuple(ref.shape)} and {tuple(pos.shape)}")
+        raise ValueError(
+            f"expected two (N, F) descriptor sets of one shape, got {tuple(ref.shape)} and {tuple(pos.shape)}"
+        )
     if metric not in BAND_METRICS:
         raise ValueError(f"unknown band metric {metric!r}; valid: {list(BAND_METRICS)}")
     if ref.dtype in REDUCED_DTYPES or pos.dtype in REDUCED_DTYPES:

@@ -228,8 +228,11 @@ def adaptive_support(
     nan_pad = lambda image: torch.nn.functional.pad(image.to(dtype)[:, 0], (radius,) * 4, value=float("nan"))  # noqa: E731
     ref, other = nan_pad(ref_image), nan_pad(other_image)
     pad_d = (0, ndisp - 1) if sign > 0 else (ndisp - 1, 0)
-    offsets = [(dy, dx, math.exp(-math.hypot(dy, dx) / gamma_distance))
-               for dy in range(-radius, radius + 1) for dx in range(-radius, radius + 1)]
+    offsets = [
+        (dy, dx, math.exp(-math.hypot(dy, dx) / gamma_distance))
+        for dy in range(-radius, radius + 1)
+        for dx in range(-radius, radius + 1)
+    ]
     # a few rows at a time: the (2r + 1)^2 passes then run over scratch volumes that stay in the cache
     # (1.2-1.7x faster than whole-volume passes on Motorcycle quarter and KITTI, 2 CPU threads, and
     # three chunk-sized scratch volumes instead of three whole ones)

@@ -101,7 +101,9 @@ class PipelineConfig:
                 setattr(self, field.name, bool(value))
                 continue
             if kinds and (not isinstance(value, kinds) or (isinstance(value, bool) and field.type != "bool")):
-                raise ValueError(f"pipeline setting {field.name} must be {_FIELD_NAMES[str(field.type)]}, got {value!r}")
+                raise ValueError(
+                    f"pipeline setting {field.name} must be {_FIELD_NAMES[str(field.type)]}, got {value!r}"
+                )
         if self.stop_after not in STEPS:
             raise ValueError(f"unknown stop_after {self.stop_after!r}; valid: {', '.join(STEPS)}")
         from .volume import SIMILARITY_KINDS  # local: keeps this module free of torch at import time

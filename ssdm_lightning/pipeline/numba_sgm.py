@@ -21,8 +21,9 @@ _SCAN_MATH = {"nnan"}
 
 
 @numba.njit(inline="always", fastmath=_SCAN_MATH)
-def scan_step(cost, oc, rc, a2, alo, ahi, m2, mlo, mhi, three, low, prev, cur, acc, first, box,
-              box_f):  # pragma: no cover - compiled
+def scan_step(
+    cost, oc, rc, a2, alo, ahi, m2, mlo, mhi, three, low, prev, cur, acc, first, box, box_f
+):  # pragma: no cover - compiled
     """One SGM step at one pixel, its costs ``cost`` ``(D+1,)`` and the other image's edge classes at
     its matches ``oc`` ``(D+1,)``, from ``prev`` (``(D+3,)``, padded with +inf at both ends) into
     ``cur``, added to (``first``: written into) ``acc``; returns the new minimum. The float operations
@@ -185,8 +186,24 @@ def worst_costs(src, bits, scale, offset):  # pragma: no cover - compiled
 
 
 @numba.njit(parallel=True, cache=True, fastmath=_SCAN_MATH)
-def sgm_rows(src, bits, scale, offset, worst, shift, ref_codes, oth_codes, sign, agree, mixed, three, run,
-             acc, n_chunks, costs_out):  # pragma: no cover - compiled
+def sgm_rows(
+    src,
+    bits,
+    scale,
+    offset,
+    worst,
+    shift,
+    ref_codes,
+    oth_codes,
+    sign,
+    agree,
+    mixed,
+    three,
+    run,
+    acc,
+    n_chunks,
+    costs_out,
+):  # pragma: no cover - compiled
     """The horizontal scans (directions 0: left-to-right, 1: right-to-left, where ``run``) of every row:
     ``acc[y, x, :] = L_0 + L_1``; chunks of rows in parallel.
 
@@ -236,8 +253,27 @@ def sgm_rows(src, bits, scale, offset, worst, shift, ref_codes, oth_codes, sign,
 
 
 @numba.njit(parallel=True, cache=True, fastmath=_SCAN_MATH)
-def sgm_columns(src, bits, scale, offset, worst, shift, ref_codes, oth_codes, sign, agree, mixed, three, run,
-                acc, has_rows, n_dirs, block, disp, store_mean):  # pragma: no cover - compiled
+def sgm_columns(
+    src,
+    bits,
+    scale,
+    offset,
+    worst,
+    shift,
+    ref_codes,
+    oth_codes,
+    sign,
+    agree,
+    mixed,
+    three,
+    run,
+    acc,
+    has_rows,
+    n_dirs,
+    block,
+    disp,
+    store_mean,
+):  # pragma: no cover - compiled
     """The vertical scans (directions 2: top-down, 3: bottom-up, where ``run``) of blocks of ``block``
     columns in parallel, then the mean: ``acc = (acc + (L_2 + L_3)) / n_dirs`` (``acc`` holds the
     horizontal sum where ``has_rows``), the grouping of the torch scans; ``disp[y, x]`` = its argmin

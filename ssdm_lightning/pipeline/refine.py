@@ -6,7 +6,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-
 import torch
 import torch.nn.functional as F
 
@@ -42,7 +41,9 @@ def _check_disparity(disp: torch.Tensor, name: str) -> None:
         raise ValueError(f"{name}: expected a (B, H, W) disparity, got {shape}")
 
 
-def lr_check(disp_left: torch.Tensor, disp_right: torch.Tensor, num_disparities: int, threshold: float = 1.1) -> torch.Tensor:
+def lr_check(
+    disp_left: torch.Tensor, disp_right: torch.Tensor, num_disparities: int, threshold: float = 1.1
+) -> torch.Tensor:
     """Label each left pixel correct, occluded or mismatched (MC-CNN's ``outlier_detection``).
 
     Correct: ``|d0(x) - d1(x - d0(x))| < threshold``. Otherwise a mismatch when some disparity ``d`` in
@@ -197,7 +198,9 @@ def subpixel(disp: torch.Tensor, cost: torch.Tensor) -> torch.Tensor:
     denom = 2 * (cp + cn - 2 * cz)
     use = inner & (denom > 1e-5)
     offset = ((cp - cn) / torch.where(use, denom, torch.ones_like(denom))).clamp(-1, 1)
-    return torch.where(use, d.double() - offset, d.double()).to(disp.dtype if disp.is_floating_point() else torch.float32)
+    return torch.where(use, d.double() - offset, d.double()).to(
+        disp.dtype if disp.is_floating_point() else torch.float32
+    )
 
 
 def median_filter(disp: torch.Tensor, size: int = 5, backend: str = "auto") -> torch.Tensor:

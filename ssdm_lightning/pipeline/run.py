@@ -6,7 +6,7 @@ import torch
 
 from .aggregation import adaptive_support, cbca, cross, shiftable_windows
 from .config import PipelineConfig
-from .refine import fill_mismatches, fill_occlusions, lr_check, median_filter, subpixel, bilateral_filter
+from .refine import bilateral_filter, fill_mismatches, fill_occlusions, lr_check, median_filter, subpixel
 from .sgm import aggregate_similarity, sgm, use_numba, worst_costs
 from .volume import check_image, check_volume, cost_from_similarity, right_volume_from_left
 

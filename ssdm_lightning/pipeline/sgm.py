@@ -135,7 +135,9 @@ def sgm(
     """
     signs = _check_sgm_args(cost, ref_image, other_image, sign, directions, backend)
     if use_numba(cost.device, backend) and (backend == "numba" or cost.dtype == torch.float32):
-        sources = [(_numpy_cells(cost[b].permute(1, 2, 0)), 1.0, 0.0, float("inf"), False) for b in range(cost.shape[0])]
+        sources = [
+            (_numpy_cells(cost[b].permute(1, 2, 0)), 1.0, 0.0, float("inf"), False) for b in range(cost.shape[0])
+        ]
         out, _ = _sgm_numba(sources, ref_image, other_image, (pi1, pi2, q1, q2, alpha1, tau_so), signs, directions)
         return out.to(cost.device)
     return _sgm_torch(cost, ref_image, other_image, (pi1, pi2, q1, q2, alpha1, tau_so), signs, directions)
@@ -298,7 +300,9 @@ def _sgm_numba(
             else:
                 costs = np.empty((height, width, ndisp), dtype=np.float32)
             kernels.sgm_rows(*args, min(height, 4 * threads), costs)
-            args = (costs, costs.view(np.uint32), np.float32(1.0), np.float32(0.0), np.float32(np.inf), False) + args[6:]
+            args = (costs, costs.view(np.uint32), np.float32(1.0), np.float32(0.0), np.float32(np.inf), False) + args[
+                6:
+            ]
         elif has_rows:
             kernels.sgm_rows(*args, min(height, 4 * threads), np.empty((1, 1, 1), dtype=np.float32))
         elif shift:

@@ -12,11 +12,11 @@ from typing import Any
 
 from zoo.registry import build_from_config, check_arguments, class_path, object_config, registered_name
 
+from ..accelerator import numba_available
 from ._common import StrategyArgumentError
 from .base import Strategy, StrategyOutput
 from .contrastive import Contrastive, contrastive_loss, contrastive_terms
 from .contrastive_dp import ContrastiveDP, contrastive_dp_loss, contrastive_dp_terms, occluded_cells
-from ..accelerator import numba_available
 from .dp import MaxMeanPath, max_mean_path, path_rows, solve_max_mean_path
 from .mil import MIL, mil_loss, mil_terms
 from .mil_contrastive import MILContrastive
@@ -114,6 +114,8 @@ def build_strategy(value: Strategy | str | Mapping[str, Any]) -> Strategy:
     if isinstance(value, str):
         return get_strategy(value)
     if not isinstance(value, Mapping) or "class_path" not in value:
-        raise ValueError(f"a strategy is a name ({', '.join(list_strategies())}), a Strategy or a "
-                         f"{{class_path, init_args}} mapping, got {value!r}")
+        raise ValueError(
+            f"a strategy is a name ({', '.join(list_strategies())}), a Strategy or a "
+            f"{{class_path, init_args}} mapping, got {value!r}"
+        )
     return build_from_config(value, Strategy, STRATEGIES, __name__, "strategy")

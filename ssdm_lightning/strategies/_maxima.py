@@ -16,8 +16,8 @@ from typing import Any
 
 import torch
 
-from ._band import column_band
 from ..accelerator import check_backend, numba_module, use_numba
+from ._band import column_band
 
 __all__ = ["band_maxima", "NOTHING"]
 
@@ -96,8 +96,12 @@ def band_maxima(
         col_d = np.empty_like(row_d)
         _numba_maxima()(src, as_np(row_lo), as_np(row_hi), as_np(col_lo), as_np(col_hi), row_v, row_d, col_v, col_d)
         dev = band.device
-        return (torch.from_numpy(row_v).to(dev), torch.from_numpy(row_d).to(dev),
-                torch.from_numpy(col_v).to(dev), torch.from_numpy(col_d).to(dev))
+        return (
+            torch.from_numpy(row_v).to(dev),
+            torch.from_numpy(row_d).to(dev),
+            torch.from_numpy(col_v).to(dev),
+            torch.from_numpy(col_d).to(dev),
+        )
     row_v, row_d = _torch_maxima(band, row_lo, row_hi)
     col_v, col_d = _torch_maxima(column_band(band), col_lo, col_hi)
     return row_v, row_d, col_v, col_d

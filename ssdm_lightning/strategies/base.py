@@ -61,7 +61,7 @@ class Strategy(nn.Module):
         sim_neg_pos: torch.Tensor | None = None,
         disparity: torch.Tensor | None = None,
         valid: torch.Tensor | None = None,
-    ) -> "HingeTerms":
+    ) -> HingeTerms:
         """The cells the loss of :meth:`forward` reads, chosen on bands without autograd (see
         :mod:`ssdm_lightning.strategies.terms`); strategies that implement it set ``selects = True``."""
         raise NotImplementedError(f"{type(self).__name__} has no select(); the training step uses forward()")

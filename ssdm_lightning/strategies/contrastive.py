@@ -47,7 +47,9 @@ def contrastive_loss(sim: torch.Tensor, margin: float = 0.2, suppression_radius:
 
 
 @torch.no_grad()
-def contrastive_terms(sim: torch.Tensor, margin: float = 0.2, suppression_radius: int = 2, prefix: str = "") -> list[TermSet]:
+def contrastive_terms(
+    sim: torch.Tensor, margin: float = 0.2, suppression_radius: int = 2, prefix: str = ""
+) -> list[TermSet]:
     """The cells :func:`contrastive_loss` reads: each row's and column's best and second best."""
     check_band(sim)
     batch, width, n_disp = sim.shape
@@ -63,10 +65,30 @@ def contrastive_terms(sim: torch.Tensor, margin: float = 0.2, suppression_radius
     dev = sim.device
     b_c, s_c = best_cd[line_c, j], second_cd[line_c, j]
     return [
-        TermSet(f"{prefix}loss_rows", "ref_pos", "ref_pos", line_r, single(i), single(best_rd[line_r, i]), single(i),
-                single(second_rd[line_r, i]), mean_weights(len(i), len(i), dev), margin),
-        TermSet(f"{prefix}loss_cols", "ref_pos", "ref_pos", line_c, single(j + b_c), single(b_c), single(j + s_c),
-                single(s_c), mean_weights(len(j), len(j), dev), margin),
+        TermSet(
+            f"{prefix}loss_rows",
+            "ref_pos",
+            "ref_pos",
+            line_r,
+            single(i),
+            single(best_rd[line_r, i]),
+            single(i),
+            single(second_rd[line_r, i]),
+            mean_weights(len(i), len(i), dev),
+            margin,
+        ),
+        TermSet(
+            f"{prefix}loss_cols",
+            "ref_pos",
+            "ref_pos",
+            line_c,
+            single(j + b_c),
+            single(b_c),
+            single(j + s_c),
+            single(s_c),
+            mean_weights(len(j), len(j), dev),
+            margin,
+        ),
     ]
 
 

@@ -3,14 +3,13 @@
 from __future__ import annotations
 
 import torch
-
 import torch.nn.functional as F
 
+from ..accelerator import BACKENDS
 from ._band import box_neighbourhood, check_band, column_band, column_index
 from ._common import StrategyArgumentError, check_int, check_margin, hinge_sum
 from ._maxima import band_maxima
 from .base import Strategy, StrategyOutput
-from ..accelerator import BACKENDS
 from .dp import max_mean_path, path_rows, solve_max_mean_path
 from .terms import HingeTerms, TermSet, mean_weights, single
 
@@ -111,7 +110,9 @@ def contrastive_dp_loss(
     """
     check_band(sim)
     if path.shape != sim.shape or path.dtype != torch.bool:
-        raise ValueError(f"path: expected a bool tensor of shape {tuple(sim.shape)}, got {path.dtype} {tuple(path.shape)}")
+        raise ValueError(
+            f"path: expected a bool tensor of shape {tuple(sim.shape)}, got {path.dtype} {tuple(path.shape)}"
+        )
     batch, width, n_disp = sim.shape
     path = path.to(sim.device)
     occluded = occluded_cells(path, occlusion_length)
@@ -181,8 +182,10 @@ def contrastive_dp_terms(
     row_v, row_d, col_v, col_d = band_maxima(sim, i - j_max - t, i - j_min + t, i_min - t - j, i_max + t - j)
     # the path's cells, row by row
     counts = torch.where(has, d_max - d_min + 1, 0).reshape(-1)
-    line, row = torch.div(torch.arange(batch * width, device=dev), width, rounding_mode="floor"), \
-        torch.arange(batch * width, device=dev) % width
+    line, row = (
+        torch.div(torch.arange(batch * width, device=dev), width, rounding_mode="floor"),
+        torch.arange(batch * width, device=dev) % width,
+    )
     line, row = line.repeat_interleave(counts), row.repeat_interleave(counts)
     starts = torch.cumsum(counts, 0) - counts
     step = torch.arange(int(counts.sum()), device=dev) - starts.repeat_interleave(counts)
@@ -200,11 +203,30 @@ def contrastive_dp_terms(
     by_col = torch.isfinite(col_v[line_k, j_k])
     nd_c = col_d[line_k, j_k][by_col]
     sets = [
-        TermSet("loss_rows", "ref_pos", "ref_pos", line_k[by_row], single(i_k[by_row]), single(d_k[by_row]),
-                single(i_k[by_row]), single(row_d[line_k, i_k][by_row]), mean_weights(int(by_row.sum()), n_kept, dev),
-                margin),
-        TermSet("loss_cols", "ref_pos", "ref_pos", line_k[by_col], single(i_k[by_col]), single(d_k[by_col]),
-                single(j_k[by_col] + nd_c), single(nd_c), mean_weights(int(by_col.sum()), n_kept, dev), margin),
+        TermSet(
+            "loss_rows",
+            "ref_pos",
+            "ref_pos",
+            line_k[by_row],
+            single(i_k[by_row]),
+            single(d_k[by_row]),
+            single(i_k[by_row]),
+            single(row_d[line_k, i_k][by_row]),
+            mean_weights(int(by_row.sum()), n_kept, dev),
+            margin,
+        ),
+        TermSet(
+            "loss_cols",
+            "ref_pos",
+            "ref_pos",
+            line_k[by_col],
+            single(i_k[by_col]),
+            single(d_k[by_col]),
+            single(j_k[by_col] + nd_c),
+            single(nd_c),
+            mean_weights(int(by_col.sum()), n_kept, dev),
+            margin,
+        ),
     ]
     path_values = sim[line, row, d]
     diagnostics = {
@@ -252,14 +274,24 @@ class ContrastiveDP(Strategy):
 
     def select(self, sim_ref_pos, sim_ref_neg=None, sim_neg_pos=None, disparity=None, valid=None) -> HingeTerms:
         return contrastive_dp_terms(
-            sim_ref_pos, self.margin, self.suppression_radius, self.occlusion_length, self.backend,
-            self.edge_radius, self.edge_jump,
+            sim_ref_pos,
+            self.margin,
+            self.suppression_radius,
+            self.occlusion_length,
+            self.backend,
+            self.edge_radius,
+            self.edge_jump,
         )
 
     def forward(self, sim_ref_pos, sim_ref_neg=None, sim_neg_pos=None, disparity=None, valid=None) -> StrategyOutput:
         check_band(sim_ref_pos)
         path = max_mean_path(sim_ref_pos.detach(), backend=self.backend)
         return contrastive_dp_loss(
-            sim_ref_pos, path, self.margin, self.suppression_radius, self.occlusion_length,
-            self.edge_radius, self.edge_jump,
+            sim_ref_pos,
+            path,
+            self.margin,
+            self.suppression_radius,
+            self.occlusion_length,
+            self.edge_radius,
+            self.edge_jump,
         )

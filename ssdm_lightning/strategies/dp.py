@@ -28,8 +28,15 @@ from typing import Any
 
 import torch
 
-from ..accelerator import BACKENDS, numba_available  # noqa: F401 (re-exported: dp's API before accelerator.py)
-from ..accelerator import NEEDS_NUMBA, check_backend, follow_torch_threads, numba_module, use_numba
+from ..accelerator import (  # noqa: F401 (re-exported: dp's API before accelerator.py)
+    BACKENDS,
+    NEEDS_NUMBA,
+    check_backend,
+    follow_torch_threads,
+    numba_available,
+    numba_module,
+    use_numba,
+)
 from ._band import check_band
 
 __all__ = ["max_mean_path", "solve_max_mean_path", "MaxMeanPath", "BACKENDS", "numba_available", "path_rows"]
@@ -381,8 +388,12 @@ def _solve_numba(sim: torch.Tensor, want_mask: bool = True, want_rows: bool = Fa
     solve(s, mask, d_min, d_max, mean, iters)
     dev = sim.device
     rows = (torch.from_numpy(d_min).to(dev), torch.from_numpy(d_max).to(dev)) if want_rows else None
-    return MaxMeanPath(torch.from_numpy(mask).to(dev) if want_mask else None, torch.from_numpy(mean).to(dev),
-                       torch.from_numpy(iters).to(dev), rows)
+    return MaxMeanPath(
+        torch.from_numpy(mask).to(dev) if want_mask else None,
+        torch.from_numpy(mean).to(dev),
+        torch.from_numpy(iters).to(dev),
+        rows,
+    )
 
 
 def path_rows(mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

@@ -40,7 +40,10 @@ def mil_loss(
 
 @torch.no_grad()
 def mil_terms(
-    sim_ref_pos: torch.Tensor, sim_ref_neg: torch.Tensor, sim_neg_pos: torch.Tensor, margin: float = 0.2,
+    sim_ref_pos: torch.Tensor,
+    sim_ref_neg: torch.Tensor,
+    sim_neg_pos: torch.Tensor,
+    margin: float = 0.2,
     prefix: str = "",
 ) -> list[TermSet]:
     """The cells :func:`mil_loss` reads: each row's and column's maxima (see :mod:`.terms`)."""
@@ -61,10 +64,30 @@ def mil_terms(
     dev = sim_ref_pos.device
     dp_c, dn_c = cp_d[line_c, j], cn_d[line_c, j]
     return [
-        TermSet(f"{prefix}loss_rows", "ref_pos", "ref_neg", line_r, single(i), single(rp_d[line_r, i]), single(i),
-                single(rn_d[line_r, i]), mean_weights(len(i), len(i), dev), margin),
-        TermSet(f"{prefix}loss_cols", "ref_pos", "neg_pos", line_c, single(j + dp_c), single(dp_c), single(j + dn_c),
-                single(dn_c), mean_weights(len(j), len(j), dev), margin),
+        TermSet(
+            f"{prefix}loss_rows",
+            "ref_pos",
+            "ref_neg",
+            line_r,
+            single(i),
+            single(rp_d[line_r, i]),
+            single(i),
+            single(rn_d[line_r, i]),
+            mean_weights(len(i), len(i), dev),
+            margin,
+        ),
+        TermSet(
+            f"{prefix}loss_cols",
+            "ref_pos",
+            "neg_pos",
+            line_c,
+            single(j + dp_c),
+            single(dp_c),
+            single(j + dn_c),
+            single(dn_c),
+            mean_weights(len(j), len(j), dev),
+            margin,
+        ),
     ]
 
 

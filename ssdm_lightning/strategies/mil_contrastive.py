@@ -40,6 +40,8 @@ class MILContrastive(Strategy):
     def select(self, sim_ref_pos, sim_ref_neg=None, sim_neg_pos=None, disparity=None, valid=None) -> HingeTerms:
         sets = mil_terms(sim_ref_pos, sim_ref_neg, sim_neg_pos, self.margin, prefix="mil_")
         sets += contrastive_terms(sim_ref_pos, self.margin, self.suppression_radius, prefix="contrastive_")
-        groups = {"loss_mil": ["mil_loss_rows", "mil_loss_cols"],
-                  "loss_contrastive": ["contrastive_loss_rows", "contrastive_loss_cols"]}
+        groups = {
+            "loss_mil": ["mil_loss_rows", "mil_loss_cols"],
+            "loss_contrastive": ["contrastive_loss_rows", "contrastive_loss_cols"],
+        }
         return HingeTerms(sets, groups=groups)

@@ -124,8 +124,20 @@ def supervised_terms(
     cells = lambda a, b: torch.stack([a[line, i], b[line, i]], dim=1)  # noqa: E731
     coef = lambda w: torch.stack([1 - w[line, i], w[line, i]], dim=1)  # noqa: E731
     ii = torch.stack([i, i], dim=1)
-    terms = TermSet("loss_hinge", "ref_pos", "ref_pos", line, ii, cells(p0, p1), ii, cells(n0, n1),
-                    mean_weights(len(i), len(i), sim.device), margin, coef(pw), coef(nw))
+    terms = TermSet(
+        "loss_hinge",
+        "ref_pos",
+        "ref_pos",
+        line,
+        ii,
+        cells(p0, p1),
+        ii,
+        cells(n0, n1),
+        mean_weights(len(i), len(i), sim.device),
+        margin,
+        coef(pw),
+        coef(nw),
+    )
     return HingeTerms([terms], {"samples": ok.sum().to(sim.dtype)})
 
 
@@ -186,14 +198,26 @@ class Supervised(Strategy):
         offsets = self._offsets(sim_ref_pos, disparity, valid)
         dev = sim_ref_pos.device
         return supervised_loss(
-            sim_ref_pos, disparity.to(dev), valid.to(dev), offsets,
-            self.positive_offset, self.negative_low, self.negative_high, self.margin,
+            sim_ref_pos,
+            disparity.to(dev),
+            valid.to(dev),
+            offsets,
+            self.positive_offset,
+            self.negative_low,
+            self.negative_high,
+            self.margin,
         )
 
     def select(self, sim_ref_pos, sim_ref_neg=None, sim_neg_pos=None, disparity=None, valid=None) -> HingeTerms:
         offsets = self._offsets(sim_ref_pos, disparity, valid)
         dev = sim_ref_pos.device
         return supervised_terms(
-            sim_ref_pos, disparity.to(dev), valid.to(dev), offsets,
-            self.positive_offset, self.negative_low, self.negative_high, self.margin,
+            sim_ref_pos,
+            disparity.to(dev),
+            valid.to(dev),
+            offsets,
+            self.positive_offset,
+            self.negative_low,
+            self.negative_high,
+            self.margin,
         )

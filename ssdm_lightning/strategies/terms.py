@@ -14,8 +14,8 @@ graph: the band's backward, several passes over ``B W (D+1)`` floats, is gone.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable
 
 import torch
 
@@ -60,7 +60,9 @@ class TermSet:
     pos_coef: torch.Tensor | None = None
     neg_coef: torch.Tensor | None = None
 
-    def side(self, read: CellReader, band: str, i: torch.Tensor, d: torch.Tensor, coef: torch.Tensor | None) -> torch.Tensor:
+    def side(
+        self, read: CellReader, band: str, i: torch.Tensor, d: torch.Tensor, coef: torch.Tensor | None
+    ) -> torch.Tensor:
         count, cells = i.shape
         if count == 0:
             return torch.zeros(0, device=i.device)

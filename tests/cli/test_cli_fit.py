@@ -8,16 +8,24 @@ from pathlib import Path
 
 import pytest
 import torch
+
 from ssdm_lightning.cli import main
 
 SYNTHETIC = [
-    "--data", "synthetic",
-    "--data.lines_per_batch", "4",
-    "--data.batches_per_epoch", "3",
-    "--trainer.max_steps", "3",
-    "--trainer.accelerator", "cpu",
-    "--trainer.enable_progress_bar", "false",
-    "--model.lr", "0.001",
+    "--data",
+    "synthetic",
+    "--data.lines_per_batch",
+    "4",
+    "--data.batches_per_epoch",
+    "3",
+    "--trainer.max_steps",
+    "3",
+    "--trainer.accelerator",
+    "cpu",
+    "--trainer.enable_progress_bar",
+    "false",
+    "--model.lr",
+    "0.001",
 ]
 
 
@@ -60,8 +68,14 @@ def test_fit_then_test_reproduces_number(tmp_path, monkeypatch, capsys):
     # the per-image table is printed and written into the test run's folder
     assert (runs[1] / "test_results.csv").is_file() and (runs[1] / "test_results.json").is_file()
     header = (runs[1] / "test_results.csv").read_text().splitlines()[0]
-    assert header.split(",")[1:] == ["wta_error", "pipeline_error", "wta_error_all", "pipeline_error_all",
-                                     "wta_lr_consistent", "n"]
+    assert header.split(",")[1:] == [
+        "wta_error",
+        "pipeline_error",
+        "wta_error_all",
+        "pipeline_error_all",
+        "wta_lr_consistent",
+        "n",
+    ]
 
 
 def test_predict_writes_disparities_and_refuses_to_overwrite(tmp_path, monkeypatch, capsys):
@@ -91,8 +105,14 @@ def test_runs_without_logger_never_overwrite_config_or_tables(tmp_path, monkeypa
     for _ in range(2):
         main(["test", "--model", "ad", *SYNTHETIC, "--trainer.logger", "false"])
     names = sorted(p.name for p in (tmp_path / "runs").iterdir())
-    assert names == ["config-2.yaml", "config.yaml", "test_results-2.csv", "test_results-2.json",
-                     "test_results.csv", "test_results.json"]
+    assert names == [
+        "config-2.yaml",
+        "config.yaml",
+        "test_results-2.csv",
+        "test_results-2.json",
+        "test_results.csv",
+        "test_results.json",
+    ]
 
 
 def test_fit_on_unlabelled_folder_reports_no_gt_instead_of_nan(tmp_path, monkeypatch, capsys, fake_module):
@@ -104,8 +124,22 @@ def test_fit_on_unlabelled_folder_reports_no_gt_instead_of_nan(tmp_path, monkeyp
     fake_module.make_folder(tmp_path / "pairs", np.random.default_rng(0))
     monkeypatch.chdir(tmp_path)
     data = ["--data", "stereo_folder", "--data.root", str(tmp_path / "pairs"), "--data.max_disparity", "8"]
-    fit = main(["fit", *data, "--data.lines_per_batch", "4", "--data.batches_per_epoch", "2", "--trainer.max_steps", "2",
-                "--trainer.accelerator", "cpu", "--trainer.enable_progress_bar", "false"])
+    fit = main(
+        [
+            "fit",
+            *data,
+            "--data.lines_per_batch",
+            "4",
+            "--data.batches_per_epoch",
+            "2",
+            "--trainer.max_steps",
+            "2",
+            "--trainer.accelerator",
+            "cpu",
+            "--trainer.enable_progress_bar",
+            "false",
+        ]
+    )
     out = capsys.readouterr().out
     # the validation at the epoch's end logged the share (and no error: there is none to give)
     assert 0.0 < fit.trainer.callback_metrics["val/wta_lr_consistent"].item() <= 1.0

@@ -49,8 +49,9 @@ def test_line_progress_eta_follows_max_time_when_it_ends_the_run_first():
     timer = Timer(duration="00:00:45:00")
     timer.time_remaining = lambda stage: 1500.0
     timer.time_elapsed = lambda stage: 1200.0
-    trainer = SimpleNamespace(progress_bar_callback=None, global_step=0, max_steps=1_000_000, callback_metrics={},
-                              callbacks=[timer])
+    trainer = SimpleNamespace(
+        progress_bar_callback=None, global_step=0, max_steps=1_000_000, callback_metrics={}, callbacks=[timer]
+    )
     callback.on_train_start(trainer, None)
     callback._start -= 10.0  # 10 s a step: the steps would take 115 days
     trainer.global_step = 1
@@ -108,16 +109,28 @@ def test_wheel_in_fresh_venv_runs_shipped_config(tmp_path):
                     "-w", str(wheels)], check=True)  # fmt: skip
     (wheel,) = wheels.glob("ssdm-*.whl")
     names = zipfile.ZipFile(wheel).namelist()
-    assert "ssdm_lightning/configs/demo.yaml" in names and "ssdm_lightning/configs/experiments/kitti2012_mil.yaml" in names
+    assert (
+        "ssdm_lightning/configs/demo.yaml" in names and "ssdm_lightning/configs/experiments/kitti2012_mil.yaml" in names
+    )
     venv = tmp_path / "venv"
     subprocess.run([sys.executable, "-m", "venv", "--without-pip", str(venv)], check=True)
     python = venv / "bin" / "python"
-    site = subprocess.run([str(python), "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
-                          check=True, capture_output=True, text=True).stdout.strip()
-    ours = subprocess.run([sys.executable, "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
-                          check=True, capture_output=True, text=True).stdout.strip()
+    site = subprocess.run(
+        [str(python), "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
+        check=True,
+        capture_output=True,
+        text=True,
+    ).stdout.strip()
+    ours = subprocess.run(
+        [sys.executable, "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
+        check=True,
+        capture_output=True,
+        text=True,
+    ).stdout.strip()
     Path(site, "borrowed.pth").write_text(ours + "\n")
-    subprocess.run([sys.executable, "-m", "pip", "install", "--no-deps", "-q", "--target", site, str(wheel)], check=True)
+    subprocess.run(
+        [sys.executable, "-m", "pip", "install", "--no-deps", "-q", "--target", site, str(wheel)], check=True
+    )
     env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
     run = subprocess.run([str(python), "-m", "ssdm_lightning.cli", "fit", "--config", "demo", "--print_config"],
                          cwd=tmp_path, env=env, capture_output=True, text=True)  # fmt: skip
@@ -135,5 +148,7 @@ def test_experiment_grid_is_what_its_templates_generate(load_script, tmp_path):
     # an edit by hand is found
     for name, text in experiments.grid().items():
         (tmp_path / name).write_text(text)
-    (tmp_path / "kitti2012_mil.yaml").write_text(experiments.grid()["kitti2012_mil.yaml"].replace("lr: 0.001", "lr: 0.01"))
+    (tmp_path / "kitti2012_mil.yaml").write_text(
+        experiments.grid()["kitti2012_mil.yaml"].replace("lr: 0.001", "lr: 0.01")
+    )
     assert experiments.stale(tmp_path) == ["kitti2012_mil.yaml"]

@@ -10,8 +10,12 @@ from pathlib import Path
 import pytest
 
 REPRODUCE = Path(__file__).resolve().parents[2] / "benchmarks" / "reproduce.py"
-FACTS = {"steps": 186, "seconds": 480.0, "hparams": {"preset": "kitti", "strategy": "contrastive_dp", "lr": 0.001},
-         "trained_on": ["2 pair(s)"]}
+FACTS = {
+    "steps": 186,
+    "seconds": 480.0,
+    "hparams": {"preset": "kitti", "strategy": "contrastive_dp", "lr": 0.001},
+    "trained_on": ["2 pair(s)"],
+}
 
 
 @pytest.fixture(scope="module")
@@ -26,8 +30,11 @@ def _run_folder(root: Path, minutes) -> Path:
         ckpt.write_bytes(b"")
         os.utime(ckpt, (time.time() - (100 if version == "version_1" else 200),) * 2)
     facts = {**FACTS, "label": "CONTRASTIVE-DP", "wta": {"kitti2012": 17.5}}
-    (root / "results.json").write_text(json.dumps({"machine": "x86_64, 2 cores", "minutes_per_row": minutes,
-                                                   "rows": {"kitti2012_contrastive_dp": facts}}))
+    (root / "results.json").write_text(
+        json.dumps(
+            {"machine": "x86_64, 2 cores", "minutes_per_row": minutes, "rows": {"kitti2012_contrastive_dp": facts}}
+        )
+    )
     return root
 
 
@@ -72,9 +79,21 @@ def test_from_run_rescores_and_exports_without_training(reproduce, tmp_path, mon
     (tmp_path / "repo" / "zoo" / "weights").mkdir(parents=True)
     monkeypatch.setattr(reproduce, "REPO", tmp_path / "repo")
     (tmp_path / "data").mkdir()
-    monkeypatch.setattr("sys.argv", ["reproduce.py", "--data-root", str(tmp_path / "data"),
-                                     "--rows", "kitti2012_contrastive_dp", "--from-run", str(run),
-                                     "--out", str(tmp_path / "out"), "--export-weights"])
+    monkeypatch.setattr(
+        "sys.argv",
+        [
+            "reproduce.py",
+            "--data-root",
+            str(tmp_path / "data"),
+            "--rows",
+            "kitti2012_contrastive_dp",
+            "--from-run",
+            str(run),
+            "--out",
+            str(tmp_path / "out"),
+            "--export-weights",
+        ],
+    )
     reproduce.main()
     (out,) = (tmp_path / "out").iterdir()
     assert not (out / "runs").exists()  # nothing trained

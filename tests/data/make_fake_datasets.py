@@ -128,7 +128,9 @@ def make_middlebury(root: Path, rng: np.random.Generator) -> None:
     mask = np.where(gt > 0, 255, 0).astype(np.uint8)
     mask[:, 20:24] = 128
     _imwrite(scene / "mask0nocc.png", mask)
-    (scene / "calib.txt").write_text("cam0=[1 0 0; 0 1 0; 0 0 1]\ndoffs=0\nbaseline=100\nwidth=64\nheight=24\nndisp=16\n")
+    (scene / "calib.txt").write_text(
+        "cam0=[1 0 0; 0 1 0; 0 0 1]\ndoffs=0\nbaseline=100\nwidth=64\nheight=24\nndisp=16\n"
+    )
     scene = root / "MiddEval3" / "testQ" / "Beta"
     left, right, _ = stereo_views(rng, 6, HEIGHT, MB_WIDTH, colour=True)
     _imwrite(scene / "im0.png", left)

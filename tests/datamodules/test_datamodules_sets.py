@@ -20,8 +20,8 @@ from datamodules import (
     KittiDataModule,
     LazyStereoPair,
     MiddleburyDataModule,
-    StereoPair,
     StereoFolderDataModule,
+    StereoPair,
     UnreadableFileError,
     check_max_disparity,
     photometric_error,
@@ -45,7 +45,18 @@ def assert_gt_fits(pair, atol=1e-3):
 
 def test_registry_names_and_errors():
     assert dm.list_datamodules() == sorted(
-        ["motorcycle", "kitti2012", "kitti2015", "kitti2012_ext", "kitti2015_ext", "middlebury", "mixture", "pool", "stereo_folder", "synthetic"]
+        [
+            "motorcycle",
+            "kitti2012",
+            "kitti2015",
+            "kitti2012_ext",
+            "kitti2015_ext",
+            "middlebury",
+            "mixture",
+            "pool",
+            "stereo_folder",
+            "synthetic",
+        ]
     )
     with pytest.raises(ValueError, match=r"unknown datamodule 'kitti'; valid: \['kitti2012', 'kitti2012_ext'"):
         dm.get_datamodule("kitti")
@@ -67,8 +78,13 @@ def test_missing_root_raises_in_setup_not_init(tmp_path, name):
 
 def test_import_does_not_load_ssdm_lightning():
     code = "import sys, datamodules; print('ssdm_lightning' in sys.modules or any(m.startswith('ssdm_lightning.') for m in sys.modules))"
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
-                         cwd=Path(__file__).resolve().parents[2])
+    out = subprocess.run(
+        [sys.executable, "-c", code],
+        capture_output=True,
+        text=True,
+        check=True,
+        cwd=Path(__file__).resolve().parents[2],
+    )
     assert out.stdout.strip() == "False"
 
 
@@ -90,9 +106,13 @@ def test_kitti_one_class_over_the_release_layout(fake_root, release, named):
 
 def test_max_disparity_has_one_range_check():
     assert check_max_disparity(np.int64(5), 10) == 5 and type(check_max_disparity(np.int64(5))) is int
-    for bad, width, message in [(0, None, "must be an int >= 1, got 0"), (True, None, "got True"),
-                                (2.5, 10, "got 2.5"), (10, 10, r"p: max_disparity 10 must be in \[1, image width 10\)"),
-                                (0, 10, r"max_disparity 0 must be in \[1, image width 10\)")]:
+    for bad, width, message in [
+        (0, None, "must be an int >= 1, got 0"),
+        (True, None, "got True"),
+        (2.5, 10, "got 2.5"),
+        (10, 10, r"p: max_disparity 10 must be in \[1, image width 10\)"),
+        (0, 10, r"max_disparity 0 must be in \[1, image width 10\)"),
+    ]:
         with pytest.raises(DataError, match=message):
             check_max_disparity(bad, width, "p" if width else None)
     # every pair goes through it: in-memory, lazy, and a datamodule's override
@@ -210,7 +230,9 @@ def test_unlabelled_validation_is_capped_and_spread(tmp_path, caplog):
     assert len(StereoFolderDataModule(str(tmp_path), max_unlabelled_val=None, **kw).pairs("val")) == 12
     # the user's own choice wins over the cap
     assert len(StereoFolderDataModule(str(tmp_path), num_val=10, **kw).pairs("val")) == 10
-    assert names(StereoFolderDataModule(str(tmp_path), val_names=["frame04"], **kw).pairs("val")) == ["stereo_folder/frame04"]
+    assert names(StereoFolderDataModule(str(tmp_path), val_names=["frame04"], **kw).pairs("val")) == [
+        "stereo_folder/frame04"
+    ]
     with pytest.raises(ValueError, match="max_unlabelled_val must be at least 1"):
         StereoFolderDataModule(str(tmp_path), max_unlabelled_val=0, **kw)
 
@@ -233,7 +255,9 @@ def test_missing_view_names_count_and_first_path(fresh_root):
     (training / "colored_1" / "000001_10.png").unlink()
     (training / "colored_1" / "000002_10.png").unlink()
     module = Kitti2012DataModule(str(fresh_root / "kitti2012"), **KITTI)
-    with pytest.raises(DatasetNotFoundError, match=r"2 expected file\(s\) missing .* the first: '.*colored_1/000001_10\.png'") as info:
+    with pytest.raises(
+        DatasetNotFoundError, match=r"2 expected file\(s\) missing .* the first: '.*colored_1/000001_10\.png'"
+    ) as info:
         module.setup("fit")
     assert "colored_0" in str(info.value)  # the layout
 
@@ -252,7 +276,10 @@ def _rewrite(path: Path, shape, dtype=np.uint8):
 
 def test_size_mismatch(fresh_root):
     _rewrite(fresh_root / "kitti2015" / "training" / "image_3" / "000000_10.png", (24, 81, 3))
-    with pytest.raises(ValueError, match=r"left and right images differ in size: .*image_2/000000_10\.png is 80x24, .*image_3/000000_10\.png is 81x24"):
+    with pytest.raises(
+        ValueError,
+        match=r"left and right images differ in size: .*image_2/000000_10\.png is 80x24, .*image_3/000000_10\.png is 81x24",
+    ):
         Kitti2015DataModule(str(fresh_root / "kitti2015"), **KITTI).setup("fit")
 
 
@@ -262,7 +289,9 @@ def test_gt_of_wrong_size(fresh_root):
         Kitti2015DataModule(str(fresh_root / "kitti2015"), **KITTI).setup("fit")
 
 
-@pytest.mark.parametrize("target", ["kitti2012/training/colored_1/000002_10.png", "middlebury/2014/Gamma-perfect/disp0.pfm"])
+@pytest.mark.parametrize(
+    "target", ["kitti2012/training/colored_1/000002_10.png", "middlebury/2014/Gamma-perfect/disp0.pfm"]
+)
 def test_truncated_file(fresh_root, target):
     path = fresh_root / target
     path.write_bytes(path.read_bytes()[:-40])
@@ -316,19 +345,32 @@ def test_middlebury_layouts(fake_root):
     module = MiddleburyDataModule(str(fake_root / "middlebury"), resolution="Q", use_test_images=True)
     module.setup("fit")
     pairs = {p.name: p for p in module.pairs("train")}
-    assert sorted(pairs) == sorted([
-        "middlebury/2005/ThirdSize/Art", "middlebury/2014/Gamma-perfect", "middlebury/MiddEval3/trainingQ/Alpha",
-        "middlebury/v2/tsukuba", "middlebury/MiddEval3/testQ/Beta",
-    ])
+    assert sorted(pairs) == sorted(
+        [
+            "middlebury/2005/ThirdSize/Art",
+            "middlebury/2014/Gamma-perfect",
+            "middlebury/MiddEval3/trainingQ/Alpha",
+            "middlebury/v2/tsukuba",
+            "middlebury/MiddEval3/testQ/Beta",
+        ]
+    )
     # ndisp - 1 from calib.txt, info.txt's maximum for v2, ceil(max GT) otherwise
     ranges = {name: p.max_disparity for name, p in pairs.items()}
     assert ranges == {
-        "middlebury/2005/ThirdSize/Art": 4, "middlebury/2014/Gamma-perfect": 19,
-        "middlebury/MiddEval3/trainingQ/Alpha": 15, "middlebury/v2/tsukuba": 15, "middlebury/MiddEval3/testQ/Beta": 11,
+        "middlebury/2005/ThirdSize/Art": 4,
+        "middlebury/2014/Gamma-perfect": 19,
+        "middlebury/MiddEval3/trainingQ/Alpha": 15,
+        "middlebury/v2/tsukuba": 15,
+        "middlebury/MiddEval3/testQ/Beta": 11,
     }
     val = {p.name: p.load() for p in module.pairs("val")}
     assert "middlebury/MiddEval3/testQ/Beta" not in val and len(val) == 4
-    for name, d in (("2005/ThirdSize/Art", 4), ("2014/Gamma-perfect", 7), ("MiddEval3/trainingQ/Alpha", 5), ("v2/tsukuba", 3)):
+    for name, d in (
+        ("2005/ThirdSize/Art", 4),
+        ("2014/Gamma-perfect", 7),
+        ("MiddEval3/trainingQ/Alpha", 5),
+        ("v2/tsukuba", 3),
+    ):
         pair = val[f"middlebury/{name}"]
         assert_gt_fits(pair)
         assert pair.disparity[pair.valid].min() == pair.disparity.max() == d  # scales right
@@ -352,7 +394,10 @@ def test_middlebury_resolution_families_and_scale(fake_root):
         scaled.pairs("val")[0].load()  # (the scene's true scale is 3: 8 px misses every match)
     with pytest.raises(ValueError, match=r"unknown Middlebury families \['2003'\]"):
         MiddleburyDataModule(root, families=["2003"])
-    with pytest.raises(DatasetNotFoundError, match=r"no scene folder found .*MiddEval3 folders found: \['testQ', 'trainingQ'\]; resolution='F'"):
+    with pytest.raises(
+        DatasetNotFoundError,
+        match=r"no scene folder found .*MiddEval3 folders found: \['testQ', 'trainingQ'\]; resolution='F'",
+    ):
         MiddleburyDataModule(str(fake_root / "middlebury" / "MiddEval3"), resolution="F").setup("fit")
 
 
@@ -389,7 +434,10 @@ def test_stereo_folder_errors(fresh_root):
     with pytest.raises(ValueError, match="disparity_scale is required for PNG"):
         StereoFolderDataModule(str(root), disparity="*/disp0.png", max_disparity=8).setup("fit")
     (root / "scene_a" / "im1.png").unlink()
-    with pytest.raises(DatasetNotFoundError, match=r"2 left view\(s\) .* but 1 right file\(s\) .*first file without a partner: '.*scene_a/im0\.png'"):
+    with pytest.raises(
+        DatasetNotFoundError,
+        match=r"2 left view\(s\) .* but 1 right file\(s\) .*first file without a partner: '.*scene_a/im0\.png'",
+    ):
         StereoFolderDataModule(str(root), max_disparity=8).setup("fit")
     with pytest.raises(DatasetNotFoundError, match=r"missing .*nothing\*\.png"):
         StereoFolderDataModule(str(root), left="nothing*.png", max_disparity=8).setup("fit")
@@ -401,7 +449,6 @@ def test_glob_key():
     assert glob_key("**/im0.png", "a/b/im0.png") == ("a/b",)
     assert glob_key("left/*_10.png", "left/000042_10.png") == ("000042",)
     assert glob_key("im?.png", "im7.png") == ("7",)
-
 
 
 def test_pair_names_keep_the_literal_start_of_a_file_pattern():
@@ -429,7 +476,11 @@ def test_folder_pairs_found_by_a_prefix_pattern_are_named_whole(tmp_path):
         for side in ("left", "right"):
             cv2.imwrite(str(tmp_path / f"{scene}_{side}.png"), image)
     module = StereoFolderDataModule(str(tmp_path), left="c*_left.png", right="c*_right.png", max_disparity=8)
-    assert sorted(pair.name for pair in module.discover("training")) == ["stereo_folder/cabin", "stereo_folder/corridor"]
+    assert sorted(pair.name for pair in module.discover("training")) == [
+        "stereo_folder/cabin",
+        "stereo_folder/corridor",
+    ]
+
 
 # -- what the LightningModule consumes --------------------------------------------------------------
 

@@ -11,7 +11,9 @@ from datamodules.lines import batch_lines, check_blocks, line_groups
 
 
 def _pairs(count: int = 3, height: int = 40, widths: tuple[int, ...] = (48, 56, 64)) -> list[StereoPair]:
-    return [make_synthetic_pair(height, widths[k % len(widths)], 6, seed=k, name=f"synthetic/{k:03d}") for k in range(count)]
+    return [
+        make_synthetic_pair(height, widths[k % len(widths)], 6, seed=k, name=f"synthetic/{k:03d}") for k in range(count)
+    ]
 
 
 def _single_line_batch(pairs, strip_height, lines, seed, epoch, key) -> dict:
@@ -54,8 +56,9 @@ def test_blocks_hold_consecutive_rows_with_far_negatives(block_height, pairs_per
     pairs = _pairs()
     strip, lines = 9, 12
     half = strip // 2
-    dataset = LineTripletDataset(pairs, strip, lines, 6, seed=1, block_height=block_height,
-                                 pairs_per_batch=pairs_per_batch)
+    dataset = LineTripletDataset(
+        pairs, strip, lines, 6, seed=1, block_height=block_height, pairs_per_batch=pairs_per_batch
+    )
     for key in range(6):
         groups = dataset[key]
         # draws of the same pair are merged: at most one group per pair
@@ -71,12 +74,19 @@ def test_blocks_hold_consecutive_rows_with_far_negatives(block_height, pairs_per
             assert rows.min() >= half and rows.max() < pair.shape[0] - half
             for g in range(blocks):
                 top = rows[g, 0] - half
-                np.testing.assert_array_equal(group["reference"][g, 0].numpy(), left[top : top + block_height + strip - 1])
-                np.testing.assert_array_equal(group["positive"][g, 0].numpy(), right[top : top + block_height + strip - 1])
+                np.testing.assert_array_equal(
+                    group["reference"][g, 0].numpy(), left[top : top + block_height + strip - 1]
+                )
+                np.testing.assert_array_equal(
+                    group["positive"][g, 0].numpy(), right[top : top + block_height + strip - 1]
+                )
                 # the negative block is a block of the right image, every row more than h // 2 away
                 neg = group["negative"][g, 0].numpy()
-                matches = [t for t in range(half, pair.shape[0] - half - block_height + 1)
-                           if np.array_equal(right[t - half : t - half + neg.shape[0]], neg)]
+                matches = [
+                    t
+                    for t in range(half, pair.shape[0] - half - block_height + 1)
+                    if np.array_equal(right[t - half : t - half + neg.shape[0]], neg)
+                ]
                 assert matches and all(abs(t - rows[g, 0]) > half for t in matches)
             np.testing.assert_array_equal(group["disparity"].numpy(), pair.disparity[group["rows"].numpy()])
 
@@ -89,8 +99,9 @@ def test_blocks_are_a_function_of_seed_epoch_and_index():
     for a, b in zip(one[(1, 3)], two[3]):
         for name in a:
             torch.testing.assert_close(a[name], b[name], rtol=0, atol=0)
-    assert not torch.equal(one[(0, 3)][0]["rows"], one[(1, 3)][0]["rows"]) or \
-        int(one[(0, 3)][0]["pair_index"]) != int(one[(1, 3)][0]["pair_index"])
+    assert not torch.equal(one[(0, 3)][0]["rows"], one[(1, 3)][0]["rows"]) or int(one[(0, 3)][0]["pair_index"]) != int(
+        one[(1, 3)][0]["pair_index"]
+    )
 
 
 def test_pair_weights_steer_the_draws():
@@ -112,7 +123,9 @@ def test_bad_block_settings_name_the_value_and_the_pair():
         LineTripletDataset(pairs, 9, 4, 4, block_height=0)
     # 2 h + k - 1 = 18 + 13 - 1 = 30 rows fit, 31 do not
     LineTripletDataset(pairs, 9, 13, 4, block_height=13)
-    with pytest.raises(ValueError, match=r"synthetic/000: height 30 is too small for blocks of 14 lines .*need at least 31"):
+    with pytest.raises(
+        ValueError, match=r"synthetic/000: height 30 is too small for blocks of 14 lines .*need at least 31"
+    ):
         LineTripletDataset(pairs, 9, 14, 4, block_height=14)
     with pytest.raises(ValueError, match=r"lines_per_batch 10 is not a multiple of block_height 4"):
         LineTripletDataset(pairs, 9, 10, 4, block_height=4)
@@ -140,8 +153,9 @@ def test_draws_of_one_pair_merge_into_one_group():
         assert group["reference"].shape == (6, 1, 10, 48) and group["rows"].shape == (12,)
         rows = group["rows"].numpy().reshape(6, 2)
         for g in range(6):
-            np.testing.assert_array_equal(group["reference"][g, 0].numpy(),
-                                          normalize_image(pairs[0].left)[rows[g, 0] - 4 : rows[g, 0] + 6])
+            np.testing.assert_array_equal(
+                group["reference"][g, 0].numpy(), normalize_image(pairs[0].left)[rows[g, 0] - 4 : rows[g, 0] + 6]
+            )
     assert LineTripletDataset(_pairs(), 9, 40, 1, block_height=2, pairs_per_batch=None).pairs_per_batch == 8
 
 

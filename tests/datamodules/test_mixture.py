@@ -9,8 +9,13 @@ import cv2
 import numpy as np
 import pytest
 
-from datamodules import (DatasetNotFoundError, Kitti2015DataModule, MixtureDataModule, StereoFolderDataModule,
-                         shared_images)
+from datamodules import (
+    DatasetNotFoundError,
+    Kitti2015DataModule,
+    MixtureDataModule,
+    StereoFolderDataModule,
+    shared_images,
+)
 
 KITTI = dict(max_disparity=8)
 
@@ -21,9 +26,15 @@ def _folder(root: str, **kwargs) -> StereoFolderDataModule:
 
 def test_training_draws_follow_the_member_weights(fake_root):
     # the folder member has 2 pairs, the KITTI one 2 training + 0 testing pairs here
-    mixture = MixtureDataModule([_folder(str(fake_root / "folder")), Kitti2015DataModule(str(fake_root / "kitti2015"), **KITTI)],
-                                weights=[3, 1], lines_per_batch=8, block_height=2, pairs_per_batch=4,
-                                batches_per_epoch=200, strip_height=9)
+    mixture = MixtureDataModule(
+        [_folder(str(fake_root / "folder")), Kitti2015DataModule(str(fake_root / "kitti2015"), **KITTI)],
+        weights=[3, 1],
+        lines_per_batch=8,
+        block_height=2,
+        pairs_per_batch=4,
+        batches_per_epoch=200,
+        strip_height=9,
+    )
     mixture.setup("fit")
     train = mixture.pairs("train")
     assert [p.name.split("/")[0] for p in train] == ["stereo_folder", "stereo_folder", "kitti2015", "kitti2015"]
@@ -40,8 +51,14 @@ def test_training_draws_follow_the_member_weights(fake_root):
 
 
 def test_evaluation_members_and_relative_roots(fake_root):
-    mixture = MixtureDataModule([_folder("folder")], evaluate=[Kitti2015DataModule("kitti2015", **KITTI)],
-                                root=str(fake_root), lines_per_batch=4, block_height=1, pairs_per_batch=1)
+    mixture = MixtureDataModule(
+        [_folder("folder")],
+        evaluate=[Kitti2015DataModule("kitti2015", **KITTI)],
+        root=str(fake_root),
+        lines_per_batch=4,
+        block_height=1,
+        pairs_per_batch=1,
+    )
     mixture.setup("fit")
     assert [p.name.split("/")[0] for p in mixture.pairs("train")] == ["stereo_folder", "stereo_folder"]
     assert [p.name for p in mixture.pairs("val")] == ["kitti2015/training/000000_10", "kitti2015/training/000001_10"]
@@ -60,13 +77,20 @@ def test_a_test_image_that_also_trains_is_reported_or_dropped(fake_root, tmp_pat
             cv2.imwrite(str(copy / scene / f"{view}.jpg"), image, [cv2.IMWRITE_JPEG_QUALITY, 95])
     shutil.copy(fake_root / "folder" / "scene_a" / "disp0.pfm", copy / "scene_a" / "disp0.pfm")
     evaluate = [_folder(str(copy), left="*/im0.jpg", right="*/im1.jpg", disparity="*/disp0.pfm")]
-    mixture = MixtureDataModule([_folder(str(fake_root / "folder"))], evaluate=evaluate, lines_per_batch=4,
-                                block_height=1, pairs_per_batch=1)
+    mixture = MixtureDataModule(
+        [_folder(str(fake_root / "folder"))], evaluate=evaluate, lines_per_batch=4, block_height=1, pairs_per_batch=1
+    )
     mixture.setup("fit")
     (test_name,) = [p.name for p in mixture.pairs("val")]
     assert mixture.shared == [(test_name, "stereo_folder/scene_a")]
-    dropping = MixtureDataModule([_folder(str(fake_root / "folder"))], evaluate=evaluate, lines_per_batch=4,
-                                 block_height=1, pairs_per_batch=1, drop_shared=True)
+    dropping = MixtureDataModule(
+        [_folder(str(fake_root / "folder"))],
+        evaluate=evaluate,
+        lines_per_batch=4,
+        block_height=1,
+        pairs_per_batch=1,
+        drop_shared=True,
+    )
     dropping.setup("fit")
     assert [p.name for p in dropping.pairs("train")] == ["stereo_folder/scene_b"]
     assert len(dropping.dropped) == 1 and dropping.dropped[0][0] == "stereo_folder/scene_a" and dropping.shared == []
@@ -82,7 +106,9 @@ def test_shared_images_tells_different_scenes_apart(fake_root):
 
 def test_bad_mixtures_name_the_member(fake_root, tmp_path):
     folder = lambda: _folder(str(fake_root / "folder"))  # noqa: E731
-    with pytest.raises(ValueError, match=r"weight -1 of member 1 \(StereoFolderDataModule.*must be a finite number >= 0"):
+    with pytest.raises(
+        ValueError, match=r"weight -1 of member 1 \(StereoFolderDataModule.*must be a finite number >= 0"
+    ):
         MixtureDataModule([folder(), folder()], weights=[1, -1])
     with pytest.raises(ValueError, match=r"every weight is zero"):
         MixtureDataModule([folder(), folder()], weights=[0, 0])
@@ -96,8 +122,9 @@ def test_bad_mixtures_name_the_member(fake_root, tmp_path):
     # a member whose patterns match nothing fails with its own message, naming the folder
     with pytest.raises(DatasetNotFoundError, match="empty"):
         MixtureDataModule([folder(), _folder(str(tmp_path / "empty"))]).setup("fit")
-    weights_zero_for_one = MixtureDataModule([folder(), folder()], weights=[0, 2], lines_per_batch=4,
-                                             block_height=1, pairs_per_batch=1)
+    weights_zero_for_one = MixtureDataModule(
+        [folder(), folder()], weights=[0, 2], lines_per_batch=4, block_height=1, pairs_per_batch=1
+    )
     weights_zero_for_one.setup("fit")
     probabilities = np.asarray(weights_zero_for_one.pair_weights())
     assert probabilities[:2].sum() == 0 and probabilities[2:].sum() > 0
@@ -114,8 +141,13 @@ def test_every_training_pair_showing_a_test_image_is_found(fake_root, tmp_path):
     assert shared_images([a, a2, b], [a]) == [(a.name, a.name)]
     assert shared_images([a, a2, b], [a], every=True) == [(a.name, a.name), (a.name, a2.name)]
     evaluate = [_folder(str(fake_root / "folder"), left="*/im0.png", right="*/im1.png")]
-    mixture = MixtureDataModule([_folder(str(fake_root / "folder")), _folder(str(tmp_path / "again"))],
-                                evaluate=evaluate, lines_per_batch=4, block_height=1, pairs_per_batch=1,
-                                drop_shared=True)
+    mixture = MixtureDataModule(
+        [_folder(str(fake_root / "folder")), _folder(str(tmp_path / "again"))],
+        evaluate=evaluate,
+        lines_per_batch=4,
+        block_height=1,
+        pairs_per_batch=1,
+        drop_shared=True,
+    )
     with pytest.raises(ValueError, match="no training pair left"):
         mixture.setup("fit")  # every pair of both members shows an evaluation image

@@ -9,16 +9,26 @@ import cv2
 import numpy as np
 import pytest
 
-from datamodules import (DataError, MixtureDataModule, PoolDataModule, StereoFolderDataModule, get_datamodule,
-                         gt_fits, list_pools)
+from datamodules import (
+    DataError,
+    MixtureDataModule,
+    PoolDataModule,
+    StereoFolderDataModule,
+    get_datamodule,
+    gt_fits,
+    list_pools,
+)
 
 
 def _indoor_root(fresh_root, fake_module):
     """The indoor pool's layout over fake scenes: v2/tsukuba, two 2006 third-size scenes, a 2005 half-size one."""
     middlebury = fresh_root / "middlebury"
     rng = np.random.default_rng(5)
-    for folder, name, scale, d in (("2006/thirdsize", "Baby1", 3, 4), ("2006/thirdsize", "Monopoly", 3, 6),
-                                   ("2005/halfsize", "Dolls", 2, 5)):
+    for folder, name, scale, d in (
+        ("2006/thirdsize", "Baby1", 3, 4),
+        ("2006/thirdsize", "Monopoly", 3, 6),
+        ("2005/halfsize", "Dolls", 2, 5),
+    ):
         left, right, gt = fake_module.stereo_views(rng, d, 24, 64, colour=True)
         scene = middlebury / folder / name
         fake_module._imwrite(scene / "view1.png", left)
@@ -31,8 +41,13 @@ def test_driving_pool_holds_the_labelled_kitti_training_frames(fake_root):
     pool = get_datamodule("pool", pool="driving", root=str(fake_root), strip_height=9, max_disparity=8)
     pool.setup("test")
     names = [p.name for p in pool.pairs("test")]
-    assert names == ["kitti2012/training/000000_10", "kitti2012/training/000001_10", "kitti2012/training/000002_10",
-                     "kitti2015/training/000000_10", "kitti2015/training/000001_10"]
+    assert names == [
+        "kitti2012/training/000000_10",
+        "kitti2012/training/000001_10",
+        "kitti2012/training/000002_10",
+        "kitti2015/training/000000_10",
+        "kitti2015/training/000001_10",
+    ]
     assert all(p.load().has_gt for p in pool.pairs("test")) and pool.left_out == []
     assert list_pools() == ["driving", "indoor"]
 
@@ -81,10 +96,16 @@ def test_a_mixture_evaluating_on_a_pool_drops_every_training_pair_showing_a_pool
     (folder / "scene_c").mkdir()
     shutil.move(folder / "scene_c_im0.png", folder / "scene_c" / "im0.png")
     shutil.copy(training / "image_3" / "000000_10.png", folder / "scene_c" / "im1.png")
-    mixture = MixtureDataModule([StereoFolderDataModule("mine", max_disparity=8)],
-                                evaluate=[PoolDataModule(pool="driving", root=".", strip_height=9, max_disparity=8)],
-                                root=str(fresh_root), drop_shared=True, strip_height=9, lines_per_batch=8,
-                                block_height=1, pairs_per_batch=1)
+    mixture = MixtureDataModule(
+        [StereoFolderDataModule("mine", max_disparity=8)],
+        evaluate=[PoolDataModule(pool="driving", root=".", strip_height=9, max_disparity=8)],
+        root=str(fresh_root),
+        drop_shared=True,
+        strip_height=9,
+        lines_per_batch=8,
+        block_height=1,
+        pairs_per_batch=1,
+    )
     mixture.setup("fit")
     assert [p.name for p in mixture.pairs("train")] == ["stereo_folder/scene_a", "stereo_folder/scene_b"]
     assert mixture.dropped == [("stereo_folder/scene_c", "kitti2015/training/000000_10")]

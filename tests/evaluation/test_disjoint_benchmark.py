@@ -32,10 +32,25 @@ def test_pooled_metric_keeps_the_weights_and_pools_the_descriptors(disjoint):
 
 
 def test_table_has_the_pooled_columns_and_their_ratio(disjoint):
-    base = {"wta": 4.0, "pipeline": 3.0, "ad_9x9": 8.0, "census_9x9": 9.0, "sgbm": 5.0, "wta_edges": 2.0,
-            "ad_9x9_edges": 3.0, "wta_pool1": 2.0, "wta_pool1_edges": 1.0}
-    result = {"title": "t", "training": "a, b", "dropped": [], "shared": [], "pool": [1],
-              "pairs": {"p1": base, "p2": {**base, "wta_pool1": 4.0}}}
+    base = {
+        "wta": 4.0,
+        "pipeline": 3.0,
+        "ad_9x9": 8.0,
+        "census_9x9": 9.0,
+        "sgbm": 5.0,
+        "wta_edges": 2.0,
+        "ad_9x9_edges": 3.0,
+        "wta_pool1": 2.0,
+        "wta_pool1_edges": 1.0,
+    }
+    result = {
+        "title": "t",
+        "training": "a, b",
+        "dropped": [],
+        "shared": [],
+        "pool": [1],
+        "pairs": {"p1": base, "p2": {**base, "wta_pool1": 4.0}},
+    }
     text = disjoint.table(result)
     assert "trained WTA, descriptors pooled r1" in text and "pooled r1 / AD" in text
     assert text.count("| p1 |") == 1
@@ -54,32 +69,66 @@ def test_guided_metric_keeps_the_weights_and_guides_the_tower(disjoint):
         torch.testing.assert_close(disjoint.guided_metric(guided, 0).embed(image), metric.embed(image))
     with pytest.raises(SystemExit, match="--guide needs an MC-CNN fst metric, got Census"):
         disjoint.guided_metric(zoo.get_model("census"), 0.5)
-    base = {"wta": 4.0, "pipeline": 3.0, "ad_9x9": 8.0, "census_9x9": 9.0, "sgbm": 5.0, "wta_edges": 2.0,
-            "ad_9x9_edges": 3.0, "wta_guide0.5": 2.0, "wta_guide0.5_edges": 1.0}
-    text = disjoint.table({"title": "t", "training": "a", "dropped": [], "shared": [], "guide": [0.5],
-                           "pairs": {"p1": base}})
+    base = {
+        "wta": 4.0,
+        "pipeline": 3.0,
+        "ad_9x9": 8.0,
+        "census_9x9": 9.0,
+        "sgbm": 5.0,
+        "wta_edges": 2.0,
+        "ad_9x9_edges": 3.0,
+        "wta_guide0.5": 2.0,
+        "wta_guide0.5_edges": 1.0,
+    }
+    text = disjoint.table(
+        {"title": "t", "training": "a", "dropped": [], "shared": [], "guide": [0.5], "pairs": {"p1": base}}
+    )
     assert "trained WTA, guided convolutions 0.5" in text and "| guided 0.5 / AD |" in text
     assert "| 2.00 | 1.00 | 0.50 | 0.25 |" in text
 
 
 def test_table_has_the_shiftable_window_columns_and_their_ratios(disjoint):
-    base = {"wta": 4.0, "pipeline": 3.0, "ad_9x9": 8.0, "census_9x9": 9.0, "sgbm": 5.0, "wta_edges": 2.0,
-            "ad_9x9_edges": 3.0, "wta_shift": 2.0, "wta_shift_edges": 1.0, "ad_9x9_shift": 5.0,
-            "census_9x9_shift": 6.0, "pipeline_shift": 2.5}
-    text = disjoint.table({"title": "t", "training": "a", "dropped": [], "shared": [], "shift": 5,
-                           "pairs": {"p1": base}})
+    base = {
+        "wta": 4.0,
+        "pipeline": 3.0,
+        "ad_9x9": 8.0,
+        "census_9x9": 9.0,
+        "sgbm": 5.0,
+        "wta_edges": 2.0,
+        "ad_9x9_edges": 3.0,
+        "wta_shift": 2.0,
+        "wta_shift_edges": 1.0,
+        "ad_9x9_shift": 5.0,
+        "census_9x9_shift": 6.0,
+        "pipeline_shift": 2.5,
+    }
+    text = disjoint.table(
+        {"title": "t", "training": "a", "dropped": [], "shared": [], "shift": 5, "pairs": {"p1": base}}
+    )
     assert "trained WTA after shiftable windows r5" in text and "AD 9x9 after shiftable windows r5" in text
     assert "trained + shiftable windows r5 + pipeline |" in text and "ASW" not in text
     # ... 2 / 8 against the plain AD, 2 / 5 against AD after the same windows
     assert "| 2.00 | 1.00 | 5.00 | 6.00 | 2.50 | 0.50 | 0.25 | 0.40 |" in text
-    with_asw = disjoint.table({"title": "t", "training": "a", "dropped": [], "shared": [], "shift": 5,
-                               "pairs": {"p1": {**base, "pipeline_shift_asw": 1.5}}})
+    with_asw = disjoint.table(
+        {
+            "title": "t",
+            "training": "a",
+            "dropped": [],
+            "shared": [],
+            "shift": 5,
+            "pairs": {"p1": {**base, "pipeline_shift_asw": 1.5}},
+        }
+    )
     assert "trained + shiftable windows r5 + ASW + pipeline" in with_asw and "| 2.50 | 1.50 |" in with_asw
 
 
 # the shipped mccnn_fst_kitti's model card: WTA bad-3 % on the four KITTI pairs it never saw
-SKIP_KITTI_CARD = {"kitti2012/training/000000_10": 11.19, "kitti2012/training/000001_10": 14.10,
-                   "kitti2015/training/000000_10": 19.13, "kitti2015/training/000001_10": 10.88}
+SKIP_KITTI_CARD = {
+    "kitti2012/training/000000_10": 11.19,
+    "kitti2012/training/000001_10": 14.10,
+    "kitti2015/training/000000_10": 19.13,
+    "kitti2015/training/000001_10": 10.88,
+}
 
 
 @pytest.mark.slow
@@ -118,14 +167,34 @@ def test_shipped_weights_own_training_images_are_checked_against_the_test_pairs(
     cv2.imwrite(str(tmp_path / "set" / "other.png"), np.ascontiguousarray(picture[::-1]))
     test_file = tmp_path / "test.jpg"  # the same picture, stored as a JPEG elsewhere
     cv2.imwrite(str(test_file), picture, [cv2.IMWRITE_JPEG_QUALITY, 90])
-    test = argparse.Namespace(name="bench/scene", files=(str(test_file),),
-                              load=lambda: argparse.Namespace(left=cv2.imread(str(test_file), 0)))
+    test = argparse.Namespace(
+        name="bench/scene", files=(str(test_file),), load=lambda: argparse.Namespace(left=cv2.imread(str(test_file), 0))
+    )
     own, missing = disjoint.weights_shared(["set/seen.png", "set/other.png", "set/gone.png"], [test], str(tmp_path))
     assert own == [("set/seen.png", "bench/scene")] and missing == ["set/gone.png"]
-    base = {"wta": 4.0, "pipeline": 3.0, "ad_9x9": 8.0, "census_9x9": 9.0, "sgbm": 5.0, "wta_edges": 2.0,
-            "ad_9x9_edges": 3.0}
-    text = disjoint.table({"title": "t", "training": "a, b", "dropped": [], "shared": [], "weights_training": "3 images",
-                           "weights_shared": own, "weights_unchecked": missing, "pairs": {"bench/scene": base}})
+    base = {
+        "wta": 4.0,
+        "pipeline": 3.0,
+        "ad_9x9": 8.0,
+        "census_9x9": 9.0,
+        "sgbm": 5.0,
+        "wta_edges": 2.0,
+        "ad_9x9_edges": 3.0,
+    }
+    text = disjoint.table(
+        {
+            "title": "t",
+            "training": "a, b",
+            "dropped": [],
+            "shared": [],
+            "weights_training": "3 images",
+            "weights_shared": own,
+            "weights_unchecked": missing,
+            "pairs": {"bench/scene": base},
+        }
+    )
     assert "The config trains on a, b." in text
-    assert ("The weights' own training images (model card): 3 images; showing a test image: set/seen.png "
-            "(= bench/scene) (1 not under the data root, not checked).") in text
+    assert (
+        "The weights' own training images (model card): 3 images; showing a test image: set/seen.png "
+        "(= bench/scene) (1 not under the data root, not checked)."
+    ) in text

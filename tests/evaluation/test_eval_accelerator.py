@@ -46,10 +46,17 @@ def test_every_compiled_path_falls_back_to_torch_without_numba(monkeypatch):
 
     band = torch.randn(2, 7, 4, generator=torch.Generator().manual_seed(0))
     disp = torch.rand(1, 6, 5, generator=torch.Generator().manual_seed(1)) * 4
-    expected = (band_maxima(band, backend="torch"), max_mean_path(band, backend="torch"),
-                median_filter(disp, 5, backend="torch"))
+    expected = (
+        band_maxima(band, backend="torch"),
+        max_mean_path(band, backend="torch"),
+        median_filter(disp, 5, backend="torch"),
+    )
     monkeypatch.setattr(accelerator, "numba_module", lambda: None)
-    got = (band_maxima(band, backend="auto"), max_mean_path(band, backend="auto"), median_filter(disp, 5, backend="auto"))
+    got = (
+        band_maxima(band, backend="auto"),
+        max_mean_path(band, backend="auto"),
+        median_filter(disp, 5, backend="auto"),
+    )
     for want, have in zip(torch.utils._pytree.tree_leaves(expected), torch.utils._pytree.tree_leaves(got)):
         assert torch.equal(want, have)
     for run in (lambda: band_maxima(band, backend="numba"), lambda: median_filter(disp, 5, backend="numba")):

@@ -74,10 +74,10 @@ def _two_layers(height=32, width=64, background=2, foreground=7, x0=28, x1=48, s
     gt = np.full((height, width), background)
     gt[8:24, x0:x1] = foreground
     # R(x - d) = L(x): the right image is the background texture, the left one the same shifted by d
-    right = back[:, foreground: foreground + width].copy()
-    left = back[:, foreground - background: foreground - background + width].copy()
+    right = back[:, foreground : foreground + width].copy()
+    left = back[:, foreground - background : foreground - background + width].copy()
     left[8:24, x0:x1] = front[8:24, x0:x1]
-    right[8:24, x0 - foreground: x1 - foreground] = front[8:24, x0:x1]
+    right[8:24, x0 - foreground : x1 - foreground] = front[8:24, x0:x1]
     return left, right, gt
 
 
@@ -114,13 +114,22 @@ def test_pipeline_asw_step():
     assert torch.equal(run_pipeline(vol, None, ref, oth, config), want)
     # with the step off, stopping there is the raw volume's WTA
     raw = PipelineConfig(similarity="negate", stop_after="asw")
-    assert torch.equal(run_pipeline(vol, None, ref, oth, raw), run_pipeline(vol, None, ref, oth, PipelineConfig(similarity="negate", stop_after="cost")))
+    assert torch.equal(
+        run_pipeline(vol, None, ref, oth, raw),
+        run_pipeline(vol, None, ref, oth, PipelineConfig(similarity="negate", stop_after="cost")),
+    )
 
 
-@pytest.mark.parametrize("kwargs, match", [
-    ({"radius": -1}, "radius"), ({"radius": 1.5}, "radius"), ({"gamma_color": 0.0}, "gamma"),
-    ({"gamma_distance": -1.0}, "gamma"), ({"sign": 0}, "sign"),
-])
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        ({"radius": -1}, "radius"),
+        ({"radius": 1.5}, "radius"),
+        ({"gamma_color": 0.0}, "gamma"),
+        ({"gamma_distance": -1.0}, "gamma"),
+        ({"sign": 0}, "sign"),
+    ],
+)
 def test_bad_arguments(kwargs, match):
     vol, ref, oth = _volume(-1, seed=6)
     with pytest.raises(ValueError, match=match):

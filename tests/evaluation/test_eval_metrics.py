@@ -160,8 +160,9 @@ def test_wta_disparities_row_by_row_equal_a_pixel_loop_in_either_layout():
     for i in range(b):
         for y in range(h):
             for xx in range(w):
-                left[i, y, xx] = max((float(volume[i, d, y, xx]), d) for d in range(n) if xx >= d
-                                     and not math.isnan(volume[i, d, y, xx]))[1]
+                left[i, y, xx] = max(
+                    (float(volume[i, d, y, xx]), d) for d in range(n) if xx >= d and not math.isnan(volume[i, d, y, xx])
+                )[1]
                 # right pixel xx matches left pixel xx + d
                 right[i, y, xx] = max((float(volume[i, d, y, xx + d]), d) for d in range(n) if xx + d < w)[1]
     innermost = volume.permute(0, 2, 3, 1).contiguous().permute(0, 3, 1, 2)  # the zoo's layout
@@ -179,11 +180,17 @@ def _band_bruteforce(gt: np.ndarray, valid: np.ndarray, radius: int, jump: float
             for x in range(w):
                 for dy, dx in ((0, 1), (1, 0)):
                     yy, xx = y + dy, x + dx
-                    if yy < h and xx < w and valid[k, y, x] and valid[k, yy, xx] and abs(gt[k, y, x] - gt[k, yy, xx]) > jump:
+                    if (
+                        yy < h
+                        and xx < w
+                        and valid[k, y, x]
+                        and valid[k, yy, xx]
+                        and abs(gt[k, y, x] - gt[k, yy, xx]) > jump
+                    ):
                         edge[k, y, x] = edge[k, yy, xx] = True
     band = np.zeros_like(valid)
     for k, y, x in zip(*np.nonzero(edge)):
-        band[k, max(0, y - radius):y + radius + 1, max(0, x - radius):x + radius + 1] = True
+        band[k, max(0, y - radius) : y + radius + 1, max(0, x - radius) : x + radius + 1] = True
     return band
 
 
@@ -218,8 +225,10 @@ def _consistent_share_by_loops(volume: torch.Tensor, threshold: float = 1.1) -> 
         for y in range(height):
             # -inf never wins; among equals the smallest disparity does (torch.argmax's first maximum)
             left = [int(np.argmax(vol[b, :, y, x])) for x in range(width)]
-            right = [int(np.argmax([vol[b, d, y, u + d] if u + d < width else -np.inf for d in range(ndisp)]))
-                     for u in range(width)]
+            right = [
+                int(np.argmax([vol[b, d, y, u + d] if u + d < width else -np.inf for d in range(ndisp)]))
+                for u in range(width)
+            ]
             for x in range(ndisp - 1, width):
                 counted += 1
                 kept += abs(left[x] - right[x - left[x]]) < threshold
@@ -242,7 +251,9 @@ def test_lr_consistent_share_matches_pixel_loops():
     assert torch.equal(lr_consistent_share(volume, disparity=wta_disparity(volume)), shares)  # the caller's WTA
     # the zoo's volumes are disparity-innermost views: the same share from that layout, chunked or not
     innermost = volume.permute(0, 2, 3, 1).contiguous().permute(0, 3, 1, 2)
-    assert torch.equal(lr_consistent_share(innermost), shares) and torch.equal(lr_consistent_share(innermost, rows=4), shares)
+    assert torch.equal(lr_consistent_share(innermost), shares) and torch.equal(
+        lr_consistent_share(innermost, rows=4), shares
+    )
     assert 0.0 < float(shares.min()) and float(shares.max()) < 1.0  # random: neither all nor none
 
 
@@ -253,8 +264,9 @@ def test_lr_consistent_share_of_a_true_volume_is_one_and_needs_no_gt():
     d_true, ndisp, width = 3, 8, 20
     volume = torch.zeros(1, ndisp, 4, width)
     volume[:, d_true] = 1.0
-    volume = volume.masked_fill(torch.arange(width).view(1, 1, 1, width) < torch.arange(ndisp).view(1, ndisp, 1, 1),
-                                float("-inf"))
+    volume = volume.masked_fill(
+        torch.arange(width).view(1, 1, 1, width) < torch.arange(ndisp).view(1, ndisp, 1, 1), float("-inf")
+    )
     assert lr_consistent_share(volume).tolist() == [1.0]
     # the set's number is the mean over images; two halves merge as DDP's sum reduction does
     whole, first, second = LRConsistentShare(), LRConsistentShare(), LRConsistentShare()

@@ -77,7 +77,9 @@ def test_sgm_single_direction_matches_bruteforce(direction, sign):
     oth = torch.rand(1, 1, 4, 7, generator=g, dtype=torch.float64) * 0.3
     args = dict(pi1=0.3, pi2=1.1, q1=3.0, q2=2.0, alpha1=1.5, tau_so=0.1)
     ours = sgm(cost, ref, oth, sign=sign, directions=[direction], **args)[0].numpy()
-    expected = _sgm_reference(cost[0].numpy(), ref[0, 0].numpy(), oth[0, 0].numpy(), sign=sign, direction=direction, **args)
+    expected = _sgm_reference(
+        cost[0].numpy(), ref[0, 0].numpy(), oth[0, 0].numpy(), sign=sign, direction=direction, **args
+    )
     np.testing.assert_allclose(ours, expected, rtol=1e-10, atol=1e-10)
 
 
@@ -241,7 +243,9 @@ def test_subpixel_parabola():
     flat = torch.zeros(1, 6, 1, 1, dtype=torch.float64)
     flat[0, 1] = -1.0
     flat[0, 0] = 10.0
-    assert subpixel(torch.tensor([[[1.0]]]), flat).item() == pytest.approx(1.0 + 10.0 / 24.0)  # c- = 10, c0 = -1, c+ = 0
+    assert subpixel(torch.tensor([[[1.0]]]), flat).item() == pytest.approx(
+        1.0 + 10.0 / 24.0
+    )  # c- = 10, c0 = -1, c+ = 0
     steep = torch.tensor([0.0, 0.0, 1e-4, 100.0, 0.0, 0.0], dtype=torch.float64).view(1, 6, 1, 1)
     assert subpixel(torch.tensor([[[2.0]]]), steep).item() >= 1.0  # clipped to +-1
 

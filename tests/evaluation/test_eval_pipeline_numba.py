@@ -7,7 +7,9 @@ import dataclasses
 import numpy as np
 import pytest
 import torch
+from test_eval_pipeline import _sgm_reference, _synthetic  # the same folder (pytest puts it on sys.path)
 
+from ssdm_lightning.accelerator import numba_available
 from ssdm_lightning.pipeline import (
     MISMATCH,
     PipelineConfig,
@@ -19,10 +21,7 @@ from ssdm_lightning.pipeline import (
     run_pipeline,
     sgm,
 )
-from ssdm_lightning.accelerator import numba_available
 from ssdm_lightning.pipeline.sgm import DIRECTIONS, aggregate_similarity, sgm_from_similarity
-
-from test_eval_pipeline import _sgm_reference, _synthetic  # the same folder (pytest puts it on sys.path)
 
 pytestmark = pytest.mark.skipif(not numba_available(), reason="numba not installed (pip install 'ssdm[fast]')")
 
@@ -124,7 +123,10 @@ def test_run_pipeline_backends_agree(preset, given_right):
     cfg = PipelineConfig.preset(preset, similarity="negate", pi1=0.05, pi2=0.2, lr_check=True)
     sim_right = right_volume_from_left(sim) if given_right else None
     before_blur = dataclasses.replace(cfg, stop_after="median")
-    exact = [run_pipeline(sim, sim_right, left, right, dataclasses.replace(before_blur, backend=b)) for b in ("torch", "numba")]
+    exact = [
+        run_pipeline(sim, sim_right, left, right, dataclasses.replace(before_blur, backend=b))
+        for b in ("torch", "numba")
+    ]
     assert torch.equal(exact[0], exact[1])
     full = [run_pipeline(sim, sim_right, left, right, dataclasses.replace(cfg, backend=b)) for b in ("torch", "numba")]
     torch.testing.assert_close(full[1], full[0], rtol=1e-5, atol=1e-4)

@@ -69,7 +69,10 @@ def test_pipeline_shift_step():
     assert torch.equal(run_pipeline(vol, None, img, img, config), want)
     # off, stopping there is the raw volume's WTA
     raw = PipelineConfig(similarity="negate", stop_after="shift")
-    assert torch.equal(run_pipeline(vol, None, img, img, raw), run_pipeline(vol, None, img, img, PipelineConfig(similarity="negate", stop_after="cost")))
+    assert torch.equal(
+        run_pipeline(vol, None, img, img, raw),
+        run_pipeline(vol, None, img, img, PipelineConfig(similarity="negate", stop_after="cost")),
+    )
     assert PipelineConfig.preset("middlebury_shift_asw").shift_radius == 5
 
 

@@ -74,7 +74,10 @@ def _gray_png(path, image):
 
 def test_disparity_takes_paths_and_arrays_gray_colour_16_bit(tmp_path, synthetic):
     pair = synthetic[0]
-    left8, right8 = (np.clip(pair.left, 0, 255).round().astype(np.uint8), np.clip(pair.right, 0, 255).round().astype(np.uint8))
+    left8, right8 = (
+        np.clip(pair.left, 0, 255).round().astype(np.uint8),
+        np.clip(pair.right, 0, 255).round().astype(np.uint8),
+    )
     kwargs = dict(weights="ad", pipeline="kitti2015", max_disparity=16, device="cpu", return_mask=True)
     ref, ref_mask = disparity(left8, right8, **kwargs)
     assert ref.shape == (48, 96) and ref.dtype == np.float32 and ref_mask.dtype == bool
@@ -104,7 +107,9 @@ def test_disparity_rejects_untrained_and_unknown_weights(synthetic):
     # one NaN would make the normalised image NaN everywhere and every disparity 0: refused, naming it
     holed = pair.right.astype(np.float32).copy()
     holed[7, 11], holed[9, 2] = np.nan, np.inf
-    with pytest.raises(ValueError, match=r"right image: 2 of 4608 pixels are NaN or infinite \(the first at row 7, column 11\)"):
+    with pytest.raises(
+        ValueError, match=r"right image: 2 of 4608 pixels are NaN or infinite \(the first at row 7, column 11\)"
+    ):
         disparity(pair.left, holed, weights="ad")
 
 
@@ -169,8 +174,9 @@ def test_predict_equals_disparity_call(tmp_path, monkeypatch, synthetic):
     ])  # fmt: skip
     (pfm,) = out.rglob("scene_a.pfm")  # <dataset>/scene_a.pfm
     written, valid = read_pfm(pfm)
-    expected, mask = disparity(scene / "im0.png", scene / "im1.png", "mccnn_fst_kitti", "kitti2015", 16,
-                               device="cpu", return_mask=True)
+    expected, mask = disparity(
+        scene / "im0.png", scene / "im1.png", "mccnn_fst_kitti", "kitti2015", 16, device="cpu", return_mask=True
+    )
     assert valid.all()  # dense: every pixel has a value
     np.testing.assert_array_equal(written, expected)
     np.testing.assert_array_equal(cv2.imread(str(pfm.with_name("scene_a_mask.png")), cv2.IMREAD_UNCHANGED) == 255, mask)
@@ -187,7 +193,8 @@ def test_pretrained_sets_net_and_preset():
     explicit = ["predict", "--model.net", "mccnn_fst", "--model.pretrained", "mccnn_fst_mb", "--model.preset", "kitti"]
     assert expand_pretrained(explicit) == explicit  # the user's own choice: the module then names the conflict
     assert expand_pretrained(["fit", "--model.net", "mccnn_fst", "--model.pretrained", "mccnn_fst_mb"])[-2:] == [
-        "--model.preset", "middlebury"
+        "--model.preset",
+        "middlebury",
     ]
 
 
@@ -205,8 +212,20 @@ def test_untrained_network_is_refused_unless_asked(tmp_path, monkeypatch, capsys
     line = _error_line(capsys, ["predict", "--model", "mccnn_fst", *SYNTHETIC, "--output_dir", str(tmp_path / "o")])
     assert "no trained weights" in line and "--allow_untrained true" in line and "mccnn_fst_kitti" in line
     assert not (tmp_path / "o").exists()
-    main(["predict", "--model", "mccnn_fst", *SYNTHETIC, "--output_dir", str(tmp_path / "o"), "--allow_untrained", "true",
-          "--trainer.limit_predict_batches", "1"])
+    main(
+        [
+            "predict",
+            "--model",
+            "mccnn_fst",
+            *SYNTHETIC,
+            "--output_dir",
+            str(tmp_path / "o"),
+            "--allow_untrained",
+            "true",
+            "--trainer.limit_predict_batches",
+            "1",
+        ]
+    )
     assert (tmp_path / "o" / "synthetic" / "000.pfm").is_file()
 
 
@@ -241,8 +260,10 @@ def test_skip_existing_resumes_a_prediction_cut_short(tmp_path, monkeypatch, cap
 
 def test_layout_names_the_pair_that_cannot_fill_it(tmp_path, monkeypatch, capsys):
     monkeypatch.chdir(tmp_path)
-    line = _error_line(capsys, ["predict", "--model", "ad", *SYNTHETIC, "--output_dir", str(tmp_path / "o"),
-                                "--output_layout", "kitti2015"])
+    line = _error_line(
+        capsys,
+        ["predict", "--model", "ad", *SYNTHETIC, "--output_dir", str(tmp_path / "o"), "--output_layout", "kitti2015"],
+    )
     assert "'synthetic/000'" in line and "NNNNNN_10" in line
     assert not (tmp_path / "o").exists()
     line = _error_line(capsys, ["predict", "--model", "ad", *SYNTHETIC, "--output_layout", "kitti"])
@@ -256,7 +277,9 @@ def test_kitti_and_middlebury_layouts(tmp_path):
     kitti.write({"name": ["kitti2015/testing/000003_10"], "disparity": disp, "mask": mask, "seconds": 1.5})
     d, valid = read_kitti_disparity(tmp_path / "k" / "disp_0" / "000003_10.png")
     assert valid.all() and np.abs(d - disp[0].numpy()).max() <= 1 / 256
-    assert (tmp_path / "k" / "mask_0" / "000003_10.png").is_file() and (tmp_path / "k" / "color" / "000003_10.png").is_file()
+    assert (tmp_path / "k" / "mask_0" / "000003_10.png").is_file() and (
+        tmp_path / "k" / "color" / "000003_10.png"
+    ).is_file()
     with pytest.raises(LayoutError, match="'scene_a'"):
         kitti.check_names(["kitti2015/testing/000003_10", "scene_a"])
     mb = DisparityWriter(str(tmp_path / "m"), layout="middlebury", method="mine")
@@ -273,8 +296,22 @@ def test_kitti_and_middlebury_layouts(tmp_path):
 def test_depth_and_point_cloud_from_predict(tmp_path, monkeypatch, capsys):
     monkeypatch.chdir(tmp_path)
     out = tmp_path / "o"
-    main(["predict", "--model", "ad", *SYNTHETIC, "--output_dir", str(out), "--focal", "100", "--baseline", "0.1",
-          "--trainer.limit_predict_batches", "1"])
+    main(
+        [
+            "predict",
+            "--model",
+            "ad",
+            *SYNTHETIC,
+            "--output_dir",
+            str(out),
+            "--focal",
+            "100",
+            "--baseline",
+            "0.1",
+            "--trainer.limit_predict_batches",
+            "1",
+        ]
+    )
     d, _ = read_pfm(out / "synthetic" / "000.pfm")
     depth, valid = read_pfm(out / "synthetic" / "000_depth.pfm")
     mask = cv2.imread(str(out / "synthetic" / "000_mask.png"), cv2.IMREAD_UNCHANGED) == 255
@@ -323,8 +360,9 @@ def test_bands_of_rows_give_the_whole_images_winner_take_all(synthetic):
     metric = zoo.pretrained("mccnn_fst_mb")
     whole = predict_pair(metric, left, right, 16, None, PredictOptions(dense=False), "cosine01", keep_volume=True)
     for rows in (1, 5, 47, 48, 100):  # one row, several bands, a last band of one row, the whole, more
-        bands = predict_pair(metric, left, right, 16, None, PredictOptions(dense=False, band_rows=rows), "cosine01",
-                             keep_volume=True)
+        bands = predict_pair(
+            metric, left, right, 16, None, PredictOptions(dense=False, band_rows=rows), "cosine01", keep_volume=True
+        )
         assert torch.equal(bands.disparity, whole.disparity) and torch.equal(bands.mask, whole.mask), rows
         torch.testing.assert_close(bands.cost_volume, whole.cost_volume, rtol=0, atol=1e-6)
     # the fills search along 16 directions: the band's margin holds them here too
@@ -374,13 +412,17 @@ def test_memory_check_refuses_and_names_a_band_that_fits(monkeypatch):
     assert int(re.search(r"band_rows (\d+)", str(info.value)).group(1)) < rows // 3
     with pytest.raises(NotEnoughMemoryError, match="not even one band row fits"):
         check_memory(1, 2000, 2964, 280, config, torch.device("cpu"), margin=69, available=2**20)
-    assert peak_volume_factor(None) < peak_volume_factor(config) < peak_volume_factor(
-        PipelineConfig.preset("middlebury_shift_asw")
+    assert (
+        peak_volume_factor(None)
+        < peak_volume_factor(config)
+        < peak_volume_factor(PipelineConfig.preset("middlebury_shift_asw"))
     )
 
 
-@pytest.mark.parametrize("value, expected", [("8G", 8 * 2**30), ("512M", 512 * 2**20), ("1.5GiB", 3 * 2**29),
-                                             ("2048", 2048), (" 3 gb ", 3 * 2**30)])
+@pytest.mark.parametrize(
+    "value, expected",
+    [("8G", 8 * 2**30), ("512M", 512 * 2**20), ("1.5GiB", 3 * 2**29), ("2048", 2048), (" 3 gb ", 3 * 2**30)],
+)
 def test_memory_limit_reads_sizes(monkeypatch, value, expected):
     from ssdm_lightning.inference import available_memory, memory_limit
 
@@ -409,8 +451,20 @@ def test_predict_and_test_refuse_a_pair_that_does_not_fit_in_one_line(tmp_path, 
     rows = int(line.partition("band_rows ")[2].split()[0])
     assert 100 < rows < 400
     assert not out.exists()  # nothing written before the refusal
-    main(["predict", "--model", "ad", *tall, "--output_dir", str(out), "--band_rows", str(rows),
-          "--trainer.limit_predict_batches", "1"])
+    main(
+        [
+            "predict",
+            "--model",
+            "ad",
+            *tall,
+            "--output_dir",
+            str(out),
+            "--band_rows",
+            str(rows),
+            "--trainer.limit_predict_batches",
+            "1",
+        ]
+    )
     assert (out / "synthetic" / "000.pfm").is_file()
     line = _error_line(capsys, ["test", "--model", "ad", *tall, "--model.pipeline", "kitti2015"])  # whole maps
     assert "pair synthetic/000" in line and "`ssdm predict --band_rows N`" in line
@@ -433,7 +487,9 @@ def test_running_out_of_accelerator_memory_is_the_same_refusal(synthetic, monkey
     real_check = inference.check_memory
     calls = []
     monkeypatch.setattr(inference, "check_memory", lambda *a, **k: calls.append(k) or real_check(*a, **k))
-    with pytest.raises(inference.NotEnoughMemoryError, match=r"ran out of cpu memory: a 48x96 image .* 977 KiB is free"):
+    with pytest.raises(
+        inference.NotEnoughMemoryError, match=r"ran out of cpu memory: a 48x96 image .* 977 KiB is free"
+    ):
         predict_pair(metric, left, right, 16, None, PredictOptions(), "negate")
     assert len(calls) == 2  # before the work (it fitted), then after the allocator's refusal
 
@@ -447,7 +503,9 @@ def test_evaluation_bands_a_volume_that_does_not_fit_and_gives_the_same_maps(syn
     volume = metric.cost_volume(left, right, 16)
     calls = []
     real = metric.cost_volume
-    monkeypatch.setattr(metric, "cost_volume", lambda l, r, d: calls.append(l.shape[2]) or real(l, r, d))
+    monkeypatch.setattr(
+        metric, "cost_volume", lambda left, right, d: calls.append(left.shape[2]) or real(left, right, d)
+    )
     whole = inference.wta_disparities(metric, left, right, 16)
     assert calls == [48]
     torch.testing.assert_close(whole[0], wta_disparity(volume), rtol=0, atol=0)
@@ -472,8 +530,18 @@ def test_ssdm_test_without_a_pipeline_evaluates_a_large_pair_in_bands(tmp_path, 
     rows = {}
     for limit in ("", "2M"):  # the whole volume (3.1 MiB), then bands
         monkeypatch.setenv("SSDM_MEMORY_LIMIT", limit)
-        main(["test", "--model", "ad", *tall, "--trainer.default_root_dir", str(tmp_path / f"run{limit}"),
-              "--trainer.logger", "true"])
+        main(
+            [
+                "test",
+                "--model",
+                "ad",
+                *tall,
+                "--trainer.default_root_dir",
+                str(tmp_path / f"run{limit}"),
+                "--trainer.logger",
+                "true",
+            ]
+        )
         (table,) = (tmp_path / f"run{limit}").rglob("test_results.json")
         rows[limit] = json.loads(table.read_text())
     assert rows[""] == rows["2M"]
@@ -495,7 +563,10 @@ def test_predict_checks_every_pairs_memory_before_the_first_map(tmp_path, monkey
             "--output_dir", str(out), "--trainer.accelerator", "cpu", "--trainer.enable_progress_bar", "false",
             "--trainer.logger", "false"]  # fmt: skip
     line = _error_line(capsys, argv)
-    assert line.startswith("ssdm: error: pair stereo_folder/b_large: a 400x96 image at max_disparity 16") and "band_rows" in line
+    assert (
+        line.startswith("ssdm: error: pair stereo_folder/b_large: a 400x96 image at max_disparity 16")
+        and "band_rows" in line
+    )
     assert not out.exists()
 
 

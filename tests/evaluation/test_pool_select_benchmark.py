@@ -61,8 +61,10 @@ def test_sgbm_fill_takes_the_background_of_each_hole(pool_select, monkeypatch):
 
 def test_tuned_settings_are_stored_as_each_presets_own_fields(pool_select):
     stored = pool_select.stored_settings({"penalty_scale": 0.5, "lr_check": True}, ["kitti2012", "kitti2015"])
-    assert stored == {"kitti2012": {"lr_check": True, "pi1": 2.0, "pi2": 27.86},
-                      "kitti2015": {"lr_check": True, "pi1": 1.15, "pi2": 9.19}}
+    assert stored == {
+        "kitti2012": {"lr_check": True, "pi1": 2.0, "pi2": 27.86},
+        "kitti2015": {"lr_check": True, "pi1": 1.15, "pi2": 9.19},
+    }
     assert pool_select.stored_settings({"sgm": False}, ["middlebury"]) == {"middlebury": {"sgm": False}}
     # a search from a weight's own penalties scales those, not the preset's
     own = pool_select.stored_settings({"pi1": 1.15, "pi2": 12.15, "penalty_scale": 2.0}, ["middlebury"])
@@ -73,10 +75,28 @@ def test_a_run_on_a_fake_driving_pool_writes_its_table(fake_root, tmp_path):
     # the whole script as a user runs it: AD against itself on the fake KITTI frames, the rule applied
     out = tmp_path / "out"
     run = subprocess.run(
-        [sys.executable, str(SCRIPT), "--pool", "driving", "--candidate", "ad=ad",
-         "--candidate", "census=census", "--against", "ad", "--data-root", str(fake_root),
-         "--out", str(out), "--max-disparity", "8"],
-        capture_output=True, text=True, cwd=REPO, timeout=300,
+        [
+            sys.executable,
+            str(SCRIPT),
+            "--pool",
+            "driving",
+            "--candidate",
+            "ad=ad",
+            "--candidate",
+            "census=census",
+            "--against",
+            "ad",
+            "--data-root",
+            str(fake_root),
+            "--out",
+            str(out),
+            "--max-disparity",
+            "8",
+        ],
+        capture_output=True,
+        text=True,
+        cwd=REPO,
+        timeout=300,
     )
     assert run.returncode == 0, run.stderr
     (folder,) = out.iterdir()

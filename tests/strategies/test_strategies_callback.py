@@ -36,9 +36,14 @@ class ToyModule(L.LightningModule):
 
 def run(tmp_path, strategy, logger):
     trainer = L.Trainer(
-        max_steps=3, logger=logger, callbacks=[SimilarityMatrixLogger(every_n_steps=1)],
-        enable_checkpointing=False, enable_progress_bar=False, enable_model_summary=False,
-        accelerator="cpu", default_root_dir=tmp_path,
+        max_steps=3,
+        logger=logger,
+        callbacks=[SimilarityMatrixLogger(every_n_steps=1)],
+        enable_checkpointing=False,
+        enable_progress_bar=False,
+        enable_model_summary=False,
+        accelerator="cpu",
+        default_root_dir=tmp_path,
     )
     trainer.fit(ToyModule(strategy))
     return trainer

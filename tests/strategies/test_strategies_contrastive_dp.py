@@ -1,13 +1,12 @@
+import numpy as np
 import pytest
 import torch
 from conftest import random_band
 
-import numpy as np
-
 from ssdm_lightning.strategies import ContrastiveDP, contrastive_dp_loss, get_strategy, max_mean_path, occluded_cells
+from ssdm_lightning.strategies._common import StrategyArgumentError
 from ssdm_lightning.strategies.contrastive_dp import foreground_edge_rows
 from ssdm_lightning.strategies.dp import path_rows
-from ssdm_lightning.strategies._common import StrategyArgumentError
 
 NEG = float("-inf")
 
@@ -73,9 +72,7 @@ def test_gradcheck_with_fixed_path():
     s = random_band(2, 7, 3, seed=5)
     path = max_mean_path(s)
     s = s.requires_grad_(True)
-    assert torch.autograd.gradcheck(
-        lambda x: contrastive_dp_loss(x, path, margin=0.5, suppression_radius=1).loss, (s,)
-    )
+    assert torch.autograd.gradcheck(lambda x: contrastive_dp_loss(x, path, margin=0.5, suppression_radius=1).loss, (s,))
 
 
 def test_narrow_band_all_masked_is_finite():
@@ -100,7 +97,9 @@ def test_get_strategy_passes_hyper_parameters_and_refuses_others():
     s = get_strategy("contrastive_dp", margin=0.3, suppression_radius=1, occlusion_length=2, backend="torch")
     assert (s.margin, s.suppression_radius, s.occlusion_length, s.backend) == (0.3, 1, 2, "torch")
     # an argument of another strategy is an error naming the valid ones, never dropped without a word
-    with pytest.raises(ValueError, match="positive_offset; valid: margin, suppression_radius, occlusion_length, backend"):
+    with pytest.raises(
+        ValueError, match="positive_offset; valid: margin, suppression_radius, occlusion_length, backend"
+    ):
         get_strategy("contrastive_dp", positive_offset=1.0)
 
 
@@ -137,7 +136,7 @@ def test_edge_radius_drops_the_foreground_side_of_a_jump():
     rows = torch.nonzero(dropped)[:, 0].tolist()
     assert rows and all(int(d_min[i]) == 5 for i in rows)
     for i in range(40):
-        near = d_min[max(0, i - 3): i + 4]
+        near = d_min[max(0, i - 3) : i + 4]
         expected = bool(plain[0, i].any()) and int(d_min[i]) - int(near[near >= 0].min()) >= 2
         assert bool(dropped[i]) == expected
     # the background side keeps its matches; a jump below edge_jump drops nothing

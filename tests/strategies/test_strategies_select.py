@@ -7,8 +7,8 @@ import torch
 
 import zoo
 from ssdm_lightning.strategies import STRATEGIES, ContrastiveDP, Supervised, numba_available
-from ssdm_lightning.strategies._maxima import band_maxima
 from ssdm_lightning.strategies._band import column_band
+from ssdm_lightning.strategies._maxima import band_maxima
 
 BACKENDS = ["torch"] + (["numba"] if numba_available() else [])
 
@@ -44,8 +44,10 @@ def test_selected_cells_give_the_forward_loss_and_gradients(name, width, max_dis
     metric = zoo.get_model("mccnn_fst")  # only its (cos + 1) / 2 similarity is used
     descriptors = _descriptors(4, 6, width, seed)
     gen = torch.Generator().manual_seed(seed + 10)
-    gt = (torch.rand(4, width, generator=gen, dtype=torch.float64) * max_disparity,
-          torch.rand(4, width, generator=gen) < 0.8)
+    gt = (
+        torch.rand(4, width, generator=gen, dtype=torch.float64) * max_disparity,
+        torch.rand(4, width, generator=gen) < 0.8,
+    )
     make = (lambda: Supervised(seed=3)) if name == "supervised" else STRATEGIES[name]
     dense, dense_grads = _run(make(), metric, descriptors, max_disparity, gt, fast=False)
     fast, fast_grads = _run(make(), metric, descriptors, max_disparity, gt, fast=True)

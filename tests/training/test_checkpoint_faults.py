@@ -28,8 +28,20 @@ from ssdm_lightning.module import metric_from_checkpoint
 KILLS = 24  # per filesystem
 TRAINING_KILLS = 2
 
-SYN = ["--data", "synthetic", "--data.lines_per_batch", "2", "--data.batches_per_epoch", "3",
-       "--trainer.accelerator", "cpu", "--trainer.enable_progress_bar", "false", "--trainer.enable_model_summary", "false"]
+SYN = [
+    "--data",
+    "synthetic",
+    "--data.lines_per_batch",
+    "2",
+    "--data.batches_per_epoch",
+    "3",
+    "--trainer.accelerator",
+    "cpu",
+    "--trainer.enable_progress_bar",
+    "false",
+    "--trainer.enable_model_summary",
+    "false",
+]
 
 
 def _saver(folder: str) -> None:
@@ -37,8 +49,10 @@ def _saver(folder: str) -> None:
     step = 0
     while True:
         step += 1
-        atomic_save({"state_dict": {"w": torch.full((2_000_000,), float(step))}, "global_step": step},
-                    Path(folder) / "last.ckpt")
+        atomic_save(
+            {"state_dict": {"w": torch.full((2_000_000,), float(step))}, "global_step": step},
+            Path(folder) / "last.ckpt",
+        )
 
 
 def _filesystems(tmp_path: Path) -> list[Path]:
@@ -140,9 +154,16 @@ def test_a_saved_class_outside_the_registries_is_refused_before_any_import(tmp_p
     (tmp_path / "markermod.py").write_text(MARKER)
     path = _naming(tmp_path / "that.ckpt", key, "markermod.Anything")
     image = np.random.default_rng(0).random((24, 40), dtype=np.float32)
-    for load in (load_checkpoint, metric_from_checkpoint, AtomicCheckpointIO().load_checkpoint, load_weights,
-                 lambda p: disparity(image, image, weights=p, pipeline=None, max_disparity=4, device="cpu")):
-        with pytest.raises(CheckpointError, match=f"that.ckpt.*refused.*{key}.class_path.*'markermod.Anything'") as error:
+    for load in (
+        load_checkpoint,
+        metric_from_checkpoint,
+        AtomicCheckpointIO().load_checkpoint,
+        load_weights,
+        lambda p: disparity(image, image, weights=p, pipeline=None, max_disparity=4, device="cpu"),
+    ):
+        with pytest.raises(
+            CheckpointError, match=f"that.ckpt.*refused.*{key}.class_path.*'markermod.Anything'"
+        ) as error:
             load(str(path))
         assert len(str(error.value).splitlines()) == 1
     assert not (tmp_path / "imported").exists() and "markermod" not in sys.modules
@@ -158,8 +179,14 @@ def test_a_saved_class_outside_the_registries_is_refused_by_the_command(tmp_path
     env = {**os.environ, "PYTHONPATH": str(tmp_path)}
     env.pop("SSDM_DEBUG", None)
     for command in ("predict", "test"):
-        done = subprocess.run([ssdm, command, *SYN, "--trainer.logger", "false", "--ckpt_path", str(path)],
-                              cwd=tmp_path, capture_output=True, text=True, env=env, timeout=300)
+        done = subprocess.run(
+            [ssdm, command, *SYN, "--trainer.logger", "false", "--ckpt_path", str(path)],
+            cwd=tmp_path,
+            capture_output=True,
+            text=True,
+            env=env,
+            timeout=300,
+        )
         err = done.stderr.strip()
         assert done.returncode == 1 and err.startswith("ssdm: error: ") and len(err.splitlines()) == 1, err[-2000:]
         assert "that.ckpt" in err and "refused" in err and "markermod.Anything" in err
@@ -177,8 +204,9 @@ def test_the_registries_own_classes_still_load(tmp_path, net):
     state["hyper_parameters"]["strategy"] = {"class_path": "ssdm_lightning.strategies.ContrastiveDP", "init_args": {}}
     torch.save(state, path)
     assert metric_from_checkpoint(path).receptive_field == 9
-    assert {"ssdm_lightning.strategies.ContrastiveDP", "datamodules.SyntheticDataModule",
-            "zoo.MCCNNFstSkip"} <= set(known_class_paths())
+    assert {"ssdm_lightning.strategies.ContrastiveDP", "datamodules.SyntheticDataModule", "zoo.MCCNNFstSkip"} <= set(
+        known_class_paths()
+    )
 
 
 def test_a_saved_preset_that_is_not_a_name_is_one_line(tmp_path):
@@ -231,8 +259,18 @@ def test_fit_resume_and_labels(tmp_path, monkeypatch, capsys):
     """A fit with checkpointing off runs; a resumed fit is labelled "at resume", not "untrained"; and
     ``--ckpt_path last`` says in one line which checkpoint it skipped."""
     monkeypatch.chdir(tmp_path)
-    main(["fit", *SYN, "--trainer.max_steps", "2", "--trainer.enable_checkpointing", "false",
-          "--trainer.logger", "false"])
+    main(
+        [
+            "fit",
+            *SYN,
+            "--trainer.max_steps",
+            "2",
+            "--trainer.enable_checkpointing",
+            "false",
+            "--trainer.logger",
+            "false",
+        ]
+    )
     main(["fit", *SYN, "--trainer.max_steps", "2", "--checkpoint.every_n_train_steps", "1"])
     (run,) = (tmp_path / "runs" / "ssdm").glob("version_*")
     (run / "checkpoints" / "last.ckpt").write_bytes(b"")  # a kill during a copy; step000002.ckpt stays good
@@ -241,7 +279,9 @@ def test_fit_resume_and_labels(tmp_path, monkeypatch, capsys):
     out = capsys.readouterr().out
     assert "last.ckpt does not load; using" in out and "step000002.ckpt" in out
     assert cli.trainer.global_step == 3
-    labels = list(cli.trainer.callbacks[[type(c).__name__ for c in cli.trainer.callbacks].index("WTAComparison")].results)
+    labels = list(
+        cli.trainer.callbacks[[type(c).__name__ for c in cli.trainer.callbacks].index("WTAComparison")].results
+    )
     assert labels[0].startswith("mccnn_fst at resume") and not any("untrained" in k for k in labels)
 
 
@@ -254,8 +294,10 @@ def test_a_checkpoint_save_on_a_full_disk_is_one_line(tmp_path, monkeypatch, cap
         if not isinstance(f, (str, os.PathLike)) and "global_step" in obj:
             try:
                 raise OSError(28, "No space left on device")
-            except OSError:
-                raise RuntimeError("[enforce fail at inline_container.cc:672] . unexpected pos 609664 vs 609552")
+            except OSError:  # torch raises it this way, chained to the OSError
+                raise RuntimeError(  # noqa: B904
+                    "[enforce fail at inline_container.cc:672] . unexpected pos 609664 vs 609552"
+                )
         return save(obj, f, *args, **kwargs)
 
     monkeypatch.setattr(torch, "save", full)
@@ -267,7 +309,9 @@ def test_a_checkpoint_save_on_a_full_disk_is_one_line(tmp_path, monkeypatch, cap
     assert not list(tmp_path.rglob(f"*{TEMP_SUFFIX}"))
 
 
-def test_ckpt_path_last_is_the_newest_run_by_version_says_its_step_and_refuses_another_experiment(tmp_path, monkeypatch, capsys):
+def test_ckpt_path_last_is_the_newest_run_by_version_says_its_step_and_refuses_another_experiment(
+    tmp_path, monkeypatch, capsys
+):
     """After ``cp -r`` every file time is the copy's: the run is chosen by its version, and the line names the
     run and step. A run with another ``--model.lr`` is refused, naming it; stale temp files of killed saves
     go when the run resumes; ``--trainer.logger false`` finds the default logger's runs."""
@@ -299,7 +343,10 @@ def test_starting_point_labels():
         __getattr__ = dict.__getitem__
 
     assert starting_point(HP(net="mccnn_fst", pretrained=None), None) == "mccnn_fst untrained"
-    assert starting_point(HP(net="mccnn_fst_skip", pretrained="mccnn_fst_mb"), None) == "mccnn_fst_skip pretrained (mccnn_fst_mb)"
+    assert (
+        starting_point(HP(net="mccnn_fst_skip", pretrained="mccnn_fst_mb"), None)
+        == "mccnn_fst_skip pretrained (mccnn_fst_mb)"
+    )
     assert starting_point(HP(net="mccnn_fst", pretrained=None), "/r/last.ckpt") == "mccnn_fst at resume (last.ckpt)"
 
 
@@ -314,13 +361,24 @@ def test_sigkill_of_training_runs_then_resume_from_what_is_left(tmp_path):
     if ssdm is None:
         pytest.skip("the ssdm console script is not installed in this environment")
     rng = random.Random(1)
-    args = ["fit", *SYN, "--trainer.max_steps", "100000", "--data.batches_per_epoch", "100000",
-            "--trainer.limit_val_batches", "0", "--checkpoint.every_n_train_steps", "1"]
+    args = [
+        "fit",
+        *SYN,
+        "--trainer.max_steps",
+        "100000",
+        "--data.batches_per_epoch",
+        "100000",
+        "--trainer.limit_val_batches",
+        "0",
+        "--checkpoint.every_n_train_steps",
+        "1",
+    ]
     steps = []
     for kill in range(TRAINING_KILLS):
         extra = ["--ckpt_path", "last"] if kill else []
-        process = subprocess.Popen([ssdm, *args, *extra], cwd=tmp_path, stdout=subprocess.DEVNULL,
-                                   stderr=subprocess.PIPE, text=True)
+        process = subprocess.Popen(
+            [ssdm, *args, *extra], cwd=tmp_path, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True
+        )
         try:
             deadline = time.monotonic() + 240
             # any periodic checkpoint (each replaces the one before, so step000001.ckpt alone can be gone between

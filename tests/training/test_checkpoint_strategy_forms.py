@@ -14,15 +14,39 @@ from ssdm_lightning.cli import main
 from ssdm_lightning.module import SSDMModule
 from ssdm_lightning.strategies import MIL, ContrastiveDP
 
-QUICK = ["--data", "synthetic", "--data.lines_per_batch", "2", "--data.batches_per_epoch", "4",
-         "--trainer.accelerator", "cpu", "--trainer.enable_progress_bar", "false",
-         "--trainer.enable_model_summary", "false"]
+QUICK = [
+    "--data",
+    "synthetic",
+    "--data.lines_per_batch",
+    "2",
+    "--data.batches_per_epoch",
+    "4",
+    "--trainer.accelerator",
+    "cpu",
+    "--trainer.enable_progress_bar",
+    "false",
+    "--trainer.enable_model_summary",
+    "false",
+]
 
 # the hyper-parameters of a 0.1.0 checkpoint: the strategy a name, its arguments the module's
-OLD_HPARAMS = {"net": "mccnn_fst", "preset": "kitti", "strategy": "contrastive_dp", "margin": 0.2,
-               "suppression_radius": 2, "occlusion_length": 1, "positive_offset": 1.0, "negative_low": 4.0,
-               "negative_high": 10.0, "lr": 0.001, "wta_threshold": 3.0, "pipeline": None,
-               "pipeline_in_validation": False, "keep_cost_volume": False, "pretrained": None}
+OLD_HPARAMS = {
+    "net": "mccnn_fst",
+    "preset": "kitti",
+    "strategy": "contrastive_dp",
+    "margin": 0.2,
+    "suppression_radius": 2,
+    "occlusion_length": 1,
+    "positive_offset": 1.0,
+    "negative_low": 4.0,
+    "negative_high": 10.0,
+    "lr": 0.001,
+    "wta_threshold": 3.0,
+    "pipeline": None,
+    "pipeline_in_validation": False,
+    "keep_cost_volume": False,
+    "pretrained": None,
+}
 
 
 def _last(root: Path) -> Path:
@@ -58,5 +82,7 @@ def test_checkpoint_of_0_1_0_resumes_tests_and_loads(trained, tmp_path, monkeypa
     assert "wta_error" in capsys.readouterr().out
     module = SSDMModule.load_from_checkpoint(old)  # Lightning passes only the arguments __init__ takes
     assert isinstance(module.strategy, ContrastiveDP)
-    torch.testing.assert_close(module.metric.state_dict(), {k[len("metric."):]: v for k, v in state["state_dict"].items()
-                                                           if k.startswith("metric.")})
+    torch.testing.assert_close(
+        module.metric.state_dict(),
+        {k[len("metric.") :]: v for k, v in state["state_dict"].items() if k.startswith("metric.")},
+    )

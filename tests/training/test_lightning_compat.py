@@ -36,8 +36,14 @@ class _Tiny(L.LightningModule):
 
 
 def _trainer(tmp_path, callbacks, **kwargs) -> L.Trainer:
-    return L.Trainer(default_root_dir=tmp_path, logger=False, enable_progress_bar=False, enable_model_summary=False,
-                     callbacks=callbacks, **kwargs)
+    return L.Trainer(
+        default_root_dir=tmp_path,
+        logger=False,
+        enable_progress_bar=False,
+        enable_model_summary=False,
+        callbacks=callbacks,
+        **kwargs,
+    )
 
 
 class _Probe(Callback):
@@ -79,8 +85,11 @@ def test_fast_dev_run_is_a_reason_not_to_save(tmp_path):
 
 def test_lightning_cli_reads_checkpoint_hyper_parameters_only_where_the_mixin_turns_it_off():
     # were another method to read them, the user's --model.* would again be replaced by the checkpoint's
-    readers = [name for name, member in vars(LightningCLI).items()
-               if callable(member) and "hyper_parameters" in inspect.getsource(member)]
+    readers = [
+        name
+        for name, member in vars(LightningCLI).items()
+        if callable(member) and "hyper_parameters" in inspect.getsource(member)
+    ]
     assert readers in ([], ["_parse_ckpt_path"])  # [] before Lightning 2.5.5
     assert CLIInternals._parse_ckpt_path(None) is None
 

@@ -13,9 +13,24 @@ from ssdm_lightning.cli import build_cli, expand_short_forms, main
 from ssdm_lightning.module import ConfigurationError, SSDMModule
 from ssdm_lightning.schedule import budget_fraction, scheduled_lr
 
-QUICK = ["--data", "synthetic", "--data.lines_per_batch", "2", "--data.batches_per_epoch", "4",
-         "--trainer.accelerator", "cpu", "--trainer.enable_progress_bar", "false",
-         "--trainer.enable_model_summary", "false", "--trainer.logger", "false", "--model.lr", "0.01"]
+QUICK = [
+    "--data",
+    "synthetic",
+    "--data.lines_per_batch",
+    "2",
+    "--data.batches_per_epoch",
+    "4",
+    "--trainer.accelerator",
+    "cpu",
+    "--trainer.enable_progress_bar",
+    "false",
+    "--trainer.enable_model_summary",
+    "false",
+    "--trainer.logger",
+    "false",
+    "--model.lr",
+    "0.01",
+]
 
 
 class RateLog(L.Callback):
@@ -72,7 +87,8 @@ class FixedTimer(Timer):
 
 def test_the_budget_share_is_the_nearer_end_of_time_and_steps():
     trainer = lambda timer, step, max_steps: SimpleNamespace(  # noqa: E731
-        callbacks=[timer] if timer else [], global_step=step, max_steps=max_steps)
+        callbacks=[timer] if timer else [], global_step=step, max_steps=max_steps
+    )
     assert budget_fraction(trainer(FixedTimer(48.0, 12.0), 10, 1000)) == pytest.approx(0.8)  # time nearer
     assert budget_fraction(trainer(FixedTimer(6.0, 54.0), 900, 1000)) == pytest.approx(0.9)  # steps nearer
     assert budget_fraction(trainer(None, 5, -1)) is None  # an epoch budget is not read
@@ -80,8 +96,10 @@ def test_the_budget_share_is_the_nearer_end_of_time_and_steps():
     assert scheduled_lr(1.0, None, 0.8, 0.1) == 1.0 and scheduled_lr(1.0, 0.99, None, 0.1) == 1.0
 
 
-@pytest.mark.parametrize("drop_at, factor, needle", [(0.0, 0.1, "lr_drop_at"), (1.0, 0.1, "lr_drop_at"),
-                                                     (0.5, 0.0, "lr_drop_factor"), (0.5, 2.0, "lr_drop_factor")])
+@pytest.mark.parametrize(
+    "drop_at, factor, needle",
+    [(0.0, 0.1, "lr_drop_at"), (1.0, 0.1, "lr_drop_at"), (0.5, 0.0, "lr_drop_factor"), (0.5, 2.0, "lr_drop_factor")],
+)
 def test_drop_settings_out_of_range_are_refused(drop_at, factor, needle):
     with pytest.raises(ConfigurationError, match=needle):
         SSDMModule(lr_drop_at=drop_at, lr_drop_factor=factor)

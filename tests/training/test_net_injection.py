@@ -12,9 +12,20 @@ from ssdm_lightning.checkpoint import load_checkpoint
 from ssdm_lightning.cli import build_cli, expand_short_forms, main
 from ssdm_lightning.module import ConfigurationError, SSDMModule, metric_from_checkpoint
 
-QUICK = ["--data", "synthetic", "--data.lines_per_batch", "2", "--data.batches_per_epoch", "4",
-         "--trainer.accelerator", "cpu", "--trainer.enable_progress_bar", "false",
-         "--trainer.enable_model_summary", "false"]
+QUICK = [
+    "--data",
+    "synthetic",
+    "--data.lines_per_batch",
+    "2",
+    "--data.batches_per_epoch",
+    "4",
+    "--trainer.accelerator",
+    "cpu",
+    "--trainer.enable_progress_bar",
+    "false",
+    "--trainer.enable_model_summary",
+    "false",
+]
 
 
 @pytest.mark.parametrize("name", zoo.list_models())
@@ -27,19 +38,46 @@ def test_the_presets_model_is_kept_by_its_name_and_others_by_class_path(name, pr
 
 def test_an_injected_net_builds_as_asked_and_its_checkpoint_restores_it(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
-    main(["fit", *QUICK, "--model.net", "MCCNNFst", "--model.net.num_layers", "3", "--model.net.features", "16",
-          "--trainer.max_steps", "2"])
+    main(
+        [
+            "fit",
+            *QUICK,
+            "--model.net",
+            "MCCNNFst",
+            "--model.net.num_layers",
+            "3",
+            "--model.net.features",
+            "16",
+            "--trainer.max_steps",
+            "2",
+        ]
+    )
     (last,) = tmp_path.glob("runs/ssdm/version_0/checkpoints/last.ckpt")
     net = load_checkpoint(last)["hyper_parameters"]["net"]
-    assert net == {"class_path": "zoo.MCCNNFst",
-                   "init_args": {"preset": "kitti", "features": 16, "num_layers": 3, "in_channels": 1,
-                                 "skip_layer": 0, "skip_features": 32, "pool_radius": 0, "pool_gamma_color": 0.2,
-                                 "pool_gamma_distance": 17.5, "guide_gamma": 0.0}}
+    assert net == {
+        "class_path": "zoo.MCCNNFst",
+        "init_args": {
+            "preset": "kitti",
+            "features": 16,
+            "num_layers": 3,
+            "in_channels": 1,
+            "skip_layer": 0,
+            "skip_features": 32,
+            "pool_radius": 0,
+            "pool_gamma_color": 0.2,
+            "pool_gamma_distance": 17.5,
+            "guide_gamma": 0.0,
+        },
+    }
     metric = metric_from_checkpoint(last)
     assert metric.receptive_field == 7 and metric.tower.convs[0].out_channels == 16
     # the training strips follow the injected net's receptive field (7 rows, not the preset's 9)
-    cli = build_cli(expand_short_forms([*QUICK, "--model.net", "MCCNNFst", "--model.net.num_layers", "3", "--trainer.logger", "false"]),
-                    run=False)
+    cli = build_cli(
+        expand_short_forms(
+            [*QUICK, "--model.net", "MCCNNFst", "--model.net.num_layers", "3", "--trainer.logger", "false"]
+        ),
+        run=False,
+    )
     assert cli.datamodule.strip_height == 7 == cli.model.metric.receptive_field
     # a later run with the default --model.net takes the checkpoint's architecture, in one line
     main(["test", *QUICK, "--ckpt_path", str(last)])

@@ -38,14 +38,39 @@ def test_sampler_resumes_mid_epoch():
 def _ssdm(cwd: Path, command: str, *extra: str) -> list[dict]:
     env = dict(os.environ, PYTHONPATH=str(REPO))
     args = [
-        command, "--model", "mccnn_fst", "--strategy", "contrastive_dp", "--data", "synthetic",
-        "--data.batches_per_epoch", "4", "--trainer.max_epochs", "1", "--trainer.accelerator", "cpu",
-        "--trainer.enable_progress_bar", "false", "--trainer.num_sanity_val_steps", "0",
-        "--trainer.logger", "lightning.pytorch.loggers.CSVLogger", "--trainer.logger.save_dir", "logs",
-        "--model.lr", "0.01", *extra,
+        command,
+        "--model",
+        "mccnn_fst",
+        "--strategy",
+        "contrastive_dp",
+        "--data",
+        "synthetic",
+        "--data.batches_per_epoch",
+        "4",
+        "--trainer.max_epochs",
+        "1",
+        "--trainer.accelerator",
+        "cpu",
+        "--trainer.enable_progress_bar",
+        "false",
+        "--trainer.num_sanity_val_steps",
+        "0",
+        "--trainer.logger",
+        "lightning.pytorch.loggers.CSVLogger",
+        "--trainer.logger.save_dir",
+        "logs",
+        "--model.lr",
+        "0.01",
+        *extra,
     ]
-    proc = subprocess.run([sys.executable, "-m", "ssdm_lightning.cli", *args], cwd=cwd, env=env,
-                          capture_output=True, text=True, timeout=400)
+    proc = subprocess.run(
+        [sys.executable, "-m", "ssdm_lightning.cli", *args],
+        cwd=cwd,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=400,
+    )
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     metrics = max(cwd.glob("logs/*/version_*/metrics.csv"), key=lambda p: p.stat().st_mtime)
     with open(metrics) as f:
@@ -62,8 +87,9 @@ def test_ddp_two_processes_matches_single_process(tmp_path):
     single.mkdir()
     # 2 processes x 4 lines a step against 1 process x 8 lines: the same global batch size and steps
     rows_ddp = _ssdm(ddp, "fit", "--trainer.strategy", "ddp", "--trainer.devices", "2", "--data.lines_per_batch", "4")
-    rows_single = _ssdm(single, "fit", "--trainer.devices", "1", "--data.lines_per_batch", "8",
-                       "--data.batches_per_epoch", "2")
+    rows_single = _ssdm(
+        single, "fit", "--trainer.devices", "1", "--data.lines_per_batch", "8", "--data.batches_per_epoch", "2"
+    )
     wta_ddp, wta_single = _last(rows_ddp, "val/wta_error"), _last(rows_single, "val/wta_error")
     # different lines, same amount of data: the errors agree to within a few points
     assert abs(wta_ddp - wta_single) < 10.0, (wta_ddp, wta_single)

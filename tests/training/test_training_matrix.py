@@ -24,11 +24,24 @@ def test_fit_a_few_steps(net, strategy):
     torch.manual_seed(0)
     module = SSDMModule(net=net, strategy=strategy, lr=1e-2)
     before = {k: v.clone() for k, v in module.metric.state_dict().items()}
-    data = SyntheticDataModule(height=24, width=40, max_disparity=6, lines_per_batch=2, batches_per_epoch=2,
-                               strip_height=module.metric.receptive_field)
-    trainer = L.Trainer(max_steps=2, accelerator="cpu", logger=False, enable_checkpointing=False,
-                        enable_progress_bar=False, enable_model_summary=False, num_sanity_val_steps=0,
-                        limit_val_batches=1)
+    data = SyntheticDataModule(
+        height=24,
+        width=40,
+        max_disparity=6,
+        lines_per_batch=2,
+        batches_per_epoch=2,
+        strip_height=module.metric.receptive_field,
+    )
+    trainer = L.Trainer(
+        max_steps=2,
+        accelerator="cpu",
+        logger=False,
+        enable_checkpointing=False,
+        enable_progress_bar=False,
+        enable_model_summary=False,
+        num_sanity_val_steps=0,
+        limit_val_batches=1,
+    )
     trainer.fit(module, data)
     assert trainer.global_step == 2
     assert torch.isfinite(trainer.callback_metrics["train/loss"])

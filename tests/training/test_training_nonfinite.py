@@ -22,9 +22,29 @@ def test_exploding_lr_stops_with_one_line_and_keeps_last_good_checkpoint(strateg
     monkeypatch.chdir(tmp_path)
     monkeypatch.delenv("SSDM_DEBUG", raising=False)
     with pytest.raises(SystemExit) as exit_info:
-        main(["fit", "--data", "synthetic", "--strategy", strategy, "--model.lr", "1e9", "--trainer.max_steps", "6",
-              "--trainer.limit_val_batches", "0", "--trainer.accelerator", "cpu", "--trainer.enable_progress_bar",
-              "false", "--data.lines_per_batch", "4", "--checkpoint.every_n_train_steps", "1"])
+        main(
+            [
+                "fit",
+                "--data",
+                "synthetic",
+                "--strategy",
+                strategy,
+                "--model.lr",
+                "1e9",
+                "--trainer.max_steps",
+                "6",
+                "--trainer.limit_val_batches",
+                "0",
+                "--trainer.accelerator",
+                "cpu",
+                "--trainer.enable_progress_bar",
+                "false",
+                "--data.lines_per_batch",
+                "4",
+                "--checkpoint.every_n_train_steps",
+                "1",
+            ]
+        )
     err = capsys.readouterr().err.strip()
     assert exit_info.value.code == 1 and len(err.splitlines()) == 1, err[-3000:]
     assert err.startswith("ssdm: error: non-finite ") and "at global step " in err

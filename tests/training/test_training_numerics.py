@@ -13,11 +13,19 @@ from ssdm_lightning.strategies import StrategyOutput, list_strategies
 
 def _batch(lines: int, width: int, max_disparity: int, flat: bool = False) -> dict:
     gen = torch.Generator().manual_seed(0)
-    make = (lambda: torch.zeros(lines, 1, 9, width)) if flat else (lambda: torch.randn(lines, 1, 9, width, generator=gen))
-    batch = {"reference": make(), "positive": make(), "negative": make(),
-             "rows": torch.arange(lines), "max_disparity": torch.tensor(max_disparity),
-             "pair_index": torch.tensor(0),
-             "disparity": torch.full((lines, width), 2.0), "valid": torch.ones(lines, width, dtype=torch.bool)}
+    make = (
+        (lambda: torch.zeros(lines, 1, 9, width)) if flat else (lambda: torch.randn(lines, 1, 9, width, generator=gen))
+    )
+    batch = {
+        "reference": make(),
+        "positive": make(),
+        "negative": make(),
+        "rows": torch.arange(lines),
+        "max_disparity": torch.tensor(max_disparity),
+        "pair_index": torch.tensor(0),
+        "disparity": torch.full((lines, width), 2.0),
+        "valid": torch.ones(lines, width, dtype=torch.bool),
+    }
     return batch
 
 
@@ -42,9 +50,16 @@ def test_groups_of_blocks_weigh_their_losses_by_lines(strategy):
     def group(blocks: int, k: int, width: int, max_disparity: int) -> dict:
         make = lambda: torch.randn(blocks, 1, k + 8, width, generator=gen)  # noqa: E731
         n = blocks * k
-        return {"reference": make(), "positive": make(), "negative": make(), "rows": torch.arange(n) + 4,
-                "max_disparity": torch.tensor(max_disparity), "pair_index": torch.tensor(0),
-                "disparity": torch.full((n, width), 2.0), "valid": torch.ones(n, width, dtype=torch.bool)}
+        return {
+            "reference": make(),
+            "positive": make(),
+            "negative": make(),
+            "rows": torch.arange(n) + 4,
+            "max_disparity": torch.tensor(max_disparity),
+            "pair_index": torch.tensor(0),
+            "disparity": torch.full((n, width), 2.0),
+            "valid": torch.ones(n, width, dtype=torch.bool),
+        }
 
     # two pairs of different sizes and ranges in one batch: 3 lines and 6 lines
     groups = [group(1, 3, 20, 5), group(3, 2, 28, 7)]
@@ -68,9 +83,16 @@ def test_nan_loss_stops_training_before_weights_change():
     module = SSDMModule()
     module.strategy = _NaNStrategy()
     before = {k: v.clone() for k, v in module.metric.state_dict().items()}
-    trainer = L.Trainer(max_steps=3, accelerator="cpu", logger=False, enable_checkpointing=False,
-                        enable_progress_bar=False, enable_model_summary=False, num_sanity_val_steps=0,
-                        limit_val_batches=0)
+    trainer = L.Trainer(
+        max_steps=3,
+        accelerator="cpu",
+        logger=False,
+        enable_checkpointing=False,
+        enable_progress_bar=False,
+        enable_model_summary=False,
+        num_sanity_val_steps=0,
+        limit_val_batches=0,
+    )
     with pytest.raises(FloatingPointError, match=r"global step 0 \(batch 0, pair index"):
         trainer.fit(module, SyntheticDataModule(lines_per_batch=2, batches_per_epoch=2))
     for k, v in module.metric.state_dict().items():
@@ -88,9 +110,17 @@ class _Losses(L.Callback):
 def _losses(seed: int) -> list[float]:
     L.seed_everything(seed)
     losses = _Losses()
-    trainer = L.Trainer(max_steps=4, accelerator="cpu", logger=False, enable_checkpointing=False,
-                        enable_progress_bar=False, enable_model_summary=False, callbacks=[losses],
-                        num_sanity_val_steps=0, limit_val_batches=0)
+    trainer = L.Trainer(
+        max_steps=4,
+        accelerator="cpu",
+        logger=False,
+        enable_checkpointing=False,
+        enable_progress_bar=False,
+        enable_model_summary=False,
+        callbacks=[losses],
+        num_sanity_val_steps=0,
+        limit_val_batches=0,
+    )
     trainer.fit(SSDMModule(lr=1e-2), SyntheticDataModule(lines_per_batch=4, batches_per_epoch=4, seed=seed))
     return losses.values
 

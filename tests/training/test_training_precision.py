@@ -56,11 +56,21 @@ def test_whole_image_volume_under_autocast_is_float32():
 def test_bf16_mixed_runs_fit_test_and_predict_with_the_pipeline(strategy, tmp_path):
     torch.manual_seed(0)
     module = SSDMModule(strategy=strategy, lr=1e-2, pipeline="middlebury")
-    data = SyntheticDataModule(height=40, width=48, max_disparity=6, lines_per_batch=8, batches_per_epoch=2,
-                               block_height=4, pairs_per_batch=2)
-    trainer = L.Trainer(max_steps=2, accelerator="cpu", precision="bf16-mixed", logger=False,
-                        enable_checkpointing=False, enable_progress_bar=False, enable_model_summary=False,
-                        num_sanity_val_steps=0, limit_val_batches=1, default_root_dir=tmp_path)
+    data = SyntheticDataModule(
+        height=40, width=48, max_disparity=6, lines_per_batch=8, batches_per_epoch=2, block_height=4, pairs_per_batch=2
+    )
+    trainer = L.Trainer(
+        max_steps=2,
+        accelerator="cpu",
+        precision="bf16-mixed",
+        logger=False,
+        enable_checkpointing=False,
+        enable_progress_bar=False,
+        enable_model_summary=False,
+        num_sanity_val_steps=0,
+        limit_val_batches=1,
+        default_root_dir=tmp_path,
+    )
     trainer.fit(module, data)
     assert torch.isfinite(trainer.callback_metrics["train/loss"])
     assert torch.isfinite(trainer.callback_metrics["val/wta_error"])
@@ -99,7 +109,9 @@ print(took, round(rss_mb() - before))
 """
 
 
-@pytest.mark.skipif(not Path("/proc/self/statm").exists() or platform.libc_ver()[0] != "glibc", reason="glibc on Linux only")
+@pytest.mark.skipif(
+    not Path("/proc/self/statm").exists() or platform.libc_ver()[0] != "glibc", reason="glibc on Linux only"
+)
 def test_retain_freed_memory_keeps_a_freed_block_for_the_next_step():
     # in a fresh process each (the setting is the process's): without it glibc unmaps the block on free
     kept = {}

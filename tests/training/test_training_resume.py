@@ -16,19 +16,32 @@ REPO = Path(__file__).resolve().parents[2]
 
 STEPS = 24
 ARGS = [
-    "--model", "mccnn_fst",
-    "--strategy", "contrastive_dp",
-    "--data", "synthetic",
-    "--data.lines_per_batch", "4",
-    "--data.batches_per_epoch", "4",  # the kill at step 5 lands mid-epoch 2
-    "--trainer.max_steps", str(STEPS),
-    "--trainer.accelerator", "cpu",
-    "--trainer.enable_progress_bar", "false",
-    "--trainer.num_sanity_val_steps", "0",
-    "--trainer.limit_val_batches", "0",
-    "--model.lr", "0.01",
-    "--checkpoint.every_n_train_steps", "1",
-    "--checkpoint.save_top_k", "-1",
+    "--model",
+    "mccnn_fst",
+    "--strategy",
+    "contrastive_dp",
+    "--data",
+    "synthetic",
+    "--data.lines_per_batch",
+    "4",
+    "--data.batches_per_epoch",
+    "4",  # the kill at step 5 lands mid-epoch 2
+    "--trainer.max_steps",
+    str(STEPS),
+    "--trainer.accelerator",
+    "cpu",
+    "--trainer.enable_progress_bar",
+    "false",
+    "--trainer.num_sanity_val_steps",
+    "0",
+    "--trainer.limit_val_batches",
+    "0",
+    "--model.lr",
+    "0.01",
+    "--checkpoint.every_n_train_steps",
+    "1",
+    "--checkpoint.save_top_k",
+    "-1",
 ]
 
 
@@ -36,7 +49,11 @@ def _ssdm(cwd: Path, *args: str) -> subprocess.Popen:
     env = dict(os.environ, PYTHONPATH=str(REPO))
     return subprocess.Popen(
         [sys.executable, "-m", "ssdm_lightning.cli", "fit", *ARGS, *args],
-        cwd=cwd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+        cwd=cwd,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
     )
 
 
@@ -93,7 +110,11 @@ def test_resume_from_an_epoch_end_and_mid_epoch_matches_uninterrupted_run(tmp_pa
     straight.mkdir()
     stopped.mkdir()
     short = [*ARGS, "--trainer.max_steps", "12"]
-    for cwd, extra in ((straight, []), (stopped, ["--trainer.max_steps", str(stop_at)]), (stopped, ["--ckpt_path", "last"])):
+    for cwd, extra in (
+        (straight, []),
+        (stopped, ["--trainer.max_steps", str(stop_at)]),
+        (stopped, ["--ckpt_path", "last"]),
+    ):
         env = dict(os.environ, PYTHONPATH=str(REPO))
         proc = subprocess.run([sys.executable, "-m", "ssdm_lightning.cli", "fit", *short, *extra], cwd=cwd, env=env,
                               capture_output=True, text=True, timeout=300)  # fmt: skip

@@ -58,8 +58,20 @@ def test_onnx_tower_gives_the_same_wta(tmp_path, motorcycle):
 
 
 def test_export_command(tmp_path, capsys):
-    main(["export", "--model.pretrained", "mccnn_fst_kitti", "--format", "torchscript", "--output", str(tmp_path / "t.pt")])
-    assert (tmp_path / "t.pt").is_file() and "exported the mccnn_fst_skip tower of mccnn_fst_kitti" in capsys.readouterr().out
+    main(
+        [
+            "export",
+            "--model.pretrained",
+            "mccnn_fst_kitti",
+            "--format",
+            "torchscript",
+            "--output",
+            str(tmp_path / "t.pt"),
+        ]
+    )
+    assert (
+        tmp_path / "t.pt"
+    ).is_file() and "exported the mccnn_fst_skip tower of mccnn_fst_kitti" in capsys.readouterr().out
     for argv, needle in [
         (["--format", "tflite"], "unknown export format 'tflite'; valid: onnx, torchscript"),
         (["--weights", "nope"], "unknown weights 'nope'"),
@@ -92,7 +104,12 @@ def test_export_keeps_what_the_user_has(tmp_path, capsys, monkeypatch):
     assert code == 1 and f"{target} exists; pass --overwrite true" in err
     assert target.read_bytes() == b"the user's own file"
     main(["export", "--format", "torchscript", "--output", str(target), "--overwrite", "true"])
-    assert torch.jit.load(str(target))(torch.zeros(1, 1, 20, 30)).shape == (1, 96, 20, 30)  # 64 maps of the 11x11 patch, 32 of the 5x5
+    assert torch.jit.load(str(target))(torch.zeros(1, 1, 20, 30)).shape == (
+        1,
+        96,
+        20,
+        30,
+    )  # 64 maps of the 11x11 patch, 32 of the 5x5
     assert oct(target.stat().st_mode & 0o777) == oct(0o666 & ~_umask())
     main(["export", "--format", "torchscript", "--output", str(tmp_path)])
     assert (tmp_path / "mccnn_fst_kitti.pt").is_file()
@@ -105,7 +122,10 @@ def test_export_keeps_what_the_user_has(tmp_path, capsys, monkeypatch):
         (["--width", "wide"], "argument --width: expected a whole number of at least 1, got 'wide'"),
         (["--overwrite", "maybe"], "argument --overwrite: expected true or false, got 'maybe'"),
     ]:
-        assert _export_fails([*argv, "--output", str(tmp_path / "x")], capsys) == (2, f"ssdm: error: ssdm export: {needle}")
+        assert _export_fails([*argv, "--output", str(tmp_path / "x")], capsys) == (
+            2,
+            f"ssdm: error: ssdm export: {needle}",
+        )
     monkeypatch.setattr("importlib.util.find_spec", lambda name, *a: None)
     code, err = _export_fails(["--format", "onnx", "--output", str(tmp_path / "x")], capsys)
     assert code == 1 and "pip install 'ssdm[export]'" in err

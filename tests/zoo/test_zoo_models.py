@@ -107,10 +107,14 @@ def test_blocks_embed_to_the_rows_of_single_strips(name: str, block_height: int,
     starts = [half + 1, half + 3]  # two blocks per image: (4, C, k + rf - 1, W)
     blocks = torch.cat([left[:, :, s - half : s + block_height + half] for s in starts])
     lines = model.embed_blocks(blocks, "left", block_height)  # (4 k, F, W), block-major
-    singles = torch.cat([
-        model.embed_lines(left[b : b + 1, :, s + i - half : s + i + half + 1], "left")
-        for s in starts for b in range(2) for i in range(block_height)
-    ])
+    singles = torch.cat(
+        [
+            model.embed_lines(left[b : b + 1, :, s + i - half : s + i + half + 1], "left")
+            for s in starts
+            for b in range(2)
+            for i in range(block_height)
+        ]
+    )
     torch.testing.assert_close(lines, singles)
     # taller strips (more context than the receptive field) give their centre rows
     taller = torch.cat([left[:, :, s - half - 1 : s + block_height + half + 1] for s in starts])
@@ -165,7 +169,6 @@ def test_acrt_chunks_and_presets(device: torch.device) -> None:
     assert kitti.fc[0].in_features == 224 and kitti.fc[0].out_features == 384 and kitti.out.out_features == 1
 
 
-
 @pytest.mark.parametrize("feats, units", [(8, 16), (8, 24), (8, 10)])
 def test_matching_head_init_is_an_l1_distance(feats: int, units: int) -> None:
     from zoo.mccnn import matching_head_init
@@ -199,6 +202,7 @@ def test_untrained_acrt_finds_a_shift_with_the_matching_head_only() -> None:
         shares[init] = (sim.argmax(-1) == 3).float().mean().item()
     assert shares["matching"] == 1.0
     assert shares["random"] < 0.5, shares  # PyTorch's default head: no prior that equal patches match
+
 
 @pytest.mark.parametrize("name", MODELS)
 def test_presets(name: str) -> None:
@@ -285,7 +289,15 @@ def test_bad_shapes_disparities_and_sides_are_refused_naming_the_value(name: str
 
 
 def test_registry_lists_every_model_and_an_unknown_name_lists_them() -> None:
-    assert set(zoo.list_models()) == {"mccnn_fst", "mccnn_fst_skip", "mccnn_acrt", "l2_embedding", "siamese_unshared", "ad", "census"}
+    assert set(zoo.list_models()) == {
+        "mccnn_fst",
+        "mccnn_fst_skip",
+        "mccnn_acrt",
+        "l2_embedding",
+        "siamese_unshared",
+        "ad",
+        "census",
+    }
     with pytest.raises(ValueError) as err:
         zoo.get_model("mccnn_bogus")
     for name in zoo.list_models():
@@ -308,9 +320,7 @@ def test_band_dot_blocks_agree_with_loop() -> None:
     with pytest.raises(ValueError, match="dot"):
         band_similarity(ref, pos, 10, metric="l1", offset=1.0)
     # a transposed (channels-last) view gives the same band
-    torch.testing.assert_close(
-        band_similarity(ref.transpose(1, 2).contiguous().transpose(1, 2), pos, 10), loop
-    )
+    torch.testing.assert_close(band_similarity(ref.transpose(1, 2).contiguous().transpose(1, 2), pos, 10), loop)
 
 
 def test_import_zoo_loads_no_lightning() -> None:
@@ -325,7 +335,9 @@ def test_similarity_kind_says_the_units_of_the_similarity(name: str) -> None:
     # "cosine01": a similarity in [0, 1], MC-CNN's (cos + 1) / 2 (the pipeline's cost is -cos); "negate": minus
     # a distance or a count, <= 0 (the cost is the distance)
     model = zoo.get_model(name).double()
-    strip = torch.randn(2, 1, model.receptive_field, WIDTH, generator=torch.Generator().manual_seed(5), dtype=torch.float64)
+    strip = torch.randn(
+        2, 1, model.receptive_field, WIDTH, generator=torch.Generator().manual_seed(5), dtype=torch.float64
+    )
     band = model.line_similarity(strip, strip.flip(0), 4)
     finite = band[torch.isfinite(band)]
     if model.similarity_kind == "cosine01":
@@ -398,7 +410,9 @@ def bilateral_pool_loop(feats: torch.Tensor, image: torch.Tensor, radius: int, g
             total, weights = torch.zeros(channels, dtype=feats.dtype), 0.0
             for qy in range(max(0, y - radius), min(height, y + radius + 1)):
                 for qx in range(max(0, x - radius), min(width, x + radius + 1)):
-                    w = math.exp(-math.hypot(qy - y, qx - x) / gd) * math.exp(-float((image[0, :, qy, qx] - image[0, :, y, x]).abs().mean()) / gc)
+                    w = math.exp(-math.hypot(qy - y, qx - x) / gd) * math.exp(
+                        -float((image[0, :, qy, qx] - image[0, :, y, x]).abs().mean()) / gc
+                    )
                     total += w * feats[0, :, qy, qx]
                     weights += w
             out[0, :, y, x] = total / weights
@@ -429,7 +443,9 @@ def test_bilateral_pool_keeps_a_background_descriptor_off_the_foreground() -> No
     assert box[0, 1, :, 5].min() > 0.3
 
 
-def test_pooled_descriptor_widens_the_receptive_field_and_keeps_strips_chunks_and_gradients(device: torch.device) -> None:
+def test_pooled_descriptor_widens_the_receptive_field_and_keeps_strips_chunks_and_gradients(
+    device: torch.device,
+) -> None:
     torch.manual_seed(0)
     model = zoo.MCCNNFst(preset="kitti", features=8, pool_radius=2).to(device, torch.float64)
     assert model.receptive_field == 9 + 4 and not any("pool" in k for k in model.state_dict())
@@ -453,7 +469,12 @@ def test_pooled_descriptor_widens_the_receptive_field_and_keeps_strips_chunks_an
 def test_pool_settings_round_trip_and_their_bad_values_are_refused() -> None:
     pooled = zoo.MCCNNFstSkip(preset="middlebury", pool_radius=3, pool_gamma_color=0.1)
     rebuilt = zoo.build_metric(zoo.metric_spec(pooled))
-    assert (type(rebuilt), rebuilt.pool_radius, rebuilt.pool_gamma_color, rebuilt.receptive_field) == (zoo.MCCNNFstSkip, 3, 0.1, 17)
+    assert (type(rebuilt), rebuilt.pool_radius, rebuilt.pool_gamma_color, rebuilt.receptive_field) == (
+        zoo.MCCNNFstSkip,
+        3,
+        0.1,
+        17,
+    )
     assert zoo.metric_spec(zoo.MCCNNFst(preset="middlebury", pool_radius=0)) == "mccnn_fst"
     for bad in (-1, 1.5, True):
         with pytest.raises(ValueError, match="pool_radius must be an int >= 0"):
@@ -465,7 +486,9 @@ def test_pool_settings_round_trip_and_their_bad_values_are_refused() -> None:
         zoo.MCCNNFst(pool_radius=1, pool_gamma_distance=0)
 
 
-def guided_conv_loop(x: torch.Tensor, guide: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor, gamma: float, pad_rows: int) -> torch.Tensor:
+def guided_conv_loop(
+    x: torch.Tensor, guide: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor, gamma: float, pad_rows: int
+) -> torch.Tensor:
     """Pixel by pixel: each 3x3 tap's input times exp(-|dI| / gamma), the window's weights scaled to sum to 9
     (a tap outside the image weighs 1 and its input is 0): the reference for ``guided_conv2d``."""
     _, _, height, width = x.shape
@@ -499,13 +522,17 @@ def test_guided_conv_matches_a_pixel_loop_and_its_backward_is_the_gradient(chann
     taps = zoo.guide_weights(guide, 0.7, pad_height=pad_height)
     padding = (1, 1) if pad_height else (0, 1)
     out = zoo.guided_conv2d(x, taps, weight, bias, padding)
-    torch.testing.assert_close(out, guided_conv_loop(x.detach(), guide, weight.detach(), bias.detach(), 0.7, padding[0]))
+    torch.testing.assert_close(
+        out, guided_conv_loop(x.detach(), guide, weight.detach(), bias.detach(), 0.7, padding[0])
+    )
     with torch.no_grad():  # the plain ops (what an exporter traces) give the same values
         torch.testing.assert_close(zoo.guided_conv2d(x, taps, weight, bias, padding), out)
     assert torch.autograd.gradcheck(lambda x, w, b: zoo.guided_conv2d(x, taps, w, b, padding), (x, weight, bias))
 
 
-def test_guided_tower_is_the_plain_one_on_one_colour_and_keeps_strips_chunks_and_gradients(device: torch.device) -> None:
+def test_guided_tower_is_the_plain_one_on_one_colour_and_keeps_strips_chunks_and_gradients(
+    device: torch.device,
+) -> None:
     torch.manual_seed(0)
     model = zoo.MCCNNFstSkip(preset="kitti", features=8, guide_gamma=0.5).to(device, torch.float64)
     plain = zoo.MCCNNFstSkip(preset="kitti", features=8).to(device, torch.float64)
@@ -539,8 +566,10 @@ def test_guided_tower_keeps_a_descriptor_on_its_own_side_of_a_colour_edge() -> N
     other = image.clone()
     other[..., 8:] += torch.randn(1, 1, 10, 8, dtype=torch.float64) * 0.05  # other texture, same colour beyond x 8
     with torch.no_grad():
-        moved = {name: (net.embed(other) - net.embed(image))[..., 5:8].abs().max().item() for name, net in
-                 (("guided", model), ("plain", plain))}
+        moved = {
+            name: (net.embed(other) - net.embed(image))[..., 5:8].abs().max().item()
+            for name, net in (("guided", model), ("plain", plain))
+        }
     assert moved["guided"] < 0.02 * moved["plain"], moved
 
 

@@ -42,15 +42,21 @@ def test_module_starts_from_pretrained():
     with pytest.raises(ConfigurationError, match="--model.preset middlebury"):
         SSDMModule(pretrained="mccnn_fst_mb")
     # mccnn_fst_kitti changed nets: a config of the plain fst is told the weights that fit it
-    with pytest.raises(ConfigurationError, match=r"--model.preset middlebury \(shipped weights for mccnn_fst: mccnn_fst_kitti_9x9\)"):
+    with pytest.raises(
+        ConfigurationError, match=r"--model.preset middlebury \(shipped weights for mccnn_fst: mccnn_fst_kitti_9x9\)"
+    ):
         SSDMModule(net="mccnn_fst", preset="kitti", pretrained="mccnn_fst_kitti")
     # an injected net of the same model whose settings hold no weights (a pooling radius) starts from them too
-    pooled = SSDMModule(net=zoo.MCCNNFstSkip(preset="middlebury", pool_radius=2), preset="middlebury", pretrained="mccnn_fst_mb")
+    pooled = SSDMModule(
+        net=zoo.MCCNNFstSkip(preset="middlebury", pool_radius=2), preset="middlebury", pretrained="mccnn_fst_mb"
+    )
     pooled.setup("test")
     for k, v in zoo.pretrained("mccnn_fst_mb").state_dict().items():
         torch.testing.assert_close(pooled.metric.state_dict()[k], v)
     with pytest.raises(ConfigurationError, match="pretrained 'mccnn_fst_mb' is mccnn_fst_skip"):
-        SSDMModule(net=zoo.MCCNNFstSkip(preset="middlebury", features=32), preset="middlebury", pretrained="mccnn_fst_mb")
+        SSDMModule(
+            net=zoo.MCCNNFstSkip(preset="middlebury", features=32), preset="middlebury", pretrained="mccnn_fst_mb"
+        )
 
 
 def test_module_builds_the_guided_net_the_guided_weights_expect():
@@ -67,4 +73,6 @@ def test_module_builds_the_guided_net_the_guided_weights_expect():
         torch.testing.assert_close(module.metric.embed(image), zoo.pretrained("mccnn_fst_mb_guided").embed(image))
     plain = SSDMModule(net=zoo.MCCNNFstSkip(preset="middlebury"), preset="middlebury", pretrained="mccnn_fst_mb_guided")
     assert plain.metric.tower.guide_gamma == 0
-    assert SSDMModule(net="mccnn_fst_skip", preset="middlebury", pretrained="mccnn_fst_mb").metric.tower.guide_gamma == 0
+    assert (
+        SSDMModule(net="mccnn_fst_skip", preset="middlebury", pretrained="mccnn_fst_mb").metric.tower.guide_gamma == 0
+    )
