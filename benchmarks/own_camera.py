@@ -47,19 +47,33 @@ def main() -> None:
     names = args.pairs or sorted(p.name[: -len("_left.png")] for p in folder.glob("*_left.png"))
     if not names:
         raise SystemExit(f"own_camera.py: no *_left.png under {folder}")
-    print(f"# {cpu_description()}, {os.cpu_count()} cores, torch {torch.__version__}; "
-          f"trained {args.weights}, shipped {args.baseline}, pipeline {args.pipeline}, D {args.max_disparity}")
+    print(
+        f"# {cpu_description()}, {os.cpu_count()} cores, torch {torch.__version__}; "
+        f"trained {args.weights}, shipped {args.baseline}, pipeline {args.pipeline}, D {args.max_disparity}"
+    )
     print("| pair | trained: valid % | shipped: valid % | SGBM valid % | trained vs shipped, mean abs diff px | s |")
     print("|---|---|---|---|---|---|")
     rows, shares = [], []
     for name in names:
         left_path, right_path = folder / f"{name}_left.png", folder / f"{name}_right.png"
         start = time.perf_counter()
-        d, mask = disparity(left_path, right_path, weights=args.weights, pipeline=args.pipeline,
-                            max_disparity=args.max_disparity, return_mask=True)
+        d, mask = disparity(
+            left_path,
+            right_path,
+            weights=args.weights,
+            pipeline=args.pipeline,
+            max_disparity=args.max_disparity,
+            return_mask=True,
+        )
         seconds = time.perf_counter() - start
-        d_ship, mask_ship = disparity(left_path, right_path, weights=args.baseline, pipeline=args.pipeline,
-                                      max_disparity=args.max_disparity, return_mask=True)
+        d_ship, mask_ship = disparity(
+            left_path,
+            right_path,
+            weights=args.baseline,
+            pipeline=args.pipeline,
+            max_disparity=args.max_disparity,
+            return_mask=True,
+        )
         left, right = read_gray(left_path), read_gray(right_path)
         d_sgbm = sgbm(left, right, args.max_disparity)
         both = mask & mask_ship
@@ -72,16 +86,26 @@ def main() -> None:
 
             top = max(8.0, float(np.percentile(d, 99)))  # the scene's own range, not the search range
             gray = cv2.cvtColor(np.clip(left, 0, 255).astype(np.uint8), cv2.COLOR_GRAY2BGR)
-            rows.append(np.hstack([gray, colorize_disparity(d, np.ones_like(mask), top),
-                                   colorize_disparity(d, mask, top), colorize_disparity(d_ship, mask_ship, top),
-                                   colorize_disparity(d_sgbm, d_sgbm >= 0, top)]))
+            rows.append(
+                np.hstack(
+                    [
+                        gray,
+                        colorize_disparity(d, np.ones_like(mask), (0.0, top), legend=False),
+                        colorize_disparity(d, mask, (0.0, top), legend=False),
+                        colorize_disparity(d_ship, mask_ship, (0.0, top), legend=False),
+                        colorize_disparity(d_sgbm, d_sgbm >= 0, (0.0, top), legend=False),
+                    ]
+                )
+            )
     mean = np.mean(shares, axis=0)
     print(f"| mean of {len(names)} | {mean[0]:.1f} | {mean[1]:.1f} | {mean[2]:.1f} | | |")
     if rows:
         import cv2
 
         image = np.vstack(rows)  # half size: five 640-wide panels a row
-        cv2.imwrite(args.figure, cv2.resize(image, (image.shape[1] // 2, image.shape[0] // 2), interpolation=cv2.INTER_AREA))
+        cv2.imwrite(
+            args.figure, cv2.resize(image, (image.shape[1] // 2, image.shape[0] // 2), interpolation=cv2.INTER_AREA)
+        )
         print(f"# figure: {args.figure} (left | trained, dense | trained, masked | shipped, masked | OpenCV SGBM)")
 
 

@@ -8,9 +8,15 @@ to its disparity map, :func:`ssdm_lightning.inference.disparity`) imports what i
 
 from __future__ import annotations
 
+from importlib import metadata
 from typing import Any
 
-__all__ = ["disparity"]
+__all__ = ["__version__", "disparity"]
+
+try:
+    __version__ = metadata.version("ssdm")
+except metadata.PackageNotFoundError:  # a source tree on sys.path, not installed
+    __version__ = "0+unknown"
 
 
 def __getattr__(name: str) -> Any:

@@ -11,8 +11,8 @@ import os
 import re
 import sys
 import warnings
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Sequence
 
 import torch
 from jsonargparse import dict_to_namespace
@@ -171,7 +171,9 @@ def remove_stale_temp_files(folder: Path, older_than: float = 600.0) -> list[Pat
     return removed
 
 
-def find_loadable_checkpoint(runs_root: str | Path, any_logger: bool = False) -> tuple[Path, dict, list[tuple[Path, str]]]:
+def find_loadable_checkpoint(
+    runs_root: str | Path, any_logger: bool = False
+) -> tuple[Path, dict, list[tuple[Path, str]]]:
     """The newest checkpoint under ``runs_root`` that loads: ``(path, its dict, [(skipped path, why)])``.
 
     A kill can leave the newest run without a readable ``last.ckpt`` (an interrupted copy, a full disk);
@@ -249,8 +251,10 @@ class SSDMCLI(CLIInternals, LightningCLI):
             run = path.parent.parent.name if path.parent.name == "checkpoints" else path.parent.name
             which = f"{ckpt_path} (run {run}, step {saved.get('global_step', '?')})"
             if skipped:
-                print(f"[ssdm] --ckpt_path last: {skipped[0][0]} does not load; using {which}, the newest "
-                      f"checkpoint that does ({len(skipped)} skipped)")
+                print(
+                    f"[ssdm] --ckpt_path last: {skipped[0][0]} does not load; using {which}, the newest "
+                    f"checkpoint that does ({len(skipped)} skipped)"
+                )
             else:
                 print(f"[ssdm] --ckpt_path last: {which}")
             hp = saved.get("hyper_parameters", {})
@@ -264,7 +268,8 @@ class SSDMCLI(CLIInternals, LightningCLI):
                 # run's arguments would be a surprise: the user names it
                 raise ConfigurationError(
                     f"--ckpt_path last: the newest checkpoint {ckpt_path} is "
-                    + ", ".join(f"{k}={_comparable(k, hp[k])!r}" for k in other) + ", this run has "
+                    + ", ".join(f"{k}={_comparable(k, hp[k])!r}" for k in other)
+                    + ", this run has "
                     + ", ".join(f"{k}={ours[k]!r}" for k in other)
                     + "; pass its path to --ckpt_path to use it anyway"
                 )
@@ -306,7 +311,9 @@ class SSDMCLI(CLIInternals, LightningCLI):
 
     def before_predict(self) -> None:
         self._check_before_run("predict")
-        install_predict_writer(self)  # refuses an untrained network, an existing output and names that cannot fill the layout
+        install_predict_writer(
+            self
+        )  # refuses an untrained network, an existing output and names that cannot fill the layout
 
     def add_arguments_to_parser(self, parser: LightningArgumentParser) -> None:
         parser.add_lightning_class_args(SSDMCheckpoint, "checkpoint")
@@ -388,6 +395,18 @@ def build_cli(argv: Sequence[str], run: bool = True) -> SSDMCLI:
     )
 
 
+def version_line() -> str:
+    """``ssdm 0.1.0 (torch 2.13.0+cpu, lightning 2.6.6, Python 3.12.3)``: what a bug report needs first."""
+    import platform
+
+    import lightning
+    import torch
+
+    from . import __version__
+
+    return f"ssdm {__version__} (torch {torch.__version__}, lightning {lightning.__version__}, Python {platform.python_version()})"
+
+
 def main(args: Sequence[str] | None = None) -> SSDMCLI | None:
     """Run the ``ssdm`` command on ``args`` (default: ``sys.argv[1:]``); returns the finished CLI (None for
     ``ssdm export``, see :mod:`ssdm_lightning.export`).
@@ -396,6 +415,9 @@ def main(args: Sequence[str] | None = None) -> SSDMCLI | None:
         SystemExit: 2 for a bad argument, 1 for a user error (one line ``ssdm: error: ...`` on stderr).
     """
     argv = list(sys.argv[1:] if args is None else args)
+    if argv in (["--version"], ["-V"]):
+        print(version_line())
+        return None
     if argv[:1] == ["export"]:  # not a Lightning subcommand: the metric's tower to ONNX / TorchScript
         from .export import main as export_main
 

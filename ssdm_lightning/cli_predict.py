@@ -4,8 +4,9 @@ before any work (an untrained network, pair names that cannot fill the output la
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, Optional, Sequence
+from typing import Any
 
 import torch
 
@@ -49,44 +50,94 @@ def expand_pretrained(argv: Sequence[str]) -> list[str]:
 def add_predict_arguments(parser: Any) -> None:
     """The predict options (other subcommands ignore them)."""
     defaults = PredictOptions()
-    parser.add_argument("--output_dir", type=Optional[str], default=None,
-                        help="predict: output folder (default: <run folder>/predictions); never a dataset folder")
-    parser.add_argument("--output_format", type=str, default="auto",
-                        help=f"predict: {', '.join(FORMATS)} (auto: KITTI uint16 PNG for KITTI pairs, else PFM)")
-    parser.add_argument("--output_layout", type=str, default="default",
-                        help=f"predict: {', '.join(LAYOUTS)}: kitti2012/kitti2015 write disp_0/NNNNNN_10.png, "
-                             "middlebury <scene>/disp0METHOD.pfm and timeMETHOD.txt")
-    parser.add_argument("--output_method", type=str, default="ssdm",
-                        help="predict: METHOD in the Middlebury layout's file names")
+    parser.add_argument(
+        "--output_dir",
+        type=str | None,
+        default=None,
+        help="predict: output folder (default: <run folder>/predictions); never a dataset folder",
+    )
+    parser.add_argument(
+        "--output_format",
+        type=str,
+        default="auto",
+        help=f"predict: {', '.join(FORMATS)} (auto: KITTI uint16 PNG for KITTI pairs, else PFM)",
+    )
+    parser.add_argument(
+        "--output_layout",
+        type=str,
+        default="default",
+        help=f"predict: {', '.join(LAYOUTS)}: kitti2012/kitti2015 write disp_0/NNNNNN_10.png, "
+        "middlebury <scene>/disp0METHOD.pfm and timeMETHOD.txt",
+    )
+    parser.add_argument(
+        "--output_method", type=str, default="ssdm", help="predict: METHOD in the Middlebury layout's file names"
+    )
     parser.add_argument("--save_cost_volume", type=bool, default=False, help="predict: also write N_cost.npy")
     parser.add_argument("--overwrite", type=bool, default=False, help="predict: replace existing outputs")
-    parser.add_argument("--skip_existing", type=bool, default=False,
-                        help="predict: resume a run that was cut short: leave out the pairs whose every output "
-                             "exists, predict the others (their files from before the cut are replaced)")
-    parser.add_argument("--dense", type=bool, default=defaults.dense,
-                        help="predict: fill the left border, occlusions and mismatches for every preset (the "
-                             "mask tells which); false: the preset's exact MC-CNN output, invalid pixels left out")
-    parser.add_argument("--confidence_threshold", type=float, default=defaults.confidence_threshold,
-                        help="predict: a pixel is valid when its cost is below this times the best cost more "
-                             "than 1 px away (and it passes the left-right check)")
-    parser.add_argument("--band_rows", type=Optional[int], default=defaults.band_rows,
-                        help="predict: rows per band for images whose similarity volume does not fit in memory "
-                             "(null: whole images; WTA maps are unchanged, a pipeline's may differ near the "
-                             "bands' borders)")
-    parser.add_argument("--precision", type=str, default=defaults.precision,
-                        help="predict: the towers' precision: 32 (float32), bf16 (bf16 autocast) or auto (bf16 "
-                             "where the CPU or GPU computes it natively, else float32, said in one line)")
-    parser.add_argument("--calibration", type=Optional[str], default=None,
-                        help="predict: also write depth and point clouds, from a Middlebury calib.txt, a KITTI "
-                             "calibration (P2, P3) or an OAK-D-style JSON")
-    parser.add_argument("--focal", type=Optional[float], default=None,
-                        help="predict: focal length in pixels (with --baseline, instead of --calibration)")
-    parser.add_argument("--baseline", type=Optional[float], default=None,
-                        help="predict: baseline in metres (with --focal)")
-    parser.add_argument("--point_cloud", type=bool, default=True,
-                        help="predict: with a calibration, also write a coloured PLY of the valid pixels")
-    parser.add_argument("--allow_untrained", type=bool, default=False,
-                        help="predict: run a network without trained weights (its disparities are noise)")
+    parser.add_argument(
+        "--skip_existing",
+        type=bool,
+        default=False,
+        help="predict: resume a run that was cut short: leave out the pairs whose every output "
+        "exists, predict the others (their files from before the cut are replaced)",
+    )
+    parser.add_argument(
+        "--dense",
+        type=bool,
+        default=defaults.dense,
+        help="predict: fill the left border, occlusions and mismatches for every preset (the "
+        "mask tells which); false: the preset's exact MC-CNN output, invalid pixels left out",
+    )
+    parser.add_argument(
+        "--confidence_threshold",
+        type=float,
+        default=defaults.confidence_threshold,
+        help="predict: a pixel is valid when its cost is below this times the best cost more "
+        "than 1 px away (and it passes the left-right check)",
+    )
+    parser.add_argument(
+        "--band_rows",
+        type=int | None,
+        default=defaults.band_rows,
+        help="predict: rows per band for images whose similarity volume does not fit in memory "
+        "(null: whole images; WTA maps are unchanged, a pipeline's may differ near the "
+        "bands' borders)",
+    )
+    parser.add_argument(
+        "--precision",
+        type=str,
+        default=defaults.precision,
+        help="predict: the towers' precision: 32 (float32), bf16 (bf16 autocast) or auto (bf16 "
+        "where the CPU or GPU computes it natively, else float32, said in one line)",
+    )
+    parser.add_argument(
+        "--calibration",
+        type=str | None,
+        default=None,
+        help="predict: also write depth and point clouds, from a Middlebury calib.txt, a KITTI "
+        "calibration (P2, P3) or an OAK-D-style JSON",
+    )
+    parser.add_argument(
+        "--focal",
+        type=float | None,
+        default=None,
+        help="predict: focal length in pixels (with --baseline, instead of --calibration)",
+    )
+    parser.add_argument(
+        "--baseline", type=float | None, default=None, help="predict: baseline in metres (with --focal)"
+    )
+    parser.add_argument(
+        "--point_cloud",
+        type=bool,
+        default=True,
+        help="predict: with a calibration, also write a coloured PLY of the valid pixels",
+    )
+    parser.add_argument(
+        "--allow_untrained",
+        type=bool,
+        default=False,
+        help="predict: run a network without trained weights (its disparities are noise)",
+    )
 
 
 def _check_trained(model: Any, config: Any) -> None:
@@ -135,8 +186,9 @@ def _check_memory_of_pairs(cli: Any, options: PredictOptions) -> None:
         except ValueError as err:
             raise ConfigurationError(str(err)) from None
         with naming_pair(pair.name):
-            check_memory(1, height, width, pair.max_disparity, model.pipeline_config, device,
-                         options.band_for(height), margin)
+            check_memory(
+                1, height, width, pair.max_disparity, model.pipeline_config, device, options.band_for(height), margin
+            )
 
 
 def _input_folders(datamodule: Any) -> list[str]:
@@ -144,7 +196,9 @@ def _input_folders(datamodule: Any) -> list[str]:
     if not hasattr(datamodule, "pairs"):
         return []
     datamodule.setup("predict")  # reads the file list and headers only; pairs decode lazily
-    return sorted({str(Path(file).parent) for pair in datamodule.pairs("predict") for file in getattr(pair, "files", ())})
+    return sorted(
+        {str(Path(file).parent) for pair in datamodule.pairs("predict") for file in getattr(pair, "files", ())}
+    )
 
 
 def install_predict_writer(cli: Any) -> DisparityWriter:
@@ -153,10 +207,12 @@ def install_predict_writer(cli: Any) -> DisparityWriter:
     model, datamodule = cli.model, cli.datamodule
     _check_trained(model, config)
     try:
-        options = PredictOptions(dense=bool(config.get("dense", True)),
-                                 confidence_threshold=float(config.get("confidence_threshold", 0.85)),
-                                 band_rows=config.get("band_rows"),
-                                 precision=str(config.get("precision", "32")))
+        options = PredictOptions(
+            dense=bool(config.get("dense", True)),
+            confidence_threshold=float(config.get("confidence_threshold", 0.85)),
+            band_rows=config.get("band_rows"),
+            precision=str(config.get("precision", "32")),
+        )
         output_dir = config.get("output_dir") or str(Path(cli.trainer.log_dir) / "predictions")
         writer = DisparityWriter(
             output_dir,
@@ -187,8 +243,10 @@ def install_predict_writer(cli: Any) -> DisparityWriter:
             raise ConfigurationError(str(err)) from None
         left = datamodule.leave_out("predict", finished)
         if finished:
-            print(f"[ssdm] {len(finished)} of {len(names)} pairs have every output in "
-                  f"{Path(output_dir).resolve()} already: left out (--skip_existing)")
+            print(
+                f"[ssdm] {len(finished)} of {len(names)} pairs have every output in "
+                f"{Path(output_dir).resolve()} already: left out (--skip_existing)"
+            )
         if not left:
             print("[ssdm] nothing left to predict")
             raise SystemExit(0)
@@ -202,6 +260,7 @@ def install_predict_writer(cli: Any) -> DisparityWriter:
     if writer.save_cost_volume:
         model.hparams.keep_cost_volume = True
     cli.trainer.callbacks.append(writer)
-    cli.trainer.callbacks.append(PairsPerSecond())  # after the writer: its time counts
+    # after the writer: its time counts; its line closes the run
+    cli.trainer.callbacks.append(PairsPerSecond(str(Path(output_dir).resolve())))
     print(f"[ssdm] predictions go to {Path(output_dir).resolve()}")
     return writer

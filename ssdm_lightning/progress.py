@@ -24,8 +24,15 @@ def say(message: str) -> None:
     print(message, flush=True)
 
 
-__all__ = ["RunInfo", "LinesPerSecond", "PairsPerSecond", "PrecisionCheck", "LineProgress", "is_terminal",
-           "format_duration"]
+__all__ = [
+    "RunInfo",
+    "LinesPerSecond",
+    "PairsPerSecond",
+    "PrecisionCheck",
+    "LineProgress",
+    "is_terminal",
+    "format_duration",
+]
 
 
 def is_terminal(*streams: IO | None) -> bool:
@@ -93,17 +100,20 @@ class LinesPerSecond(L.Callback):
             return
         seconds = time.perf_counter() - self._start
         lines = batch_lines(batch)
-        pl_module.log("lines_per_s", lines / max(seconds, 1e-9), prog_bar=True, on_step=True, on_epoch=False,
-                      batch_size=lines)
+        pl_module.log(
+            "lines_per_s", lines / max(seconds, 1e-9), prog_bar=True, on_step=True, on_epoch=False, batch_size=lines
+        )
 
 
 class PairsPerSecond(L.Callback):
-    """At the end of ``ssdm predict``: how many pairs, in how long, and pairs per second (wall time from the
-    start of the loop to its end: loading, computing and writing)."""
+    """At the end of ``ssdm predict``, its closing line: how many pairs, in how long, pairs per second (wall time
+    from the start of the loop to its end: loading, computing and writing) and, given ``output_dir``, where
+    they were written."""
 
-    def __init__(self) -> None:
+    def __init__(self, output_dir: str | None = None) -> None:
         self._start: float | None = None
         self.pairs = 0
+        self.output_dir = output_dir
 
     def on_predict_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
         self._start, self.pairs = time.perf_counter(), 0
@@ -116,7 +126,9 @@ class PairsPerSecond(L.Callback):
         if self._start is None or not self.pairs:
             return
         seconds = time.perf_counter() - self._start
-        say(f"[ssdm] predicted {self.pairs} pair(s) in {seconds:.1f} s: {self.pairs / max(seconds, 1e-9):.2f} pairs/s")
+        where = f"; wrote them to {self.output_dir}" if self.output_dir else ""
+        rate = self.pairs / max(seconds, 1e-9)
+        say(f"[ssdm] predicted {self.pairs} pair(s) in {seconds:.1f} s: {rate:.2f} pairs/s{where}")
 
 
 class LineProgress(L.Callback):
@@ -148,8 +160,7 @@ class LineProgress(L.Callback):
         """The text of one progress line."""
         of = f"/{int(total)}" if math.isfinite(total) else ""
         loss_text = f"{loss:.4f}" if loss is not None and math.isfinite(loss) else "?"
-        return (f"[ssdm] step {step}{of}  loss {loss_text}  lines/s {lines_per_s:.0f}  "
-                f"ETA {format_duration(eta)}")
+        return f"[ssdm] step {step}{of}  loss {loss_text}  lines/s {lines_per_s:.0f}  ETA {format_duration(eta)}"
 
     @rank_zero_only
     def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx) -> None:

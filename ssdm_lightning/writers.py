@@ -5,7 +5,8 @@ Layouts (``layout``), per pair named ``N`` (a name may hold ``/``: it becomes su
 * ``"default"``: ``N.png`` (``kitti_png``: uint16, ``v = round(256 d)``, 0 invalid) or ``N.pfm`` (``pfm``:
   float32, ``inf`` invalid), through :mod:`datamodules.formats`, so that the datamodules' readers read them
   back; ``N_mask.png`` (uint8, 255 where the pixel is valid, 0 where it was filled or guessed);
-  ``color/N.png``: the disparity colour-mapped (``cv2.COLORMAP_JET``, scaled to ``[0, max]``, invalid black);
+  ``color/N.png``: the disparity colour-mapped (``cv2.COLORMAP_JET``, scaled to the map's own valid range,
+  invalid black) above a legend of its values in px;
   ``N_cost.npy``: the ``(D+1, H, W)`` float32 volume, only with ``save_cost_volume=True``.
 * ``"kitti2012"`` / ``"kitti2015"`` (what the KITTI servers take, zipped): ``disp_0/NNNNNN_10.png`` (uint16 x256),
   ``mask_0/NNNNNN_10.png``, ``color/NNNNNN_10.png``; the last part of each pair's name must be ``NNNNNN_10``.
@@ -22,11 +23,10 @@ invalid are left out of both.
 
 from __future__ import annotations
 
+import re
 from collections.abc import Sequence
 from pathlib import Path, PurePosixPath
 from typing import Any
-
-import re
 
 import numpy as np
 import torch
@@ -34,7 +34,16 @@ from lightning.pytorch.callbacks import BasePredictionWriter
 
 from datamodules.formats import atomic_write, write_image, write_kitti_disparity, write_pfm
 
-__all__ = ["DisparityWriter", "FORMATS", "LAYOUTS", "colorize_disparity", "LayoutError", "OutputWriteError", "check_writable"]
+__all__ = [
+    "DisparityWriter",
+    "FORMATS",
+    "LAYOUTS",
+    "colorize_disparity",
+    "disparity_range",
+    "LayoutError",
+    "OutputWriteError",
+    "check_writable",
+]
 
 FORMATS = ("auto", "kitti_png", "pfm")
 LAYOUTS = ("default", "kitti2012", "kitti2015", "middlebury")
@@ -64,21 +73,62 @@ def check_writable(folder: str | Path, what: str = "output folder") -> Path:
             probe.flush()
             os.fsync(probe.fileno())
     except OSError as err:
-        raise OutputWriteError(f"{what} {folder} is not writable ({err.strerror or err}): a read-only or full "
-                               "filesystem? give another folder") from None
+        raise OutputWriteError(
+            f"{what} {folder} is not writable ({err.strerror or err}): a read-only or full "
+            "filesystem? give another folder"
+        ) from None
     return folder
 
 
-def colorize_disparity(disparity: np.ndarray, valid: np.ndarray, max_value: float | None = None) -> np.ndarray:
-    """``(H, W)`` disparity -> ``(H, W, 3)`` uint8 BGR (JET), scaled to ``[0, max_value]``; invalid pixels black."""
+def disparity_range(disparity: np.ndarray, valid: np.ndarray) -> tuple[float, float] | None:
+    """The ``(lowest, highest)`` disparity over the ``valid`` pixels of ``(H, W)`` maps; None where none is."""
+    if not valid.any():
+        return None
+    shown = disparity[valid]
+    return float(shown.min()), float(shown.max())
+
+
+def colorize_disparity(
+    disparity: np.ndarray, valid: np.ndarray, value_range: tuple[float, float] | None = None, legend: bool = True
+) -> np.ndarray:
+    """``(H, W)`` disparity -> ``(H + L, W, 3)`` uint8 BGR (JET), invalid pixels black.
+
+    The colours span ``value_range`` (default: the map's own valid range, :func:`disparity_range`), so a
+    camera whose disparities fill 7-34 px of a 96 px search shows its whole scale rather than one blue. With
+    ``legend`` a band of ``L = max(24, H // 10)`` rows below the map, a colour bar over the labels of its lowest,
+    middle and highest value in px (labels where the map is at least 96 px wide); ``legend=False`` gives the
+    ``(H, W, 3)`` map.
+    """
     import cv2
 
-    shown = np.where(valid, disparity, 0.0).astype(np.float32)
-    top = float(max_value) if max_value else float(shown.max()) if valid.any() else 1.0
-    scaled = np.clip(shown / max(top, 1e-6) * 255.0, 0, 255).astype(np.uint8)
+    height, width = disparity.shape
+    span = value_range if value_range is not None else disparity_range(disparity, valid)
+    lo, hi = span if span is not None else (0.0, 1.0)
+    if not hi > lo:  # one value everywhere: give it the middle of the scale
+        lo, hi = lo - 0.5, hi + 0.5
+    shown = np.where(valid, disparity, lo).astype(np.float32)
+    scaled = np.clip((shown - lo) / (hi - lo) * 255.0, 0, 255).round().astype(np.uint8)
     color = cv2.applyColorMap(scaled, cv2.COLORMAP_JET)
     color[~valid] = 0
-    return color
+    if not legend:
+        return color
+    rows = max(24, height // 10)
+    band = np.zeros((rows, width, 3), np.uint8)
+    bar_rows = rows * 2 // 5
+    ramp = np.linspace(0, 255, width).round().astype(np.uint8)[None].repeat(bar_rows, 0)
+    band[:bar_rows] = cv2.applyColorMap(ramp, cv2.COLORMAP_JET)
+    if width >= 96:
+        values = (lo, (lo + hi) / 2, hi) if span is not None else None
+        labels = [f"{v:.1f} px" for v in values] if values else ["no valid pixel"]
+        anchors = (0.0, 0.5, 1.0) if values else (0.0,)
+        font, room = cv2.FONT_HERSHEY_SIMPLEX, rows - bar_rows - 3  # the labels' rows, under the bar
+        (_, unit), base = cv2.getTextSize("0", font, 1.0, 1)
+        scale = room / (unit + base)
+        for text, at in zip(labels, anchors):
+            (tw, _), _ = cv2.getTextSize(text, font, scale, 1)
+            x = int(min(max(at * width - tw * at, 0), width - tw))
+            cv2.putText(band, text, (x, rows - 2 - round(base * scale)), font, scale, (255, 255, 255), 1, cv2.LINE_AA)
+    return np.concatenate([color, band], axis=0)
 
 
 class DisparityWriter(BasePredictionWriter):
@@ -102,7 +152,7 @@ class DisparityWriter(BasePredictionWriter):
     The predictions (what ``predict_step`` returns) are dicts: ``"name"`` (list[str], or taken from the batch),
     ``"disparity"`` ``(B, H, W)``, optional ``"valid"`` ``(B, H, W)`` bool (the pixels the disparity file holds;
     default: finite pixels), optional ``"mask"`` ``(B, H, W)`` bool (the validity mask, written beside the
-    disparity), ``"cost_volume"`` ``(B, D+1, H, W)``, ``"max_disparity"`` (int, scales the colour map) and
+    disparity), ``"cost_volume"`` ``(B, D+1, H, W)`` and
     ``"seconds"`` (float, the Middlebury layout's time file).
     """
 
@@ -134,8 +184,10 @@ class DisparityWriter(BasePredictionWriter):
         self.format = format
         self.save_cost_volume = save_cost_volume
         if overwrite and skip_existing:
-            raise ValueError("overwrite and skip_existing exclude each other: replace every output, or keep the "
-                             "finished pairs' outputs and predict the rest")
+            raise ValueError(
+                "overwrite and skip_existing exclude each other: replace every output, or keep the "
+                "finished pairs' outputs and predict the rest"
+            )
         self.overwrite = overwrite
         self.skip_existing = skip_existing
         self.forbidden_roots = [str(r) for r in (forbidden_roots or [])]
@@ -173,14 +225,19 @@ class DisparityWriter(BasePredictionWriter):
         for pair in pairs("predict"):
             for path in self.paths_for(pair.name, with_cost=self.save_cost_volume).values():
                 if path.exists():
-                    raise FileExistsError(f"{path} exists; pass --overwrite true to replace it, or --skip_existing "
-                                          "true to predict only the pairs without all their outputs")
+                    raise FileExistsError(
+                        f"{path} exists; pass --overwrite true to replace it, or --skip_existing "
+                        "true to predict only the pairs without all their outputs"
+                    )
 
     def finished_pairs(self, names: Sequence[str]) -> list[str]:
         """The names whose every output exists (each file is written whole, so an existing file is complete;
         a pair cut short between its files has some but not all)."""
-        return [name for name in names
-                if all(path.exists() for path in self.paths_for(name, with_cost=self.save_cost_volume).values())]
+        return [
+            name
+            for name in names
+            if all(path.exists() for path in self.paths_for(name, with_cost=self.save_cost_volume).values())
+        ]
 
     def _format_for(self, name: str) -> str:
         if self.layout.startswith("kitti"):
@@ -286,19 +343,22 @@ class DisparityWriter(BasePredictionWriter):
             raise ValueError(f"{len(names)} name(s) for a batch of {disparity.shape[0]} disparities")
         disparity = disparity.float().cpu().numpy()
         valid = prediction.get("valid")
-        valid = np.isfinite(disparity) if valid is None else torch.as_tensor(valid).bool().cpu().numpy() & np.isfinite(disparity)
+        valid = (
+            np.isfinite(disparity)
+            if valid is None
+            else torch.as_tensor(valid).bool().cpu().numpy() & np.isfinite(disparity)
+        )
         mask = prediction.get("mask")
         mask = None if mask is None else torch.as_tensor(mask).bool().cpu().numpy()
         region = getattr(self.calibration, "valid_region", None)
         if mask is not None and region is not None:  # pixels outside the rectified view are never valid
             mask = mask & self.calibration.region_mask(*mask.shape[1:])[None]
         cost = prediction.get("cost_volume") if self.save_cost_volume else None
-        max_disp = prediction.get("max_disparity")
         seconds = prediction.get("seconds")
         written: list[Path] = []
         for k, name in enumerate(names):
             try:
-                written.extend(self._write_pair(k, name, disparity, valid, mask, cost, max_disp, seconds, images))
+                written.extend(self._write_pair(k, name, disparity, valid, mask, cost, seconds, images))
             except FileExistsError:
                 raise
             except OSError as err:  # a full disk mid-run: every file written before is whole (atomic_write)
@@ -308,8 +368,17 @@ class DisparityWriter(BasePredictionWriter):
                 ) from None
         return written
 
-    def _write_pair(self, k: int, name: str, disparity: np.ndarray, valid: np.ndarray, mask: np.ndarray | None,
-                    cost: Any, max_disp: Any, seconds: Any, images: Sequence[np.ndarray] | None) -> list[Path]:
+    def _write_pair(
+        self,
+        k: int,
+        name: str,
+        disparity: np.ndarray,
+        valid: np.ndarray,
+        mask: np.ndarray | None,
+        cost: Any,
+        seconds: Any,
+        images: Sequence[np.ndarray] | None,
+    ) -> list[Path]:
         """Every output of pair ``k`` of a batch (see :meth:`write`); the paths written."""
         paths = self.paths_for(name, with_cost=cost is not None)
         if mask is None:
@@ -319,8 +388,10 @@ class DisparityWriter(BasePredictionWriter):
         if not (self.overwrite or self.skip_existing):
             for path in paths.values():
                 if path.exists():
-                    raise FileExistsError(f"{path} exists; pass --overwrite true (in Python: DisparityWriter("
-                                          "overwrite=True)) to replace it, or --skip_existing true to keep it")
+                    raise FileExistsError(
+                        f"{path} exists; pass --overwrite true (in Python: DisparityWriter("
+                        "overwrite=True)) to replace it, or --skip_existing true to keep it"
+                    )
         for path in paths.values():
             path.parent.mkdir(parents=True, exist_ok=True)
         d, v = disparity[k], valid[k]
@@ -328,11 +399,7 @@ class DisparityWriter(BasePredictionWriter):
             write_kitti_disparity(paths["disparity"], np.where(v, d, 0.0), v)
         else:
             write_pfm(paths["disparity"], np.where(v, d, 0.0), v)
-        top = None
-        if max_disp is not None:  # an int, or one per pair
-            flat = torch.as_tensor(max_disp).flatten()
-            top = float(flat[k if flat.numel() > 1 else 0])
-        write_image(paths["color"], colorize_disparity(d, v, top))
+        write_image(paths["color"], colorize_disparity(d, v))
         if mask is not None:
             write_image(paths["mask"], mask[k].astype(np.uint8) * 255)
         if "time" in paths:

@@ -18,9 +18,20 @@ import pytest
 
 from ssdm_lightning.checkpoint import TEMP_SUFFIX, load_checkpoint
 
-QUICK = ["--data", "synthetic", "--data.lines_per_batch", "2", "--data.batches_per_epoch", "2",
-         "--trainer.accelerator", "cpu", "--trainer.enable_progress_bar", "false",
-         "--trainer.enable_model_summary", "false"]
+QUICK = [
+    "--data",
+    "synthetic",
+    "--data.lines_per_batch",
+    "2",
+    "--data.batches_per_epoch",
+    "2",
+    "--trainer.accelerator",
+    "cpu",
+    "--trainer.enable_progress_bar",
+    "false",
+    "--trainer.enable_model_summary",
+    "false",
+]
 
 
 @pytest.fixture(scope="module")
@@ -72,7 +83,10 @@ def test_errors_exit_1_or_2_with_one_line(ssdm, tmp_path, args, code, needle):
         (["--trainer.accelerator", "gpu"], "--trainer: No supported gpu backend found! (no CUDA GPU is visible here"),
         (["--trainer.devices", "0"], "--trainer: `Trainer(devices='0')` value is not a valid input"),
         (["--trainer.max_steps", "-5"], "--trainer: `max_steps` must be a non-negative integer or -1"),
-        (["--trainer.val_check_interval", "50"], "--trainer.val_check_interval: `val_check_interval` (50) must be less"),
+        (
+            ["--trainer.val_check_interval", "50"],
+            "--trainer.val_check_interval: `val_check_interval` (50) must be less",
+        ),
     ],
     ids=["gpu-without-gpu", "devices-0", "max-steps-negative", "val-check-beyond-an-epoch"],
 )
@@ -113,12 +127,24 @@ def _checkpoints(root: Path) -> list[Path]:
 def test_signal_saves_last_checkpoint_and_exits_128_plus_signal(ssdm, tmp_path, signum, code):
     """The step in progress finishes, last.ckpt is written at it (atomically, no temp file left), and the
     status says which signal ended the run."""
-    args = ["fit", *QUICK, "--trainer.max_steps", "100000", "--data.batches_per_epoch", "100000",
-            "--trainer.limit_val_batches", "0", "--similarity_logger.every_n_steps", "100000",
-            "--checkpoint.every_n_train_steps", "2"]
+    args = [
+        "fit",
+        *QUICK,
+        "--trainer.max_steps",
+        "100000",
+        "--data.batches_per_epoch",
+        "100000",
+        "--trainer.limit_val_batches",
+        "0",
+        "--similarity_logger.every_n_steps",
+        "100000",
+        "--checkpoint.every_n_train_steps",
+        "2",
+    ]
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-    process = subprocess.Popen([ssdm, *args], cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                               text=True, env=env)
+    process = subprocess.Popen(
+        [ssdm, *args], cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env
+    )
     try:
         # training runs once a periodic checkpoint is there (step 2 or later: each replaces the one before,
         # so waiting for step000002.ckpt itself could miss its tenth of a second and wait out the deadline)
@@ -158,8 +184,21 @@ def test_sigterm_after_the_step_check_is_reported_with_step_and_checkpoint(tmp_p
 
     monkeypatch.setattr(SSDMCheckpoint, "on_train_batch_end", then_signal)
     monkeypatch.chdir(tmp_path)
-    monkeypatch.setattr(sys, "argv", ["ssdm", "fit", *QUICK, "--trainer.max_steps", "100",
-                                      "--data.batches_per_epoch", "100", "--trainer.limit_val_batches", "0"])
+    monkeypatch.setattr(
+        sys,
+        "argv",
+        [
+            "ssdm",
+            "fit",
+            *QUICK,
+            "--trainer.max_steps",
+            "100",
+            "--data.batches_per_epoch",
+            "100",
+            "--trainer.limit_val_batches",
+            "0",
+        ],
+    )
     handlers = {signum: signal.getsignal(signum) for signum in interrupts.EXIT_STATUS}
     try:
         code = cli.console_main()
@@ -171,3 +210,13 @@ def test_sigterm_after_the_step_check_is_reported_with_step_and_checkpoint(tmp_p
     assert code == 143, err[-2000:]
     assert "ssdm: interrupted by SIGTERM at step 3; checkpoint saved: " in err and "last.ckpt" in err, err[-2000:]
     assert load_checkpoint(tmp_path / "runs" / "ssdm" / "version_0" / "checkpoints" / "last.ckpt")["global_step"] == 3
+
+
+@pytest.mark.parametrize("flag", ["--version", "-V"])
+def test_version_flag_prints_the_installed_version_and_exits_0(ssdm, tmp_path, flag):
+    from importlib import metadata
+
+    done = _run(ssdm, [flag], tmp_path)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert done.stdout.startswith(f"ssdm {metadata.version('ssdm')} (torch "), done.stdout
+    assert done.stderr == ""

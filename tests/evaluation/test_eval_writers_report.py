@@ -125,14 +125,54 @@ def test_writer_in_trainer_predict(tmp_path):
     assert valid.all() and np.all(disp == 2.5)
 
 
-@pytest.mark.parametrize("argv, title", [(["--model", "ad"], "ad"), (["--model", "mccnn_fst", "--strategy", "mil"], "mccnn_fst (mil)")])
+@pytest.mark.parametrize(
+    "argv, title", [(["--model", "ad"], "ad"), (["--model", "mccnn_fst", "--strategy", "mil"], "mccnn_fst (mil)")]
+)
 def test_ssdm_test_titles_its_table_and_names_the_logged_units(argv, title, tmp_path, monkeypatch, capsys):
     # a baseline no strategy trained is titled by its name alone; the logged rates are said to be fractions
     from ssdm_lightning.cli import main
 
     monkeypatch.chdir(tmp_path)
-    main(["test", *argv, "--data", "synthetic", "--data.num_pairs", "1", "--trainer.logger", "false",
-          "--trainer.enable_progress_bar", "false"])
+    main(
+        [
+            "test",
+            *argv,
+            "--data",
+            "synthetic",
+            "--data.num_pairs",
+            "1",
+            "--trainer.logger",
+            "false",
+            "--trainer.enable_progress_bar",
+            "false",
+        ]
+    )
     out = capsys.readouterr().out.splitlines()
     assert title in out and "name           wta_error (%)" in out[out.index(title) + 1]
     assert any("the logged test/* error rates are fractions" in line for line in out)
+
+
+def test_colour_map_spans_the_maps_own_valid_range_with_a_legend_below():
+    import cv2
+
+    from ssdm_lightning.writers import colorize_disparity, disparity_range
+
+    jet = cv2.applyColorMap(np.arange(256, dtype=np.uint8)[None], cv2.COLORMAP_JET)[0]
+    disp = np.full((120, 200), 20.0, np.float32)
+    disp[10, 10], disp[20, 20] = 7.0, 34.0  # an OAK-D-like range, 7-34 px of a 96 px search
+    valid = np.ones_like(disp, bool)
+    valid[0, :5] = False
+    disp[0, :5] = 90.0  # invalid pixels do not widen the range
+    assert disparity_range(disp, valid) == (7.0, 34.0)
+    color = colorize_disparity(disp, valid)
+    assert color.shape == (120 + 24, 200, 3)  # the legend: max(24, H // 10) rows
+    assert (color[10, 10] == jet[0]).all() and (color[20, 20] == jet[255]).all()
+    assert (color[0, :5] == 0).all()
+    assert (color[30, 30] == jet[round((20 - 7) / 27 * 255)]).all()
+    legend = color[120:129]  # the bar (2/5 of the legend): the scale from its lowest to its highest colour
+    assert (legend[:, 0] == jet[0]).all() and (legend[:, -1] == jet[255]).all()
+    assert color[129:].any()  # the labels
+    fixed = colorize_disparity(disp, valid, (0.0, 96.0), legend=False)  # a shared scale, for side-by-side figures
+    assert fixed.shape == (120, 200, 3) and (fixed[20, 20] == jet[round(34 / 96 * 255)]).all()
+    assert colorize_disparity(disp, np.zeros_like(valid))[:120].max() == 0  # nothing valid: black, no error
+    assert (colorize_disparity(np.full((4, 4), 5.0), np.ones((4, 4), bool), legend=False) == jet[128]).all()

@@ -84,8 +84,9 @@ def test_auto_without_native_bf16_is_float32_and_says_so_once(monkeypatch, capsy
 def test_auto_with_native_bf16_runs_the_towers_under_bf16_autocast(monkeypatch, capsys, pair):
     monkeypatch.setattr(hardware, "cpu_flags", lambda: {"avx2", "avx512_bf16"})
     seen = _record_autocast(monkeypatch)
-    d, volume = disparity(pair.left, pair.right, "mccnn_fst_kitti", None, 16, device="cpu", precision="auto",
-                          return_cost_volume=True)
+    d, volume = disparity(
+        pair.left, pair.right, "mccnn_fst_kitti", None, 16, device="cpu", precision="auto", return_cost_volume=True
+    )
     assert seen and all(dtype is torch.bfloat16 for dtype in seen)
     assert volume.dtype == np.float32 and d.shape == pair.left.shape  # similarities stay float32
     assert "precision auto" not in capsys.readouterr().out
@@ -114,7 +115,7 @@ def test_prefetched_keeps_order_loads_ahead_and_raises_at_the_item():
             got.append(k)
     assert got == [0]
     before = threading.active_count()
-    for k in prefetched(iter(range(100))):
+    for _ in prefetched(iter(range(100))):
         break  # stopping early lets the thread go
     for _ in range(50):
         if threading.active_count() <= before:
@@ -131,6 +132,8 @@ def test_predict_prints_pairs_per_second_and_takes_precision(tmp_path, monkeypat
           "--trainer.limit_predict_batches", "2", "--precision", "auto"])  # fmt: skip
     out = capsys.readouterr().out
     assert "[ssdm] predicted 2 pair(s) in " in out and " pairs/s" in out
+    # the closing line says where they went
+    assert out.strip().splitlines()[-1].endswith(f"pairs/s; wrote them to {(tmp_path / 'o').resolve()}"), out
     assert sum("precision auto: float32" in line for line in out.splitlines()) == 1
     with pytest.raises(SystemExit):
         main(["predict", "--model", "ad", "--data", "synthetic", "--trainer.accelerator", "cpu",
