@@ -1,0 +1,148 @@
+"""Record what ssdm computes, to show that a refactoring left it unchanged (issue 39).
+
+    python benchmarks/pin_behaviour.py record OUT.npz [--data-root DIR] [--demo]
+    python benchmarks/pin_behaviour.py compare BEFORE.npz AFTER.npz
+
+``record`` stores, with fixed seeds and on one thread:
+
+* the disparity map and mask of ``ssdm_lightning.disparity`` for every shipped weight, without a pipeline and
+  with every pipeline preset, on three real pairs (Middlebury 2001 tsukuba, KITTI 2015 000000 and an OAK-D
+  corridor pair, read from ``--data-root`` or ``SSDM_DATA_ROOT``; left out, and said, where absent);
+* the losses of 5 training steps of every strategy with MC-CNN fst on the synthetic datamodule;
+* with ``--demo``, the numbers the demo (``ssdm fit --config demo``) ends with.
+
+``compare`` says, key by key, whether the two recordings are identical (bit for bit), and exits 1 where one is
+not. Run both recordings on the same machine: float32 results are not bit-identical across CPUs.
+It imports only public paths (``ssdm_lightning.disparity``, ``zoo``, ``datamodules``, ``ssdm_lightning.strategies``
+and the module path of ``SSDMModule`` that checkpoints hold), so it runs on the code before and after a move.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import re
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import torch
+
+PAIRS = {
+    "tsukuba": ("middlebury/v2/tsukuba/imL.png", "middlebury/v2/tsukuba/imR.png", 16),
+    "kitti2015_000000": ("kitti2015/training/image_2/000000_10.png", "kitti2015/training/image_3/000000_10.png", 228),
+    "oakd_corridor": ("oakd/corridor_left.png", "oakd/corridor_right.png", 96),
+}
+PRESETS = [None, "kitti2012", "kitti2015", "middlebury", "middlebury_asw", "middlebury_shift_asw"]
+
+
+def record_maps(root: Path, out: dict[str, np.ndarray]) -> None:
+    import zoo
+    from ssdm_lightning import disparity
+
+    for pair, (left, right, max_disp) in PAIRS.items():
+        if not (root / left).exists():
+            print(f"{pair}: {root / left} is absent, left out")
+            continue
+        for weights in sorted(zoo.PRETRAINED):
+            for preset in PRESETS:
+                disp, mask = disparity(
+                    str(root / left), str(root / right), weights, preset, max_disp, return_mask=True, device="cpu"
+                )
+                key = f"map/{pair}/{weights}/{preset}"
+                out[key] = np.asarray(disp, np.float32)
+                out[key + "/mask"] = np.asarray(mask, bool)
+                print(key, f"mean {float(np.nanmean(out[key])):.4f}", flush=True)
+
+
+def record_losses(out: dict[str, np.ndarray]) -> None:
+    import lightning as L
+
+    import datamodules
+    from ssdm_lightning.module import SSDMModule  # the path checkpoints hold
+
+    class Losses(L.Callback):
+        def __init__(self) -> None:
+            self.values: list[float] = []
+
+        def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx) -> None:
+            self.values.append(float(outputs["loss"]))
+
+    for strategy in ("mil", "contrastive", "mil_contrastive", "contrastive_dp", "supervised"):
+        L.seed_everything(0, verbose=False)
+        data = datamodules.get_datamodule("synthetic", lines_per_batch=8, batches_per_epoch=5, seed=0)
+        model = SSDMModule(net="mccnn_fst", strategy=strategy, lr=1e-3)
+        losses = Losses()
+        trainer = L.Trainer(
+            max_steps=5, logger=False, enable_checkpointing=False, enable_progress_bar=False,
+            enable_model_summary=False, accelerator="cpu", limit_val_batches=0, callbacks=[losses],
+        )  # fmt: skip
+        trainer.fit(model, datamodule=data)
+        out[f"losses/{strategy}"] = np.asarray(losses.values, np.float64)
+        print(f"losses/{strategy}", [round(v, 6) for v in losses.values], flush=True)
+
+
+def record_demo(out: dict[str, np.ndarray]) -> None:
+    with tempfile.TemporaryDirectory() as folder:
+        done = subprocess.run(
+            ["ssdm", "fit", "--config", "demo", "--trainer.default_root_dir", folder],
+            capture_output=True, text=True, cwd=folder, env={**os.environ, "OMP_NUM_THREADS": "1"},
+        )  # fmt: skip
+        if done.returncode != 0:
+            raise SystemExit(f"the demo failed ({done.returncode}):\n{done.stderr[-3000:]}")
+        table = [line for line in done.stdout.splitlines() if re.match(r"\[ssdm\] .*\d+\.\d\d", line)]
+        numbers = [float(x) for line in table for x in re.findall(r"\s(\d+\.\d\d)(?=\s|$)", line)]
+        out["demo/table"] = np.asarray(numbers, np.float64)
+        print("\n".join(table))
+
+
+def compare(before: Path, after: Path) -> int:
+    a, b = np.load(before), np.load(after)
+    keys = sorted(set(a.files) | set(b.files))
+    bad = 0
+    for key in keys:
+        if key not in a.files or key not in b.files:
+            print(f"{key}: only in {'after' if key in b.files else 'before'}")
+            bad += 1
+            continue
+        x, y = a[key], b[key]
+        same = x.shape == y.shape and np.array_equal(x, y, equal_nan=x.dtype.kind == "f")
+        if not same:
+            bad += 1
+            detail = "shapes differ" if x.shape != y.shape else f"{np.mean(x != y) * 100:.4f}% of values differ"
+            print(f"{key}: DIFFERS ({detail})")
+    print(f"{len(keys) - bad} of {len(keys)} recordings identical")
+    return 1 if bad else 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+    rec = sub.add_parser("record")
+    rec.add_argument("out", type=Path)
+    rec.add_argument("--data-root", type=Path, default=Path(os.environ.get("SSDM_DATA_ROOT", "../shared/data")))
+    rec.add_argument("--demo", action="store_true")
+    rec.add_argument("--skip-maps", action="store_true")
+    cmp = sub.add_parser("compare")
+    cmp.add_argument("before", type=Path)
+    cmp.add_argument("after", type=Path)
+    args = parser.parse_args(argv)
+    if args.command == "compare":
+        return compare(args.before, args.after)
+    torch.set_num_threads(1)
+    out: dict[str, np.ndarray] = {}
+    if not args.skip_maps:
+        record_maps(args.data_root, out)
+    record_losses(out)
+    if args.demo:
+        record_demo(out)
+    np.savez_compressed(args.out, **out)
+    print(json.dumps({"written": str(args.out), "keys": len(out)}))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
