@@ -73,7 +73,7 @@ def sgbm(left: np.ndarray, right: np.ndarray, max_disparity: int) -> np.ndarray:
 def figure_row(left: np.ndarray, d: np.ndarray, mask: np.ndarray, d_sgbm: np.ndarray, top: float) -> np.ndarray:
     import cv2
 
-    from ssdm_lightning.writers import colorize_disparity
+    from ssdm_lightning.outputs.writers import colorize_disparity
 
     gray = cv2.cvtColor(np.clip(left, 0, 255).astype(np.uint8), cv2.COLOR_GRAY2BGR)
     shown = colorize_disparity(d, np.ones_like(mask), top)

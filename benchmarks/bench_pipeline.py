@@ -32,7 +32,7 @@ import numpy as np
 import torch
 
 from datamodules.pairs import normalize_image
-from ssdm_lightning.metrics import bad_pixel_rate, wta_disparity
+from ssdm_lightning.evaluation.metrics import bad_pixel_rate, wta_disparity
 from ssdm_lightning.pipeline import PipelineConfig, PipelineWorkspace, run_pipeline
 
 # the shipped weights for each preset's pairs (the KITTI ones are an 11x11 fst_skip: no longer matched by preset)
@@ -49,7 +49,7 @@ def load_metric(spec: str, preset: str):
     if spec.startswith("pretrained:"):
         return zoo.pretrained(spec.split(":", 1)[1])
     if spec.endswith(".ckpt"):
-        from ssdm_lightning.module import metric_from_checkpoint
+        from ssdm_lightning.training.module import metric_from_checkpoint
 
         return metric_from_checkpoint(spec)
     return zoo.get_model(spec, preset=preset).eval()

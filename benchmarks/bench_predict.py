@@ -90,13 +90,13 @@ def run_case(case: tuple, root: Path, precision: str, repeat: int, mm32: float) 
     from datamodules.formats import read_gray, write_image, write_kitti_disparity, write_pfm
     from datamodules.lines import pair_to_sample
     from datamodules.pairs import StereoPair
-    from ssdm_lightning.hardware import matmul_rate
+    from ssdm_lightning.evaluation.metrics import wta_disparity
     from ssdm_lightning.inference import PredictOptions, disparity, predict_volume, textured
-    from ssdm_lightning.metrics import wta_disparity
     from ssdm_lightning.pipeline import PipelineWorkspace, load_pipeline_config, run_pipeline
+    from ssdm_lightning.system.hardware import matmul_rate
 
     try:
-        from ssdm_lightning.hardware import tower_precision
+        from ssdm_lightning.system.hardware import tower_precision
     except ImportError:  # a tree from before precision="auto" (a before / after comparison): float32
 
         def tower_precision(precision, device):
@@ -253,7 +253,7 @@ def main() -> None:
         sys.exit("skipped: no data root; give --data-root or set SSDM_DATA_ROOT (e.g. /work/shared/data)")
     import cv2
 
-    from ssdm_lightning.hardware import cpu_description, matmul_rate, retain_freed_memory
+    from ssdm_lightning.system.hardware import cpu_description, matmul_rate, retain_freed_memory
 
     if args.threads:
         torch.set_num_threads(args.threads)

@@ -31,8 +31,8 @@ import torch
 import datamodules
 import zoo
 from datamodules.lines import line_groups
-from ssdm_lightning.hardware import cpu_description, matmul_rate
 from ssdm_lightning.strategies import ContrastiveDP, contrastive_dp, dp
+from ssdm_lightning.system.hardware import cpu_description, matmul_rate
 
 PRESETS = {
     # preset: (width, max_disparity, weights, pair source)
@@ -197,7 +197,7 @@ def bench(preset: str, block: int, precision: str, path: str, args, pairs: list)
 BASELINE_SNIPPET = """
 import contextlib, json, os, statistics, sys, time
 import torch, datamodules, zoo
-from ssdm_lightning.module import SSDMModule
+from ssdm_lightning.training.module import SSDMModule
 preset, precision, lines, root = sys.argv[1], sys.argv[2], int(sys.argv[3]), sys.argv[4]
 if preset == "kitti":
     dm = datamodules.get_datamodule("kitti2012", root=root + "/kitti2012", lines_per_batch=lines)

@@ -11,7 +11,7 @@ members, gives the training pairs and the test pairs); ``--weights`` an ``ssdm f
 post-processing preset of each pair's dataset (``kitti2012``, ``kitti2015``, ``middlebury``); SGBM as in
 ``bench_pipeline.py`` (blockSize 5, P1 8·25, P2 32·25; invalid outputs count as errors). The last columns
 split the trained WTA and the AD 9x9 errors (``disjoint.json`` holds Census's too): the part within 5 px of a GT depth edge
-(:func:`ssdm_lightning.metrics.discontinuity_band`), where a window that straddles two depths errs whatever
+(:func:`ssdm_lightning.evaluation.metrics.discontinuity_band`), where a window that straddles two depths errs whatever
 its metric, in points of the same bad-3 %. ``--asw`` adds the WTA of every metric after adaptive support
 weights (:func:`ssdm_lightning.pipeline.adaptive_support`, the pipeline's defaults: radius 8, colour 0.2,
 distance 17.5), which do not straddle depth edges the way a fixed window does, and the pipeline run on the
@@ -55,7 +55,7 @@ def pipeline_preset(name: str) -> str:
 
 def load_metric(weights: str):
     import zoo
-    from ssdm_lightning.module import metric_from_checkpoint
+    from ssdm_lightning.training.module import metric_from_checkpoint
 
     if weights.startswith("pretrained:"):
         return zoo.pretrained(weights.split(":", 1)[1]).eval()
@@ -117,7 +117,7 @@ def experiment_datamodule(config: str, data_root: str | None, script: str, stage
     with one line naming ``script`` where the data root is unset or missing."""
     if not data_root or not Path(data_root).is_dir():
         sys.exit(f"{script}: set SSDM_DATA_ROOT (or --data-root) to the folder of real data")
-    from ssdm_lightning.cli import build_cli
+    from ssdm_lightning.cli.command import build_cli
 
     cli = build_cli(
         ["--config", config, "--data.root", str(Path(data_root).resolve()), "--trainer.logger", "false"], run=False
@@ -131,7 +131,7 @@ def pair_inputs(pair):
     """A loaded test pair's GT ``(H, W)``, non-occluded GT mask, GT edge band (within 5 px of a depth edge,
     where any window fattens the foreground) and normalised images ``(1, 1, H, W)``."""
     from datamodules.pairs import normalize_image
-    from ssdm_lightning.metrics import discontinuity_band
+    from ssdm_lightning.evaluation.metrics import discontinuity_band
 
     band = discontinuity_band(torch.from_numpy(pair.disparity)[None], torch.from_numpy(pair.valid)[None])[0].numpy()
     left = torch.from_numpy(normalize_image(pair.left))[None, None]
@@ -191,7 +191,7 @@ def score(
 ) -> dict:
     """Per test pair: WTA, pipeline, AD 9x9, Census 9x9 and SGBM bad-3 % on the pair's non-occluded GT pixels."""
     import zoo
-    from ssdm_lightning.metrics import wta_disparity
+    from ssdm_lightning.evaluation.metrics import wta_disparity
     from ssdm_lightning.pipeline import (
         PipelineConfig,
         PipelineWorkspace,

@@ -8,7 +8,7 @@ For every test pair of ``--config`` (a mixture with ``evaluate`` members, as in 
 row is one line: the metric's banded similarity, its max-mean path, the path's kept matches (occluded
 segments dropped, ``t_occ`` 1). A label is wrong when it is off the ground truth by more than 3 px, on the
 non-occluded GT pixels. The table gives the labels' error within 5 px of a GT depth edge
-(:func:`~ssdm_lightning.metrics.discontinuity_band`) and elsewhere, beside the metric's own WTA error on the
+(:func:`~ssdm_lightning.evaluation.metrics.discontinuity_band`) and elsewhere, beside the metric's own WTA error on the
 same pixels, and what ``ContrastiveDP(edge_radius, edge_jump)`` would drop
 (:func:`~ssdm_lightning.strategies.contrastive_dp.foreground_edge_rows`): its share of the kept labels, their
 error, the share of all wrong labels it removes and the error of the labels left. Writes ``dp_labels.json``
@@ -30,7 +30,7 @@ from disjoint import add_experiment_arguments, experiment_datamodule, load_metri
 
 def label_rows(metric, pair, edge_radius: int, edge_jump: int) -> dict:
     """Per-pixel path labels of one loaded pair and the counts of the table (percentages)."""
-    from ssdm_lightning.metrics import wta_disparity
+    from ssdm_lightning.evaluation.metrics import wta_disparity
     from ssdm_lightning.strategies.contrastive_dp import foreground_edge_rows, occluded_cells
     from ssdm_lightning.strategies.dp import max_mean_path, path_rows
 

@@ -60,7 +60,7 @@ def fit_args(steps: int, interval: int) -> list[str]:
 def launch(cwd: Path, args: list[str]) -> subprocess.Popen:
     env = dict(os.environ, PYTHONPATH=str(REPO))
     return subprocess.Popen(
-        [sys.executable, "-m", "ssdm_lightning.cli", *args],
+        [sys.executable, "-m", "ssdm_lightning.cli.command", *args],
         cwd=cwd,
         env=env,
         stdout=subprocess.DEVNULL,

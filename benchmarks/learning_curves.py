@@ -33,7 +33,7 @@ TRAIN_SNIPPET = """
 import json, sys, time, torch
 from pathlib import Path
 import lightning as L
-from ssdm_lightning.cli import build_cli
+from ssdm_lightning.cli.command import build_cli
 
 out, minutes, every = Path(sys.argv[1]), float(sys.argv[2]), float(sys.argv[3])
 argv = json.loads(sys.argv[4])
@@ -132,8 +132,8 @@ def evaluate(path: Path, tests: list[str], data_root: str | None) -> list[dict]:
     from reproduce import test_set  # the test sets' datamodules and roots, as in the reproduction tables
 
     import zoo
-    from ssdm_lightning.checkpoint import check_saved_classes
-    from ssdm_lightning.comparison import evaluate_wta
+    from ssdm_lightning.training.checkpoint import check_saved_classes
+    from ssdm_lightning.training.comparison import evaluate_wta
 
     saved = torch.load(path, weights_only=True)  # the snapshots file this script wrote: no state_dict of its own
     check_saved_classes({"net": saved["net"]}, path)  # a saved class path is ssdm's own before any import
@@ -227,7 +227,7 @@ def main() -> None:
     if not data_root:
         sys.exit("learning_curves: set SSDM_DATA_ROOT (the folder of the real datasets)")
     args.out.mkdir(parents=True, exist_ok=True)
-    from ssdm_lightning.hardware import cpu_description
+    from ssdm_lightning.system.hardware import cpu_description
 
     curves = {}
     for spec in args.run:

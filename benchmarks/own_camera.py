@@ -26,8 +26,8 @@ from bench_mask import sgbm  # the same SGBM settings as the mask benchmark
 
 from datamodules.formats import read_gray
 from ssdm_lightning import disparity
-from ssdm_lightning.hardware import cpu_description
-from ssdm_lightning.writers import colorize_disparity
+from ssdm_lightning.outputs.writers import colorize_disparity
+from ssdm_lightning.system.hardware import cpu_description
 
 
 def main() -> None:

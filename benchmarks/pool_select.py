@@ -84,7 +84,7 @@ def load_candidate(spec: str):
         metric = zoo.get_model(model, **({"preset": preset} if preset else {}))
         metric.load_state_dict(torch.load(path, map_location="cpu", weights_only=True))
         return metric.eval(), None
-    from ssdm_lightning.module import metric_from_checkpoint
+    from ssdm_lightning.training.module import metric_from_checkpoint
 
     return metric_from_checkpoint(spec).eval(), None
 
@@ -143,7 +143,7 @@ class Pool:
                 "preset": pool_preset(pool, pair.name),
             }
             with torch.inference_mode():
-                from ssdm_lightning.metrics import wta_disparity
+                from ssdm_lightning.evaluation.metrics import wta_disparity
 
                 ad_map = wta_disparity(ad.cost_volume(left, right, pair.max_disparity))[0].numpy()
             sgbm = sgbm_filled(pair.left, pair.right, pair.max_disparity)
@@ -196,7 +196,7 @@ def volumes(metric, pool: Pool) -> list[torch.Tensor]:
 
 def score(pool: Pool, volume_list: list[torch.Tensor], settings: dict | None, wta: bool = True) -> dict:
     """Per pair: ``wta_noc``, ``wta_all``, ``pipeline_noc``, ``pipeline_all`` (bad-3 %)."""
-    from ssdm_lightning.metrics import wta_disparity
+    from ssdm_lightning.evaluation.metrics import wta_disparity
     from ssdm_lightning.pipeline import PipelineWorkspace, run_pipeline
 
     workspace = PipelineWorkspace()
@@ -408,7 +408,7 @@ def card_section(record: dict, label: str) -> str:
 
 
 def machine() -> str:
-    from ssdm_lightning.hardware import cpu_model
+    from ssdm_lightning.system.hardware import cpu_model
 
     cpu = cpu_model()
     try:

@@ -32,8 +32,8 @@ import torch
 
 import datamodules
 import zoo
-from ssdm_lightning.comparison import evaluate_wta
-from ssdm_lightning.module import metric_from_checkpoint
+from ssdm_lightning.training.comparison import evaluate_wta
+from ssdm_lightning.training.module import metric_from_checkpoint
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -119,7 +119,7 @@ def row_root(row: str, data_root: Path) -> Path:
 def training_images(row: str, data_root: Path) -> list[str]:
     """Every training pair of a row, from its config (no training): its left image's path under ``data_root``
     (pair names alone repeat across the members of a mixture), else its name."""
-    from ssdm_lightning.cli import build_cli
+    from ssdm_lightning.cli.command import build_cli
 
     config = REPO / "configs" / "experiments" / f"{row}.yaml"
     cli = build_cli(
@@ -151,7 +151,7 @@ def train(
     args = [
         sys.executable,
         "-m",
-        "ssdm_lightning.cli",
+        "ssdm_lightning.cli.command",
         "fit",
         "--config",
         str(config),
@@ -277,10 +277,10 @@ def figure(before: zoo.StereoMetric, after: zoo.StereoMetric, dm: datamodules.St
     WTA and pipeline disparity maps of the pair after training."""
     import cv2
 
-    from ssdm_lightning.callbacks import similarity_image
+    from ssdm_lightning.outputs.writers import colorize_disparity
     from ssdm_lightning.pipeline import load_pipeline_config, run_pipeline
     from ssdm_lightning.strategies import max_mean_path
-    from ssdm_lightning.writers import colorize_disparity
+    from ssdm_lightning.training.callbacks import similarity_image
 
     sample = next(iter(dm.test_dataloader()))
     left, right = sample["left"], sample["right"]  # (1, 1, H, W)
@@ -360,7 +360,7 @@ def main() -> None:
         )
         return
 
-    from ssdm_lightning.hardware import cpu_has_native_bf16, cpu_model
+    from ssdm_lightning.system.hardware import cpu_has_native_bf16, cpu_model
 
     precision = opts.precision
     if precision == "auto":

@@ -1,5 +1,8 @@
-"""ssdm's Lightning side: the LightningModule (``module``), learning strategies (``strategies``), metrics,
-the MC-CNN stereo pipeline (``pipeline``), callbacks, writers and the ``ssdm`` command (``cli``).
+"""ssdm's Lightning side, by role: ``training`` (the LightningModule, checkpoints, schedule, progress),
+``strategies`` (the learning strategies, as loss objects), ``inference`` (a pair to its disparity map, the one
+call :func:`disparity`), ``pipeline`` (MC-CNN's post-processing), ``evaluation`` (error rates, tables),
+``outputs`` (writers, depth and point clouds, export), ``system`` (CPU, precision, threads) and ``cli`` (the
+``ssdm`` command).
 
 Builds on ``zoo`` (networks) and ``datamodules`` (data), which never import it. Submodules are imported on
 use, so ``import ssdm_lightning`` stays light; ``ssdm_lightning.disparity(left, right)`` (one call from a pair
@@ -12,6 +15,10 @@ from importlib import metadata
 from typing import Any
 
 __all__ = ["__version__", "disparity"]
+
+from ._moved import install as _install_moved_paths
+
+_install_moved_paths()  # ssdm_lightning.module & co., the paths before the sub-packages, still import
 
 try:
     __version__ = metadata.version("ssdm")

@@ -8,7 +8,7 @@ from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any
 
-from ..accelerator import BACKENDS
+from ssdm_lightning.system.accelerator import BACKENDS
 
 __all__ = ["PipelineConfig", "STEPS", "PRESETS", "load_pipeline_config"]
 

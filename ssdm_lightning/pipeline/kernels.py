@@ -19,13 +19,13 @@ import functools
 from types import SimpleNamespace
 from typing import Any
 
-from ..accelerator import follow_torch_threads, numba_module
+from ssdm_lightning.system.accelerator import follow_torch_threads, numba_module
 
 __all__ = ["numba_kernels", "ready_kernels"]
 
 
 def ready_kernels() -> Any:
-    """The compiled kernels, numba's thread count set to torch's (:func:`~ssdm_lightning.accelerator.follow_torch_threads`)."""
+    """The compiled kernels, numba's thread count set to torch's (:func:`~ssdm_lightning.system.accelerator.follow_torch_threads`)."""
     follow_torch_threads()
     return numba_kernels()
 
@@ -36,7 +36,7 @@ def numba_kernels() -> Any:
     None without numba. Those two modules import numba, so they are imported here, on first use."""
     if numba_module() is None:  # optional accelerator
         return None
-    from . import numba_filters, numba_sgm
+    from ssdm_lightning.pipeline import numba_filters, numba_sgm
 
     return SimpleNamespace(
         sgm_rows=numba_sgm.sgm_rows, sgm_columns=numba_sgm.sgm_columns, worst_costs=numba_sgm.worst_costs,

@@ -9,7 +9,8 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from ..accelerator import use_numba
+from ssdm_lightning.system.accelerator import use_numba
+
 from .kernels import ready_kernels
 from .volume import check_volume
 

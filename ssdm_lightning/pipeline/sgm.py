@@ -19,7 +19,8 @@ from collections.abc import Sequence
 import numpy as np
 import torch
 
-from ..accelerator import BACKENDS, check_backend, use_numba
+from ssdm_lightning.system.accelerator import BACKENDS, check_backend, use_numba
+
 from .kernels import ready_kernels
 from .volume import SIMILARITY_KINDS, check_image, check_volume, cost_from_similarity, right_volume_from_left
 

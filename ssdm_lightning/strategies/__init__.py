@@ -1,6 +1,6 @@
 """Learning strategies: each a loss object over banded similarity matrices, built by name or injected.
 
-A strategy is given to :class:`~ssdm_lightning.module.SSDMModule` as an object (``ContrastiveDP(margin=0.3)``;
+A strategy is given to :class:`~ssdm_lightning.training.module.SSDMModule` as an object (``ContrastiveDP(margin=0.3)``;
 in a config ``class_path`` / ``init_args``, on the command line ``--model.strategy ContrastiveDP
 --model.strategy.margin 0.3``) or by its short name (``"contrastive_dp"``).
 """
@@ -10,9 +10,9 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import Any
 
+from ssdm_lightning.system.accelerator import numba_available
 from zoo.registry import build_from_config, check_arguments, class_path, object_config, registered_name
 
-from ..accelerator import numba_available
 from ._common import StrategyArgumentError
 from .base import Strategy, StrategyOutput
 from .contrastive import Contrastive, contrastive_loss, contrastive_terms

@@ -16,7 +16,8 @@ from typing import Any
 
 import torch
 
-from ..accelerator import check_backend, numba_module, use_numba
+from ssdm_lightning.system.accelerator import check_backend, numba_module, use_numba
+
 from ._band import column_band
 
 __all__ = ["band_maxima", "NOTHING"]

@@ -2,30 +2,17 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
 import torch
 from torch import nn
 
+from .output import StrategyOutput
+
 if TYPE_CHECKING:  # pragma: no cover
     from .terms import HingeTerms
 
 __all__ = ["Strategy", "StrategyOutput"]
-
-
-@dataclass
-class StrategyOutput:
-    """A strategy's scalar loss and its diagnostics.
-
-    Attributes:
-        loss: scalar tensor to minimise.
-        diagnostics: named tensors; 0-dim ones are logged as ``train/<name>``; others (masks, paths of shape
-            ``(B, W, D+1)``) are for callbacks and plots.
-    """
-
-    loss: torch.Tensor
-    diagnostics: dict[str, torch.Tensor] = field(default_factory=dict)
 
 
 class Strategy(nn.Module):

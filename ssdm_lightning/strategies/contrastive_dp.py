@@ -5,7 +5,8 @@ from __future__ import annotations
 import torch
 import torch.nn.functional as F
 
-from ..accelerator import BACKENDS
+from ssdm_lightning.system.accelerator import BACKENDS
+
 from ._band import box_neighbourhood, check_band, column_band, column_index
 from ._common import StrategyArgumentError, check_int, check_margin, hinge_sum
 from ._maxima import band_maxima

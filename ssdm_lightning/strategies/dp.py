@@ -28,7 +28,7 @@ from typing import Any
 
 import torch
 
-from ..accelerator import (  # noqa: F401 (re-exported: dp's API before accelerator.py)
+from ssdm_lightning.system.accelerator import (  # noqa: F401 (re-exported: dp's API before accelerator.py)
     BACKENDS,
     NEEDS_NUMBA,
     check_backend,
@@ -37,6 +37,7 @@ from ..accelerator import (  # noqa: F401 (re-exported: dp's API before accelera
     numba_module,
     use_numba,
 )
+
 from ._band import check_band
 
 __all__ = ["max_mean_path", "solve_max_mean_path", "MaxMeanPath", "BACKENDS", "numba_available", "path_rows"]

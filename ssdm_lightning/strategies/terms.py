@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 
 import torch
 
-from .base import StrategyOutput
+from .output import StrategyOutput
 
 __all__ = ["BANDS", "TermSet", "HingeTerms", "CellReader"]
 

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pytest
 
-from ssdm_lightning.checkpoint import TEMP_SUFFIX, load_checkpoint
+from ssdm_lightning.training.checkpoint import TEMP_SUFFIX, load_checkpoint
 
 QUICK = [
     "--data",
@@ -172,8 +172,9 @@ def test_sigterm_after_the_step_check_is_reported_with_step_and_checkpoint(tmp_p
     """A SIGTERM landing after the checkpoint callback's check of a step (in the logger flush, say) is stopped
     by Lightning's own SIGTERMException one hook later: the command still says the step and the path (CI once
     met this window and printed only "interrupted")."""
-    from ssdm_lightning import cli, interrupts
-    from ssdm_lightning.checkpoint import SSDMCheckpoint
+    from ssdm_lightning import cli
+    from ssdm_lightning.training import interrupts
+    from ssdm_lightning.training.checkpoint import SSDMCheckpoint
 
     original = SSDMCheckpoint.on_train_batch_end
 

@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from ssdm_lightning.cli import main
+from ssdm_lightning.cli.command import main
 
 SYNTHETIC = [
     "--data",
@@ -41,7 +41,7 @@ def test_fit_then_test_reproduces_number(tmp_path, monkeypatch, capsys):
     state = torch.load(last, weights_only=False)
     assert state["global_step"] == 3  # the final step, not the last multiple
     # the trained metric comes out of the checkpoint without Lightning
-    from ssdm_lightning.module import metric_from_checkpoint
+    from ssdm_lightning.training.module import metric_from_checkpoint
 
     for k, v in metric_from_checkpoint(last).state_dict().items():
         torch.testing.assert_close(v, state["state_dict"][f"metric.{k}"])

@@ -14,9 +14,9 @@ from types import SimpleNamespace
 import pytest
 import torch
 
-from ssdm_lightning.cli import build_cli, main
-from ssdm_lightning.config_files import resolve_config, resolve_config_args, shipped_configs
-from ssdm_lightning.progress import LineProgress, format_duration, is_terminal
+from ssdm_lightning.cli.command import build_cli, main
+from ssdm_lightning.cli.config_files import resolve_config, resolve_config_args, shipped_configs
+from ssdm_lightning.training.progress import LineProgress, format_duration, is_terminal
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -132,7 +132,7 @@ def test_wheel_in_fresh_venv_runs_shipped_config(tmp_path):
         [sys.executable, "-m", "pip", "install", "--no-deps", "-q", "--target", site, str(wheel)], check=True
     )
     env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
-    run = subprocess.run([str(python), "-m", "ssdm_lightning.cli", "fit", "--config", "demo", "--print_config"],
+    run = subprocess.run([str(python), "-m", "ssdm_lightning.cli.command", "fit", "--config", "demo", "--print_config"],
                          cwd=tmp_path, env=env, capture_output=True, text=True)  # fmt: skip
     assert run.returncode == 0, run.stderr
     assert "MotorcycleDataModule" in run.stdout

@@ -8,7 +8,7 @@ import pytest
 import yaml
 
 import zoo
-from ssdm_lightning.cli import ShortFormError, build_cli, expand_short_forms, main
+from ssdm_lightning.cli.command import ShortFormError, build_cli, expand_short_forms, main
 from ssdm_lightning.strategies import list_strategies
 
 REPO = Path(__file__).resolve().parents[2]
@@ -243,7 +243,7 @@ def test_checkpoint_of_another_architecture(tmp_path, monkeypatch):
     import torch
 
     from datamodules import SyntheticDataModule
-    from ssdm_lightning.module import CheckpointMismatchError, SSDMModule
+    from ssdm_lightning.training.module import CheckpointMismatchError, SSDMModule
 
     monkeypatch.chdir(tmp_path)
     ckpt = tmp_path / "l2.ckpt"

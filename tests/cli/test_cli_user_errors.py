@@ -16,7 +16,7 @@ import pytest
 import torch
 
 from datamodules import DataError, read_disparity_pfm, write_pfm
-from ssdm_lightning.cli import _user_error, main
+from ssdm_lightning.cli.command import _user_error, main
 
 
 def _folder(root: Path, fake_module) -> Path:
@@ -283,7 +283,7 @@ def _jpeg_with_corrupt_data(tmp: Path, fake_module) -> list[str]:
 
 
 def _preset_dict_checkpoint(path: Path) -> None:  # was "unhashable type: 'dict'"
-    from ssdm_lightning.module import SSDMModule
+    from ssdm_lightning.training.module import SSDMModule
 
     module = SSDMModule(net="mccnn_fst")
     torch.save({"state_dict": module.state_dict(), "hyper_parameters": {**module.hparams, "preset": {"a": 1}}}, path)
@@ -316,7 +316,7 @@ def _predict_into_file(tmp: Path, fake_module) -> list[str]:
 
 
 def _newest_run_other_net(tmp: Path, fake_module) -> list[str]:
-    from ssdm_lightning.module import SSDMModule
+    from ssdm_lightning.training.module import SSDMModule
 
     folder = tmp / "runs" / "ssdm" / "version_0" / "checkpoints"
     folder.mkdir(parents=True)

@@ -1,4 +1,4 @@
-"""One rule for the compiled path (``ssdm_lightning.accelerator``), used by the DP, the band maxima and the
+"""One rule for the compiled path (``ssdm_lightning.system.accelerator``), used by the DP, the band maxima and the
 pipeline: which backend a call takes, its errors, and numba's thread count following torch's."""
 
 from __future__ import annotations
@@ -6,8 +6,8 @@ from __future__ import annotations
 import pytest
 import torch
 
-from ssdm_lightning import accelerator
-from ssdm_lightning.accelerator import check_backend, follow_torch_threads, numba_available, use_numba
+from ssdm_lightning.system import accelerator
+from ssdm_lightning.system.accelerator import check_backend, follow_torch_threads, numba_available, use_numba
 
 CPU, CUDA = torch.device("cpu"), torch.device("cuda")
 

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import torch
 
-from ssdm_lightning.metrics import (
+from ssdm_lightning.evaluation.metrics import (
     BadPixelRate,
     D1Error,
     EndPointError,
@@ -147,7 +147,7 @@ def test_wta_disparity_ignores_inf_and_nan():
 
 
 def test_wta_disparities_row_by_row_equal_a_pixel_loop_in_either_layout():
-    from ssdm_lightning.metrics import right_wta_disparity
+    from ssdm_lightning.evaluation.metrics import right_wta_disparity
 
     g = torch.Generator().manual_seed(5)
     volume = torch.rand(2, 6, 7, 15, generator=g)
@@ -237,7 +237,7 @@ def _consistent_share_by_loops(volume: torch.Tensor, threshold: float = 1.1) -> 
 
 
 def test_lr_consistent_share_matches_pixel_loops():
-    from ssdm_lightning.metrics import lr_consistent_share
+    from ssdm_lightning.evaluation.metrics import lr_consistent_share
 
     g = torch.Generator().manual_seed(3)
     volume = torch.rand(2, 5, 6, 13, generator=g)
@@ -259,7 +259,7 @@ def test_lr_consistent_share_matches_pixel_loops():
 
 def test_lr_consistent_share_of_a_true_volume_is_one_and_needs_no_gt():
     """The volume of a fronto-parallel scene peaking at its disparity: every pixel consistent."""
-    from ssdm_lightning.metrics import LRConsistentShare, lr_consistent_share
+    from ssdm_lightning.evaluation.metrics import LRConsistentShare, lr_consistent_share
 
     d_true, ndisp, width = 3, 8, 20
     volume = torch.zeros(1, ndisp, 4, width)
@@ -288,8 +288,8 @@ def test_evaluate_pairs_measures_unlabelled_pairs_up_to_a_cap():
     import zoo
     from datamodules import make_synthetic_pair
     from datamodules.lines import pair_to_sample
-    from ssdm_lightning.comparison import evaluate_pairs, evaluate_wta
-    from ssdm_lightning.metrics import lr_consistent_share
+    from ssdm_lightning.evaluation.metrics import lr_consistent_share
+    from ssdm_lightning.training.comparison import evaluate_pairs, evaluate_wta
 
     def batch(seed: int, labelled: bool) -> dict:
         sample = pair_to_sample(make_synthetic_pair(24, 48, 8, seed, name=f"pair{seed}"))

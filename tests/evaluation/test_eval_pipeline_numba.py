@@ -9,7 +9,6 @@ import pytest
 import torch
 from test_eval_pipeline import _sgm_reference, _synthetic  # the same folder (pytest puts it on sys.path)
 
-from ssdm_lightning.accelerator import numba_available
 from ssdm_lightning.pipeline import (
     MISMATCH,
     PipelineConfig,
@@ -22,6 +21,7 @@ from ssdm_lightning.pipeline import (
     sgm,
 )
 from ssdm_lightning.pipeline.sgm import DIRECTIONS, aggregate_similarity, sgm_from_similarity
+from ssdm_lightning.system.accelerator import numba_available
 
 pytestmark = pytest.mark.skipif(not numba_available(), reason="numba not installed (pip install 'ssdm[fast]')")
 

@@ -11,8 +11,8 @@ import pytest
 import torch
 
 from datamodules.formats import read_kitti_disparity, read_pfm
-from ssdm_lightning.report import ResultsTable
-from ssdm_lightning.writers import DisparityWriter
+from ssdm_lightning.evaluation.report import ResultsTable
+from ssdm_lightning.outputs.writers import DisparityWriter
 
 
 def _prediction(names):
@@ -130,7 +130,7 @@ def test_writer_in_trainer_predict(tmp_path):
 )
 def test_ssdm_test_titles_its_table_and_names_the_logged_units(argv, title, tmp_path, monkeypatch, capsys):
     # a baseline no strategy trained is titled by its name alone; the logged rates are said to be fractions
-    from ssdm_lightning.cli import main
+    from ssdm_lightning.cli.command import main
 
     monkeypatch.chdir(tmp_path)
     main(
@@ -155,7 +155,7 @@ def test_ssdm_test_titles_its_table_and_names_the_logged_units(argv, title, tmp_
 def test_colour_map_spans_the_maps_own_valid_range_with_a_legend_below():
     import cv2
 
-    from ssdm_lightning.writers import colorize_disparity, disparity_range
+    from ssdm_lightning.outputs.writers import colorize_disparity, disparity_range
 
     jet = cv2.applyColorMap(np.arange(256, dtype=np.uint8)[None], cv2.COLORMAP_JET)[0]
     disp = np.full((120, 200), 20.0, np.float32)

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ssdm_lightning.geometry import (
+from ssdm_lightning.outputs.geometry import (
     CalibrationError,
     StereoCalibration,
     depth_from_disparity,

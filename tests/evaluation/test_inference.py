@@ -10,11 +10,11 @@ import torch
 import zoo
 from datamodules import make_synthetic_pair, read_kitti_disparity, read_pfm
 from datamodules.lines import pair_to_sample
-from ssdm_lightning.cli import main
-from ssdm_lightning.cli_predict import expand_pretrained
+from ssdm_lightning.cli.command import main
+from ssdm_lightning.cli.predict import expand_pretrained
 from ssdm_lightning.inference import PredictOptions, cost_ratio, disparity, predict_pair
+from ssdm_lightning.outputs.writers import DisparityWriter, LayoutError
 from ssdm_lightning.pipeline import PipelineConfig, run_pipeline
-from ssdm_lightning.writers import DisparityWriter, LayoutError
 
 SYNTHETIC = [
     "--data", "synthetic",
@@ -329,10 +329,10 @@ def test_docstring_examples_run():
     """The examples in the docstrings (disparity() on Motorcycle, shipped in scikit-image) run as doctests."""
     import doctest
 
-    import ssdm_lightning.geometry
-    import ssdm_lightning.inference
+    import ssdm_lightning.inference.api
+    import ssdm_lightning.outputs.geometry
 
-    for module in (ssdm_lightning.inference, ssdm_lightning.geometry):
+    for module in (ssdm_lightning.inference.api, ssdm_lightning.outputs.geometry):
         result = doctest.testmod(module)
         assert result.attempted > 0 and result.failed == 0, module.__name__
 
@@ -341,7 +341,7 @@ def test_docstring_examples_run():
 @pytest.fixture(autouse=True)
 def _heap_returns_freed_memory(monkeypatch):
     """The memory estimates as without `ssdm`'s retained heap (an in-process `main` turns it on for good)."""
-    monkeypatch.setattr("ssdm_lightning.hardware.freed_memory_retained", lambda: False)
+    monkeypatch.setattr("ssdm_lightning.system.hardware.freed_memory_retained", lambda: False)
 
 
 def test_a_retained_heap_raises_the_estimate(monkeypatch):
@@ -350,7 +350,7 @@ def test_a_retained_heap_raises_the_estimate(monkeypatch):
     config = PipelineConfig.preset("middlebury")
     needed = 3.25 * 100 * 200 * 65 * 4
     check_memory(1, 100, 200, 64, config, torch.device("cpu"), available=int(needed) + 1)
-    monkeypatch.setattr("ssdm_lightning.hardware.freed_memory_retained", lambda: True)
+    monkeypatch.setattr("ssdm_lightning.system.hardware.freed_memory_retained", lambda: True)
     with pytest.raises(NotEnoughMemoryError, match=r"\(4.23x its similarity volume\)"):
         check_memory(1, 100, 200, 64, config, torch.device("cpu"), available=int(needed) + 1)
 
@@ -474,7 +474,8 @@ def test_predict_and_test_refuse_a_pair_that_does_not_fit_in_one_line(tmp_path, 
 
 
 def test_running_out_of_accelerator_memory_is_the_same_refusal(synthetic, monkeypatch):
-    import ssdm_lightning.inference as inference
+    from ssdm_lightning.inference import NotEnoughMemoryError
+    from ssdm_lightning.inference import pair as inference  # the module whose calls are patched
 
     pair, left, right = synthetic
     metric = zoo.get_model("ad")
@@ -488,15 +489,16 @@ def test_running_out_of_accelerator_memory_is_the_same_refusal(synthetic, monkey
     calls = []
     monkeypatch.setattr(inference, "check_memory", lambda *a, **k: calls.append(k) or real_check(*a, **k))
     with pytest.raises(
-        inference.NotEnoughMemoryError, match=r"ran out of cpu memory: a 48x96 image .* 977 KiB is free"
+        NotEnoughMemoryError, match=r"ran out of cpu memory: a 48x96 image .* 977 KiB is free"
     ):
         predict_pair(metric, left, right, 16, None, PredictOptions(), "negate")
     assert len(calls) == 2  # before the work (it fitted), then after the allocator's refusal
 
 
 def test_evaluation_bands_a_volume_that_does_not_fit_and_gives_the_same_maps(synthetic, monkeypatch):
-    import ssdm_lightning.inference as inference
-    from ssdm_lightning.metrics import right_wta_disparity, wta_disparity
+    from ssdm_lightning.evaluation.metrics import right_wta_disparity, wta_disparity
+    from ssdm_lightning.inference import NotEnoughMemoryError
+    from ssdm_lightning.inference import pair as inference  # the module whose calls are patched
 
     pair, left, right = synthetic
     metric = zoo.pretrained("mccnn_fst_mb")
@@ -518,7 +520,7 @@ def test_evaluation_bands_a_volume_that_does_not_fit_and_gives_the_same_maps(syn
         assert max(calls) <= rows + 10 and len(calls) >= 48 // (rows + 1)
         assert torch.equal(banded[0], whole[0]) and torch.equal(banded[1], whole[1])
     monkeypatch.setattr(inference, "available_memory", lambda device: int(10 * row))  # 1 + 2 x 5 rows: too many
-    with pytest.raises(inference.NotEnoughMemoryError, match="not even one band row fits"):
+    with pytest.raises(NotEnoughMemoryError, match="not even one band row fits"):
         inference.wta_disparities(metric, left, right, 16)
 
 

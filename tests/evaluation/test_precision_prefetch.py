@@ -12,10 +12,11 @@ import torch
 import zoo
 from datamodules import make_synthetic_pair
 from datamodules.base import prefetched
-from ssdm_lightning import hardware, inference
-from ssdm_lightning.cli import main
-from ssdm_lightning.hardware import tower_precision
+from ssdm_lightning import inference
+from ssdm_lightning.cli.command import main
 from ssdm_lightning.inference import PredictOptions, disparity
+from ssdm_lightning.system import hardware
+from ssdm_lightning.system.hardware import tower_precision
 
 
 @pytest.fixture(scope="module")

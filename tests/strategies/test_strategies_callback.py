@@ -5,8 +5,8 @@ import pytest
 import torch
 from lightning.pytorch.loggers import CSVLogger, TensorBoardLogger
 
-from ssdm_lightning.callbacks import SimilarityMatrixLogger, similarity_image
 from ssdm_lightning.strategies import get_strategy, max_mean_path
+from ssdm_lightning.training.callbacks import SimilarityMatrixLogger, similarity_image
 
 WIDTH, DISP = 24, 5
 

@@ -20,10 +20,16 @@ import numpy as np
 import pytest
 import torch
 
-from ssdm_lightning.checkpoint import TEMP_SUFFIX, AtomicCheckpointIO, CheckpointError, atomic_save, load_checkpoint
-from ssdm_lightning.cli import find_loadable_checkpoint, main
-from ssdm_lightning.comparison import starting_point
-from ssdm_lightning.module import metric_from_checkpoint
+from ssdm_lightning.cli.command import find_loadable_checkpoint, main
+from ssdm_lightning.training.checkpoint import (
+    TEMP_SUFFIX,
+    AtomicCheckpointIO,
+    CheckpointError,
+    atomic_save,
+    load_checkpoint,
+)
+from ssdm_lightning.training.comparison import starting_point
+from ssdm_lightning.training.module import metric_from_checkpoint
 
 KILLS = 24  # per filesystem
 TRAINING_KILLS = 2
@@ -133,7 +139,7 @@ MARKER = "import pathlib\npathlib.Path(__file__).with_name('imported').write_tex
 
 def _naming(path: Path, key: str, class_path: str) -> Path:
     """A real checkpoint of ``mccnn_fst`` whose saved ``key`` (net / strategy) names ``class_path``."""
-    from ssdm_lightning.module import SSDMModule
+    from ssdm_lightning.training.module import SSDMModule
 
     module = SSDMModule(net="mccnn_fst")
     hp = dict(module.hparams)
@@ -195,7 +201,7 @@ def test_a_saved_class_outside_the_registries_is_refused_by_the_command(tmp_path
 
 @pytest.mark.parametrize("net", ["zoo.MCCNNFst", "zoo.mccnn.MCCNNFst", "MCCNNFst"])
 def test_the_registries_own_classes_still_load(tmp_path, net):
-    from ssdm_lightning.checkpoint import known_class_paths
+    from ssdm_lightning.training.checkpoint import known_class_paths
 
     path = tmp_path / "own.ckpt"
     _naming(path, "net", net)

@@ -9,10 +9,10 @@ from pathlib import Path
 import pytest
 import torch
 
-from ssdm_lightning.checkpoint import load_checkpoint
-from ssdm_lightning.cli import main
-from ssdm_lightning.module import SSDMModule
+from ssdm_lightning.cli.command import main
 from ssdm_lightning.strategies import MIL, ContrastiveDP
+from ssdm_lightning.training.checkpoint import load_checkpoint
+from ssdm_lightning.training.module import SSDMModule
 
 QUICK = [
     "--data",

@@ -9,9 +9,9 @@ import lightning as L
 import pytest
 from lightning.pytorch.callbacks import Timer
 
-from ssdm_lightning.cli import build_cli, expand_short_forms, main
-from ssdm_lightning.module import ConfigurationError, SSDMModule
-from ssdm_lightning.schedule import budget_fraction, scheduled_lr
+from ssdm_lightning.cli.command import build_cli, expand_short_forms, main
+from ssdm_lightning.training.module import ConfigurationError, SSDMModule
+from ssdm_lightning.training.schedule import budget_fraction, scheduled_lr
 
 QUICK = [
     "--data",

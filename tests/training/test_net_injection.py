@@ -8,9 +8,9 @@ import pytest
 import torch
 
 import zoo
-from ssdm_lightning.checkpoint import load_checkpoint
-from ssdm_lightning.cli import build_cli, expand_short_forms, main
-from ssdm_lightning.module import ConfigurationError, SSDMModule, metric_from_checkpoint
+from ssdm_lightning.cli.command import build_cli, expand_short_forms, main
+from ssdm_lightning.training.checkpoint import load_checkpoint
+from ssdm_lightning.training.module import ConfigurationError, SSDMModule, metric_from_checkpoint
 
 QUICK = [
     "--data",

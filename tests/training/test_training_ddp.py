@@ -64,7 +64,7 @@ def _ssdm(cwd: Path, command: str, *extra: str) -> list[dict]:
         *extra,
     ]
     proc = subprocess.run(
-        [sys.executable, "-m", "ssdm_lightning.cli", *args],
+        [sys.executable, "-m", "ssdm_lightning.cli.command", *args],
         cwd=cwd,
         env=env,
         capture_output=True,

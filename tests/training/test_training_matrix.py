@@ -8,8 +8,8 @@ import torch
 
 import zoo
 from datamodules import SyntheticDataModule
-from ssdm_lightning.module import SSDMModule
 from ssdm_lightning.strategies import list_strategies
+from ssdm_lightning.training.module import SSDMModule
 
 TRAINABLE = [name for name in zoo.list_models() if zoo.get_model(name).trainable]
 

@@ -13,8 +13,8 @@ import math
 import pytest
 import torch
 
-from ssdm_lightning.checkpoint import load_checkpoint
-from ssdm_lightning.cli import main
+from ssdm_lightning.cli.command import main
+from ssdm_lightning.training.checkpoint import load_checkpoint
 
 
 @pytest.mark.parametrize("strategy", ["contrastive_dp", "mil"])
@@ -64,7 +64,7 @@ def test_exploding_lr_stops_with_one_line_and_keeps_last_good_checkpoint(strateg
 
 def test_message_names_descriptors_or_similarities():
     """The first quantity named is the earliest one in the step (the descriptors, before their bands)."""
-    from ssdm_lightning.module import SSDMModule
+    from ssdm_lightning.training.module import SSDMModule
 
     module = SSDMModule()
     named = {"descriptors (ref)": torch.tensor([1.0, math.nan]), "similarities (ref_pos)": torch.tensor([-math.inf])}

@@ -7,8 +7,8 @@ import pytest
 import torch
 
 from datamodules import SyntheticDataModule
-from ssdm_lightning.module import SSDMModule
 from ssdm_lightning.strategies import StrategyOutput, list_strategies
+from ssdm_lightning.training.module import SSDMModule
 
 
 def _batch(lines: int, width: int, max_disparity: int, flat: bool = False) -> dict:

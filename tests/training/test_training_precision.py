@@ -13,8 +13,8 @@ import torch
 
 import zoo
 from datamodules import SyntheticDataModule
-from ssdm_lightning.hardware import bf16_warning, cpu_has_native_bf16
-from ssdm_lightning.module import SSDMModule
+from ssdm_lightning.system.hardware import bf16_warning, cpu_has_native_bf16
+from ssdm_lightning.training.module import SSDMModule
 from zoo.similarity import band_similarity
 
 
@@ -81,7 +81,7 @@ def test_bf16_mixed_runs_fit_test_and_predict_with_the_pipeline(strategy, tmp_pa
 
 
 def test_bf16_warning_only_on_a_cpu_without_native_bf16(monkeypatch):
-    import ssdm_lightning.hardware as hardware
+    import ssdm_lightning.system.hardware as hardware
 
     assert bf16_warning("32-true", "cpu") is None
     assert bf16_warning("bf16-mixed", "cuda") is None
@@ -97,7 +97,7 @@ def test_bf16_warning_only_on_a_cpu_without_native_bf16(monkeypatch):
 
 RSS_AFTER_FREE = """
 import sys, torch
-from ssdm_lightning.hardware import retain_freed_memory
+from ssdm_lightning.system.hardware import retain_freed_memory
 def rss_mb():
     with open("/proc/self/statm") as f:
         return int(f.read().split()[1]) * 4096 / 2**20

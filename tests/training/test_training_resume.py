@@ -48,7 +48,7 @@ ARGS = [
 def _ssdm(cwd: Path, *args: str) -> subprocess.Popen:
     env = dict(os.environ, PYTHONPATH=str(REPO))
     return subprocess.Popen(
-        [sys.executable, "-m", "ssdm_lightning.cli", "fit", *ARGS, *args],
+        [sys.executable, "-m", "ssdm_lightning.cli.command", "fit", *ARGS, *args],
         cwd=cwd,
         env=env,
         stdout=subprocess.PIPE,
@@ -116,7 +116,7 @@ def test_resume_from_an_epoch_end_and_mid_epoch_matches_uninterrupted_run(tmp_pa
         (stopped, ["--ckpt_path", "last"]),
     ):
         env = dict(os.environ, PYTHONPATH=str(REPO))
-        proc = subprocess.run([sys.executable, "-m", "ssdm_lightning.cli", "fit", *short, *extra], cwd=cwd, env=env,
+        proc = subprocess.run([sys.executable, "-m", "ssdm_lightning.cli.command", "fit", *short, *extra], cwd=cwd, env=env,
                               capture_output=True, text=True, timeout=300)  # fmt: skip
         assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
     reference = _weights(_last(straight))

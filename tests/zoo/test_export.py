@@ -9,9 +9,9 @@ import torch
 import zoo
 from datamodules import load_motorcycle
 from datamodules.lines import pair_to_sample
-from ssdm_lightning.cli import main
-from ssdm_lightning.export import ExportError, export_metric, similarity_from_descriptors
-from ssdm_lightning.metrics import wta_disparity
+from ssdm_lightning.cli.command import main
+from ssdm_lightning.evaluation.metrics import wta_disparity
+from ssdm_lightning.outputs.export import ExportError, export_metric, similarity_from_descriptors
 
 # the share of pixels whose WTA disparity may differ from torch's (float reassociation can flip near-ties)
 WTA_TOLERANCE = 0.001

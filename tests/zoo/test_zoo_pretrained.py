@@ -33,7 +33,7 @@ def test_missing_file_is_named(monkeypatch):
 
 
 def test_module_starts_from_pretrained():
-    from ssdm_lightning.module import ConfigurationError, SSDMModule
+    from ssdm_lightning.training.module import ConfigurationError, SSDMModule
 
     module = SSDMModule(pretrained="mccnn_fst_kitti_9x9")
     module.setup("test")
@@ -62,7 +62,7 @@ def test_module_starts_from_pretrained():
 def test_module_builds_the_guided_net_the_guided_weights_expect():
     # mccnn_fst_mb_guided is mccnn_fst_skip with guide_gamma 1.0 (no weights): by the model's name the module
     # builds it so, and its saved net restores it; an injected net keeps its own setting
-    from ssdm_lightning.module import SSDMModule
+    from ssdm_lightning.training.module import SSDMModule
 
     module = SSDMModule(net="mccnn_fst_skip", preset="middlebury", pretrained="mccnn_fst_mb_guided")
     module.setup("test")
