@@ -207,7 +207,7 @@ else:
                                     max_disparity=96, lines_per_batch=lines)
     weights = "mccnn_fst_mb"
 dm.setup("fit")
-module = SSDMModule(net=zoo.PRETRAINED[weights][0], preset=preset)  # the architecture of the shipped weights
+module = SSDMModule(net=zoo.PRETRAINED[weights].model, preset=preset)  # the architecture of the shipped weights
 module.metric.load_state_dict(zoo.pretrained(weights).state_dict())
 module.log = lambda *a, **k: None
 optimizer = torch.optim.Adam(module.metric.parameters(), lr=1e-4)

@@ -5,6 +5,8 @@ Datasets are read exactly as downloaded (see each module for its layout); ``setu
 
 from __future__ import annotations
 
+from zoo.registry import Registry  # the one registry helper: zoo imports torch only
+
 from .base import StereoDataModule, summarize_pairs
 from .files import FileStereoDataModule
 from .folder import StereoFolderDataModule
@@ -48,18 +50,21 @@ from .sampling import LineBatchSampler
 from .synthetic import SyntheticDataModule, make_synthetic_pair
 
 # the names the CLI and the configs use (the paper's code's set names, plus ours)
-DATAMODULES: dict[str, type[StereoDataModule]] = {
-    "motorcycle": MotorcycleDataModule,
-    "kitti2012": Kitti2012DataModule,
-    "kitti2015": Kitti2015DataModule,
-    "kitti2012_ext": Kitti2012ExtDataModule,
-    "kitti2015_ext": Kitti2015ExtDataModule,
-    "middlebury": MiddleburyDataModule,
-    "stereo_folder": StereoFolderDataModule,
-    "synthetic": SyntheticDataModule,
-    "mixture": MixtureDataModule,
-    "pool": PoolDataModule,
-}
+DATAMODULES: Registry[type[StereoDataModule]] = Registry(
+    "datamodule",
+    {
+        "motorcycle": MotorcycleDataModule,
+        "kitti2012": Kitti2012DataModule,
+        "kitti2015": Kitti2015DataModule,
+        "kitti2012_ext": Kitti2012ExtDataModule,
+        "kitti2015_ext": Kitti2015ExtDataModule,
+        "middlebury": MiddleburyDataModule,
+        "stereo_folder": StereoFolderDataModule,
+        "synthetic": SyntheticDataModule,
+        "mixture": MixtureDataModule,
+        "pool": PoolDataModule,
+    },
+)
 
 
 def list_datamodules() -> list[str]:
@@ -69,9 +74,7 @@ def list_datamodules() -> list[str]:
 
 def get_datamodule(name: str, **kwargs) -> StereoDataModule:
     """Build the datamodule registered as ``name`` with ``kwargs`` (no file is read until ``setup``)."""
-    if name not in DATAMODULES:
-        raise ValueError(f"unknown datamodule {name!r}; valid: {list_datamodules()}")
-    return DATAMODULES[name](**kwargs)
+    return DATAMODULES.lookup(name)(**kwargs)
 
 
 __all__ = [

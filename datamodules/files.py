@@ -11,6 +11,7 @@ import logging
 from collections.abc import Callable, Sequence
 from functools import partial
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -157,26 +158,10 @@ class FileStereoDataModule(StereoDataModule):
         val_names: list[str] | None = None,
         num_val: int | None = None,
         train_on_val: bool = True,
-        max_disparity: int | None = None,
-        strip_height: int = 9,
-        lines_per_batch: int = 32,
-        batches_per_epoch: int = 100,
-        num_workers: int = 0,
-        seed: int = 0,
-        block_height: int = 1,
-        pairs_per_batch: int | None = 1,
         max_unlabelled_val: int | None = 8,
+        **kwargs: Any,
     ) -> None:
-        super().__init__(
-            strip_height,
-            lines_per_batch,
-            batches_per_epoch,
-            max_disparity,
-            num_workers,
-            seed,
-            block_height=block_height,
-            pairs_per_batch=pairs_per_batch,
-        )
+        super().__init__(**kwargs)  # the sampling arguments, declared once by StereoDataModule
         if max_unlabelled_val is not None and max_unlabelled_val < 1:
             raise DataError(f"max_unlabelled_val must be at least 1 (or None for all pairs), got {max_unlabelled_val}")
         self.max_unlabelled_val = max_unlabelled_val

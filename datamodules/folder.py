@@ -6,6 +6,7 @@ import logging
 import re
 from functools import partial
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -139,35 +140,21 @@ class StereoFolderDataModule(FileStereoDataModule):
         disparity: str | None = None,
         nonocc_mask: str | None = None,
         disparity_scale: float | None = None,
-        max_disparity: int | None = None,
         val_names: list[str] | None = None,
         num_val: int | None = None,
         train_on_val: bool = True,
-        strip_height: int = 9,
-        lines_per_batch: int = 32,
-        batches_per_epoch: int = 100,
-        num_workers: int = 0,
-        seed: int = 0,
-        block_height: int = 1,
-        pairs_per_batch: int | None = 1,
         max_unlabelled_val: int | None = 8,
+        **kwargs: Any,
     ) -> None:
         super().__init__(
             root,
-            False,
-            False,
-            val_names,
-            num_val,
-            train_on_val,
-            max_disparity,
-            strip_height,
-            lines_per_batch,
-            batches_per_epoch,
-            num_workers,
-            seed,
-            block_height=block_height,
-            pairs_per_batch=pairs_per_batch,
+            use_test_images=False,
+            use_multiview=False,
+            val_names=val_names,
+            num_val=num_val,
+            train_on_val=train_on_val,
             max_unlabelled_val=max_unlabelled_val,
+            **kwargs,
         )
         self.left = left
         self.right = right

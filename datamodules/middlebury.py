@@ -33,6 +33,7 @@ import os
 import re
 from functools import partial
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -138,32 +139,22 @@ class MiddleburyDataModule(FileStereoDataModule):
         val_names: list[str] | None = None,
         num_val: int | None = None,
         train_on_val: bool = True,
-        max_disparity: int | None = None,
+        max_unlabelled_val: int | None = 8,
         strip_height: int = 11,
         lines_per_batch: int = 30,
-        batches_per_epoch: int = 100,
-        num_workers: int = 0,
-        seed: int = 0,
-        block_height: int = 1,
-        pairs_per_batch: int | None = 1,
-        max_unlabelled_val: int | None = 8,
+        **kwargs: Any,
     ) -> None:
         super().__init__(
             root,
-            use_test_images,
-            False,
-            val_names,
-            num_val,
-            train_on_val,
-            max_disparity,
-            strip_height,
-            lines_per_batch,
-            batches_per_epoch,
-            num_workers,
-            seed,
-            block_height=block_height,
-            pairs_per_batch=pairs_per_batch,
+            use_test_images=use_test_images,
+            use_multiview=False,
+            val_names=val_names,
+            num_val=num_val,
+            train_on_val=train_on_val,
             max_unlabelled_val=max_unlabelled_val,
+            strip_height=strip_height,
+            lines_per_batch=lines_per_batch,
+            **kwargs,
         )
         if resolution not in ("Q", "H", "F"):
             raise DataError(f"resolution must be 'Q', 'H' or 'F', got {resolution!r}")

@@ -27,6 +27,7 @@ import logging
 import math
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -110,26 +111,12 @@ class MixtureDataModule(StereoDataModule):
         weights: list[float] | None = None,
         evaluate: list[StereoDataModule] | None = None,
         root: str | None = None,
-        strip_height: int = 9,
-        lines_per_batch: int = 32,
-        batches_per_epoch: int = 100,
-        max_disparity: int | None = None,
-        num_workers: int = 0,
-        seed: int = 0,
+        drop_shared: bool = False,
         block_height: int = 4,
         pairs_per_batch: int | None = 8,
-        drop_shared: bool = False,
+        **kwargs: Any,
     ) -> None:
-        super().__init__(
-            strip_height,
-            lines_per_batch,
-            batches_per_epoch,
-            max_disparity,
-            num_workers,
-            seed,
-            block_height=block_height,
-            pairs_per_batch=pairs_per_batch,
-        )
+        super().__init__(block_height=block_height, pairs_per_batch=pairs_per_batch, **kwargs)
         if not train:
             raise DataError("MixtureDataModule: train needs at least one datamodule")
         for k, member in enumerate([*train, *(evaluate or [])]):

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from .base import StereoDataModule
@@ -44,27 +46,8 @@ class MotorcycleDataModule(StereoDataModule):
         See :class:`StereoDataModule` for the rest.
     """
 
-    def __init__(
-        self,
-        strip_height: int = 9,
-        lines_per_batch: int = 32,
-        batches_per_epoch: int = 100,
-        max_disparity: int | None = 64,
-        num_workers: int = 0,
-        seed: int = 0,
-        block_height: int = 1,
-        pairs_per_batch: int | None = 1,
-    ) -> None:
-        super().__init__(
-            strip_height,
-            lines_per_batch,
-            batches_per_epoch,
-            max_disparity,
-            num_workers,
-            seed,
-            block_height=block_height,
-            pairs_per_batch=pairs_per_batch,
-        )
+    def __init__(self, max_disparity: int | None = 64, **kwargs: Any) -> None:
+        super().__init__(max_disparity=max_disparity, **kwargs)
 
     def load_pairs(self, split: str) -> list[StereoPair]:
         return [load_motorcycle(self.max_disparity if self.max_disparity is not None else 64)]

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from .base import StereoDataModule
@@ -70,25 +72,13 @@ class SyntheticDataModule(StereoDataModule):
         height: int = 48,
         width: int = 96,
         num_pairs: int = 2,
-        strip_height: int = 9,
         lines_per_batch: int = 8,
         batches_per_epoch: int = 4,
         max_disparity: int | None = 16,
-        num_workers: int = 0,
-        seed: int = 0,
-        block_height: int = 1,
-        pairs_per_batch: int | None = 1,
+        **kwargs: Any,
     ) -> None:
-        super().__init__(
-            strip_height,
-            lines_per_batch,
-            batches_per_epoch,
-            None,
-            num_workers,
-            seed,
-            block_height=block_height,
-            pairs_per_batch=pairs_per_batch,
-        )
+        # the scene's range is kept as its own: the base's max_disparity stays None (each pair carries its own)
+        super().__init__(lines_per_batch=lines_per_batch, batches_per_epoch=batches_per_epoch, **kwargs)
         self.height = height
         self.width = width
         self.num_pairs = num_pairs

@@ -11,8 +11,16 @@ from .base import StereoMetric
 from .embedding import L2Embedding, SiameseUnshared
 from .handcrafted import AbsoluteDifference, Census
 from .mccnn import ACRT_HEAD_INITS, MCCNNAcrt, MCCNNFst, MCCNNFstSkip, bilateral_pool, guide_weights, guided_conv2d
-from .pretrained import PIPELINE_SETTINGS, PRETRAINED, list_pretrained, model_card, pipeline_settings, pretrained
-from .registry import build_from_config, object_config, registered_name
+from .pretrained import (
+    PIPELINE_SETTINGS,
+    PRETRAINED,
+    ShippedWeights,
+    list_pretrained,
+    model_card,
+    pipeline_settings,
+    pretrained,
+)
+from .registry import Registry, build_from_config, object_config, registered_name
 from .similarity import band_similarity, band_to_dense
 
 __all__ = [
@@ -43,29 +51,32 @@ __all__ = [
     "PRETRAINED",
     "PIPELINE_SETTINGS",
     "pipeline_settings",
+    "ShippedWeights",
+    "Registry",
 ]
 
-MODELS: dict[str, type[StereoMetric]] = {
-    "mccnn_fst": MCCNNFst,
-    "mccnn_fst_skip": MCCNNFstSkip,
-    "mccnn_acrt": MCCNNAcrt,
-    "l2_embedding": L2Embedding,
-    "siamese_unshared": SiameseUnshared,
-    "ad": AbsoluteDifference,
-    "census": Census,
-}
+MODELS: Registry[type[StereoMetric]] = Registry(
+    "model",
+    {
+        "mccnn_fst": MCCNNFst,
+        "mccnn_fst_skip": MCCNNFstSkip,
+        "mccnn_acrt": MCCNNAcrt,
+        "l2_embedding": L2Embedding,
+        "siamese_unshared": SiameseUnshared,
+        "ad": AbsoluteDifference,
+        "census": Census,
+    },
+)
 
 
 def list_models() -> list[str]:
     """Names accepted by :func:`get_model`."""
-    return sorted(MODELS)
+    return MODELS.names()
 
 
 def get_model(name: str, **kwargs: Any) -> StereoMetric:
     """Build a metric by name, e.g. ``get_model("mccnn_fst", preset="middlebury")``."""
-    if name not in MODELS:
-        raise ValueError(f"unknown model {name!r}; valid: {', '.join(list_models())}")
-    return MODELS[name](**kwargs)
+    return MODELS.lookup(name)(**kwargs)
 
 
 def metric_name(metric: StereoMetric | type[StereoMetric] | str | Mapping[str, Any]) -> str:

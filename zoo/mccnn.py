@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import warnings
+from typing import Any
 
 import torch
 import torch.nn.functional as F
@@ -595,37 +596,14 @@ class MCCNNFstSkip(MCCNNFst):
 
     The descriptor is the tower's 64 maps and 32 maps read after the second conv (a 5x5 patch), normalised
     together, so the cosine weighs the two patches pixel by pixel. Registered under its own name so that a
-    checkpoint, a config and the shipped weights say which of the two architectures they hold (the signature
-    is repeated only for its default: the registry reads a class's arguments from its ``__init__``).
+    checkpoint, a config and the shipped weights say which of the two architectures they hold. Every other
+    argument is :class:`MCCNNFst`'s (``zoo.registry.init_arguments`` and the CLI follow ``**kwargs`` to it).
     """
 
     min_skip_layer = 1
 
-    def __init__(
-        self,
-        preset: str = "kitti",
-        features: int = 64,
-        num_layers: int | None = None,
-        in_channels: int = 1,
-        skip_layer: int = 2,
-        skip_features: int = 32,
-        pool_radius: int = 0,
-        pool_gamma_color: float = 0.2,
-        pool_gamma_distance: float = 17.5,
-        guide_gamma: float = 0.0,
-    ) -> None:
-        super().__init__(
-            preset,
-            features,
-            num_layers,
-            in_channels,
-            skip_layer,
-            skip_features,
-            pool_radius,
-            pool_gamma_color,
-            pool_gamma_distance,
-            guide_gamma,
-        )
+    def __init__(self, skip_layer: int = 2, **kwargs: Any) -> None:
+        super().__init__(skip_layer=skip_layer, **kwargs)
 
 
 @torch.no_grad()

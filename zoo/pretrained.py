@@ -2,42 +2,84 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
 from importlib import resources
 
 import torch
 
 from .base import StereoMetric
+from .registry import Registry
 
-__all__ = ["PRETRAINED", "PIPELINE_SETTINGS", "pretrained", "list_pretrained", "model_card", "pipeline_settings"]
-
-# name -> (zoo model, its constructor arguments, weights file, model card) inside zoo/weights/
-PRETRAINED: dict[str, tuple[str, dict, str, str]] = {
-    # mccnn_fst_mb fine-tuned on the 53 unlabelled driving pairs: the best metric on unseen KITTI pairs (an 11x11
-    # fst_skip, the middlebury preset's tower; the name held the plain 9x9 fst until 2026-12-23)
-    "mccnn_fst_kitti": ("mccnn_fst_skip", {"preset": "middlebury"}, "mccnn_fst_kitti.pt", "mccnn_fst_kitti.md"),
-    # the plain MC-CNN fst of the kitti preset (4 layers, 9x9), 60 minutes on the same driving pairs
-    "mccnn_fst_kitti_9x9": ("mccnn_fst", {"preset": "kitti"}, "mccnn_fst_kitti_9x9.pt", "mccnn_fst_kitti_9x9.md"),
-    "mccnn_fst_mb": ("mccnn_fst_skip", {"preset": "middlebury"}, "mccnn_fst_mb.pt", "mccnn_fst_mb.md"),
-    # the same network fine-tuned with guided convolutions (a weightless setting: the module builds it so)
-    "mccnn_fst_mb_guided": (
-        "mccnn_fst_skip",
-        {"preset": "middlebury", "guide_gamma": 1.0},
-        "mccnn_fst_mb_guided.pt",
-        "mccnn_fst_mb_guided.md",
-    ),
-}
+__all__ = [
+    "PRETRAINED",
+    "PIPELINE_SETTINGS",
+    "ShippedWeights",
+    "pretrained",
+    "list_pretrained",
+    "model_card",
+    "pipeline_settings",
+]
 
 
-# shipped weights -> pipeline preset -> the settings chosen for these weights on the preset's validation pool
-# (benchmarks/pool_select.py --tune, by the rule of docs/selection.md); plain PipelineConfig field values that
-# replace the preset's. MC-CNN tuned its post-processing per data set and network; a preset not named here keeps
-# MC-CNN's own settings.
-PIPELINE_SETTINGS: dict[str, dict[str, dict]] = {
-    # the indoor pool's search for each (its model card and docs/results.md "Validation pools" give the tables);
-    # the left-right check's occlusion fill does most of the gain
-    "mccnn_fst_mb": {"middlebury": {"alpha1": 1.0, "lr_check": True, "pi1": 1.15, "pi2": 12.15}},
-    "mccnn_fst_mb_guided": {"middlebury": {"alpha1": 1.0, "lr_check": True, "pi1": 1.15, "pi2": 12.15, "tau_so": 0.3}},
-}
+@dataclass(frozen=True)
+class ShippedWeights:
+    """One entry of :data:`PRETRAINED`: weights shipped inside the package, under ``zoo/weights/``.
+
+    Attributes:
+        model: the zoo model they fit (``"mccnn_fst_skip"``).
+        arguments: its constructor arguments (``{"preset": "middlebury"}``; weightless settings such as
+            ``guide_gamma`` too, which the module builds the net with).
+        weights: the state-dict file.
+        card: the model card (training data, strategy, steps, errors on the validation pools).
+        pipeline: pipeline preset -> the settings chosen for these weights on the preset's validation pool
+            (``benchmarks/pool_select.py --tune``, by the rule of docs/selection.md): plain ``PipelineConfig``
+            field values that replace the preset's. MC-CNN tuned its post-processing per data set and
+            network; a preset not named here keeps MC-CNN's own settings.
+    """
+
+    model: str
+    arguments: dict = field(default_factory=dict)
+    weights: str = ""
+    card: str = ""
+    pipeline: dict[str, dict] = field(default_factory=dict)
+
+
+# the indoor pool's search for the indoor weights (their model cards and docs/results.md "Validation pools" give
+# the tables); the left-right check's occlusion fill does most of the gain
+_INDOOR_SETTINGS = {"alpha1": 1.0, "lr_check": True, "pi1": 1.15, "pi2": 12.15}
+
+PRETRAINED: Registry[ShippedWeights] = Registry(
+    "pretrained metric",
+    {
+        # mccnn_fst_mb fine-tuned on the 53 unlabelled driving pairs: the best metric on unseen KITTI pairs (an
+        # 11x11 fst_skip, the middlebury preset's tower; the name held the plain 9x9 fst until 2026-12-23)
+        "mccnn_fst_kitti": ShippedWeights(
+            "mccnn_fst_skip", {"preset": "middlebury"}, "mccnn_fst_kitti.pt", "mccnn_fst_kitti.md"
+        ),
+        # the plain MC-CNN fst of the kitti preset (4 layers, 9x9), 60 minutes on the same driving pairs
+        "mccnn_fst_kitti_9x9": ShippedWeights(
+            "mccnn_fst", {"preset": "kitti"}, "mccnn_fst_kitti_9x9.pt", "mccnn_fst_kitti_9x9.md"
+        ),
+        "mccnn_fst_mb": ShippedWeights(
+            "mccnn_fst_skip",
+            {"preset": "middlebury"},
+            "mccnn_fst_mb.pt",
+            "mccnn_fst_mb.md",
+            pipeline={"middlebury": _INDOOR_SETTINGS},
+        ),
+        # the same network fine-tuned with guided convolutions (a weightless setting: the module builds it so)
+        "mccnn_fst_mb_guided": ShippedWeights(
+            "mccnn_fst_skip",
+            {"preset": "middlebury", "guide_gamma": 1.0},
+            "mccnn_fst_mb_guided.pt",
+            "mccnn_fst_mb_guided.md",
+            pipeline={"middlebury": {**_INDOOR_SETTINGS, "tau_so": 0.3}},
+        ),
+    },
+)
+
+# shipped weights -> pipeline preset -> their settings (each entry's ``pipeline``), for a reader of the table
+PIPELINE_SETTINGS: dict[str, dict[str, dict]] = {name: w.pipeline for name, w in PRETRAINED.items() if w.pipeline}
 
 
 def pipeline_settings(name: str, preset: str) -> dict:
@@ -46,15 +88,14 @@ def pipeline_settings(name: str, preset: str) -> dict:
     Raises:
         ValueError: an unknown weights name (the message lists the valid ones).
     """
-    if name not in PRETRAINED:
-        raise ValueError(f"unknown pretrained metric {name!r}; valid: {', '.join(list_pretrained())}")
+    entry = PRETRAINED.lookup(name)
     base = preset[: -len("_ext")] if preset.endswith("_ext") else preset
-    return dict(PIPELINE_SETTINGS.get(name, {}).get(base, {}))
+    return dict(entry.pipeline.get(base, {}))
 
 
 def list_pretrained() -> list[str]:
     """Names accepted by :func:`pretrained`."""
-    return sorted(PRETRAINED)
+    return PRETRAINED.names()
 
 
 def _resource(filename: str):
@@ -63,9 +104,7 @@ def _resource(filename: str):
 
 def model_card(name: str) -> str:
     """The model card (data, strategy, steps, errors) of a pretrained metric."""
-    if name not in PRETRAINED:
-        raise ValueError(f"unknown pretrained metric {name!r}; valid: {', '.join(list_pretrained())}")
-    return _resource(PRETRAINED[name][3]).read_text()
+    return _resource(PRETRAINED.lookup(name).card).read_text()
 
 
 def pretrained(name: str, map_location: str | torch.device = "cpu") -> StereoMetric:
@@ -77,13 +116,11 @@ def pretrained(name: str, map_location: str | torch.device = "cpu") -> StereoMet
     """
     from . import get_model  # the registry lives in the package root
 
-    if name not in PRETRAINED:
-        raise ValueError(f"unknown pretrained metric {name!r}; valid: {', '.join(list_pretrained())}")
-    model_name, kwargs, filename, _ = PRETRAINED[name]
-    resource = _resource(filename)
+    entry = PRETRAINED.lookup(name)
+    resource = _resource(entry.weights)
     if not resource.is_file():
-        raise FileNotFoundError(f"pretrained weights {filename} are missing from {resource.parent}")
-    model = get_model(model_name, **kwargs)
+        raise FileNotFoundError(f"pretrained weights {entry.weights} are missing from {resource.parent}")
+    model = get_model(entry.model, **entry.arguments)
     with resources.as_file(resource) as path:
         state = torch.load(path, map_location=map_location, weights_only=True)
     model.load_state_dict(state)

@@ -11,15 +11,65 @@ from __future__ import annotations
 import importlib
 import inspect
 from collections.abc import Mapping
-from typing import Any
+from typing import Any, Generic, TypeVar
 
-__all__ = ["init_arguments", "registered_name", "class_path", "object_config", "check_arguments", "build_from_config"]
+__all__ = [
+    "Registry",
+    "init_arguments",
+    "registered_name",
+    "class_path",
+    "object_config",
+    "check_arguments",
+    "build_from_config",
+]
+
+T = TypeVar("T")
+
+
+class Registry(dict[str, T], Generic[T]):
+    """Things by short name (classes, shipped weights): a ``dict`` that names what it holds, so that every
+    lookup of an unknown name is the same one-line ``ValueError`` listing the valid names.
+
+    ``zoo.MODELS``, ``zoo.PRETRAINED``, ``ssdm_lightning.strategies.STRATEGIES`` and
+    ``datamodules.DATAMODULES`` are each one.
+    """
+
+    def __init__(self, what: str, entries: Mapping[str, T]) -> None:
+        super().__init__(entries)
+        self.what = what
+
+    def names(self) -> list[str]:
+        """The names, sorted."""
+        return sorted(self)
+
+    def lookup(self, name: str) -> T:
+        """The entry named ``name``.
+
+        Raises:
+            ValueError: ``unknown <what> 'x'; valid: a, b, c``.
+        """
+        if not isinstance(name, str) or name not in self:
+            raise ValueError(f"unknown {self.what} {name!r}; valid: {', '.join(self.names())}")
+        return self[name]
 
 
 def init_arguments(cls: type) -> list[str]:
-    """The keyword arguments of ``cls.__init__``, in order."""
-    params = inspect.signature(cls.__init__).parameters.values()
-    return [p.name for p in params if p.name != "self" and p.kind not in (p.VAR_POSITIONAL, p.VAR_KEYWORD)]
+    """The keyword arguments of ``cls.__init__``, in order, following the class hierarchy: a subclass whose
+    ``__init__`` passes ``**kwargs`` on to its base's states only what it changes, and takes the base's too."""
+    names: list[str] = []
+    for klass in cls.__mro__:
+        init = klass.__dict__.get("__init__")
+        if init is None or klass is object:
+            continue
+        params = inspect.signature(init).parameters.values()
+        names += [
+            p.name
+            for p in params
+            if p.name != "self" and p.kind not in (p.VAR_POSITIONAL, p.VAR_KEYWORD) and p.name not in names
+        ]
+        if not any(p.kind == p.VAR_KEYWORD for p in params):
+            break
+    return names
 
 
 def registered_name(registry: Mapping[str, type], cls: type) -> str:

@@ -38,7 +38,8 @@ def expand_pretrained(argv: Sequence[str]) -> list[str]:
                 out.append(value)
                 k += 1
             if value in zoo.PRETRAINED:
-                model_name, kwargs, _, _ = zoo.PRETRAINED[value]
+                entry = zoo.PRETRAINED[value]
+                model_name, kwargs = entry.model, entry.arguments
                 for key, setting in (("--model.net", model_name), ("--model.preset", str(kwargs.get("preset")))):
                     if key not in given:
                         out += [key, setting]

@@ -62,7 +62,7 @@ def load_weights(weights: str | Path) -> tuple[torch.nn.Module, str]:
     without parameters (``"ad"``, ``"census"``) or an ``ssdm fit`` checkpoint file."""
     text = str(weights)
     if text in zoo.PRETRAINED:
-        return zoo.pretrained(text), zoo.PRETRAINED[text][0]
+        return zoo.pretrained(text), zoo.PRETRAINED[text].model
     if text in zoo.list_models():
         metric = zoo.get_model(text)
         if metric.trainable:

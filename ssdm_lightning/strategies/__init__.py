@@ -11,7 +11,7 @@ from collections.abc import Mapping
 from typing import Any
 
 from ssdm_lightning.system.accelerator import numba_available
-from zoo.registry import build_from_config, check_arguments, class_path, object_config, registered_name
+from zoo.registry import Registry, build_from_config, check_arguments, class_path, object_config, registered_name
 
 from ._common import StrategyArgumentError
 from .base import Strategy, StrategyOutput
@@ -58,18 +58,21 @@ __all__ = [
     "supervised_terms",
 ]
 
-STRATEGIES: dict[str, type[Strategy]] = {
-    "mil": MIL,
-    "contrastive": Contrastive,
-    "mil_contrastive": MILContrastive,
-    "contrastive_dp": ContrastiveDP,
-    "supervised": Supervised,
-}
+STRATEGIES: Registry[type[Strategy]] = Registry(
+    "strategy",
+    {
+        "mil": MIL,
+        "contrastive": Contrastive,
+        "mil_contrastive": MILContrastive,
+        "contrastive_dp": ContrastiveDP,
+        "supervised": Supervised,
+    },
+)
 
 
 def list_strategies() -> list[str]:
     """Names accepted by :func:`get_strategy`."""
-    return sorted(STRATEGIES)
+    return STRATEGIES.names()
 
 
 def get_strategy(name: str, **kwargs: Any) -> Strategy:
@@ -78,9 +81,7 @@ def get_strategy(name: str, **kwargs: Any) -> Strategy:
     Raises:
         ValueError: an unknown name, or an argument the strategy does not take (listing the valid ones).
     """
-    if name not in STRATEGIES:
-        raise ValueError(f"unknown strategy {name!r}; valid: {', '.join(list_strategies())}")
-    cls = STRATEGIES[name]
+    cls = STRATEGIES.lookup(name)
     check_arguments(cls, kwargs, f"strategy {name!r}")
     return cls(**kwargs)
 

@@ -66,7 +66,8 @@ def _pretrained_settings(pretrained: str | None, net: object, preset: str) -> di
     net those weights expect. An injected net keeps its own settings (see the pretrained check)."""
     if pretrained not in zoo.PRETRAINED:
         return {}
-    model_name, kwargs, _, _ = zoo.PRETRAINED[pretrained]
+    entry = zoo.PRETRAINED[pretrained]
+    model_name, kwargs = entry.model, entry.arguments
     if net != model_name or kwargs.get("preset") != preset:
         return {}
     return {k: v for k, v in kwargs.items() if k != "preset"}
@@ -196,7 +197,8 @@ class SSDMModule(L.LightningModule):
                 raise ConfigurationError(
                     f"unknown pretrained metric {pretrained!r}; valid: {', '.join(zoo.list_pretrained())}"
                 )
-            model_name, kwargs, _, _ = zoo.PRETRAINED[pretrained]
+            entry = zoo.PRETRAINED[pretrained]
+            model_name, kwargs = entry.model, entry.arguments
             # the same model and preset, by name or injected with settings that hold no weights of their own
             # (e.g. an MC-CNN fst's pool_radius): what load_state_dict in setup will take
             if (model_name, kwargs.get("preset")) != (self.net_name, preset) or not _same_shapes(

@@ -58,7 +58,7 @@ def test_registry_names_and_errors():
             "synthetic",
         ]
     )
-    with pytest.raises(ValueError, match=r"unknown datamodule 'kitti'; valid: \['kitti2012', 'kitti2012_ext'"):
+    with pytest.raises(ValueError, match=r"unknown datamodule 'kitti'; valid: kitti2012, kitti2012_ext, "):
         dm.get_datamodule("kitti")
     assert dm.get_datamodule("kitti2012_ext", root="x").use_multiview is True
     assert dm.get_datamodule("kitti2015_ext", root="x").use_multiview is True

@@ -359,11 +359,14 @@ def test_right_volume_from_left_layouts_and_wide_ranges(ndisp, inner):
 
 def test_shipped_weights_carry_their_own_pipeline_settings(monkeypatch, tmp_path):
     # settings chosen for shipped weights on the validation pool replace the preset's for those weights only
+    import dataclasses
+
     import zoo
     from ssdm_lightning.pipeline import PipelineConfig, load_pipeline_config
     from ssdm_lightning.training.module import SSDMModule
 
-    monkeypatch.setitem(zoo.PIPELINE_SETTINGS, "mccnn_fst_mb", {"middlebury": {"pi1": 1.15, "sgm": False}})
+    shipped = dataclasses.replace(zoo.PRETRAINED["mccnn_fst_mb"], pipeline={"middlebury": {"pi1": 1.15, "sgm": False}})
+    monkeypatch.setitem(zoo.PRETRAINED, "mccnn_fst_mb", shipped)
     own = load_pipeline_config("middlebury", weights="mccnn_fst_mb")
     assert (own.pi1, own.sgm, own.pi2) == (1.15, False, PipelineConfig.preset("middlebury").pi2)
     assert zoo.pipeline_settings("mccnn_fst_mb", "kitti2015") == {}  # another preset keeps MC-CNN's

@@ -488,9 +488,7 @@ def test_running_out_of_accelerator_memory_is_the_same_refusal(synthetic, monkey
     real_check = inference.check_memory
     calls = []
     monkeypatch.setattr(inference, "check_memory", lambda *a, **k: calls.append(k) or real_check(*a, **k))
-    with pytest.raises(
-        NotEnoughMemoryError, match=r"ran out of cpu memory: a 48x96 image .* 977 KiB is free"
-    ):
+    with pytest.raises(NotEnoughMemoryError, match=r"ran out of cpu memory: a 48x96 image .* 977 KiB is free"):
         predict_pair(metric, left, right, 16, None, PredictOptions(), "negate")
     assert len(calls) == 2  # before the work (it fitted), then after the allocator's refusal
 

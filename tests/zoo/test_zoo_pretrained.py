@@ -12,7 +12,8 @@ import zoo
 def test_pretrained_loads_with_card(name):
     model = zoo.pretrained(name)
     assert not model.training
-    model_name, kwargs, _, _ = zoo.PRETRAINED[name]
+    entry = zoo.PRETRAINED[name]
+    model_name, kwargs = entry.model, entry.arguments
     fresh = zoo.get_model(model_name, **kwargs)
     assert model.state_dict().keys() == fresh.state_dict().keys()
     # trained weights, not a fresh initialisation
