@@ -18,7 +18,7 @@ from ssdm_lightning.cli.command import build_cli, main
 from ssdm_lightning.cli.config_files import resolve_config, resolve_config_args, shipped_configs
 from ssdm_lightning.training.progress import LineProgress, format_duration, is_terminal
 
-REPO = Path(__file__).resolve().parents[2]
+REPO = Path(__file__).resolve().parents[3]
 
 
 def test_line_progress_prints_one_line_per_n_steps():
@@ -99,6 +99,7 @@ def test_unknown_config_lists_shipped_ones(capsys):
     assert "config file 'nope'" in err and "demo" in err and len(err.splitlines()) == 1
 
 
+@pytest.mark.integration
 def test_wheel_in_fresh_venv_runs_shipped_config(tmp_path):
     """`pip install .` (a wheel, not editable) carries configs/: `ssdm fit --config demo` resolves from any
     folder. The fresh venv borrows this environment's dependencies through a .pth line (the .pth files of that

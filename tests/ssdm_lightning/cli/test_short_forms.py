@@ -11,7 +11,7 @@ import zoo
 from ssdm_lightning.cli.command import ShortFormError, build_cli, expand_short_forms, main
 from ssdm_lightning.strategies import list_strategies
 
-REPO = Path(__file__).resolve().parents[2]
+REPO = Path(__file__).resolve().parents[3]
 
 
 def test_short_forms_translate_to_config_keys():

@@ -7,7 +7,7 @@ import dataclasses
 import numpy as np
 import pytest
 import torch
-from test_eval_pipeline import _sgm_reference, _synthetic  # the same folder (pytest puts it on sys.path)
+from test_pipeline_steps import _sgm_reference, _synthetic  # the same folder (pytest puts it on sys.path)
 
 from ssdm_lightning.pipeline import (
     MISMATCH,

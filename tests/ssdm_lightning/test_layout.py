@@ -155,6 +155,7 @@ def test_old_public_names_still_import():
     assert Base is StrategyOutput
 
 
+@pytest.mark.integration
 def test_reading_a_checkpoint_for_inference_does_not_import_the_training_stack(tmp_path):
     """``disparity(weights="run.ckpt")`` reads the file (weights only, class paths checked) and builds the metric
     without ssdm's LightningModule, its callbacks or its checkpoint writer."""

@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 import torch
 
-REPO = Path(__file__).resolve().parents[2]
+REPO = Path(__file__).resolve().parents[3]
 
 STEPS = 24
 ARGS = [
@@ -66,6 +66,7 @@ def _last(root: Path) -> Path:
     return max(root.glob("runs/ssdm/version_*/checkpoints/last.ckpt"), key=lambda p: p.stat().st_mtime)
 
 
+@pytest.mark.integration
 def test_kill_and_resume_matches_uninterrupted_run(tmp_path):
     straight, killed = tmp_path / "straight", tmp_path / "killed"
     straight.mkdir()
@@ -101,6 +102,7 @@ def test_kill_and_resume_matches_uninterrupted_run(tmp_path):
         torch.testing.assert_close(value, reference[name], rtol=0, atol=1e-6)
 
 
+@pytest.mark.integration
 @pytest.mark.parametrize("stop_at", [4, 6])
 def test_resume_from_an_epoch_end_and_mid_epoch_matches_uninterrupted_run(tmp_path, stop_at):
     """A checkpoint of an epoch's last batch (step 4 of 4-batch epochs) resumes at the next epoch's first

@@ -109,6 +109,7 @@ print(took, round(rss_mb() - before))
 """
 
 
+@pytest.mark.integration
 @pytest.mark.skipif(
     not Path("/proc/self/statm").exists() or platform.libc_ver()[0] != "glibc", reason="glibc on Linux only"
 )

@@ -31,7 +31,7 @@ from ssdm_lightning.pipeline import (
 )
 from ssdm_lightning.pipeline.sgm import DIRECTIONS
 
-ROOT = Path(__file__).resolve().parents[2]
+ROOT = Path(__file__).resolve().parents[3]
 
 
 def _sgm_reference(cost, ref, oth, pi1, pi2, q1, q2, alpha1, tau_so, sign, direction):

@@ -323,6 +323,7 @@ def test_band_dot_blocks_agree_with_loop() -> None:
     torch.testing.assert_close(band_similarity(ref.transpose(1, 2).contiguous().transpose(1, 2), pos, 10), loop)
 
 
+@pytest.mark.integration
 def test_import_zoo_loads_no_lightning() -> None:
     code = "import sys, zoo; print(any(m.split('.')[0] in ('lightning', 'ssdm_lightning', 'pytorch_lightning') for m in sys.modules))"
     root = Path(__file__).resolve().parents[2]  # python -c puts the working directory on sys.path

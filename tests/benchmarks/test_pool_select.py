@@ -71,6 +71,7 @@ def test_tuned_settings_are_stored_as_each_presets_own_fields(pool_select):
     assert own == {"middlebury": {"pi1": 2.3, "pi2": 24.3}}
 
 
+@pytest.mark.integration
 def test_a_run_on_a_fake_driving_pool_writes_its_table(fake_root, tmp_path):
     # the whole script as a user runs it: AD against itself on the fake KITTI frames, the rule applied
     out = tmp_path / "out"

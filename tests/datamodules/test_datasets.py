@@ -76,6 +76,7 @@ def test_missing_root_raises_in_setup_not_init(tmp_path, name):
     assert "Expected" in str(info.value) and "<root>/" in str(info.value)  # the layout is spelled out
 
 
+@pytest.mark.integration
 def test_import_does_not_load_ssdm_lightning():
     code = "import sys, datamodules; print('ssdm_lightning' in sys.modules or any(m.startswith('ssdm_lightning.') for m in sys.modules))"
     out = subprocess.run(

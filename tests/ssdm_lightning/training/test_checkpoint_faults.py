@@ -175,6 +175,7 @@ def test_a_saved_class_outside_the_registries_is_refused_before_any_import(tmp_p
     assert not (tmp_path / "imported").exists() and "markermod" not in sys.modules
 
 
+@pytest.mark.integration
 def test_a_saved_class_outside_the_registries_is_refused_by_the_command(tmp_path):
     """``ssdm predict`` / ``ssdm test --ckpt_path`` (the installed command) with the named module importable."""
     ssdm = shutil.which("ssdm", path=str(Path(sys.executable).parent))
@@ -356,6 +357,7 @@ def test_starting_point_labels():
     assert starting_point(HP(net="mccnn_fst", pretrained=None), "/r/last.ckpt") == "mccnn_fst at resume (last.ckpt)"
 
 
+@pytest.mark.integration
 def test_sigkill_of_training_runs_then_resume_from_what_is_left(tmp_path):
     """The installed command trains with a checkpoint every step and is SIGKILLed at a seeded random moment,
     twice (the second run resuming the first); what is left always loads and resumes."""

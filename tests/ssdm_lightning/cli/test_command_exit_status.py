@@ -49,6 +49,7 @@ def _run(ssdm: str, args: list[str], cwd: Path, timeout: float = 300) -> subproc
     return subprocess.run([ssdm, *args], cwd=cwd, capture_output=True, text=True, timeout=timeout, env=env)
 
 
+@pytest.mark.integration
 def test_success_exits_0_and_prints_no_object(ssdm, tmp_path):
     done = _run(ssdm, ["test", "--model", "ad", *QUICK, "--trainer.logger", "false"], tmp_path)
     assert done.returncode == 0, done.stderr[-2000:]
@@ -58,6 +59,7 @@ def test_success_exits_0_and_prints_no_object(ssdm, tmp_path):
     assert "Tip" not in done.stderr and "LeafSpec" not in done.stderr, done.stderr[-2000:]
 
 
+@pytest.mark.integration
 @pytest.mark.parametrize(
     "args, code, needle",
     [
@@ -77,6 +79,7 @@ def test_errors_exit_1_or_2_with_one_line(ssdm, tmp_path, args, code, needle):
     assert not (tmp_path / "runs").exists()  # refused before a run folder was made
 
 
+@pytest.mark.integration
 @pytest.mark.parametrize(
     "args, needle",
     [
@@ -100,6 +103,7 @@ def test_a_trainer_setting_lightning_refuses_is_one_line(ssdm, tmp_path, args, n
     assert "Traceback" not in done.stderr
 
 
+@pytest.mark.integration
 def test_a_pair_too_large_for_memory_exits_1_with_one_line_and_bands_then_fit(ssdm, tmp_path, monkeypatch):
     monkeypatch.setenv("SSDM_MEMORY_LIMIT", "2M")  # the volumes' share of memory, as on a small machine
     args = ["predict", "--model", "ad", *QUICK, "--data.height", "400", "--trainer.logger", "false",
@@ -114,6 +118,7 @@ def test_a_pair_too_large_for_memory_exits_1_with_one_line_and_bands_then_fit(ss
     assert (tmp_path / "out" / "synthetic" / "000.pfm").is_file()
 
 
+@pytest.mark.integration
 def test_jsonargparse_bad_argument_exits_2(ssdm, tmp_path):
     done = _run(ssdm, ["fit", *QUICK, "--model.no_such_key", "1"], tmp_path)
     assert done.returncode == 2 and "no_such_key" in done.stderr and "Traceback" not in done.stderr
@@ -123,6 +128,7 @@ def _checkpoints(root: Path) -> list[Path]:
     return sorted(root.glob("runs/ssdm/version_*/checkpoints/*"))
 
 
+@pytest.mark.integration
 @pytest.mark.parametrize("signum, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)], ids=["ctrl-c", "sigterm"])
 def test_signal_saves_last_checkpoint_and_exits_128_plus_signal(ssdm, tmp_path, signum, code):
     """The step in progress finishes, last.ckpt is written at it (atomically, no temp file left), and the
@@ -213,6 +219,7 @@ def test_sigterm_after_the_step_check_is_reported_with_step_and_checkpoint(tmp_p
     assert load_checkpoint(tmp_path / "runs" / "ssdm" / "version_0" / "checkpoints" / "last.ckpt")["global_step"] == 3
 
 
+@pytest.mark.integration
 @pytest.mark.parametrize("flag", ["--version", "-V"])
 def test_version_flag_prints_the_installed_version_and_exits_0(ssdm, tmp_path, flag):
     from importlib import metadata

@@ -12,7 +12,7 @@ import pytest
 
 from datamodules.sampling import LineBatchSampler
 
-REPO = Path(__file__).resolve().parents[2]
+REPO = Path(__file__).resolve().parents[3]
 
 
 @pytest.mark.parametrize("world", [1, 2, 3])
@@ -81,6 +81,7 @@ def _last(rows: list[dict], key: str) -> float:
     return [float(r[key]) for r in rows if r.get(key)][-1]
 
 
+@pytest.mark.integration
 def test_ddp_two_processes_matches_single_process(tmp_path):
     ddp, single = tmp_path / "ddp", tmp_path / "single"
     ddp.mkdir()
