@@ -1,7 +1,7 @@
 """Your own camera, worked on the OAK-D pairs (no GT): a metric trained by ``ssdm fit`` on the unlabelled
 folder beside the shipped ``mccnn_fst_mb`` and OpenCV SGBM, pair by pair.
 
-Usage (after ``ssdm fit ... --data configs/data/oakd.yaml``, see the README's "Your own camera")::
+Usage (after ``ssdm fit ... --data configs/data/oakd.yaml``, see docs/training.md, "Your own camera")::
 
     SSDM_DATA_ROOT=/work/shared/data python benchmarks/own_camera.py --weights runs/ssdm/version_N/checkpoints/last.ckpt \
         [--pairs bedroom_chair corridor] [--figure docs/figures/oakd_own_camera.png]

@@ -127,7 +127,8 @@ class StereoFolderDataModule(FileStereoDataModule):
         max_disparity: disparity range searched (required: a folder has no calibration).
         max_unlabelled_val: without GT, validate on this many pairs spread evenly over the sorted ones
             (None: all); see :class:`~datamodules.files.FileStereoDataModule`.
-        See :class:`~datamodules.kitti.Kitti2012DataModule` for the rest.
+
+    See :class:`~datamodules.kitti.Kitti2012DataModule` for the rest.
     """
 
     dataset = "stereo_folder"

@@ -129,7 +129,8 @@ class KittiDataModule(FileStereoDataModule):
         num_val: a random subset of that many validation scenes (seeded by ``seed``; MC-CNN used 40).
         train_on_val: keep the validation scenes in training (transductive, as the paper).
         max_disparity: disparity range; None: the release's (228 for 2012, 230 for 2015, the paper's).
-        See :class:`~datamodules.base.StereoDataModule` for the rest.
+
+    See :class:`~datamodules.base.StereoDataModule` for the rest.
 
     ``Kitti2012DataModule`` and the other three registered names are this class with the release (and, for
     ``_ext``, ``use_multiview``) set, so their configs show their own defaults.

@@ -123,7 +123,8 @@ class MiddleburyDataModule(FileStereoDataModule):
         max_unlabelled_val: without GT (MiddEval3 test scenes, ``trainingQ`` without ``disp0GT.pfm``),
             validate on this many scenes spread evenly (None: all).
         strip_height: 11 for mccnn_fst's Middlebury preset.
-        See :class:`~datamodules.kitti.Kitti2012DataModule` for the rest.
+
+    See :class:`~datamodules.kitti.Kitti2012DataModule` for the rest.
     """
 
     dataset = "middlebury"

@@ -43,7 +43,8 @@ class MotorcycleDataModule(StereoDataModule):
 
     Args:
         max_disparity: disparity range searched (the quarter-size pair's GT reaches about 60).
-        See :class:`StereoDataModule` for the rest.
+
+    See :class:`StereoDataModule` for the rest.
     """
 
     def __init__(self, max_disparity: int | None = 64, **kwargs: Any) -> None:

@@ -64,7 +64,8 @@ class SyntheticDataModule(StereoDataModule):
         height, width: image size.
         num_pairs: pairs generated from ``seed``.
         max_disparity: disparity range (the scene uses all of it).
-        See :class:`StereoDataModule` for the rest.
+
+    See :class:`StereoDataModule` for the rest.
     """
 
     def __init__(

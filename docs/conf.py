@@ -8,7 +8,6 @@ read) fails the build.
 
 from __future__ import annotations
 
-import re
 import sys
 from importlib import metadata, util
 from pathlib import Path
@@ -55,40 +54,3 @@ autodoc_mock_imports = [name for name in ("numba", "onnxruntime", "onnx") if uti
 html_theme = "alabaster"
 html_title = f"ssdm {release}"
 html_static_path: list[str] = []
-
-
-# Docstrings that docutils cannot read as written, patched here for the build (each entry can go once its source is
-# fixed; a stale entry changes nothing):
-# - an Args section that ends in a line "See :class:`X` for the rest." at the entries' indent: napoleon reads it as
-#   one more entry, docutils then warns "Field list ends without a blank line". Moved out, below the section.
-# - ``Metric``s: an inline literal that a letter follows, "Inline literal start-string without end-string".
-_SEE_FOR_THE_REST = re.compile(r"^(\s+)See .+ for the rest\.$")
-_LITERAL_FIXES = {"``Metric``s": "``Metric`` objects"}
-
-
-def _patch_docstring(app, what, name, obj, options, lines: list[str]) -> None:
-    for i, line in enumerate(lines):
-        for bad, good in _LITERAL_FIXES.items():
-            line = line.replace(bad, good)
-        lines[i] = line
-    section_indent = None  # the indent of the "Args:" line of the section being read
-    moved: list[str] = []
-    out: list[str] = []
-    for line in lines:
-        indent = len(line) - len(line.lstrip())
-        if section_indent is not None and line.strip() and indent <= section_indent:
-            out += ["", *moved, ""] if moved else []
-            section_indent, moved = None, []
-        if line.strip() in ("Args:", "Arguments:"):
-            section_indent = indent
-        elif section_indent is not None and _SEE_FOR_THE_REST.match(line):
-            moved.append(" " * section_indent + line.strip())
-            continue
-        out.append(line)
-    if moved:
-        out += ["", *moved]
-    lines[:] = out
-
-
-def setup(app) -> None:
-    app.connect("autodoc-process-docstring", _patch_docstring, priority=400)  # before napoleon's (500)

@@ -375,12 +375,9 @@ def _stack_maps(first: torch.Tensor, second: torch.Tensor, layout: torch.memory_
 def tower_memory_format(weight: torch.Tensor) -> torch.memory_format:
     """Layout of a tower's activations: NCHW while autograd records a float32 tower, else channels-last.
 
-    Measured with ``benchmarks/bench_train.py`` and ``bench_zoo.py`` (AMD EPYC, 2 cores, float32,
-    2026-12-18): oneDNN's convolution backward ran at 48-74 GFLOP/s on channels-last maps and 82-99 on
-    NCHW, which made training steps 17-25% faster in NCHW, while the forward convolutions ran 15-30%
-    faster channels-last, and a KITTI pair's cost volume with its banded similarity 1.2-1.6x faster.
-    Under autocast (bf16) the towers stay channels-last, the layout oneDNN's AMX kernels take, where the
-    10x of the README was measured.
+    oneDNN's convolution backward runs faster on NCHW maps and its forward faster channels-last; under
+    autocast (bf16) the towers stay channels-last, the layout oneDNN's AMX kernels take (the measurements, with
+    their dates and CPUs, are in docs/speed.md).
     """
     recording = torch.is_grad_enabled() and weight.requires_grad
     if recording and not torch.is_autocast_enabled(weight.device.type):

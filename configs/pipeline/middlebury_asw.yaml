@@ -1,5 +1,5 @@
 # middlebury with adaptive support weights first (ssdm_lightning.pipeline.adaptive_support; not MC-CNN's):
-# radius 8 (17x17), colour 0.2 in the normalised images' units, distance 17.5 px. README "Adaptive support weights".
+# radius 8 (17x17), colour 0.2 in the normalised images' units, distance 17.5 px. docs/pipeline.md, "Adaptive support weights".
 # MC-CNN fst post-processing for Middlebury (jzbontar/mc-cnn main.lua; aggregation off for fst;
 # MC-CNN ran no left-right check on Middlebury).
 # pi1 / pi2 are in MC-CNN's cost units: similarity: cosine01 maps the zoo's (cos+1)/2 to cost = -cos.

@@ -1,4 +1,4 @@
-"""Stereo error metrics: per-image functions and torchmetrics ``Metric``s that accumulate over a set.
+"""Stereo error metrics: per-image functions and torchmetrics ``Metric`` objects that accumulate over a set.
 
 Conventions (one place):
 

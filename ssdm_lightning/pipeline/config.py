@@ -184,7 +184,7 @@ PRESETS: dict[str, dict[str, Any]] = {
     ),
 }  # fmt: skip
 # Middlebury's with adaptive support weights first (not MC-CNN's): better on the three unseen Middlebury
-# pairs, mixed on KITTI, where it has no preset (README "Adaptive support weights")
+# pairs, mixed on KITTI, where it has no preset (docs/pipeline.md, "Adaptive support weights")
 PRESETS["middlebury_asw"] = dict(PRESETS["middlebury"], asw=True)
 # and shiftable windows before them, radius 5 (the 11x11 patch's half-side): better again on the three unseen
 # Middlebury pairs; before KITTI's preset they made three of four KITTI pairs worse (docs/results.md)

@@ -65,7 +65,7 @@ def foreground_edge_rows(d_min: torch.Tensor, edge_radius: int, edge_jump: int =
     background pixels labelled with the foreground's disparity (on the disjoint Middlebury row's test pairs,
     19-63% of them with radius 5 and jump 2, against 0.4-3.7% for the other kept matches:
     ``benchmarks/dp_labels.py``). Training on them teaches the metric its own fattened edges; training
-    without them (16 minutes side by side, README) did not measurably unteach it.
+    without them (16 minutes side by side, docs/strategies.md) did not measurably unteach it.
 
     Args:
         d_min: int ``(B, W)``, each dense row's lowest path disparity, ``-1`` where the path does not pass

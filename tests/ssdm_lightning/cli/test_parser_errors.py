@@ -1,7 +1,7 @@
 """Bad inputs a user gives: each is one line ``ssdm: error: ...`` naming the file or value, exit status 1 (2
 for an argument the parser refuses), no traceback, and, where the headers or the arguments tell, no run folder.
 
-``BAD_INPUTS`` is the list the README's reliability section counts.
+``BAD_INPUTS`` is the list docs/reliability.md counts.
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """Fault injection: kills at random points (during saves too, on the run folder's filesystem and on another),
 corrupt and truncated checkpoints, a crafted pickle, and what ``--ckpt_path last`` does with them.
 
-``KILLS`` is the count the README's reliability section reports.
+``KILLS`` is the count docs/reliability.md reports.
 """
 
 from __future__ import annotations
