@@ -26,11 +26,6 @@ similarity_logger:
 data:
   class_path: datamodules.MotorcycleDataModule
   init_args:
-    # blocks of 4 consecutive lines from 8 places a batch: each block is embedded once (4 + 8 rows for
-    # 4 lines, where single lines cost 9 rows each)
-    lines_per_batch: 32
-    block_height: 4
-    pairs_per_batch: 8
     batches_per_epoch: 150
     max_disparity: 64
     seed: 0

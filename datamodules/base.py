@@ -122,6 +122,11 @@ class StereoDataModule(L.LightningDataModule):
             ``block_height + strip_height - 1`` rows (1: every line its own strip).
         pairs_per_batch: pair draws per batch (each draws a pair and places for its blocks; draws of one pair
             are merged); None: one per block, up to 8.
+
+    The defaults, blocks of 4 lines from 8 places (32 lines), are what every experiment trains on: as much
+    learned per line as single lines at several times the lines per second, so at equal time better on every
+    set (``benchmarks/learning_curves.py``, docs/speed.md). ``block_height=1, pairs_per_batch=1`` gives the
+    paper's single lines.
     """
 
     def __init__(
@@ -132,8 +137,8 @@ class StereoDataModule(L.LightningDataModule):
         max_disparity: int | None = None,
         num_workers: int = 0,
         seed: int = 0,
-        block_height: int = 1,
-        pairs_per_batch: int | None = 1,
+        block_height: int = 4,
+        pairs_per_batch: int | None = 8,
     ) -> None:
         super().__init__()
         check_settings(lines_per_batch, batches_per_epoch, max_disparity, block_height)

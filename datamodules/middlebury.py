@@ -142,7 +142,6 @@ class MiddleburyDataModule(FileStereoDataModule):
         train_on_val: bool = True,
         max_unlabelled_val: int | None = 8,
         strip_height: int = 11,
-        lines_per_batch: int = 30,
         **kwargs: Any,
     ) -> None:
         super().__init__(
@@ -154,7 +153,6 @@ class MiddleburyDataModule(FileStereoDataModule):
             train_on_val=train_on_val,
             max_unlabelled_val=max_unlabelled_val,
             strip_height=strip_height,
-            lines_per_batch=lines_per_batch,
             **kwargs,
         )
         if resolution not in ("Q", "H", "F"):

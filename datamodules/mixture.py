@@ -112,11 +112,9 @@ class MixtureDataModule(StereoDataModule):
         evaluate: list[StereoDataModule] | None = None,
         root: str | None = None,
         drop_shared: bool = False,
-        block_height: int = 4,
-        pairs_per_batch: int | None = 8,
         **kwargs: Any,
     ) -> None:
-        super().__init__(block_height=block_height, pairs_per_batch=pairs_per_batch, **kwargs)
+        super().__init__(**kwargs)
         if not train:
             raise DataError("MixtureDataModule: train needs at least one datamodule")
         for k, member in enumerate([*train, *(evaluate or [])]):

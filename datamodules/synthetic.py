@@ -76,10 +76,19 @@ class SyntheticDataModule(StereoDataModule):
         lines_per_batch: int = 8,
         batches_per_epoch: int = 4,
         max_disparity: int | None = 16,
+        block_height: int = 1,
+        pairs_per_batch: int | None = 1,
         **kwargs: Any,
     ) -> None:
-        # the scene's range is kept as its own: the base's max_disparity stays None (each pair carries its own)
-        super().__init__(lines_per_batch=lines_per_batch, batches_per_epoch=batches_per_epoch, **kwargs)
+        # the scene's range is kept as its own: the base's max_disparity stays None (each pair carries its own);
+        # batches of 8 single lines, as small as a test wants (the base's blocks need 32 lines a batch)
+        super().__init__(
+            lines_per_batch=lines_per_batch,
+            batches_per_epoch=batches_per_epoch,
+            block_height=block_height,
+            pairs_per_batch=pairs_per_batch,
+            **kwargs,
+        )
         self.height = height
         self.width = width
         self.num_pairs = num_pairs

@@ -20,7 +20,4 @@ init_args:
   evaluate:
     - class_path: datamodules.PoolDataModule
       init_args: {pool: driving, root: ., strip_height: 9}
-  lines_per_batch: 32
-  block_height: 4
-  pairs_per_batch: 8
   drop_shared: true

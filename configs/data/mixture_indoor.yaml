@@ -19,6 +19,3 @@ init_args:
   strip_height: 11
   # MiddEval3 trainingQ holds Motorcycle, a pool image: training leaves it out (and says so)
   drop_shared: true
-  lines_per_batch: 32
-  block_height: 4
-  pairs_per_batch: 8
