@@ -141,22 +141,10 @@ class StereoFolderDataModule(FileStereoDataModule):
         disparity: str | None = None,
         nonocc_mask: str | None = None,
         disparity_scale: float | None = None,
-        val_names: list[str] | None = None,
-        num_val: int | None = None,
-        train_on_val: bool = True,
-        max_unlabelled_val: int | None = 8,
         **kwargs: Any,
     ) -> None:
-        super().__init__(
-            root,
-            use_test_images=False,
-            use_multiview=False,
-            val_names=val_names,
-            num_val=num_val,
-            train_on_val=train_on_val,
-            max_unlabelled_val=max_unlabelled_val,
-            **kwargs,
-        )
+        # a folder has no test part and no multi-view frames; the rest is FileStereoDataModule's
+        super().__init__(root, use_test_images=False, use_multiview=False, **kwargs)
         self.left = left
         self.right = right
         self.disparity = disparity

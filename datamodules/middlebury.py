@@ -136,25 +136,12 @@ class MiddleburyDataModule(FileStereoDataModule):
         resolution: str = "H",
         families: list[str] | None = None,
         legacy_disparity_scale: float | None = None,
-        use_test_images: bool = False,
-        val_names: list[str] | None = None,
-        num_val: int | None = None,
-        train_on_val: bool = True,
-        max_unlabelled_val: int | None = 8,
         strip_height: int = 11,
         **kwargs: Any,
     ) -> None:
-        super().__init__(
-            root,
-            use_test_images=use_test_images,
-            use_multiview=False,
-            val_names=val_names,
-            num_val=num_val,
-            train_on_val=train_on_val,
-            max_unlabelled_val=max_unlabelled_val,
-            strip_height=strip_height,
-            **kwargs,
-        )
+        # Middlebury has no multi-view frames; the 11x11 strips of the middlebury preset; the rest is
+        # FileStereoDataModule's (use_test_images, val_names, num_val, train_on_val, max_unlabelled_val)
+        super().__init__(root, use_multiview=False, strip_height=strip_height, **kwargs)
         if resolution not in ("Q", "H", "F"):
             raise DataError(f"resolution must be 'Q', 'H' or 'F', got {resolution!r}")
         unknown = sorted(set(families or ()) - set(MIDDLEBURY_FAMILIES))

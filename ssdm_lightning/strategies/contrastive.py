@@ -8,7 +8,7 @@ from ._band import check_band, column_band
 from ._common import check_int, check_margin, hinge_mean
 from ._maxima import band_maxima
 from .base import Strategy, StrategyOutput
-from .terms import HingeTerms, TermSet, mean_weights, single
+from .terms import HingeTerms, TermSet, row_and_column_terms
 
 __all__ = ["Contrastive", "contrastive_loss", "contrastive_terms", "best_and_second"]
 
@@ -62,34 +62,14 @@ def contrastive_terms(
     cols[:, width - n_disp + 1 :] = False
     line_r, i = torch.nonzero(rows, as_tuple=True)
     line_c, j = torch.nonzero(cols, as_tuple=True)
-    dev = sim.device
-    b_c, s_c = best_cd[line_c, j], second_cd[line_c, j]
-    return [
-        TermSet(
-            f"{prefix}loss_rows",
-            "ref_pos",
-            "ref_pos",
-            line_r,
-            single(i),
-            single(best_rd[line_r, i]),
-            single(i),
-            single(second_rd[line_r, i]),
-            mean_weights(len(i), len(i), dev),
-            margin,
-        ),
-        TermSet(
-            f"{prefix}loss_cols",
-            "ref_pos",
-            "ref_pos",
-            line_c,
-            single(j + b_c),
-            single(b_c),
-            single(j + s_c),
-            single(s_c),
-            mean_weights(len(j), len(j), dev),
-            margin,
-        ),
-    ]
+    return row_and_column_terms(
+        prefix,
+        ("ref_pos", "ref_pos"),
+        (line_r, i, best_rd[line_r, i], second_rd[line_r, i]),
+        ("ref_pos", "ref_pos"),
+        (line_c, j, best_cd[line_c, j], second_cd[line_c, j]),
+        margin,
+    )
 
 
 class Contrastive(Strategy):

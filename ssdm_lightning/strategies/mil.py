@@ -8,7 +8,7 @@ from ._band import check_band, check_same_shape, column_max, row_max
 from ._common import check_margin, hinge_mean
 from ._maxima import band_maxima
 from .base import Strategy, StrategyOutput
-from .terms import HingeTerms, TermSet, mean_weights, single
+from .terms import HingeTerms, TermSet, row_and_column_terms
 
 __all__ = ["MIL", "mil_loss", "mil_terms"]
 
@@ -61,34 +61,14 @@ def mil_terms(
     cols[:, last_col:] = False
     line_r, i = torch.nonzero(rows, as_tuple=True)
     line_c, j = torch.nonzero(cols, as_tuple=True)
-    dev = sim_ref_pos.device
-    dp_c, dn_c = cp_d[line_c, j], cn_d[line_c, j]
-    return [
-        TermSet(
-            f"{prefix}loss_rows",
-            "ref_pos",
-            "ref_neg",
-            line_r,
-            single(i),
-            single(rp_d[line_r, i]),
-            single(i),
-            single(rn_d[line_r, i]),
-            mean_weights(len(i), len(i), dev),
-            margin,
-        ),
-        TermSet(
-            f"{prefix}loss_cols",
-            "ref_pos",
-            "neg_pos",
-            line_c,
-            single(j + dp_c),
-            single(dp_c),
-            single(j + dn_c),
-            single(dn_c),
-            mean_weights(len(j), len(j), dev),
-            margin,
-        ),
-    ]
+    return row_and_column_terms(
+        prefix,
+        ("ref_pos", "ref_neg"),
+        (line_r, i, rp_d[line_r, i], rn_d[line_r, i]),
+        ("ref_pos", "neg_pos"),
+        (line_c, j, cp_d[line_c, j], cn_d[line_c, j]),
+        margin,
+    )
 
 
 class MIL(Strategy):

@@ -194,30 +194,15 @@ class Supervised(Strategy):
             (*sim_ref_pos.shape[:2], 3), generator=self._generator(dev), device=dev, dtype=sim_ref_pos.dtype
         )
 
-    def forward(self, sim_ref_pos, sim_ref_neg=None, sim_neg_pos=None, disparity=None, valid=None) -> StrategyOutput:
+    def _arguments(self, sim_ref_pos, disparity, valid) -> tuple:
+        """What :func:`supervised_loss` and :func:`supervised_terms` take, in their order."""
         offsets = self._offsets(sim_ref_pos, disparity, valid)
         dev = sim_ref_pos.device
-        return supervised_loss(
-            sim_ref_pos,
-            disparity.to(dev),
-            valid.to(dev),
-            offsets,
-            self.positive_offset,
-            self.negative_low,
-            self.negative_high,
-            self.margin,
-        )
+        settings = (self.positive_offset, self.negative_low, self.negative_high, self.margin)
+        return (sim_ref_pos, disparity.to(dev), valid.to(dev), offsets, *settings)
+
+    def forward(self, sim_ref_pos, sim_ref_neg=None, sim_neg_pos=None, disparity=None, valid=None) -> StrategyOutput:
+        return supervised_loss(*self._arguments(sim_ref_pos, disparity, valid))
 
     def select(self, sim_ref_pos, sim_ref_neg=None, sim_neg_pos=None, disparity=None, valid=None) -> HingeTerms:
-        offsets = self._offsets(sim_ref_pos, disparity, valid)
-        dev = sim_ref_pos.device
-        return supervised_terms(
-            sim_ref_pos,
-            disparity.to(dev),
-            valid.to(dev),
-            offsets,
-            self.positive_offset,
-            self.negative_low,
-            self.negative_high,
-            self.margin,
-        )
+        return supervised_terms(*self._arguments(sim_ref_pos, disparity, valid))

@@ -121,3 +121,45 @@ def mean_weights(count: int, total: int, device: torch.device) -> torch.Tensor:
     """``count`` weights of ``1 / max(total, 1)``: the terms of a mean over ``total`` entries."""
     # float64, so that a float64 loss divides exactly as the dense losses' mean does
     return torch.full((count,), 1.0 / max(total, 1), dtype=torch.float64, device=device)
+
+
+def row_and_column_terms(
+    prefix: str,
+    row_bands: tuple[str, str],
+    rows: tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor],
+    column_bands: tuple[str, str],
+    columns: tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor],
+    margin: float,
+) -> list[TermSet]:
+    """The two mean hinge sets of MIL and CONTRASTIVE: ``<prefix>loss_rows`` and ``<prefix>loss_cols``.
+
+    ``rows`` is ``(line, i, d_pos, d_neg)`` with ``(K,)`` tensors: in row ``i`` of a line the cell at ``d_pos``
+    (of band ``row_bands[0]``) above the cell at ``d_neg`` (of ``row_bands[1]``); ``columns`` is
+    ``(line, j, d_pos, d_neg)``: in column ``j`` the cells ``(j + d_pos, d_pos)`` and ``(j + d_neg, d_neg)``.
+    """
+    line_r, i, pos_r, neg_r = rows
+    line_c, j, pos_c, neg_c = columns
+    return [
+        TermSet(
+            f"{prefix}loss_rows",
+            *row_bands,
+            line_r,
+            single(i),
+            single(pos_r),
+            single(i),
+            single(neg_r),
+            mean_weights(len(i), len(i), i.device),
+            margin,
+        ),  # fmt: skip
+        TermSet(
+            f"{prefix}loss_cols",
+            *column_bands,
+            line_c,
+            single(j + pos_c),
+            single(pos_c),
+            single(j + neg_c),
+            single(neg_c),
+            mean_weights(len(j), len(j), j.device),
+            margin,
+        ),  # fmt: skip
+    ]
