@@ -23,7 +23,7 @@ __all__ = [
     "check_config",
 ]
 
-_PACKAGE = Path(__file__).resolve().parent
+_PACKAGE = Path(__file__).resolve().parents[1]  # ssdm_lightning/, above cli/
 _CONFIG_OPTIONS = ("--config", "-c")
 
 
