@@ -3,11 +3,11 @@
     python benchmarks/pin_behaviour.py record OUT.npz [--data-root DIR] [--demo]
     python benchmarks/pin_behaviour.py compare BEFORE.npz AFTER.npz
 
-``record`` stores, with fixed seeds and on one thread:
+``record`` stores, with fixed seeds and on two threads:
 
 * the disparity map and mask of ``ssdm_lightning.disparity`` for every shipped weight, without a pipeline and
   with every pipeline preset, on three real pairs (Middlebury 2001 tsukuba, KITTI 2015 000000 and an OAK-D
-  corridor pair, read from ``--data-root`` or ``SSDM_DATA_ROOT``; left out, and said, where absent);
+  corridor pair (the KITTI pair's first 640 columns), read from ``--data-root`` or ``SSDM_DATA_ROOT``; left out, and said, where absent);
 * the losses of 5 training steps of every strategy with MC-CNN fst on the synthetic datamodule;
 * with ``--demo``, the numbers the demo (``ssdm fit --config demo``) ends with.
 
@@ -31,27 +31,34 @@ from pathlib import Path
 import numpy as np
 import torch
 
+# name: (left, right, max disparity, columns kept: the KITTI pair's first 640, so that a recording takes minutes)
 PAIRS = {
-    "tsukuba": ("middlebury/v2/tsukuba/imL.png", "middlebury/v2/tsukuba/imR.png", 16),
-    "kitti2015_000000": ("kitti2015/training/image_2/000000_10.png", "kitti2015/training/image_3/000000_10.png", 228),
-    "oakd_corridor": ("oakd/corridor_left.png", "oakd/corridor_right.png", 96),
+    "tsukuba": ("middlebury/v2/tsukuba/imL.png", "middlebury/v2/tsukuba/imR.png", 16, None),
+    "kitti2015_000000": (
+        "kitti2015/training/image_2/000000_10.png",
+        "kitti2015/training/image_3/000000_10.png",
+        228,
+        640,
+    ),
+    "oakd_corridor": ("oakd/corridor_left.png", "oakd/corridor_right.png", 96, None),
 }
 PRESETS = [None, "kitti2012", "kitti2015", "middlebury", "middlebury_asw", "middlebury_shift_asw"]
 
 
 def record_maps(root: Path, out: dict[str, np.ndarray]) -> None:
+    import cv2
+
     import zoo
     from ssdm_lightning import disparity
 
-    for pair, (left, right, max_disp) in PAIRS.items():
+    for pair, (left, right, max_disp, columns) in PAIRS.items():
         if not (root / left).exists():
             print(f"{pair}: {root / left} is absent, left out")
             continue
+        images = [cv2.imread(str(root / name), cv2.IMREAD_GRAYSCALE)[:, :columns] for name in (left, right)]
         for weights in sorted(zoo.PRETRAINED):
             for preset in PRESETS:
-                disp, mask = disparity(
-                    str(root / left), str(root / right), weights, preset, max_disp, return_mask=True, device="cpu"
-                )
+                disp, mask = disparity(*images, weights, preset, max_disp, return_mask=True, device="cpu")
                 key = f"map/{pair}/{weights}/{preset}"
                 out[key] = np.asarray(disp, np.float32)
                 out[key + "/mask"] = np.asarray(mask, bool)
@@ -87,9 +94,12 @@ def record_losses(out: dict[str, np.ndarray]) -> None:
 
 def record_demo(out: dict[str, np.ndarray]) -> None:
     with tempfile.TemporaryDirectory() as folder:
+        # the command's entry point as a script calls it, from the code on sys.path (the console script of an
+        # environment may point at another checkout)
+        command = "import sys; from ssdm_lightning.cli import console_main; sys.exit(console_main())"
         done = subprocess.run(
-            ["ssdm", "fit", "--config", "demo", "--trainer.default_root_dir", folder],
-            capture_output=True, text=True, cwd=folder, env={**os.environ, "OMP_NUM_THREADS": "1"},
+            [sys.executable, "-c", command, "fit", "--config", "demo", "--trainer.default_root_dir", folder],
+            capture_output=True, text=True, cwd=folder, env={**os.environ, "OMP_NUM_THREADS": "2"},
         )  # fmt: skip
         if done.returncode != 0:
             raise SystemExit(f"the demo failed ({done.returncode}):\n{done.stderr[-3000:]}")
@@ -132,14 +142,16 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.command == "compare":
         return compare(args.before, args.after)
-    torch.set_num_threads(1)
+    torch.set_num_threads(2)  # the same in both recordings: a reduction's order follows the threads
     out: dict[str, np.ndarray] = {}
+    parts = [lambda: record_losses(out)]
     if not args.skip_maps:
-        record_maps(args.data_root, out)
-    record_losses(out)
+        parts.insert(0, lambda: record_maps(args.data_root, out))
     if args.demo:
-        record_demo(out)
-    np.savez_compressed(args.out, **out)
+        parts.append(lambda: record_demo(out))
+    for part in parts:
+        part()
+        np.savez_compressed(args.out, **out)  # after each part: a failure later keeps what was recorded
     print(json.dumps({"written": str(args.out), "keys": len(out)}))
     return 0
 
