@@ -50,6 +50,17 @@ class StereoMetric(nn.Module):
         raise NotImplementedError
 
     # -- input checks -------------------------------------------------------------------------------
+    def _check_pair(self, left: torch.Tensor, right: torch.Tensor, max_disparity: int) -> tuple[int, int, int]:
+        """``(B, H, W)`` of a pair of ``(B, C, H, W)`` images of the same shape, ``max_disparity`` checked
+        against their width (``ValueError`` naming what is wrong)."""
+        self._check_image(left, "left", 1)
+        self._check_image(right, "right", 1)
+        if left.shape != right.shape:
+            raise ValueError(f"left and right images differ: {tuple(left.shape)} vs {tuple(right.shape)}")
+        batch, _, height, width = left.shape
+        check_max_disparity(max_disparity, width)
+        return batch, height, width
+
     def _check_image(self, image: torch.Tensor, name: str, min_height: int) -> None:
         if not isinstance(image, torch.Tensor) or image.dim() != 4:
             shape = tuple(image.shape) if isinstance(image, torch.Tensor) else type(image).__name__
@@ -231,12 +242,7 @@ class StereoMetric(nn.Module):
         Returns:
             ``(B, D+1, H, W)`` with ``[b, d, y, x] = S(left(y, x), right(y, x - d))``, ``-inf`` where ``x < d``.
         """
-        self._check_image(left, "left", 1)
-        self._check_image(right, "right", 1)
-        if left.shape != right.shape:
-            raise ValueError(f"left and right images differ: {tuple(left.shape)} vs {tuple(right.shape)}")
-        batch, _, height, width = left.shape
-        check_max_disparity(max_disparity, width)
+        batch, height, width = self._check_pair(left, right, max_disparity)
         rows = self._rows_per_chunk(height)
         if rows >= height:
             band = self._rows_band(self._embed(left, "left", True), self._embed(right, "right", True), max_disparity)

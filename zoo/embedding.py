@@ -5,8 +5,7 @@ from __future__ import annotations
 import torch
 
 from .base import SIDES, StereoMetric
-from .mccnn import ConvTower, TowerMetric, check_preset, l2_normalize
-from .similarity import band_dot_into, band_similarity, pair_similarity
+from .mccnn import ConvTower, HalfCosine, TowerMetric, check_preset, l2_normalize
 
 __all__ = ["L2Embedding", "SiameseUnshared"]
 
@@ -23,7 +22,7 @@ class L2Embedding(TowerMetric):
         return self.tower(image, pad_height)
 
 
-class SiameseUnshared(StereoMetric):
+class SiameseUnshared(HalfCosine, StereoMetric):
     """Two fst-like towers with separate weights: ``side="left"`` uses the left one, ``"right"`` the right.
 
     Descriptors are L2-normalised and compared by ``(cos + 1) / 2`` like fst. The side is the image a line
@@ -55,13 +54,3 @@ class SiameseUnshared(StereoMetric):
             raise ValueError(f"side must be one of {SIDES}, got {side!r}")
         tower = self.tower_left if side == "left" else self.tower_right
         return l2_normalize(tower(image, pad_height))
-
-    def similarity(self, ref: torch.Tensor, pos: torch.Tensor, max_disparity: int) -> torch.Tensor:
-        # (cos + 1) / 2 == 0.5 * cos + 0.5 bit for bit (scaling by 0.5 is exact), fused into the product
-        return band_similarity(ref, pos, max_disparity, "dot", scale=0.5, offset=0.5)
-
-    def _similarity_into(self, ref: torch.Tensor, pos: torch.Tensor, max_disparity: int, out: torch.Tensor) -> None:
-        band_dot_into(ref, pos, max_disparity, out, scale=0.5, offset=0.5)
-
-    def pair_similarity(self, ref: torch.Tensor, pos: torch.Tensor) -> torch.Tensor:
-        return pair_similarity(ref, pos, "dot", scale=0.5, offset=0.5)

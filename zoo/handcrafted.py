@@ -11,7 +11,7 @@ import torch
 import torch.nn.functional as F
 
 from .base import StereoMetric
-from .similarity import band_dot_into, band_similarity, check_max_disparity
+from .similarity import band_dot_into, band_similarity
 
 __all__ = ["AbsoluteDifference", "Census", "WINDOWS", "window_values"]
 
@@ -52,14 +52,8 @@ def window_values(image: torch.Tensor, window: int, pad_height: bool) -> torch.T
     return flat.permute(0, 3, 1, 2)
 
 
-class AbsoluteDifference(StereoMetric):
-    """AD: ``S(p, q) = -sum |I_L(p + o) - I_R(q + o)|`` over a window's offsets ``o`` (zeros outside).
-
-    Args:
-        preset: ``"kitti"`` (9x9 window) or ``"middlebury"`` (11x11).
-        window: overrides the preset's window side (odd).
-        in_channels: 1 for gray input.
-    """
+class WindowCost(StereoMetric):
+    """The hand-crafted costs' common part: a square window (the preset's, or ``window``), no parameters."""
 
     band_metric = "l1"
     trainable = False
@@ -69,6 +63,16 @@ class AbsoluteDifference(StereoMetric):
         self.preset, self.window = preset, _check_window(preset, window)
         self.receptive_field = self.window
         self.in_channels = in_channels
+
+
+class AbsoluteDifference(WindowCost):
+    """AD: ``S(p, q) = -sum |I_L(p + o) - I_R(q + o)|`` over a window's offsets ``o`` (zeros outside).
+
+    Args:
+        preset: ``"kitti"`` (9x9 window) or ``"middlebury"`` (11x11).
+        window: overrides the preset's window side (odd).
+        in_channels: 1 for gray input.
+    """
 
     def _embed(self, image: torch.Tensor, side: str, pad_height: bool) -> torch.Tensor:
         return window_values(image, self.window, pad_height)
@@ -80,12 +84,7 @@ class AbsoluteDifference(StereoMetric):
         zero-padded images, so each disparity costs one difference image and one box filter instead of
         ``k * k`` channels per pixel; equal to the band ``"l1"`` of :meth:`embed` up to float rounding.
         """
-        self._check_image(left, "left", 1)
-        self._check_image(right, "right", 1)
-        if left.shape != right.shape:
-            raise ValueError(f"left and right images differ: {tuple(left.shape)} vs {tuple(right.shape)}")
-        batch, _, height, width = left.shape
-        check_max_disparity(max_disparity, width)
+        batch, height, width = self._check_pair(left, right, max_disparity)
         half = self.window // 2
         lp = F.pad(left, (half, half, half, half))  # L(y, x) for x in [-h, W + h)
         rp = F.pad(right, (half + max_disparity, half, half, half))  # R(y, x - d) at column D - d + x + h
@@ -105,7 +104,7 @@ class AbsoluteDifference(StereoMetric):
         return out.masked_fill_(invalid, float("-inf"))
 
 
-class Census(StereoMetric):
+class Census(WindowCost):
     """Census: ``S(p, q) = -Hamming(c(p), c(q))`` with ``c(p)`` the bits ``[I(p + o) < I(p)]``, ``o != 0``.
 
     Neighbours outside the image count as 0 (the zoo's zero padding). Bits are 0/1 floats, so the
@@ -118,16 +117,10 @@ class Census(StereoMetric):
         in_channels: 1 for gray input.
     """
 
-    band_metric = "l1"
-    trainable = False
-
     def __init__(self, preset: str = "kitti", window: int | None = None, in_channels: int = 1) -> None:
-        super().__init__()
-        self.preset, self.window = preset, _check_window(preset, window)
+        super().__init__(preset, window, in_channels)
         if self.window < 3:
             raise ValueError(f"census needs a window of at least 3, got {self.window}")
-        self.receptive_field = self.window
-        self.in_channels = in_channels
 
     def _embed(self, image: torch.Tensor, side: str, pad_height: bool) -> torch.Tensor:
         values = window_values(image, self.window, pad_height).permute(0, 2, 3, 1)  # (B, H', W, C*k*k) view

@@ -495,7 +495,22 @@ class TowerMetric(StereoMetric):
         self.receptive_field = self.tower.receptive_field
 
 
-class MCCNNFst(TowerMetric):
+class HalfCosine:
+    """MC-CNN fst's similarity of L2-normalised descriptors, ``(cos + 1) / 2`` in [0, 1]: for the metrics whose
+    ``_embed`` normalises (mixed in before their base class)."""
+
+    def similarity(self, ref: torch.Tensor, pos: torch.Tensor, max_disparity: int) -> torch.Tensor:
+        # (cos + 1) / 2 == 0.5 * cos + 0.5 bit for bit (scaling by 0.5 is exact), fused into the product
+        return band_similarity(ref, pos, max_disparity, "dot", scale=0.5, offset=0.5)
+
+    def _similarity_into(self, ref: torch.Tensor, pos: torch.Tensor, max_disparity: int, out: torch.Tensor) -> None:
+        band_dot_into(ref, pos, max_disparity, out, scale=0.5, offset=0.5)
+
+    def pair_similarity(self, ref: torch.Tensor, pos: torch.Tensor) -> torch.Tensor:
+        return pair_similarity(ref, pos, "dot", scale=0.5, offset=0.5)
+
+
+class MCCNNFst(HalfCosine, TowerMetric):
     """MC-CNN fst: a conv tower, L2-normalised descriptors, similarity ``(cos + 1) / 2`` in [0, 1].
 
     The (cos + 1) / 2 scale is the paper's code's, so that its margin 0.2 keeps its meaning. Arguments as
@@ -576,16 +591,6 @@ class MCCNNFst(TowerMetric):
             descriptors, image, self.pool_radius, self.pool_gamma_color, self.pool_gamma_distance, pad_height
         )
         return l2_normalize(pooled)
-
-    def similarity(self, ref: torch.Tensor, pos: torch.Tensor, max_disparity: int) -> torch.Tensor:
-        # (cos + 1) / 2 == 0.5 * cos + 0.5 bit for bit (scaling by 0.5 is exact), fused into the product
-        return band_similarity(ref, pos, max_disparity, "dot", scale=0.5, offset=0.5)
-
-    def _similarity_into(self, ref: torch.Tensor, pos: torch.Tensor, max_disparity: int, out: torch.Tensor) -> None:
-        band_dot_into(ref, pos, max_disparity, out, scale=0.5, offset=0.5)
-
-    def pair_similarity(self, ref: torch.Tensor, pos: torch.Tensor) -> torch.Tensor:
-        return pair_similarity(ref, pos, "dot", scale=0.5, offset=0.5)
 
 
 class MCCNNFstSkip(MCCNNFst):

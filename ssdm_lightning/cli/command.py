@@ -55,7 +55,6 @@ __all__ = [
     "main",
     "console_main",
     "build_cli",
-    "find_last_checkpoint",
     "expand_short_forms",
     "SSDMCLI",
     "ShortFormError",
@@ -120,18 +119,6 @@ NAMES_HELP = (
 
 class LastCheckpointNotFoundError(FileNotFoundError):
     """``--ckpt_path last`` with no earlier run to resume."""
-
-
-def find_last_checkpoint(runs_root: str | Path) -> Path:
-    """The newest ``<runs_root>/version_*/checkpoints/last.ckpt``.
-
-    Raises:
-        FileNotFoundError: naming the folder searched, when no run there has a ``last.ckpt``.
-    """
-    candidates = list(Path(runs_root).glob("version_*/checkpoints/last.ckpt"))
-    if not candidates:
-        raise LastCheckpointNotFoundError(f"--ckpt_path last: no run under {runs_root} has checkpoints/last.ckpt")
-    return max(candidates, key=lambda p: p.stat().st_mtime)
 
 
 _VERSION = re.compile(r"^version_(\d+)$")

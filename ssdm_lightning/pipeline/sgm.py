@@ -24,7 +24,7 @@ from ssdm_lightning.system.accelerator import BACKENDS, check_backend, use_numba
 from .kernels import ready_kernels
 from .volume import SIMILARITY_KINDS, check_image, check_volume, cost_from_similarity, right_volume_from_left
 
-__all__ = ["sgm", "sgm_from_similarity", "use_numba", "DIRECTIONS", "BACKENDS"]
+__all__ = ["sgm", "use_numba", "DIRECTIONS", "BACKENDS"]
 
 # (dx, dy): right, left, down, up (MC-CNN's sgm_direction 0..3)
 DIRECTIONS = ((1, 0), (-1, 0), (0, 1), (0, -1))
@@ -142,43 +142,6 @@ def sgm(
         out, _ = _sgm_numba(sources, ref_image, other_image, (pi1, pi2, q1, q2, alpha1, tau_so), signs, directions)
         return out.to(cost.device)
     return _sgm_torch(cost, ref_image, other_image, (pi1, pi2, q1, q2, alpha1, tau_so), signs, directions)
-
-
-def sgm_from_similarity(
-    similarity: torch.Tensor,
-    ref_image: torch.Tensor,
-    other_image: torch.Tensor,
-    pi1: float,
-    pi2: float,
-    q1: float = 1.0,
-    q2: float = 1.0,
-    alpha1: float = 1.0,
-    tau_so: float = float("inf"),
-    kind: str = "cosine01",
-    right_view: bool = False,
-    backend: str = "auto",
-) -> torch.Tensor:
-    """SGM of the cost of a similarity volume: ``sgm(cost_from_similarity(v, kind), ...)`` where ``v`` is
-    ``similarity`` (the left view) or, with ``right_view``, ``right_volume_from_left(similarity)``.
-
-    The compiled backend never builds the cost or the right view's volume: each cell is converted as the
-    scans read it (the same floats). The torch backend builds both, as the separate steps do.
-
-    Args:
-        similarity: ``(B, D+1, H, W)`` the LEFT view's similarities (``StereoMetric.cost_volume``).
-        ref_image, other_image: ``(B, 1, H, W)``: left, right for the left view; right, left with ``right_view``.
-        kind: a key of :data:`~ssdm_lightning.pipeline.volume.SIMILARITY_KINDS`.
-        right_view: aggregate the right view (match at ``x + d``) instead of the left.
-        Other arguments: as :func:`sgm`.
-
-    Returns:
-        ``(B, D+1, H, W)`` aggregated costs of that view.
-    """
-    sign = 1 if right_view else -1
-    _check_sgm_args(similarity, ref_image, other_image, sign, DIRECTIONS, backend)
-    params = (pi1, pi2, q1, q2, alpha1, tau_so)
-    cost, _ = aggregate_similarity(similarity, ref_image, other_image, params, kind, sign, right_view, backend)
-    return cost
 
 
 def worst_costs(similarity: torch.Tensor, kind: str = "cosine01") -> list[tuple[float, float]]:

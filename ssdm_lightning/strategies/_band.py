@@ -48,16 +48,6 @@ def column_band(band: torch.Tensor, fill: float | bool = NEG_INF) -> torch.Tenso
     return out.masked_fill(rows >= width, fill)
 
 
-def row_band(col: torch.Tensor, fill: float | bool = NEG_INF) -> torch.Tensor:
-    """Inverse of :func:`column_band`: ``band[b, i, d] = col[b, i - d, d]``, ``fill`` where ``i < d``."""
-    batch, width, n_disp = col.shape
-    i = torch.arange(width, device=col.device)[:, None]
-    d = torch.arange(n_disp, device=col.device)[None, :]
-    cols = i - d
-    out = torch.gather(col, 1, cols.clamp(min=0).expand(batch, width, n_disp))
-    return out.masked_fill(cols < 0, fill)
-
-
 def row_max(band: torch.Tensor) -> torch.Tensor:
     """Dense row maxima ``max_j S_ij``: ``(B, W, D+1)`` -> ``(B, W)`` indexed by i."""
     return band.amax(dim=2)

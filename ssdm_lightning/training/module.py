@@ -205,7 +205,7 @@ class SSDMModule(L.LightningModule):
                 self.metric, model_name, kwargs
             ):
                 # the shipped weights that do fit the net asked for (mccnn_fst_kitti changed nets on 2026-12-23)
-                fitting = [name for name, (model, _, _, _) in zoo.PRETRAINED.items() if model == self.net_name]
+                fitting = [name for name, entry in zoo.PRETRAINED.items() if entry.model == self.net_name]
                 hint = f" (shipped weights for {self.net_name}: {', '.join(fitting)})" if fitting else ""
                 raise ConfigurationError(
                     f"pretrained {pretrained!r} is {model_name} with preset {kwargs.get('preset')!r}; "

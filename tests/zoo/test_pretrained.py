@@ -28,7 +28,9 @@ def test_unknown_name_lists_valid_ones():
 
 
 def test_missing_file_is_named(monkeypatch):
-    monkeypatch.setitem(zoo.PRETRAINED, "ghost", ("mccnn_fst", {"preset": "kitti"}, "ghost.pt", "ghost.md"))
+    monkeypatch.setitem(
+        zoo.PRETRAINED, "ghost", zoo.ShippedWeights("mccnn_fst", {"preset": "kitti"}, "ghost.pt", "ghost.md")
+    )
     with pytest.raises(FileNotFoundError, match="ghost.pt"):
         zoo.pretrained("ghost")
 

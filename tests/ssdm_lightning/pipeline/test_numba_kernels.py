@@ -20,7 +20,7 @@ from ssdm_lightning.pipeline import (
     run_pipeline,
     sgm,
 )
-from ssdm_lightning.pipeline.sgm import DIRECTIONS, aggregate_similarity, sgm_from_similarity
+from ssdm_lightning.pipeline.sgm import DIRECTIONS, aggregate_similarity
 from ssdm_lightning.system.accelerator import numba_available
 
 pytestmark = pytest.mark.skipif(not numba_available(), reason="numba not installed (pip install 'ssdm[fast]')")
@@ -70,7 +70,7 @@ def test_sgm_numba_matches_bruteforce(direction, sign):
 
 @pytest.mark.parametrize("right_view", [False, True])
 @pytest.mark.parametrize("kind", ["cosine01", "negate"])
-def test_sgm_from_similarity_fuses_cost_and_right_view(right_view, kind):
+def test_sgm_of_a_similarity_volume_fuses_cost_and_right_view(right_view, kind):
     """The compiled path never builds the cost or the right volume; it must give their floats, NaN and
     all-invalid images included (impossible cells take the image's largest finite cost, 0 if none)."""
     sim, ref, oth = _similarity(batch=3)
@@ -81,9 +81,8 @@ def test_sgm_from_similarity_fuses_cost_and_right_view(right_view, kind):
     volume = right_volume_from_left(sim) if right_view else sim
     sign = 1 if right_view else -1
     expected = sgm(cost_from_similarity(volume, kind), ref, oth, *args, sign=sign, backend="torch")
-    ours = sgm_from_similarity(sim, ref, oth, *args, kind=kind, right_view=right_view, backend="numba")
-    assert torch.equal(ours, expected)
     cost, disp = aggregate_similarity(sim, ref, oth, args, kind, sign, right_view, "numba")
+    assert torch.equal(cost, expected)
     assert torch.equal(disp, expected.argmin(dim=1))  # the first minimum, as torch's argmin
 
 

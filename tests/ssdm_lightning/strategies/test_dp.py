@@ -5,7 +5,7 @@ from _bruteforce import best_mean, is_valid_path
 from conftest import random_band
 
 from ssdm_lightning.strategies import max_mean_path, numba_available, solve_max_mean_path
-from ssdm_lightning.strategies._band import box_neighbourhood, column_band, column_max, row_band
+from ssdm_lightning.strategies._band import box_neighbourhood, column_band, column_max
 from zoo.similarity import band_to_dense
 
 BACKENDS = ["torch"] + (["numba"] if numba_available() else [])
@@ -71,7 +71,6 @@ def test_column_band_round_trip_and_max():
         for d in range(4):
             want = dense[:, j + d, j] if j + d < 7 else torch.full((2,), float("-inf"), dtype=s.dtype)
             torch.testing.assert_close(col[:, j, d], want)
-    torch.testing.assert_close(row_band(col), s)
 
 
 @pytest.mark.parametrize("radius", [0, 1, 2])
