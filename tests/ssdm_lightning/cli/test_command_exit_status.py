@@ -7,7 +7,6 @@ Ctrl-C and 143 after SIGTERM, each interrupted fit leaving a ``last.ckpt`` that 
 from __future__ import annotations
 
 import os
-import shutil
 import signal
 import subprocess
 import sys
@@ -18,29 +17,10 @@ import pytest
 
 from ssdm_lightning.training.checkpoint import TEMP_SUFFIX, load_checkpoint
 
-QUICK = [
-    "--data",
-    "synthetic",
-    "--data.lines_per_batch",
-    "2",
-    "--data.batches_per_epoch",
-    "2",
-    "--trainer.accelerator",
-    "cpu",
-    "--trainer.enable_progress_bar",
-    "false",
-    "--trainer.enable_model_summary",
-    "false",
-]
 
-
-@pytest.fixture(scope="module")
-def ssdm() -> str:
-    """The console script of the environment running the tests (the entry point itself, not ``python -m``)."""
-    found = shutil.which("ssdm", path=str(Path(sys.executable).parent))
-    if found is None:
-        pytest.skip("the ssdm console script is not installed in this environment (pip install -e .)")
-    return found
+@pytest.fixture
+def quick(quick_args) -> list[str]:
+    return quick_args(batches_per_epoch=2)
 
 
 def _run(ssdm: str, args: list[str], cwd: Path, timeout: float = 300) -> subprocess.CompletedProcess:
@@ -50,8 +30,8 @@ def _run(ssdm: str, args: list[str], cwd: Path, timeout: float = 300) -> subproc
 
 
 @pytest.mark.integration
-def test_success_exits_0_and_prints_no_object(ssdm, tmp_path):
-    done = _run(ssdm, ["test", "--model", "ad", *QUICK, "--trainer.logger", "false"], tmp_path)
+def test_success_exits_0_and_prints_no_object(ssdm, tmp_path, quick):
+    done = _run(ssdm, ["test", "--model", "ad", *quick, "--trainer.logger", "false"], tmp_path)
     assert done.returncode == 0, done.stderr[-2000:]
     assert "SSDMCLI object" not in done.stderr + done.stdout
     assert "Traceback" not in done.stderr
@@ -61,16 +41,16 @@ def test_success_exits_0_and_prints_no_object(ssdm, tmp_path):
 
 @pytest.mark.integration
 @pytest.mark.parametrize(
-    "args, code, needle",
+    "args, code, needle",  # args: the command line, given the quick arguments
     [
-        (["fit", *QUICK, "--model.strategy", "mill"], 1, "unknown strategy 'mill'; valid: contrastive"),
-        (["fit", *QUICK, "--model.lr", "-1"], 1, "model.lr must be a finite number > 0, got -1"),
-        (["fit", "--strategy", "mill"], 2, "unknown strategy 'mill'"),
-        (["fit", *QUICK, "--output_format", "png"], 2, "unknown --output_format 'png'"),
+        (lambda quick: ["fit", *quick, "--model.strategy", "mill"], 1, "unknown strategy 'mill'; valid: contrastive"),
+        (lambda quick: ["fit", *quick, "--model.lr", "-1"], 1, "model.lr must be a finite number > 0, got -1"),
+        (lambda quick: ["fit", "--strategy", "mill"], 2, "unknown strategy 'mill'"),
+        (lambda quick: ["fit", *quick, "--output_format", "png"], 2, "unknown --output_format 'png'"),
     ],
 )
-def test_errors_exit_1_or_2_with_one_line(ssdm, tmp_path, args, code, needle):
-    done = _run(ssdm, args, tmp_path)
+def test_errors_exit_1_or_2_with_one_line(ssdm, tmp_path, quick, args, code, needle):
+    done = _run(ssdm, args(quick), tmp_path)
     assert done.returncode == code, done.stderr[-2000:]
     # Lightning's own info lines ("Seed set to 0") may come first; the error is the one line of ssdm's, last
     lines = done.stderr.strip().splitlines()
@@ -93,20 +73,20 @@ def test_errors_exit_1_or_2_with_one_line(ssdm, tmp_path, args, code, needle):
     ],
     ids=["gpu-without-gpu", "devices-0", "max-steps-negative", "val-check-beyond-an-epoch"],
 )
-def test_a_trainer_setting_lightning_refuses_is_one_line(ssdm, tmp_path, args, needle):
+def test_a_trainer_setting_lightning_refuses_is_one_line(ssdm, tmp_path, quick, args, needle):
     """Each was a Lightning traceback (MisconfigurationException, or ValueError at the fit's start)."""
     if "gpu" in args and __import__("torch").cuda.is_available():
         pytest.skip("this machine has a GPU")
-    done = _run(ssdm, ["fit", *QUICK, "--trainer.max_steps", "3", "--trainer.logger", "false", *args], tmp_path)
+    done = _run(ssdm, ["fit", *quick, "--trainer.max_steps", "3", "--trainer.logger", "false", *args], tmp_path)
     lines = done.stderr.strip().splitlines()
     assert done.returncode == 1 and lines[-1].startswith("ssdm: error: ") and needle in lines[-1], done.stderr[-2000:]
     assert "Traceback" not in done.stderr
 
 
 @pytest.mark.integration
-def test_a_pair_too_large_for_memory_exits_1_with_one_line_and_bands_then_fit(ssdm, tmp_path, monkeypatch):
+def test_a_pair_too_large_for_memory_exits_1_with_one_line_and_bands_then_fit(ssdm, tmp_path, monkeypatch, quick):
     monkeypatch.setenv("SSDM_MEMORY_LIMIT", "2M")  # the volumes' share of memory, as on a small machine
-    args = ["predict", "--model", "ad", *QUICK, "--data.height", "400", "--trainer.logger", "false",
+    args = ["predict", "--model", "ad", *quick, "--data.height", "400", "--trainer.logger", "false",
             "--output_dir", "out"]  # fmt: skip
     done = _run(ssdm, args, tmp_path)
     assert done.returncode == 1, done.stderr[-2000:]
@@ -119,8 +99,8 @@ def test_a_pair_too_large_for_memory_exits_1_with_one_line_and_bands_then_fit(ss
 
 
 @pytest.mark.integration
-def test_jsonargparse_bad_argument_exits_2(ssdm, tmp_path):
-    done = _run(ssdm, ["fit", *QUICK, "--model.no_such_key", "1"], tmp_path)
+def test_jsonargparse_bad_argument_exits_2(ssdm, tmp_path, quick):
+    done = _run(ssdm, ["fit", *quick, "--model.no_such_key", "1"], tmp_path)
     assert done.returncode == 2 and "no_such_key" in done.stderr and "Traceback" not in done.stderr
 
 
@@ -130,23 +110,10 @@ def _checkpoints(root: Path) -> list[Path]:
 
 @pytest.mark.integration
 @pytest.mark.parametrize("signum, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)], ids=["ctrl-c", "sigterm"])
-def test_signal_saves_last_checkpoint_and_exits_128_plus_signal(ssdm, tmp_path, signum, code):
+def test_signal_saves_last_checkpoint_and_exits_128_plus_signal(ssdm, tmp_path, until_stopped_args, signum, code):
     """The step in progress finishes, last.ckpt is written at it (atomically, no temp file left), and the
     status says which signal ended the run."""
-    args = [
-        "fit",
-        *QUICK,
-        "--trainer.max_steps",
-        "100000",
-        "--data.batches_per_epoch",
-        "100000",
-        "--trainer.limit_val_batches",
-        "0",
-        "--similarity_logger.every_n_steps",
-        "100000",
-        "--checkpoint.every_n_train_steps",
-        "2",
-    ]
+    args = [*until_stopped_args(every_n_train_steps=2), "--similarity_logger.every_n_steps", "100000"]
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     process = subprocess.Popen(
         [ssdm, *args], cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env
@@ -174,7 +141,7 @@ def test_signal_saves_last_checkpoint_and_exits_128_plus_signal(ssdm, tmp_path, 
     assert not [p for p in _checkpoints(tmp_path) if p.name.endswith(TEMP_SUFFIX)]
 
 
-def test_sigterm_after_the_step_check_is_reported_with_step_and_checkpoint(tmp_path, monkeypatch, capsys):
+def test_sigterm_after_the_step_check_is_reported_with_step_and_checkpoint(tmp_path, monkeypatch, capsys, quick):
     """A SIGTERM landing after the checkpoint callback's check of a step (in the logger flush, say) is stopped
     by Lightning's own SIGTERMException one hook later: the command still says the step and the path (CI once
     met this window and printed only "interrupted")."""
@@ -197,7 +164,7 @@ def test_sigterm_after_the_step_check_is_reported_with_step_and_checkpoint(tmp_p
         [
             "ssdm",
             "fit",
-            *QUICK,
+            *quick,
             "--trainer.max_steps",
             "100",
             "--data.batches_per_epoch",

@@ -9,7 +9,6 @@ from __future__ import annotations
 import multiprocessing
 import os
 import random
-import shutil
 import signal
 import subprocess
 import sys
@@ -34,20 +33,10 @@ from ssdm_lightning.training.module import metric_from_checkpoint
 KILLS = 24  # per filesystem
 TRAINING_KILLS = 2
 
-SYN = [
-    "--data",
-    "synthetic",
-    "--data.lines_per_batch",
-    "2",
-    "--data.batches_per_epoch",
-    "3",
-    "--trainer.accelerator",
-    "cpu",
-    "--trainer.enable_progress_bar",
-    "false",
-    "--trainer.enable_model_summary",
-    "false",
-]
+
+@pytest.fixture
+def syn(quick_args) -> list[str]:
+    return quick_args(batches_per_epoch=3)
 
 
 def _saver(folder: str) -> None:
@@ -176,18 +165,15 @@ def test_a_saved_class_outside_the_registries_is_refused_before_any_import(tmp_p
 
 
 @pytest.mark.integration
-def test_a_saved_class_outside_the_registries_is_refused_by_the_command(tmp_path):
+def test_a_saved_class_outside_the_registries_is_refused_by_the_command(tmp_path, ssdm, syn):
     """``ssdm predict`` / ``ssdm test --ckpt_path`` (the installed command) with the named module importable."""
-    ssdm = shutil.which("ssdm", path=str(Path(sys.executable).parent))
-    if ssdm is None:
-        pytest.skip("the ssdm console script is not installed in this environment")
     (tmp_path / "markermod.py").write_text(MARKER)
     path = _naming(tmp_path / "that.ckpt", "net", "markermod.Anything")
     env = {**os.environ, "PYTHONPATH": str(tmp_path)}
     env.pop("SSDM_DEBUG", None)
     for command in ("predict", "test"):
         done = subprocess.run(
-            [ssdm, command, *SYN, "--trainer.logger", "false", "--ckpt_path", str(path)],
+            [ssdm, command, *syn, "--trainer.logger", "false", "--ckpt_path", str(path)],
             cwd=tmp_path,
             capture_output=True,
             text=True,
@@ -262,14 +248,14 @@ def test_ckpt_path_last_falls_back_to_newest_checkpoint_that_loads(tmp_path):
     assert [p.name for p, _ in skipped] == ["last.ckpt"] and "empty" in skipped[0][1]
 
 
-def test_fit_resume_and_labels(tmp_path, monkeypatch, capsys):
+def test_fit_resume_and_labels(tmp_path, monkeypatch, capsys, syn):
     """A fit with checkpointing off runs; a resumed fit is labelled "at resume", not "untrained"; and
     ``--ckpt_path last`` says in one line which checkpoint it skipped."""
     monkeypatch.chdir(tmp_path)
     main(
         [
             "fit",
-            *SYN,
+            *syn,
             "--trainer.max_steps",
             "2",
             "--trainer.enable_checkpointing",
@@ -278,11 +264,11 @@ def test_fit_resume_and_labels(tmp_path, monkeypatch, capsys):
             "false",
         ]
     )
-    main(["fit", *SYN, "--trainer.max_steps", "2", "--checkpoint.every_n_train_steps", "1"])
+    main(["fit", *syn, "--trainer.max_steps", "2", "--checkpoint.every_n_train_steps", "1"])
     (run,) = (tmp_path / "runs" / "ssdm").glob("version_*")
     (run / "checkpoints" / "last.ckpt").write_bytes(b"")  # a kill during a copy; step000002.ckpt stays good
     capsys.readouterr()
-    cli = main(["fit", *SYN, "--trainer.max_steps", "3", "--ckpt_path", "last"])
+    cli = main(["fit", *syn, "--trainer.max_steps", "3", "--ckpt_path", "last"])
     out = capsys.readouterr().out
     assert "last.ckpt does not load; using" in out and "step000002.ckpt" in out
     assert cli.trainer.global_step == 3
@@ -292,7 +278,7 @@ def test_fit_resume_and_labels(tmp_path, monkeypatch, capsys):
     assert labels[0].startswith("mccnn_fst at resume") and not any("untrained" in k for k in labels)
 
 
-def test_a_checkpoint_save_on_a_full_disk_is_one_line(tmp_path, monkeypatch, capsys):
+def test_a_checkpoint_save_on_a_full_disk_is_one_line(tmp_path, monkeypatch, capsys, syn):
     """torch's zip writer turns the full disk's OSError into "unexpected pos ..." (a traceback before)."""
     monkeypatch.chdir(tmp_path)
     save = torch.save
@@ -309,7 +295,7 @@ def test_a_checkpoint_save_on_a_full_disk_is_one_line(tmp_path, monkeypatch, cap
 
     monkeypatch.setattr(torch, "save", full)
     with pytest.raises(SystemExit) as exit_info:
-        main(["fit", *SYN, "--trainer.max_steps", "2", "--trainer.logger", "false"])
+        main(["fit", *syn, "--trainer.max_steps", "2", "--trainer.logger", "false"])
     err = capsys.readouterr().err.strip()
     assert exit_info.value.code == 1 and err.startswith("ssdm: error: ") and len(err.splitlines()) == 1, err
     assert "could not save checkpoint" in err and "last.ckpt" in err and "No space left on device" in err
@@ -317,14 +303,14 @@ def test_a_checkpoint_save_on_a_full_disk_is_one_line(tmp_path, monkeypatch, cap
 
 
 def test_ckpt_path_last_is_the_newest_run_by_version_says_its_step_and_refuses_another_experiment(
-    tmp_path, monkeypatch, capsys
+    tmp_path, monkeypatch, capsys, syn
 ):
     """After ``cp -r`` every file time is the copy's: the run is chosen by its version, and the line names the
     run and step. A run with another ``--model.lr`` is refused, naming it; stale temp files of killed saves
     go when the run resumes; ``--trainer.logger false`` finds the default logger's runs."""
     monkeypatch.chdir(tmp_path)
-    main(["fit", *SYN, "--trainer.max_steps", "2", "--checkpoint.every_n_train_steps", "1"])
-    main(["fit", *SYN, "--trainer.max_steps", "1"])
+    main(["fit", *syn, "--trainer.max_steps", "2", "--checkpoint.every_n_train_steps", "1"])
+    main(["fit", *syn, "--trainer.max_steps", "1"])
     runs = tmp_path / "runs" / "ssdm"
     for path in (runs / "version_0").rglob("*"):  # as a later copy of version_0 (cp -r) would leave it
         os.utime(path, (time.time() + 100, time.time() + 100))
@@ -333,15 +319,15 @@ def test_ckpt_path_last_is_the_newest_run_by_version_says_its_step_and_refuses_a
     os.utime(stale, (time.time() - 3600, time.time() - 3600))
     capsys.readouterr()
     with pytest.raises(SystemExit):
-        main(["fit", *SYN, "--trainer.max_steps", "3", "--ckpt_path", "last", "--model.lr", "0.001"])
+        main(["fit", *syn, "--trainer.max_steps", "3", "--ckpt_path", "last", "--model.lr", "0.001"])
     captured = capsys.readouterr()
     assert "(run version_1, step 1)" in captured.out
     assert "version_1/checkpoints/last.ckpt is lr=0.0001, this run has lr=0.001; pass its path" in captured.err
-    cli = main(["fit", *SYN, "--trainer.max_steps", "3", "--ckpt_path", "last"])
+    cli = main(["fit", *syn, "--trainer.max_steps", "3", "--ckpt_path", "last"])
     out = capsys.readouterr().out
     assert "version_1/checkpoints/last.ckpt (run version_1, step 1)" in out and cli.trainer.global_step == 3
     assert "removed 1 temp file(s)" in out and not stale.exists()
-    main(["test", *SYN, "--trainer.logger", "false", "--ckpt_path", "last"])  # was "no run under runs has a checkpoint"
+    main(["test", *syn, "--trainer.logger", "false", "--ckpt_path", "last"])  # was "no run under runs has a checkpoint"
     assert "version_2/checkpoints/last.ckpt (run version_2, step 3)" in capsys.readouterr().out
 
 
@@ -358,29 +344,11 @@ def test_starting_point_labels():
 
 
 @pytest.mark.integration
-def test_sigkill_of_training_runs_then_resume_from_what_is_left(tmp_path):
+def test_sigkill_of_training_runs_then_resume_from_what_is_left(tmp_path, ssdm, until_stopped_args):
     """The installed command trains with a checkpoint every step and is SIGKILLed at a seeded random moment,
     twice (the second run resuming the first); what is left always loads and resumes."""
-    import shutil
-    import subprocess
-    import sys
-
-    ssdm = shutil.which("ssdm", path=str(Path(sys.executable).parent))
-    if ssdm is None:
-        pytest.skip("the ssdm console script is not installed in this environment")
     rng = random.Random(1)
-    args = [
-        "fit",
-        *SYN,
-        "--trainer.max_steps",
-        "100000",
-        "--data.batches_per_epoch",
-        "100000",
-        "--trainer.limit_val_batches",
-        "0",
-        "--checkpoint.every_n_train_steps",
-        "1",
-    ]
+    args = until_stopped_args(every_n_train_steps=1)
     steps = []
     for kill in range(TRAINING_KILLS):
         extra = ["--ckpt_path", "last"] if kill else []

@@ -14,21 +14,6 @@ from ssdm_lightning.strategies import MIL, ContrastiveDP
 from ssdm_lightning.training.checkpoint import load_checkpoint
 from ssdm_lightning.training.module import SSDMModule
 
-QUICK = [
-    "--data",
-    "synthetic",
-    "--data.lines_per_batch",
-    "2",
-    "--data.batches_per_epoch",
-    "4",
-    "--trainer.accelerator",
-    "cpu",
-    "--trainer.enable_progress_bar",
-    "false",
-    "--trainer.enable_model_summary",
-    "false",
-]
-
 # the hyper-parameters of a 0.1.0 checkpoint: the strategy a name, its arguments the module's
 OLD_HPARAMS = {
     "net": "mccnn_fst",
@@ -54,11 +39,11 @@ def _last(root: Path) -> Path:
 
 
 @pytest.fixture(scope="module")
-def trained(tmp_path_factory) -> Path:
+def trained(tmp_path_factory, quick_args) -> Path:
     root = tmp_path_factory.mktemp("fit")
     with pytest.MonkeyPatch.context() as mp:
         mp.chdir(root)
-        main(["fit", *QUICK, "--strategy", "mil", "--model.strategy.margin", "0.3", "--trainer.max_steps", "2"])
+        main(["fit", *quick_args(), "--strategy", "mil", "--model.strategy.margin", "0.3", "--trainer.max_steps", "2"])
     return _last(root)
 
 
@@ -70,15 +55,15 @@ def test_checkpoint_holds_the_strategy_as_plain_values(trained):
     assert isinstance(module.strategy, MIL) and module.strategy.margin == 0.3
 
 
-def test_checkpoint_of_0_1_0_resumes_tests_and_loads(trained, tmp_path, monkeypatch, capsys):
+def test_checkpoint_of_0_1_0_resumes_tests_and_loads(trained, tmp_path, monkeypatch, capsys, quick_args):
     state = torch.load(trained, map_location="cpu", weights_only=True)
     state["hyper_parameters"] = dict(OLD_HPARAMS)
     old = tmp_path / "old.ckpt"
     torch.save(state, old)
     monkeypatch.chdir(tmp_path)
-    main(["fit", *QUICK, "--trainer.max_steps", "3", "--ckpt_path", str(old)])
+    main(["fit", *quick_args(), "--trainer.max_steps", "3", "--ckpt_path", str(old)])
     assert load_checkpoint(_last(tmp_path))["global_step"] == 3
-    main(["test", *QUICK, "--ckpt_path", str(old)])
+    main(["test", *quick_args(), "--ckpt_path", str(old)])
     assert "wta_error" in capsys.readouterr().out
     module = SSDMModule.load_from_checkpoint(old)  # Lightning passes only the arguments __init__ takes
     assert isinstance(module.strategy, ContrastiveDP)

@@ -12,21 +12,6 @@ from ssdm_lightning.cli.command import build_cli, expand_short_forms, main
 from ssdm_lightning.training.checkpoint import load_checkpoint
 from ssdm_lightning.training.module import ConfigurationError, SSDMModule, metric_from_checkpoint
 
-QUICK = [
-    "--data",
-    "synthetic",
-    "--data.lines_per_batch",
-    "2",
-    "--data.batches_per_epoch",
-    "4",
-    "--trainer.accelerator",
-    "cpu",
-    "--trainer.enable_progress_bar",
-    "false",
-    "--trainer.enable_model_summary",
-    "false",
-]
-
 
 @pytest.mark.parametrize("name", zoo.list_models())
 @pytest.mark.parametrize("preset", ["kitti", "middlebury"])
@@ -36,12 +21,12 @@ def test_the_presets_model_is_kept_by_its_name_and_others_by_class_path(name, pr
     assert zoo.metric_config(zoo.build_metric(config)) == config  # a round trip
 
 
-def test_an_injected_net_builds_as_asked_and_its_checkpoint_restores_it(tmp_path, monkeypatch):
+def test_an_injected_net_builds_as_asked_and_its_checkpoint_restores_it(tmp_path, monkeypatch, quick_args):
     monkeypatch.chdir(tmp_path)
     main(
         [
             "fit",
-            *QUICK,
+            *quick_args(),
             "--model.net",
             "MCCNNFst",
             "--model.net.num_layers",
@@ -74,13 +59,13 @@ def test_an_injected_net_builds_as_asked_and_its_checkpoint_restores_it(tmp_path
     # the training strips follow the injected net's receptive field (7 rows, not the preset's 9)
     cli = build_cli(
         expand_short_forms(
-            [*QUICK, "--model.net", "MCCNNFst", "--model.net.num_layers", "3", "--trainer.logger", "false"]
+            [*quick_args(), "--model.net", "MCCNNFst", "--model.net.num_layers", "3", "--trainer.logger", "false"]
         ),
         run=False,
     )
     assert cli.datamodule.strip_height == 7 == cli.model.metric.receptive_field
     # a later run with the default --model.net takes the checkpoint's architecture, in one line
-    main(["test", *QUICK, "--ckpt_path", str(last)])
+    main(["test", *quick_args(), "--ckpt_path", str(last)])
     assert SSDMModule.load_from_checkpoint(last).metric.receptive_field == 7
 
 
@@ -98,11 +83,11 @@ def test_an_injected_net_is_the_module_metric_with_its_weights():
     assert module.metric is metric and module.hparams.net["init_args"]["num_layers"] == 2
 
 
-def test_guided_pretrained_weights_train_and_resume_by_their_model_name(tmp_path, monkeypatch):
+def test_guided_pretrained_weights_train_and_resume_by_their_model_name(tmp_path, monkeypatch, quick_args):
     # --model.pretrained mccnn_fst_mb_guided gives the net by name (mccnn_fst_skip): the module builds it guided,
     # and the same command with --ckpt_path last resumes it (the checkpoint's net is the guided class config)
     monkeypatch.chdir(tmp_path)
-    args = ["fit", *QUICK, "--model.pretrained", "mccnn_fst_mb_guided"]
+    args = ["fit", *quick_args(), "--model.pretrained", "mccnn_fst_mb_guided"]
     main([*args, "--trainer.max_steps", "1"])
     cli = main([*args, "--trainer.max_steps", "2", "--ckpt_path", "last"])
     assert cli.trainer.global_step == 2 and cli.model.metric.tower.guide_gamma == 1.0

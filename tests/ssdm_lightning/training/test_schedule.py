@@ -13,25 +13,6 @@ from ssdm_lightning.cli.command import build_cli, expand_short_forms, main
 from ssdm_lightning.training.module import ConfigurationError, SSDMModule
 from ssdm_lightning.training.schedule import budget_fraction, scheduled_lr
 
-QUICK = [
-    "--data",
-    "synthetic",
-    "--data.lines_per_batch",
-    "2",
-    "--data.batches_per_epoch",
-    "4",
-    "--trainer.accelerator",
-    "cpu",
-    "--trainer.enable_progress_bar",
-    "false",
-    "--trainer.enable_model_summary",
-    "false",
-    "--trainer.logger",
-    "false",
-    "--model.lr",
-    "0.01",
-]
-
 
 class RateLog(L.Callback):
     """The learning rate of each optimizer step, by global step."""
@@ -43,33 +24,35 @@ class RateLog(L.Callback):
         self.rates[trainer.global_step] = optimizer.param_groups[0]["lr"]
 
 
-def _fit(argv: list[str], ckpt_path: str | None = None) -> RateLog:
+def _fit(quick: list[str], argv: list[str], ckpt_path: str | None = None) -> RateLog:
     log = RateLog()
-    cli = build_cli(expand_short_forms([*QUICK, *argv]), run=False)
+    cli = build_cli(expand_short_forms([*quick, "--trainer.logger", "false", "--model.lr", "0.01", *argv]), run=False)
     cli.trainer.callbacks.append(log)
     cli.trainer.fit(cli.model, datamodule=cli.datamodule, ckpt_path=ckpt_path)
     return log
 
 
-def test_rate_is_constant_then_lowered_once(tmp_path, monkeypatch):
+def test_rate_is_constant_then_lowered_once(tmp_path, monkeypatch, quick_args):
     monkeypatch.chdir(tmp_path)
-    log = _fit(["--trainer.max_steps", "10", "--model.lr_drop_at", "0.6", "--model.lr_drop_factor", "0.1"])
+    log = _fit(
+        quick_args(), ["--trainer.max_steps", "10", "--model.lr_drop_at", "0.6", "--model.lr_drop_factor", "0.1"]
+    )
     assert sorted(log.rates) == list(range(10))
     # step k trains after k of the 10 steps: the drop from the step that starts with 6 done
     assert [log.rates[k] for k in range(10)] == pytest.approx([0.01] * 6 + [0.001] * 4)
 
 
-def test_without_a_drop_the_rate_stays(tmp_path, monkeypatch):
+def test_without_a_drop_the_rate_stays(tmp_path, monkeypatch, quick_args):
     monkeypatch.chdir(tmp_path)
-    log = _fit(["--trainer.max_steps", "4"])
+    log = _fit(quick_args(), ["--trainer.max_steps", "4"])
     assert list(log.rates.values()) == pytest.approx([0.01] * 4)
 
 
-def test_a_resumed_run_takes_up_the_lowered_rate(tmp_path, monkeypatch):
+def test_a_resumed_run_takes_up_the_lowered_rate(tmp_path, monkeypatch, quick_args):
     monkeypatch.chdir(tmp_path)
-    main(["fit", *QUICK[:-4], "--model.lr", "0.01", "--trainer.max_steps", "7", "--model.lr_drop_at", "0.5"])
+    main(["fit", *quick_args(), "--model.lr", "0.01", "--trainer.max_steps", "7", "--model.lr_drop_at", "0.5"])
     (last,) = tmp_path.glob("runs/ssdm/version_0/checkpoints/last.ckpt")
-    log = _fit(["--trainer.max_steps", "10", "--model.lr_drop_at", "0.5"], ckpt_path=str(last))
+    log = _fit(quick_args(), ["--trainer.max_steps", "10", "--model.lr_drop_at", "0.5"], ckpt_path=str(last))
     assert sorted(log.rates) == [7, 8, 9] and list(log.rates.values()) == pytest.approx([0.001] * 3)
 
 
