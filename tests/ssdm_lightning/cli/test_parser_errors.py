@@ -47,27 +47,9 @@ def _crafted_pickle(path: Path) -> Path:
 
 
 # (id, make(tmp, fake_module) -> argv, exit status, words the line must hold, refused before the run folder)
-FOLDER = [
-    "--data",
-    "stereo_folder",
-    "--data.max_disparity",
-    "8",
-    "--data.lines_per_batch",
-    "2",
-    "--data.batches_per_epoch",
-    "1",
-    "--trainer.max_steps",
-    "1",
-    "--trainer.accelerator",
-    "cpu",
-    "--trainer.enable_progress_bar",
-    "false",
-    "--trainer.enable_model_summary",
-    "false",
-]
-SYN = [
-    "--data",
-    "synthetic",
+
+# one step of one batch of 2 lines on the CPU, no progress bar: on a stereo folder and on the synthetic lines
+ONE_STEP = [
     "--data.lines_per_batch",
     "2",
     "--data.batches_per_epoch",
@@ -79,6 +61,8 @@ SYN = [
     "--trainer.enable_progress_bar",
     "false",
 ]
+FOLDER = ["--data", "stereo_folder", "--data.max_disparity", "8", *ONE_STEP, "--trainer.enable_model_summary", "false"]
+SYN = ["--data", "synthetic", *ONE_STEP]
 
 
 def folder_case(change, *extra: str):
