@@ -47,14 +47,34 @@ def fresh_root(tmp_path, fake_module) -> Path:
     return fake_module.make_all(tmp_path / "data")
 
 
-def _quick_args(batches_per_epoch: int = 4) -> list[str]:
-    """The arguments of a short, quiet run on the CPU: the synthetic lines, 2 a batch, ``batches_per_epoch``
-    batches an epoch, no progress bar, no model summary."""
+@pytest.fixture(scope="session")
+def cpu_trainer():
+    """``cpu_trainer(**settings)``: a Lightning ``Trainer`` on the CPU with ``settings``, writing and printing
+    nothing of its own (no logger, checkpoints, progress bar or model summary) and no sanity validation."""
+    import lightning as L
+
+    def trainer(**settings) -> L.Trainer:
+        return L.Trainer(
+            accelerator="cpu",
+            logger=False,
+            enable_checkpointing=False,
+            enable_progress_bar=False,
+            enable_model_summary=False,
+            num_sanity_val_steps=0,
+            **settings,
+        )
+
+    return trainer
+
+
+def _quick_args(batches_per_epoch: int = 4, lines_per_batch: int = 2) -> list[str]:
+    """The arguments of a short, quiet run on the CPU: the synthetic lines, ``lines_per_batch`` a batch,
+    ``batches_per_epoch`` batches an epoch, no progress bar, no model summary."""
     return [
         "--data",
         "synthetic",
         "--data.lines_per_batch",
-        "2",
+        str(lines_per_batch),
         "--data.batches_per_epoch",
         str(batches_per_epoch),
         "--trainer.accelerator",
@@ -68,7 +88,8 @@ def _quick_args(batches_per_epoch: int = 4) -> list[str]:
 
 @pytest.fixture(scope="session")
 def quick_args():
-    """``quick_args(batches_per_epoch=4)``: the arguments of a short, quiet run on the CPU (synthetic lines)."""
+    """``quick_args(batches_per_epoch=4, lines_per_batch=2)``: the arguments of a short, quiet run on the CPU
+    (synthetic lines)."""
     return _quick_args
 
 

@@ -2,58 +2,46 @@
 
 from __future__ import annotations
 
-import os
 import signal
 import subprocess
-import sys
 import time
 from pathlib import Path
 
 import pytest
 import torch
 
-REPO = Path(__file__).resolve().parents[3]
-
 STEPS = 24
-ARGS = [
-    "--model",
-    "mccnn_fst",
-    "--strategy",
-    "contrastive_dp",
-    "--data",
-    "synthetic",
-    "--data.lines_per_batch",
-    "4",
-    "--data.batches_per_epoch",
-    "4",  # the kill at step 5 lands mid-epoch 2
-    "--trainer.max_steps",
-    str(STEPS),
-    "--trainer.accelerator",
-    "cpu",
-    "--trainer.enable_progress_bar",
-    "false",
-    "--trainer.num_sanity_val_steps",
-    "0",
-    "--trainer.limit_val_batches",
-    "0",
-    "--model.lr",
-    "0.01",
-    "--checkpoint.every_n_train_steps",
-    "1",
-    "--checkpoint.save_top_k",
-    "-1",
-]
 
 
-def _ssdm(cwd: Path, *args: str) -> subprocess.Popen:
-    env = dict(os.environ, PYTHONPATH=str(REPO))
-    return subprocess.Popen(
-        [sys.executable, "-m", "ssdm_lightning.cli.command", "fit", *ARGS, *args],
-        cwd=cwd,
-        env=env,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT,
-        text=True,
+@pytest.fixture
+def fit_args(quick_args) -> list[str]:
+    return [
+        "--model",
+        "mccnn_fst",
+        "--strategy",
+        "contrastive_dp",
+        *quick_args(batches_per_epoch=4, lines_per_batch=4),  # the kill at step 5 lands mid-epoch 2
+        "--trainer.max_steps",
+        str(STEPS),
+        "--trainer.num_sanity_val_steps",
+        "0",
+        "--trainer.limit_val_batches",
+        "0",
+        "--model.lr",
+        "0.01",
+        "--checkpoint.every_n_train_steps",
+        "1",
+        "--checkpoint.save_top_k",
+        "-1",
+    ]
+
+
+@pytest.fixture
+def start_fit(start_checkout_command, fit_args):
+    """``start_fit(cwd, *args)``: ``fit`` with the arguments above and ``args`` started in ``cwd``, its stdout
+    and stderr together as text."""
+    return lambda cwd, *args: start_checkout_command(
+        cwd, "fit", *fit_args, *args, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
     )
 
 
@@ -67,16 +55,16 @@ def _last(root: Path) -> Path:
 
 
 @pytest.mark.integration
-def test_kill_and_resume_matches_uninterrupted_run(tmp_path):
+def test_kill_and_resume_matches_uninterrupted_run(tmp_path, start_fit):
     straight, killed = tmp_path / "straight", tmp_path / "killed"
     straight.mkdir()
     killed.mkdir()
-    proc = _ssdm(straight)
+    proc = start_fit(straight)
     out, _ = proc.communicate(timeout=300)
     assert proc.returncode == 0, out
     reference = _weights(_last(straight))
 
-    proc = _ssdm(killed)
+    proc = start_fit(killed)
     ckpt_dir = killed / "runs" / "ssdm" / "version_0" / "checkpoints"
     deadline = time.time() + 240
     # kill once step 5 (mid-epoch 2) has been checkpointed
@@ -91,7 +79,7 @@ def test_kill_and_resume_matches_uninterrupted_run(tmp_path):
     resumed_from = torch.load(ckpt_dir / "last.ckpt", map_location="cpu", weights_only=False)["global_step"]
     assert 0 < resumed_from < STEPS
 
-    proc = _ssdm(killed, "--ckpt_path", "last")
+    proc = start_fit(killed, "--ckpt_path", "last")
     out, _ = proc.communicate(timeout=300)
     assert proc.returncode == 0, out
     assert "--ckpt_path last: " in out
@@ -104,22 +92,22 @@ def test_kill_and_resume_matches_uninterrupted_run(tmp_path):
 
 @pytest.mark.integration
 @pytest.mark.parametrize("stop_at", [4, 6])
-def test_resume_from_an_epoch_end_and_mid_epoch_matches_uninterrupted_run(tmp_path, stop_at):
+def test_resume_from_an_epoch_end_and_mid_epoch_matches_uninterrupted_run(
+    tmp_path, run_checkout_command, fit_args, stop_at
+):
     """A checkpoint of an epoch's last batch (step 4 of 4-batch epochs) resumes at the next epoch's first
     batch; it once replayed the finished epoch's batches (the kill test above hit it when its kill landed
     before last.ckpt reached step 5)."""
     straight, stopped = tmp_path / "straight", tmp_path / "stopped"
     straight.mkdir()
     stopped.mkdir()
-    short = [*ARGS, "--trainer.max_steps", "12"]
+    short = [*fit_args, "--trainer.max_steps", "12"]
     for cwd, extra in (
         (straight, []),
         (stopped, ["--trainer.max_steps", str(stop_at)]),
         (stopped, ["--ckpt_path", "last"]),
     ):
-        env = dict(os.environ, PYTHONPATH=str(REPO))
-        proc = subprocess.run([sys.executable, "-m", "ssdm_lightning.cli.command", "fit", *short, *extra], cwd=cwd, env=env,
-                              capture_output=True, text=True, timeout=300)  # fmt: skip
+        proc = run_checkout_command(cwd, "fit", *short, *extra, timeout=300)
         assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
     reference = _weights(_last(straight))
     for name, value in _weights(_last(stopped)).items():

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import lightning as L
 import pytest
 import torch
 
@@ -20,7 +19,7 @@ def test_the_zoo_has_trainable_and_fixed_models():
 
 @pytest.mark.parametrize("strategy", list_strategies())
 @pytest.mark.parametrize("net", TRAINABLE)
-def test_fit_a_few_steps(net, strategy):
+def test_fit_a_few_steps(net, strategy, cpu_trainer):
     torch.manual_seed(0)
     module = SSDMModule(net=net, strategy=strategy, lr=1e-2)
     before = {k: v.clone() for k, v in module.metric.state_dict().items()}
@@ -32,16 +31,7 @@ def test_fit_a_few_steps(net, strategy):
         batches_per_epoch=2,
         strip_height=module.metric.receptive_field,
     )
-    trainer = L.Trainer(
-        max_steps=2,
-        accelerator="cpu",
-        logger=False,
-        enable_checkpointing=False,
-        enable_progress_bar=False,
-        enable_model_summary=False,
-        num_sanity_val_steps=0,
-        limit_val_batches=1,
-    )
+    trainer = cpu_trainer(max_steps=2, limit_val_batches=1)
     trainer.fit(module, data)
     assert trainer.global_step == 2
     assert torch.isfinite(trainer.callback_metrics["train/loss"])

@@ -79,20 +79,11 @@ class _NaNStrategy(torch.nn.Module):
         return StrategyOutput(sim_ref_pos.sum() * float("nan"))
 
 
-def test_nan_loss_stops_training_before_weights_change():
+def test_nan_loss_stops_training_before_weights_change(cpu_trainer):
     module = SSDMModule()
     module.strategy = _NaNStrategy()
     before = {k: v.clone() for k, v in module.metric.state_dict().items()}
-    trainer = L.Trainer(
-        max_steps=3,
-        accelerator="cpu",
-        logger=False,
-        enable_checkpointing=False,
-        enable_progress_bar=False,
-        enable_model_summary=False,
-        num_sanity_val_steps=0,
-        limit_val_batches=0,
-    )
+    trainer = cpu_trainer(max_steps=3, limit_val_batches=0)
     with pytest.raises(FloatingPointError, match=r"global step 0 \(batch 0, pair index"):
         trainer.fit(module, SyntheticDataModule(lines_per_batch=2, batches_per_epoch=2))
     for k, v in module.metric.state_dict().items():
@@ -107,26 +98,16 @@ class _Losses(L.Callback):
         self.values.append(float(outputs["loss"]))
 
 
-def _losses(seed: int) -> list[float]:
+def _losses(cpu_trainer, seed: int) -> list[float]:
     L.seed_everything(seed)
     losses = _Losses()
-    trainer = L.Trainer(
-        max_steps=4,
-        accelerator="cpu",
-        logger=False,
-        enable_checkpointing=False,
-        enable_progress_bar=False,
-        enable_model_summary=False,
-        callbacks=[losses],
-        num_sanity_val_steps=0,
-        limit_val_batches=0,
-    )
+    trainer = cpu_trainer(max_steps=4, callbacks=[losses], limit_val_batches=0)
     trainer.fit(SSDMModule(lr=1e-2), SyntheticDataModule(lines_per_batch=4, batches_per_epoch=4, seed=seed))
     return losses.values
 
 
-def test_same_seed_same_losses():
-    first, second = _losses(0), _losses(0)
+def test_same_seed_same_losses(cpu_trainer):
+    first, second = _losses(cpu_trainer, 0), _losses(cpu_trainer, 0)
     assert len(first) == 4
     assert first == second
-    assert _losses(1) != first
+    assert _losses(cpu_trainer, 1) != first

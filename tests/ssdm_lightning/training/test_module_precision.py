@@ -7,7 +7,6 @@ import subprocess
 import sys
 from pathlib import Path
 
-import lightning as L
 import pytest
 import torch
 
@@ -53,24 +52,13 @@ def test_whole_image_volume_under_autocast_is_float32():
 
 
 @pytest.mark.parametrize("strategy", ["contrastive_dp", "mil", "supervised"])
-def test_bf16_mixed_runs_fit_test_and_predict_with_the_pipeline(strategy, tmp_path):
+def test_bf16_mixed_runs_fit_test_and_predict_with_the_pipeline(strategy, tmp_path, cpu_trainer):
     torch.manual_seed(0)
     module = SSDMModule(strategy=strategy, lr=1e-2, pipeline="middlebury")
     data = SyntheticDataModule(
         height=40, width=48, max_disparity=6, lines_per_batch=8, batches_per_epoch=2, block_height=4, pairs_per_batch=2
     )
-    trainer = L.Trainer(
-        max_steps=2,
-        accelerator="cpu",
-        precision="bf16-mixed",
-        logger=False,
-        enable_checkpointing=False,
-        enable_progress_bar=False,
-        enable_model_summary=False,
-        num_sanity_val_steps=0,
-        limit_val_batches=1,
-        default_root_dir=tmp_path,
-    )
+    trainer = cpu_trainer(max_steps=2, precision="bf16-mixed", limit_val_batches=1, default_root_dir=tmp_path)
     trainer.fit(module, data)
     assert torch.isfinite(trainer.callback_metrics["train/loss"])
     assert torch.isfinite(trainer.callback_metrics["val/wta_error"])
