@@ -12,6 +12,23 @@ import zoo
 SCRIPT = Path(__file__).resolve().parents[2] / "benchmarks" / "disjoint.py"
 
 
+# the columns of every pair's row: the trained WTA, its pipeline, the baselines, and on the edge bands
+ROW = {
+    "wta": 4.0,
+    "pipeline": 3.0,
+    "ad_9x9": 8.0,
+    "census_9x9": 9.0,
+    "sgbm": 5.0,
+    "wta_edges": 2.0,
+    "ad_9x9_edges": 3.0,
+}
+
+
+def _result(pairs: dict, training: str = "a", **settings) -> dict:
+    """What disjoint.table takes: titled "t", no dropped or shared pairs, the variants' ``settings``."""
+    return {"title": "t", "training": training, "dropped": [], "shared": [], **settings, "pairs": pairs}
+
+
 @pytest.fixture(scope="module")
 def disjoint(load_script):
     return load_script(SCRIPT)
@@ -33,25 +50,11 @@ def test_pooled_metric_keeps_the_weights_and_pools_the_descriptors(disjoint):
 
 def test_table_has_the_pooled_columns_and_their_ratio(disjoint):
     base = {
-        "wta": 4.0,
-        "pipeline": 3.0,
-        "ad_9x9": 8.0,
-        "census_9x9": 9.0,
-        "sgbm": 5.0,
-        "wta_edges": 2.0,
-        "ad_9x9_edges": 3.0,
+        **ROW,
         "wta_pool1": 2.0,
         "wta_pool1_edges": 1.0,
     }
-    result = {
-        "title": "t",
-        "training": "a, b",
-        "dropped": [],
-        "shared": [],
-        "pool": [1],
-        "pairs": {"p1": base, "p2": {**base, "wta_pool1": 4.0}},
-    }
-    text = disjoint.table(result)
+    text = disjoint.table(_result({"p1": base, "p2": {**base, "wta_pool1": 4.0}}, training="a, b", pool=[1]))
     assert "trained WTA, descriptors pooled r1" in text and "pooled r1 / AD" in text
     assert text.count("| p1 |") == 1
     # mean pooled WTA 3.00, its ratio to AD 9x9 3 / 8
@@ -70,55 +73,30 @@ def test_guided_metric_keeps_the_weights_and_guides_the_tower(disjoint):
     with pytest.raises(SystemExit, match="--guide needs an MC-CNN fst metric, got Census"):
         disjoint.guided_metric(zoo.get_model("census"), 0.5)
     base = {
-        "wta": 4.0,
-        "pipeline": 3.0,
-        "ad_9x9": 8.0,
-        "census_9x9": 9.0,
-        "sgbm": 5.0,
-        "wta_edges": 2.0,
-        "ad_9x9_edges": 3.0,
+        **ROW,
         "wta_guide0.5": 2.0,
         "wta_guide0.5_edges": 1.0,
     }
-    text = disjoint.table(
-        {"title": "t", "training": "a", "dropped": [], "shared": [], "guide": [0.5], "pairs": {"p1": base}}
-    )
+    text = disjoint.table(_result({"p1": base}, guide=[0.5]))
     assert "trained WTA, guided convolutions 0.5" in text and "| guided 0.5 / AD |" in text
     assert "| 2.00 | 1.00 | 0.50 | 0.25 |" in text
 
 
 def test_table_has_the_shiftable_window_columns_and_their_ratios(disjoint):
     base = {
-        "wta": 4.0,
-        "pipeline": 3.0,
-        "ad_9x9": 8.0,
-        "census_9x9": 9.0,
-        "sgbm": 5.0,
-        "wta_edges": 2.0,
-        "ad_9x9_edges": 3.0,
+        **ROW,
         "wta_shift": 2.0,
         "wta_shift_edges": 1.0,
         "ad_9x9_shift": 5.0,
         "census_9x9_shift": 6.0,
         "pipeline_shift": 2.5,
     }
-    text = disjoint.table(
-        {"title": "t", "training": "a", "dropped": [], "shared": [], "shift": 5, "pairs": {"p1": base}}
-    )
+    text = disjoint.table(_result({"p1": base}, shift=5))
     assert "trained WTA after shiftable windows r5" in text and "AD 9x9 after shiftable windows r5" in text
     assert "trained + shiftable windows r5 + pipeline |" in text and "ASW" not in text
     # ... 2 / 8 against the plain AD, 2 / 5 against AD after the same windows
     assert "| 2.00 | 1.00 | 5.00 | 6.00 | 2.50 | 0.50 | 0.25 | 0.40 |" in text
-    with_asw = disjoint.table(
-        {
-            "title": "t",
-            "training": "a",
-            "dropped": [],
-            "shared": [],
-            "shift": 5,
-            "pairs": {"p1": {**base, "pipeline_shift_asw": 1.5}},
-        }
-    )
+    with_asw = disjoint.table(_result({"p1": {**base, "pipeline_shift_asw": 1.5}}, shift=5))
     assert "trained + shiftable windows r5 + ASW + pipeline" in with_asw and "| 2.50 | 1.50 |" in with_asw
 
 
@@ -172,26 +150,15 @@ def test_shipped_weights_own_training_images_are_checked_against_the_test_pairs(
     )
     own, missing = disjoint.weights_shared(["set/seen.png", "set/other.png", "set/gone.png"], [test], str(tmp_path))
     assert own == [("set/seen.png", "bench/scene")] and missing == ["set/gone.png"]
-    base = {
-        "wta": 4.0,
-        "pipeline": 3.0,
-        "ad_9x9": 8.0,
-        "census_9x9": 9.0,
-        "sgbm": 5.0,
-        "wta_edges": 2.0,
-        "ad_9x9_edges": 3.0,
-    }
+    base = dict(ROW)
     text = disjoint.table(
-        {
-            "title": "t",
-            "training": "a, b",
-            "dropped": [],
-            "shared": [],
-            "weights_training": "3 images",
-            "weights_shared": own,
-            "weights_unchecked": missing,
-            "pairs": {"bench/scene": base},
-        }
+        _result(
+            {"bench/scene": base},
+            training="a, b",
+            weights_training="3 images",
+            weights_shared=own,
+            weights_unchecked=missing,
+        )
     )
     assert "The config trains on a, b." in text
     assert (
