@@ -63,52 +63,57 @@ def _kitti_gt(gt: np.ndarray, occluded_columns: slice) -> tuple[np.ndarray, np.n
     return occ, noc
 
 
+def _kitti_scene(root: Path, rng: np.random.Generator, split: str, k: int, d: int, layout: dict) -> tuple:
+    """Scene ``k`` of a KITTI split at disparity ``d``: its colour views and, in training, its uint16
+    disparities (occ, and noc without the ``layout["occluded"]`` columns), in the folders ``layout`` names;
+    returns the views."""
+    left, right, gt = stereo_views(rng, d, HEIGHT, KITTI_WIDTH, colour=True)
+    images = {"left": left, "right": right}
+    if split == "training":
+        images["occ"], images["noc"] = _kitti_gt(gt, layout["occluded"])
+    for key, image in images.items():
+        _imwrite(root / split / layout[key] / f"{k:06d}_10.png", image)
+    return left, right
+
+
+def _kitti_frames(root: Path, rng: np.random.Generator, k: int, layout: dict, missing: tuple[int, str]) -> dict:
+    """The multi-view frames 00..20 but 10 of training scene ``k`` (at disparity 4), frame ``missing[0]``
+    without its ``missing[1]`` view; returns the views by frame."""
+    frames = {}
+    for frame in range(21):
+        if frame == 10:
+            continue
+        left, right, _ = stereo_views(rng, 4, HEIGHT, KITTI_WIDTH, colour=True)
+        for key, image in {"left": left, "right": right}.items():
+            if (frame, key) != missing:
+                _imwrite(root / "training" / layout[key] / f"{k:06d}_{frame:02d}.png", image)
+        frames[frame] = left, right
+    return frames
+
+
 def make_kitti2012(root: Path, rng: np.random.Generator) -> None:
+    layout = dict(left="colored_0", right="colored_1", occ="disp_occ", noc="disp_noc", occluded=slice(40, 44))
     for split, scenes in (("training", 3), ("testing", 2)):
         for k in range(scenes):
-            d = DISPARITIES[k]
-            left, right, gt = stereo_views(rng, d, HEIGHT, KITTI_WIDTH, colour=True)
-            _imwrite(root / split / "colored_0" / f"{k:06d}_10.png", left)
-            _imwrite(root / split / "colored_1" / f"{k:06d}_10.png", right)
+            left, right = _kitti_scene(root, rng, split, k, DISPARITIES[k], layout)
             if split == "training" and k == 0:
                 # gray views of the same scene: luma of the colour, as KITTI's gray cameras see it
                 gray = lambda im: np.round(im.astype(np.float32) @ np.float32([0.299, 0.587, 0.114]))  # noqa: E731
                 _imwrite(root / split / "image_0" / f"{k:06d}_10.png", gray(left).astype(np.uint8))
                 _imwrite(root / split / "image_1" / f"{k:06d}_10.png", gray(right).astype(np.uint8))
-            if split == "training":
-                occ, noc = _kitti_gt(gt, slice(40, 44))
-                _imwrite(root / split / "disp_occ" / f"{k:06d}_10.png", occ)
-                _imwrite(root / split / "disp_noc" / f"{k:06d}_10.png", noc)
-    for frame in range(21):
-        if frame == 10:
-            continue
-        left, right, _ = stereo_views(rng, 4, HEIGHT, KITTI_WIDTH, colour=True)
-        _imwrite(root / "training" / "colored_0" / f"000000_{frame:02d}.png", left)
-        if frame != 5:  # frame 05 has one view only: it must be skipped
-            _imwrite(root / "training" / "colored_1" / f"000000_{frame:02d}.png", right)
-        if frame in (0, 1):
-            _imwrite(root / "training" / "image_0" / f"000000_{frame:02d}.png", left[..., 1])
-            _imwrite(root / "training" / "image_1" / f"000000_{frame:02d}.png", right[..., 1])
+    frames = _kitti_frames(root, rng, 0, layout, missing=(5, "right"))  # frame 05 has one view only: it must be skipped
+    for frame in (0, 1):
+        left, right = frames[frame]
+        _imwrite(root / "training" / "image_0" / f"000000_{frame:02d}.png", left[..., 1])
+        _imwrite(root / "training" / "image_1" / f"000000_{frame:02d}.png", right[..., 1])
 
 
 def make_kitti2015(root: Path, rng: np.random.Generator) -> None:
+    layout = dict(left="image_2", right="image_3", occ="disp_occ_0", noc="disp_noc_0", occluded=slice(10, 12))
     for split in ("training", "testing"):
         for k in range(2):
-            d = DISPARITIES[k + 2]
-            left, right, gt = stereo_views(rng, d, HEIGHT, KITTI_WIDTH, colour=True)
-            _imwrite(root / split / "image_2" / f"{k:06d}_10.png", left)
-            _imwrite(root / split / "image_3" / f"{k:06d}_10.png", right)
-            if split == "training":
-                occ, noc = _kitti_gt(gt, slice(10, 12))
-                _imwrite(root / split / "disp_occ_0" / f"{k:06d}_10.png", occ)
-                _imwrite(root / split / "disp_noc_0" / f"{k:06d}_10.png", noc)
-    for frame in range(21):
-        if frame == 10:
-            continue
-        left, right, _ = stereo_views(rng, 4, HEIGHT, KITTI_WIDTH, colour=True)
-        if frame != 20:  # frame 20 has its right view only: it must be skipped
-            _imwrite(root / "training" / "image_2" / f"000001_{frame:02d}.png", left)
-        _imwrite(root / "training" / "image_3" / f"000001_{frame:02d}.png", right)
+            _kitti_scene(root, rng, split, k, DISPARITIES[k + 2], layout)
+    _kitti_frames(root, rng, 1, layout, missing=(20, "left"))  # frame 20 has its right view only: it must be skipped
 
 
 def _write_pfm(path: Path, data: np.ndarray, valid: np.ndarray, little_endian: bool) -> None:
