@@ -444,6 +444,20 @@ def test_bilateral_pool_keeps_a_background_descriptor_off_the_foreground() -> No
     assert box[0, 1, :, 5].min() > 0.3
 
 
+def _keeps_strips_chunks_and_gradients(model, left, right, feats, rows: int) -> None:
+    """Whole images embedded in chunks with their halo give the rows ``feats`` holds, a strip gives its row of
+    the whole image, and the banded similarity of ``rows`` rows trains every parameter."""
+    model.row_chunk = 5
+    with torch.no_grad():
+        torch.testing.assert_close(model.embed(left), feats)
+    half = model.receptive_field // 2
+    torch.testing.assert_close(model.embed_lines(left[:, :, 10 - half : 10 + half + 1]).detach(), feats[:, :, 10])
+    band = model.line_similarity(left[:, :, :rows], right[:, :, :rows], DISP)
+    band[torch.isfinite(band)].sum().backward()
+    for pname, p in model.named_parameters():
+        assert p.grad is not None and p.grad.abs().sum() > 0, pname
+
+
 def test_pooled_descriptor_widens_the_receptive_field_and_keeps_strips_chunks_and_gradients(
     device: torch.device,
 ) -> None:
@@ -457,14 +471,7 @@ def test_pooled_descriptor_widens_the_receptive_field_and_keeps_strips_chunks_an
         plain.load_state_dict(model.state_dict())
         expected = torch.nn.functional.normalize(zoo.bilateral_pool(plain.embed(left), left, 2), dim=1)
         torch.testing.assert_close(feats, expected)
-        model.row_chunk = 5  # whole images embedded in chunks with their halo: the same rows
-        torch.testing.assert_close(model.embed(left), feats)
-    half = model.receptive_field // 2
-    torch.testing.assert_close(model.embed_lines(left[:, :, 10 - half : 10 + half + 1]).detach(), feats[:, :, 10])
-    band = model.line_similarity(left[:, :, :13], right[:, :, :13], DISP)
-    band[torch.isfinite(band)].sum().backward()
-    for pname, p in model.named_parameters():
-        assert p.grad is not None and p.grad.abs().sum() > 0, pname
+    _keeps_strips_chunks_and_gradients(model, left, right, feats, rows=13)
 
 
 def test_pool_settings_round_trip_and_their_bad_values_are_refused() -> None:
@@ -546,14 +553,7 @@ def test_guided_tower_is_the_plain_one_on_one_colour_and_keeps_strips_chunks_and
     with torch.no_grad():
         feats = model.embed(left)
         assert (feats - plain.embed(left)).abs().max() > 1e-3
-        model.row_chunk = 5  # whole images embedded in chunks with their halo: the same rows
-        torch.testing.assert_close(model.embed(left), feats)
-    half = model.receptive_field // 2
-    torch.testing.assert_close(model.embed_lines(left[:, :, 10 - half : 10 + half + 1]).detach(), feats[:, :, 10])
-    band = model.line_similarity(left[:, :, :9], right[:, :, :9], DISP)
-    band[torch.isfinite(band)].sum().backward()
-    for pname, p in model.named_parameters():
-        assert p.grad is not None and p.grad.abs().sum() > 0, pname
+    _keeps_strips_chunks_and_gradients(model, left, right, feats, rows=9)
 
 
 def test_guided_tower_keeps_a_descriptor_on_its_own_side_of_a_colour_edge() -> None:

@@ -24,6 +24,13 @@ SYNTHETIC = [
 ]  # fmt: skip
 
 
+def _predict_one_pair(data: list[str], out, *extra: str):
+    """``ssdm predict --model ad`` of the first pair of ``data`` into ``out``, with ``extra``."""
+    return main(
+        ["predict", "--model", "ad", *data, "--output_dir", str(out), *extra, "--trainer.limit_predict_batches", "1"]
+    )
+
+
 @pytest.fixture(scope="module")
 def synthetic():
     pair = make_synthetic_pair(48, 96, 16, 0)
@@ -296,22 +303,7 @@ def test_kitti_and_middlebury_layouts(tmp_path):
 def test_depth_and_point_cloud_from_predict(tmp_path, monkeypatch, capsys):
     monkeypatch.chdir(tmp_path)
     out = tmp_path / "o"
-    main(
-        [
-            "predict",
-            "--model",
-            "ad",
-            *SYNTHETIC,
-            "--output_dir",
-            str(out),
-            "--focal",
-            "100",
-            "--baseline",
-            "0.1",
-            "--trainer.limit_predict_batches",
-            "1",
-        ]
-    )
+    _predict_one_pair(SYNTHETIC, out, "--focal", "100", "--baseline", "0.1")
     d, _ = read_pfm(out / "synthetic" / "000.pfm")
     depth, valid = read_pfm(out / "synthetic" / "000_depth.pfm")
     mask = cv2.imread(str(out / "synthetic" / "000_mask.png"), cv2.IMREAD_UNCHANGED) == 255
@@ -451,20 +443,7 @@ def test_predict_and_test_refuse_a_pair_that_does_not_fit_in_one_line(tmp_path, 
     rows = int(line.partition("band_rows ")[2].split()[0])
     assert 100 < rows < 400
     assert not out.exists()  # nothing written before the refusal
-    main(
-        [
-            "predict",
-            "--model",
-            "ad",
-            *tall,
-            "--output_dir",
-            str(out),
-            "--band_rows",
-            str(rows),
-            "--trainer.limit_predict_batches",
-            "1",
-        ]
-    )
+    _predict_one_pair(tall, out, "--band_rows", str(rows))
     assert (out / "synthetic" / "000.pfm").is_file()
     line = _error_line(capsys, ["test", "--model", "ad", *tall, "--model.pipeline", "kitti2015"])  # whole maps
     assert "pair synthetic/000" in line and "`ssdm predict --band_rows N`" in line

@@ -16,23 +16,20 @@ NEG = float("-inf")
 def _loop(vol, ref, oth, radius, gamma_color, gamma_distance, sign):
     batch, ndisp, height, width = vol.shape
     out = vol.clone()
-    for b in range(batch):
-        for d in range(ndisp):
-            for y in range(height):
-                for x in range(width):
-                    if not math.isfinite(vol[b, d, y, x]):
-                        continue
-                    xm, num, den = x + sign * d, 0.0, 0.0
-                    for dy in range(-radius, radius + 1):
-                        for dx in range(-radius, radius + 1):
-                            qy, qx, qm = y + dy, x + dx, xm + dx
-                            if not (0 <= qy < height and 0 <= qx < width and 0 <= qm < width):
-                                continue
-                            w = math.exp(-math.hypot(dy, dx) / gamma_distance)
-                            w *= math.exp(-abs(ref[b, 0, y, x] - ref[b, 0, qy, qx]) / gamma_color)
-                            w *= math.exp(-abs(oth[b, 0, y, xm] - oth[b, 0, qy, qm]) / gamma_color)
-                            num, den = num + w * vol[b, d, qy, qx], den + w
-                    out[b, d, y, x] = num / den
+    for b, d, y, x in np.ndindex(batch, ndisp, height, width):
+        if not math.isfinite(vol[b, d, y, x]):
+            continue
+        xm, num, den = x + sign * d, 0.0, 0.0
+        for dy in range(-radius, radius + 1):
+            for dx in range(-radius, radius + 1):
+                qy, qx, qm = y + dy, x + dx, xm + dx
+                if not (0 <= qy < height and 0 <= qx < width and 0 <= qm < width):
+                    continue
+                w = math.exp(-math.hypot(dy, dx) / gamma_distance)
+                w *= math.exp(-abs(ref[b, 0, y, x] - ref[b, 0, qy, qx]) / gamma_color)
+                w *= math.exp(-abs(oth[b, 0, y, xm] - oth[b, 0, qy, qm]) / gamma_color)
+                num, den = num + w * vol[b, d, qy, qx], den + w
+        out[b, d, y, x] = num / den
     return out
 
 

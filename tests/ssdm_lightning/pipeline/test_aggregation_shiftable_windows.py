@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 import torch
 
@@ -13,17 +14,14 @@ NEG = float("-inf")
 def _loop(vol, radius):
     batch, ndisp, height, width = vol.shape
     out = vol.clone()
-    for b in range(batch):
-        for d in range(ndisp):
-            for y in range(height):
-                for x in range(width):
-                    if vol[b, d, y, x] == NEG:
-                        continue
-                    best = NEG
-                    for qy in range(max(0, y - radius), min(height, y + radius + 1)):
-                        for qx in range(max(0, x - radius), min(width, x + radius + 1)):
-                            best = max(best, float(vol[b, d, qy, qx]))
-                    out[b, d, y, x] = best
+    for b, d, y, x in np.ndindex(batch, ndisp, height, width):
+        if vol[b, d, y, x] == NEG:
+            continue
+        best = NEG
+        for qy in range(max(0, y - radius), min(height, y + radius + 1)):
+            for qx in range(max(0, x - radius), min(width, x + radius + 1)):
+                best = max(best, float(vol[b, d, qy, qx]))
+        out[b, d, y, x] = best
     return out
 
 
