@@ -10,12 +10,16 @@ from __future__ import annotations
 
 import argparse
 import platform
-import time
+import sys
+from pathlib import Path
 
 import torch
 
 from ssdm_lightning.strategies import contrastive_loss, numba_available, solve_max_mean_path
 from zoo import MCCNNFst
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # the other benchmarks
+from bench_pipeline import timed as timed_once  # noqa: E402  (one synchronized wall-time measurement)
 
 
 def timed(fn, repeat: int, device: torch.device) -> tuple[float, object]:
@@ -23,13 +27,8 @@ def timed(fn, repeat: int, device: torch.device) -> tuple[float, object]:
     out = fn()
     best = float("inf")
     for _ in range(repeat):
-        if device.type == "cuda":
-            torch.cuda.synchronize()
-        t0 = time.perf_counter()
-        out = fn()
-        if device.type == "cuda":
-            torch.cuda.synchronize()
-        best = min(best, time.perf_counter() - t0)
+        out, seconds = timed_once(fn, device)
+        best = min(best, seconds)
     return best, out
 
 

@@ -375,22 +375,13 @@ def main() -> None:
         action="store_true",
         help="also every metric's WTA after adaptive support weights, and the pipeline after them",
     )
-    parser.add_argument(
-        "--pool",
-        type=int,
-        nargs="+",
-        default=[],
-        metavar="R",
-        help="also the trained WTA with descriptors pooled over radius R (zoo.bilateral_pool; R >= 1)",
-    )
-    parser.add_argument(
-        "--guide",
-        type=float,
-        nargs="+",
-        default=[],
-        metavar="G",
-        help="also the trained WTA with guided convolutions of scale G (guide_gamma; 0: plain)",
-    )
+    for flag, kind, metavar, variant in (
+        ("--pool", int, "R", "descriptors pooled over radius R (zoo.bilateral_pool; R >= 1)"),
+        ("--guide", float, "G", "guided convolutions of scale G (guide_gamma; 0: plain)"),
+    ):  # a column of the trained WTA for each value
+        parser.add_argument(
+            flag, type=kind, nargs="+", default=[], metavar=metavar, help=f"also the trained WTA with {variant}"
+        )
     parser.add_argument(
         "--shift",
         type=int,

@@ -16,6 +16,7 @@ map of the trained metric, its masked map, the shipped metric's masked map, Open
 from __future__ import annotations
 
 import argparse
+import functools
 import os
 import time
 from pathlib import Path
@@ -54,26 +55,13 @@ def main() -> None:
     print("| pair | trained: valid % | shipped: valid % | SGBM valid % | trained vs shipped, mean abs diff px | s |")
     print("|---|---|---|---|---|---|")
     rows, shares = [], []
+    masked = functools.partial(disparity, pipeline=args.pipeline, max_disparity=args.max_disparity, return_mask=True)
     for name in names:
         left_path, right_path = folder / f"{name}_left.png", folder / f"{name}_right.png"
         start = time.perf_counter()
-        d, mask = disparity(
-            left_path,
-            right_path,
-            weights=args.weights,
-            pipeline=args.pipeline,
-            max_disparity=args.max_disparity,
-            return_mask=True,
-        )
+        d, mask = masked(left_path, right_path, weights=args.weights)
         seconds = time.perf_counter() - start
-        d_ship, mask_ship = disparity(
-            left_path,
-            right_path,
-            weights=args.baseline,
-            pipeline=args.pipeline,
-            max_disparity=args.max_disparity,
-            return_mask=True,
-        )
+        d_ship, mask_ship = masked(left_path, right_path, weights=args.baseline)
         left, right = read_gray(left_path), read_gray(right_path)
         d_sgbm = sgbm(left, right, args.max_disparity)
         both = mask & mask_ship

@@ -297,6 +297,11 @@ def tune(
     return best, best_rows, tried
 
 
+def table_head(heads: list[str]) -> list[str]:
+    """The header row of a Markdown table and the line below it."""
+    return ["| " + " | ".join(heads) + " |", "|---" * len(heads) + "|"]
+
+
 def table(title: str, pool: Pool, results: dict) -> str:
     """One Markdown table: per pair and per candidate WTA / pipeline on every GT pixel (non-occluded in
     brackets), AD 9x9 and SGBM; mean and worst rows; ratios to AD and SGBM on the mean."""
@@ -304,14 +309,7 @@ def table(title: str, pool: Pool, results: dict) -> str:
     heads = (
         ["pair", "AD 9x9", "SGBM"] + [f"{label} WTA" for label in labels] + [f"{label} pipeline" for label in labels]
     )
-    lines = [
-        f"**{title}**",
-        "",
-        "bad-3 % on every GT pixel (non-occluded in brackets).",
-        "",
-        "| " + " | ".join(heads) + " |",
-        "|---" * len(heads) + "|",
-    ]
+    lines = [f"**{title}**", "", "bad-3 % on every GT pixel (non-occluded in brackets).", "", *table_head(heads)]
 
     def cell(all_value: float, noc_value: float) -> str:
         return f"{all_value:.2f} ({noc_value:.2f})"
@@ -370,8 +368,7 @@ def card_section(record: dict, label: str) -> str:
         f"Validation pool `{record['pool']}` ({record['machine']}; `benchmarks/pool_select.py`): bad-3 % on every "
         "GT pixel, non-occluded in brackets.",
         "",
-        "| " + " | ".join(heads) + " |",
-        "|---" * len(heads) + "|",
+        *table_head(heads),
     ]
 
     def cell(row: dict, stem: str) -> str:
