@@ -41,16 +41,16 @@ def test_success_exits_0_and_prints_no_object(ssdm, tmp_path, quick):
 
 @pytest.mark.integration
 @pytest.mark.parametrize(
-    "args, code, needle",  # args: the command line, given the quick arguments
+    "args, code, needle",  # ... in args: the quick arguments
     [
-        (lambda quick: ["fit", *quick, "--model.strategy", "mill"], 1, "unknown strategy 'mill'; valid: contrastive"),
-        (lambda quick: ["fit", *quick, "--model.lr", "-1"], 1, "model.lr must be a finite number > 0, got -1"),
-        (lambda quick: ["fit", "--strategy", "mill"], 2, "unknown strategy 'mill'"),
-        (lambda quick: ["fit", *quick, "--output_format", "png"], 2, "unknown --output_format 'png'"),
+        (["fit", ..., "--model.strategy", "mill"], 1, "unknown strategy 'mill'; valid: contrastive"),
+        (["fit", ..., "--model.lr", "-1"], 1, "model.lr must be a finite number > 0, got -1"),
+        (["fit", "--strategy", "mill"], 2, "unknown strategy 'mill'"),
+        (["fit", ..., "--output_format", "png"], 2, "unknown --output_format 'png'"),
     ],
 )
 def test_errors_exit_1_or_2_with_one_line(ssdm, tmp_path, quick, args, code, needle):
-    done = _run(ssdm, args(quick), tmp_path)
+    done = _run(ssdm, [part for arg in args for part in (quick if arg is ... else [arg])], tmp_path)
     assert done.returncode == code, done.stderr[-2000:]
     # Lightning's own info lines ("Seed set to 0") may come first; the error is the one line of ssdm's, last
     lines = done.stderr.strip().splitlines()
