@@ -123,10 +123,11 @@ class StereoDataModule(L.LightningDataModule):
         pairs_per_batch: pair draws per batch (each draws a pair and places for its blocks; draws of one pair
             are merged); None: one per block, up to 8.
 
-    The defaults, blocks of 4 lines from 8 places (32 lines), are what every experiment trains on: as much
-    learned per line as single lines at several times the lines per second, so at equal time better on every
-    set (``benchmarks/learning_curves.py``, docs/speed.md). ``block_height=1, pairs_per_batch=1`` gives the
-    paper's single lines.
+    The defaults, blocks of 4 lines from 8 places (32 lines; ``pairs_per_batch`` None is one place per block,
+    up to 8, so fewer lines a batch take fewer places), are what every experiment trains on: as much learned per
+    line as single lines at several times the lines per second, so at equal time better on every set
+    (``benchmarks/learning_curves.py``, docs/speed.md). ``block_height=1, pairs_per_batch=1`` gives the paper's
+    single lines.
     """
 
     def __init__(
@@ -138,7 +139,7 @@ class StereoDataModule(L.LightningDataModule):
         num_workers: int = 0,
         seed: int = 0,
         block_height: int = 4,
-        pairs_per_batch: int | None = 8,
+        pairs_per_batch: int | None = None,
     ) -> None:
         super().__init__()
         check_settings(lines_per_batch, batches_per_epoch, max_disparity, block_height)

@@ -329,7 +329,7 @@ def test_nothing_is_written_into_the_data_folder(fake_root):
     before = snapshot()
     for module in (
         Kitti2012DataModule(str(fake_root / "kitti2012"), use_multiview=True, use_test_images=True, **KITTI),
-        MiddleburyDataModule(str(fake_root / "middlebury"), resolution="Q"),
+        MiddleburyDataModule(str(fake_root / "middlebury"), resolution="Q", block_height=1),  # 24-row fakes
         StereoFolderDataModule(str(fake_root / "folder"), disparity="*/disp0.pfm", max_disparity=8),
     ):
         module.setup("fit")
@@ -343,7 +343,7 @@ def test_nothing_is_written_into_the_data_folder(fake_root):
 
 
 def test_middlebury_layouts(fake_root):
-    module = MiddleburyDataModule(str(fake_root / "middlebury"), resolution="Q", use_test_images=True)
+    module = MiddleburyDataModule(str(fake_root / "middlebury"), resolution="Q", use_test_images=True, block_height=1)
     module.setup("fit")
     pairs = {p.name: p for p in module.pairs("train")}
     assert sorted(pairs) == sorted(
@@ -487,7 +487,9 @@ def test_folder_pairs_found_by_a_prefix_pattern_are_named_whole(tmp_path):
 
 
 def test_line_triplets_over_lazy_pairs(fake_root):
-    module = Kitti2015DataModule(str(fake_root / "kitti2015"), lines_per_batch=5, batches_per_epoch=4, **KITTI)
+    module = Kitti2015DataModule(
+        str(fake_root / "kitti2015"), lines_per_batch=5, batches_per_epoch=4, block_height=1, pairs_per_batch=1, **KITTI
+    )
     module.setup("fit")
     dataset = module.train_dataset()
     dataset.cache_size = 1
@@ -513,7 +515,9 @@ def test_line_triplets_over_lazy_pairs(fake_root):
 def test_lazy_pairs_pickle_for_workers(fake_root):
     import pickle
 
-    module = MiddleburyDataModule(str(fake_root / "middlebury"), resolution="Q", lines_per_batch=3)
+    module = MiddleburyDataModule(
+        str(fake_root / "middlebury"), resolution="Q", lines_per_batch=3, block_height=1, pairs_per_batch=1
+    )
     dataset = module.train_dataset()
     copy = pickle.loads(pickle.dumps(dataset))  # what a spawned worker receives
     for key, value in dataset[1][0].items():

@@ -130,6 +130,8 @@ def test_fit_on_unlabelled_folder_reports_no_gt_instead_of_nan(tmp_path, monkeyp
             *data,
             "--data.lines_per_batch",
             "4",
+            "--data.block_height",  # the generated pairs are small: single lines
+            "1",
             "--data.batches_per_epoch",
             "2",
             "--trainer.max_steps",

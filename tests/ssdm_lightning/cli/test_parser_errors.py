@@ -48,10 +48,15 @@ def _crafted_pickle(path: Path) -> Path:
 
 # (id, make(tmp, fake_module) -> argv, exit status, words the line must hold, refused before the run folder)
 
-# one step of one batch of 2 lines on the CPU, no progress bar: on a stereo folder and on the synthetic lines
+# one step of one batch of 2 single lines on the CPU, no progress bar: on a stereo folder and on the synthetic lines
+# (the fake pairs are too small for the default blocks of 4 lines)
 ONE_STEP = [
     "--data.lines_per_batch",
     "2",
+    "--data.block_height",
+    "1",
+    "--data.pairs_per_batch",
+    "1",
     "--data.batches_per_epoch",
     "1",
     "--trainer.max_steps",

@@ -118,7 +118,7 @@ def test_unknown_name_lists_valid_ones(option, valid):
         (["fit", "--data", "motorcycle", "--model.lr", "x"], "--model.lr: Expected a <class 'float'>"),
         (
             ["fit", "--data", "motorcycle", "--data.bogus", "3"],
-            "--data.bogus: not an argument of MotorcycleDataModule; valid: strip_height, lines_per_batch",
+            "--data.bogus: not an argument of MotorcycleDataModule; valid: max_disparity, strip_height, lines_per_batch",
         ),
         (["fit", "--data", "motorcycle", "--trainer.max_stepz", "3"], "unrecognized arguments: --trainer.max_stepz"),
     ],
