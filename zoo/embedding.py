@@ -5,7 +5,7 @@ from __future__ import annotations
 import torch
 
 from .base import SIDES, StereoMetric
-from .mccnn import ConvTower, HalfCosine, TowerMetric, check_preset, l2_normalize
+from .mccnn import ConvTower, HalfCosine, TowerMetric, keep_tower_arguments, l2_normalize
 
 __all__ = ["L2Embedding", "SiameseUnshared"]
 
@@ -43,8 +43,7 @@ class SiameseUnshared(HalfCosine, StereoMetric):
         self, preset: str = "kitti", features: int = 64, num_layers: int | None = None, in_channels: int = 1
     ) -> None:
         super().__init__()
-        layers = check_preset(preset) if num_layers is None else num_layers
-        self.preset, self.features, self.num_layers, self.in_channels = preset, features, layers, in_channels
+        layers = keep_tower_arguments(self, preset, features, num_layers, in_channels)
         self.tower_left = ConvTower(in_channels, layers, features)
         self.tower_right = ConvTower(in_channels, layers, features)
         self.receptive_field = self.tower_left.receptive_field

@@ -474,6 +474,16 @@ class ConvTower(nn.Module):
         return x, tapped
 
 
+def keep_tower_arguments(
+    metric: nn.Module, preset: str, features: int, num_layers: int | None, in_channels: int
+) -> int:
+    """Keep a tower metric's arguments under their names, resolved (``zoo.metric_config`` reads them back); the
+    number of layers (the preset's where ``num_layers`` is None)."""
+    layers = check_preset(preset) if num_layers is None else num_layers
+    metric.preset, metric.features, metric.num_layers, metric.in_channels = preset, features, layers, in_channels
+    return layers
+
+
 class TowerMetric(StereoMetric):
     """Base of the metrics made of one conv tower shared by both views (``self.tower``).
 
@@ -488,9 +498,7 @@ class TowerMetric(StereoMetric):
         self, preset: str = "kitti", features: int = 64, num_layers: int | None = None, in_channels: int = 1
     ) -> None:
         super().__init__()
-        layers = check_preset(preset) if num_layers is None else num_layers
-        # every argument kept under its name, resolved (zoo.metric_config reads them back)
-        self.preset, self.features, self.num_layers, self.in_channels = preset, features, layers, in_channels
+        layers = keep_tower_arguments(self, preset, features, num_layers, in_channels)
         self.tower = ConvTower(in_channels, layers, features)
         self.receptive_field = self.tower.receptive_field
 

@@ -2,16 +2,15 @@
 
 from __future__ import annotations
 
-from ._common import check_int, check_margin
-from .base import Strategy, StrategyOutput
-from .contrastive import contrastive_loss, contrastive_terms
+from .base import StrategyOutput
+from .contrastive import Contrastive, contrastive_loss, contrastive_terms
 from .mil import mil_loss, mil_terms
 from .terms import HingeTerms
 
 __all__ = ["MILContrastive"]
 
 
-class MILContrastive(Strategy):
+class MILContrastive(Contrastive):
     """MIL + CONTRASTIVE (the original code added its forward contrastive term twice; here each term
     enters exactly once). Diagnostics: ``mil_loss_rows``, ``mil_loss_cols``, ``contrastive_loss_rows``, ...
 
@@ -20,13 +19,7 @@ class MILContrastive(Strategy):
         suppression_radius: t_sup >= 0 (contrastive part).
     """
 
-    needs_negatives = True
-    selects = True
-
-    def __init__(self, margin: float = 0.2, suppression_radius: int = 2) -> None:
-        super().__init__()
-        self.margin = check_margin(margin)
-        self.suppression_radius = check_int("suppression_radius", suppression_radius, 0)
+    needs_negatives = True  # CONTRASTIVE's settings (its __init__), MIL's negatives
 
     def forward(self, sim_ref_pos, sim_ref_neg=None, sim_neg_pos=None, disparity=None, valid=None) -> StrategyOutput:
         mil = mil_loss(sim_ref_pos, sim_ref_neg, sim_neg_pos, self.margin)
