@@ -15,15 +15,14 @@ from ssdm_lightning.inference.weights import metric_from_checkpoint
 # -- one call from Python -------------------------------------------------------------------------------
 ImageLike = str | Path | np.ndarray | torch.Tensor
 
-# the datamodules' KITTI range; other pipelines search a quarter of the width
-_KITTI_MAX_DISPARITY = 228
-
-
 def default_max_disparity(pipeline: str | None, width: int) -> int:
-    """The disparity range searched when none is given: 228 for the KITTI presets, else ``width // 4``
-    (both below ``width``)."""
+    """The disparity range searched when none is given: the KITTI datamodules' own for the KITTI presets (228
+    for ``kitti2012``, 230 for ``kitti2015``, the paper's), else ``width // 4`` (both below ``width``)."""
+    from datamodules.kitti import KITTI_LAYOUTS
+
     if pipeline is not None and str(pipeline).startswith("kitti"):
-        return min(_KITTI_MAX_DISPARITY, width - 1)
+        release = "kitti2015" if str(pipeline).startswith("kitti2015") else "kitti2012"
+        return min(KITTI_LAYOUTS[release].default_max_disparity, width - 1)
     return max(1, min(width // 4, width - 1))
 
 
