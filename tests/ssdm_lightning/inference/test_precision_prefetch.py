@@ -12,9 +12,9 @@ import torch
 import zoo
 from datamodules import make_synthetic_pair
 from datamodules.base import prefetched
-from ssdm_lightning import inference
 from ssdm_lightning.cli.command import main
 from ssdm_lightning.inference import PredictOptions, disparity
+from ssdm_lightning.inference import pair as inference  # _say_once lives beside the precision it reports
 from ssdm_lightning.system import hardware
 from ssdm_lightning.system.hardware import tower_precision
 
