@@ -15,6 +15,7 @@ from ssdm_lightning.inference.weights import metric_from_checkpoint
 # -- one call from Python -------------------------------------------------------------------------------
 ImageLike = str | Path | np.ndarray | torch.Tensor
 
+
 def default_max_disparity(pipeline: str | None, width: int) -> int:
     """The disparity range searched when none is given: the KITTI datamodules' own for the KITTI presets (228
     for ``kitti2012``, 230 for ``kitti2015``, the paper's), else ``width // 4`` (both below ``width``)."""
