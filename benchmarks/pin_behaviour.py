@@ -9,7 +9,9 @@
   with every pipeline preset, on three real pairs (Middlebury 2001 tsukuba, KITTI 2015 000000 and an OAK-D
   corridor pair (the KITTI pair's first 640 columns), read from ``--data-root`` or ``SSDM_DATA_ROOT``; left out, and said, where absent);
 * the losses of 5 training steps of every strategy with MC-CNN fst on the synthetic datamodule;
-* with ``--demo``, the numbers the demo (``ssdm fit --config demo``) ends with.
+* with ``--demo``, the numbers the demo (``ssdm fit --config demo``) ends with, trained on one thread: on two, its
+  training is not bit-reproducible from run to run (40 steps' weights differ in the fourth digit, before issue 39's
+  move as after it), on one it is.
 
 ``compare`` says, key by key, whether the two recordings are identical (bit for bit), and exits 1 where one is
 not. Run both recordings on the same machine: float32 results are not bit-identical across CPUs.
@@ -99,7 +101,7 @@ def record_demo(out: dict[str, np.ndarray]) -> None:
         command = "import sys; from ssdm_lightning.cli import console_main; sys.exit(console_main())"
         done = subprocess.run(
             [sys.executable, "-c", command, "fit", "--config", "demo", "--trainer.default_root_dir", folder],
-            capture_output=True, text=True, cwd=folder, env={**os.environ, "OMP_NUM_THREADS": "2"},
+            capture_output=True, text=True, cwd=folder, env={**os.environ, "OMP_NUM_THREADS": "1"},
         )  # fmt: skip
         if done.returncode != 0:
             raise SystemExit(f"the demo failed ({done.returncode}):\n{done.stderr[-3000:]}")
