@@ -12,7 +12,6 @@ import zoo
 from ssdm_lightning.inference.pair import PredictOptions, predict_pair, similarity_kind
 from ssdm_lightning.inference.weights import metric_from_checkpoint
 
-# -- one call from Python -------------------------------------------------------------------------------
 ImageLike = str | Path | np.ndarray | torch.Tensor
 
 

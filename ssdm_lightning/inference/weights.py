@@ -78,7 +78,6 @@ def known_class_paths(datamodules: bool = True) -> dict[str, str]:
     the module itself) that a checkpoint may name (``zoo.MCCNNFst``, ``zoo.mccnn.MCCNNFst``, ``MCCNNFst``), to
     the class's full path. Resolving a saved name against it imports none of the names; ``datamodules=False``
     leaves the datamodules (and so Lightning) unimported, which a metric's hyper-parameters never name."""
-    import zoo
     from ssdm_lightning import strategies
 
     registries = [(zoo.MODELS, "zoo"), (strategies.STRATEGIES, strategies.__name__)]
@@ -126,16 +125,18 @@ def check_saved_classes(hyper_parameters: Any, path: str | os.PathLike) -> None:
         return
     if not isinstance(hyper_parameters, dict):
         raise CheckpointError(f"checkpoint {str(path)!r} is not an ssdm checkpoint (hyper_parameters is not a dict)")
-    known = None
+    # the registries without the datamodules first; with them (which imports Lightning) only for a name not there
+    known: dict[str, str] | None = None
+    with_datamodules = False
     for at, name in _saved_names(hyper_parameters, ""):
         if at.rpartition(".")[2] == "_instantiator":
             if name == _INSTANTIATOR:
                 continue
-        else:
+        elif isinstance(name, str):
             known = known_class_paths(datamodules=False) if known is None else known
-            if isinstance(name, str) and name in known:
-                continue
-            if isinstance(name, str) and name in known_class_paths():  # a datamodule's: imports Lightning
+            if name not in known and not with_datamodules:
+                known, with_datamodules = known_class_paths(), True
+            if name in known:
                 continue
         raise CheckpointError(
             f"checkpoint {str(path)!r} refused: its hyper-parameter {at} names {name!r}, not a class of ssdm's "
