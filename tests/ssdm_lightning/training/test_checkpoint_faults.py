@@ -39,9 +39,8 @@ def syn(quick_args) -> list[str]:
     return quick_args(batches_per_epoch=3)
 
 
-def _saver(folder: str) -> None:
-    """Overwrite ``last.ckpt`` with ever newer checkpoints of ~8 MB until killed."""
-    step = 0
+def _saver(folder: str, step: int) -> None:
+    """Overwrite ``last.ckpt`` with ever newer checkpoints of ~8 MB, after ``step``, until killed."""
     while True:
         step += 1
         atomic_save(
@@ -69,7 +68,9 @@ def test_sigkill_during_saves_never_loses_or_corrupts_last_checkpoint(tmp_path):
         atomic_save({"state_dict": {"w": torch.zeros(1)}, "global_step": 0}, folder / "last.ckpt")
         seen = 0
         for _ in range(KILLS):
-            child = context.Process(target=_saver, args=(str(folder),))
+            # each saver goes on from the last step kept, so the steps only grow (a busy machine's saver that
+            # started at 1 again wrote fewer than the one before it: a false failure)
+            child = context.Process(target=_saver, args=(str(folder), seen))
             child.start()
             time.sleep(rng.uniform(0.02, 0.4))
             os.kill(child.pid, signal.SIGKILL)
