@@ -112,6 +112,16 @@ class StereoMetric(nn.Module):
             out[:, :, r0 : r0 + part.shape[2]].copy_(part)
         return out
 
+    def embed_whole(self, image: torch.Tensor, side: str = "left") -> torch.Tensor:
+        """Descriptors ``(B, F, H, W)`` of a whole image ``(B, C, H, W)`` in one pass, without :meth:`embed`'s
+        checks and row chunks: the tower as a tracer or exporter sees it (``ssdm_lightning.outputs.export``)."""
+        return self._embed(image, side, True)
+
+    def volume_from_descriptors(self, left: torch.Tensor, right: torch.Tensor, max_disparity: int) -> torch.Tensor:
+        """The similarity volume ``(B, D+1, H, W)`` of both views' descriptors ``(B, F, H, W)`` (from
+        :meth:`embed` or an exported tower), ``-inf`` where ``x < d``: what :meth:`cost_volume` gives."""
+        return self._rows_band(left, right, max_disparity).permute(0, 3, 1, 2)
+
     def _rows_per_chunk(self, height: int) -> int:
         """Row chunk for whole images: chunks keep activations in cache; with gradients on, no chunking
         (the halo rows would be recomputed and the graph kept anyway)."""
@@ -245,8 +255,9 @@ class StereoMetric(nn.Module):
         batch, height, width = self._check_pair(left, right, max_disparity)
         rows = self._rows_per_chunk(height)
         if rows >= height:
-            band = self._rows_band(self._embed(left, "left", True), self._embed(right, "right", True), max_disparity)
-            return band.permute(0, 3, 1, 2)
+            return self.volume_from_descriptors(
+                self.embed_whole(left, "left"), self.embed_whole(right, "right"), max_disparity
+            )
         # chunks of rows: embed, compare and write into one preallocated volume, so only the volume itself
         # (B * H * W * (D+1) floats) grows with the image
         out = left.new_empty(batch, height, width, max_disparity + 1)

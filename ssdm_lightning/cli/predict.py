@@ -256,9 +256,8 @@ def install_predict_writer(cli: Any) -> DisparityWriter:
         raise ConfigurationError(str(err)) from None
     _check_memory_of_pairs(cli, options)
     check_writable(output_dir, "output_dir")  # a read-only or full filesystem: before the first pair, not after
-    model.predict_options = options
-    if writer.save_cost_volume:
-        model.hparams.keep_cost_volume = True
+    # --save_cost_volume asks predict_step for the volume; otherwise what the model was built with
+    model.configure_prediction(options, keep_cost_volume=True if writer.save_cost_volume else None)
     cli.trainer.callbacks.append(writer)
     # after the writer: its time counts; its line closes the run
     cli.trainer.callbacks.append(PairsPerSecond(str(Path(output_dir).resolve())))

@@ -45,7 +45,7 @@ __all__ = [
     "BadPixelRate",
     "EndPointError",
     "D1Error",
-    "StereoMetrics",
+    "DisparityErrors",
     "LRConsistentShare",
     "REDUCTIONS",
 ]
@@ -380,8 +380,8 @@ _STATS: dict[str, tuple[type[_MaskedMeanMetric], dict]] = {
 _MASKS = ("noc", "all")
 
 
-class StereoMetrics(nn.Module):
-    """All stereo metrics of one disparity source, over the ``noc`` and ``all`` masks, with logged names.
+class DisparityErrors(nn.Module):
+    """All error rates of one disparity source, over the ``noc`` and ``all`` masks, with logged names.
 
     Keys of :meth:`compute` (``P`` = ``prefix``, ``S`` = ``source``; a stem ``""`` for ``source="wta"``,
     else ``"S_"``):
@@ -464,3 +464,7 @@ class StereoMetrics(nn.Module):
     def reset(self) -> None:
         for metric in self.metrics.values():
             metric.reset()
+
+
+#: the name until 0.1.0, beside ``zoo.StereoMetric`` (the learned metric) it read as the same thing
+StereoMetrics = DisparityErrors

@@ -75,7 +75,9 @@ class PredictOptions:
         dense: fill the left border, occlusions and mismatches for every preset (see the module docstring).
         confidence_threshold: a pixel is confident when its cost is below this times the best cost more than
             one pixel away (0 < t <= 1; 1 keeps every pixel whose choice is the raw minimum).
-        lr_threshold: left-right consistency, ``|d_left - d_right| <`` this (MC-CNN's 1.1).
+        lr_threshold: left-right consistency, ``|d_left - d_right| <`` this; None: the pipeline's own
+            (``PipelineConfig.lr_threshold``, 1.1 in every preset), or MC-CNN's 1.1 without a pipeline. So
+            ``dense=False`` gives exactly the map that ``ssdm test`` scores.
         band_rows: None: the whole image at once; N: bands of N rows, each computed with a margin of rows
             above and below (:func:`band_margin`) and cropped, so that the similarity volume of a large image
             never exists whole. Without fills or a pipeline (``dense=False``, no preset) the map and the mask
@@ -89,14 +91,14 @@ class PredictOptions:
 
     dense: bool = True
     confidence_threshold: float = 0.85
-    lr_threshold: float = 1.1
+    lr_threshold: float | None = None
     band_rows: int | None = None
     precision: str = "32"
 
     def __post_init__(self) -> None:
         if not 0 < self.confidence_threshold <= 1:
             raise ValueError(f"confidence_threshold must be in (0, 1], got {self.confidence_threshold}")
-        if self.lr_threshold <= 0:
+        if self.lr_threshold is not None and self.lr_threshold <= 0:
             raise ValueError(f"lr_threshold must be > 0, got {self.lr_threshold}")
         if self.band_rows is not None and (
             isinstance(self.band_rows, bool) or not isinstance(self.band_rows, int) or self.band_rows < 1
@@ -106,6 +108,12 @@ class PredictOptions:
 
         if self.precision not in PRECISIONS:
             raise ValueError(f"precision must be one of {', '.join(PRECISIONS)}, got {self.precision!r}")
+
+    def lr_threshold_for(self, config: PipelineConfig | None) -> float:
+        """The left-right threshold that applies with ``config`` (see ``lr_threshold``)."""
+        if self.lr_threshold is not None:
+            return self.lr_threshold
+        return config.lr_threshold if config is not None else PipelineConfig.lr_threshold
 
     def band_for(self, height: int) -> int | None:
         """The rows per band for an image of ``height`` rows; None: the whole image at once."""
@@ -203,6 +211,21 @@ def _wta_labels(volume: torch.Tensor, lr_threshold: float) -> tuple[torch.Tensor
 
 
 @torch.no_grad()
+def pipeline_disparity(
+    volume: torch.Tensor,
+    left: torch.Tensor,
+    right: torch.Tensor,
+    config: PipelineConfig,
+    workspace: PipelineWorkspace | None = None,
+    details: dict | None = None,
+) -> torch.Tensor:
+    """``(B, H, W)`` float32: the post-processing ``config`` of a similarity volume ``(B, D+1, H, W)``, in
+    float32 whatever the metric's precision (its sums and filters); ``details`` as :func:`run_pipeline`'s."""
+    with torch.autocast(volume.device.type, enabled=False):
+        return run_pipeline(volume.float(), None, left.float(), right.float(), config, workspace, details=details)
+
+
+@torch.no_grad()
 def disparity_and_labels(
     volume: torch.Tensor,
     left: torch.Tensor,
@@ -214,20 +237,20 @@ def disparity_and_labels(
     """The disparity of a similarity volume and its left-right labels (``CORRECT``, ``OCCLUSION``,
     ``MISMATCH``), ``(B, H, W)`` float32 and uint8; arguments as :func:`predict_volume`."""
     volume = volume.float()
+    lr_threshold = options.lr_threshold_for(config)
     if config is None:
-        disp, labels = _wta_labels(volume, options.lr_threshold)
+        disp, labels = _wta_labels(volume, lr_threshold)
         if options.dense:
             disp = fill_mismatches(fill_occlusions(disp, labels), labels)
         return disp, labels
     if options.dense:
         config = dataclasses.replace(config, lr_check=True, fill_occlusions=True, fill_mismatches=True)
-    config = dataclasses.replace(config, lr_threshold=options.lr_threshold)
+    config = dataclasses.replace(config, lr_threshold=lr_threshold)
     details: dict[str, Any] = {}
-    with torch.autocast(volume.device.type, enabled=False):
-        disp = run_pipeline(volume, None, left.float(), right.float(), config, workspace, details=details)
+    disp = pipeline_disparity(volume, left, right, config, workspace, details)
     labels = details.get("labels")
     if labels is None:  # a config stopped before the check: check the raw WTA instead
-        labels = _wta_labels(volume, options.lr_threshold)[1]
+        labels = _wta_labels(volume, lr_threshold)[1]
     return disp, labels
 
 
@@ -288,6 +311,36 @@ def wta_disparities(
         disp_right[:, r0:r1] = right_wta_disparity(part)[:, r0 - lo : r1 - lo]
         del part
     return disp, disp_right
+
+
+def evaluation_disparities(
+    metric: torch.nn.Module,
+    left: torch.Tensor,
+    right: torch.Tensor,
+    max_disparity: int,
+    config: PipelineConfig | None,
+    workspace: PipelineWorkspace | None = None,
+    hint: str | None = None,
+) -> dict[str, torch.Tensor]:
+    """What validation and ``ssdm test`` score: the left and right views' WTA disparities (``"wta"``,
+    ``"wta_right"``) and, with ``config``, the pipeline's (``"pipeline"``), each ``(B, H, W)``.
+
+    The pipeline's map is :func:`predict_pair`'s with ``PredictOptions(dense=False)`` (the preset exactly as
+    written, :func:`pipeline_disparity`), so ``ssdm test`` scores what ``ssdm predict --dense false`` writes.
+    Without a pipeline the volume goes in bands of rows where it would not fit (:func:`wta_disparities`); the
+    pipeline needs it whole, so a pair that would not fit is refused first (``hint`` says what to do).
+    """
+    from ssdm_lightning.evaluation.metrics import right_wta_disparity, wta_disparity
+
+    if config is None:
+        wta, wta_right = wta_disparities(metric, left, right, max_disparity)
+        return {"wta": wta, "wta_right": wta_right}
+    check_memory(left.shape[0], left.shape[2], left.shape[3], max_disparity, config, left.device, hint=hint)
+    volume = metric.cost_volume(left, right, max_disparity)
+    out = {"wta": wta_disparity(volume), "wta_right": right_wta_disparity(volume)}
+    # the preset as written: predict's dense=False map (disparity_and_labels), without the labels' extra view
+    out["pipeline"] = pipeline_disparity(volume, left, right, config, workspace)
+    return out
 
 
 def predict_pair(

@@ -48,7 +48,7 @@ class Embedder(nn.Module):
     def forward(self, image: torch.Tensor) -> torch.Tensor:
         if self.normalize:
             return F.normalize(self.metric.tower(image, True), dim=1, eps=1e-8)
-        return self.metric._embed(image, self.side, True)
+        return self.metric.embed_whole(image, self.side)
 
 
 def check_format(format: str) -> str:
@@ -130,7 +130,7 @@ def similarity_from_descriptors(
 ) -> torch.Tensor:
     """The ``(B, D+1, H, W)`` similarity volume from exported descriptors ``(B, F, H, W)`` of both views,
     with the metric's own banded comparison (``-inf`` where ``x < d``): what ``metric.cost_volume`` gives."""
-    return metric._rows_band(left.contiguous(), right.contiguous(), max_disparity).permute(0, 3, 1, 2)
+    return metric.volume_from_descriptors(left.contiguous(), right.contiguous(), max_disparity)
 
 
 def main(argv: list[str]) -> Path:

@@ -13,17 +13,15 @@ from torch import nn
 import zoo
 from datamodules.lines import batch_lines, line_groups
 from ssdm_lightning.evaluation.metrics import (
+    DisparityErrors,
     LRConsistentShare,
-    StereoMetrics,
     bad_pixel_rate,
     lr_consistent_share_of,
-    right_wta_disparity,
-    wta_disparity,
 )
 from ssdm_lightning.evaluation.report import ResultsTable
-from ssdm_lightning.inference import PredictOptions, check_memory, naming_pair, predict_pair, wta_disparities
+from ssdm_lightning.inference import PredictOptions, evaluation_disparities, naming_pair, predict_pair
 from ssdm_lightning.inference.weights import load_checkpoint, metric_from_checkpoint  # noqa: F401 (also its path)
-from ssdm_lightning.pipeline import PipelineWorkspace, load_pipeline_config, run_pipeline
+from ssdm_lightning.pipeline import PipelineWorkspace, load_pipeline_config
 from ssdm_lightning.strategies import Strategy, StrategyOutput, build_strategy, strategy_config, strategy_name
 from ssdm_lightning.training.schedule import budget_fraction, check_lr_drop, scheduled_lr
 
@@ -185,7 +183,7 @@ class SSDMModule(L.LightningModule):
                 raise ConfigurationError(f"model.pipeline {pipeline!r}: {error}") from None
         self.eval_metrics = nn.ModuleDict(
             {
-                f"{stage}_{source}": StereoMetrics(stage, source)
+                f"{stage}_{source}": DisparityErrors(stage, source)
                 for stage in ("val", "test")
                 for source in ("wta", "pipeline")
             }
@@ -212,6 +210,8 @@ class SSDMModule(L.LightningModule):
                     f"set --model.net {model_name} --model.preset {kwargs.get('preset')}{hint}"
                 )
         self._pretrained_loaded = False
+        # what predict_step writes beside the map (configure_prediction); the defaults of `ssdm predict`
+        self.predict_options = PredictOptions()
         self.results = ResultsTable()
         self.last_train_output: dict = {}
 
@@ -406,27 +406,15 @@ class SSDMModule(L.LightningModule):
 
     def _disparities(self, batch: dict, with_pipeline: bool) -> dict:
         """WTA disparities of both views (``"wta"``, ``"wta_right"``) and the pipeline's (``"pipeline"``)
-        ``(B, H, W)`` of a whole-pair batch."""
+        ``(B, H, W)`` of a whole-pair batch: :func:`~ssdm_lightning.inference.pair.evaluation_disparities`,
+        the path ``ssdm predict`` takes too."""
         left, right, max_disparity = pair_images(batch)
-        if not (with_pipeline and self.pipeline_config is not None):
-            # in bands of rows where the whole volume would not fit: the same maps
-            with naming_pair(_pair_names(batch)):
-                wta, wta_right = wta_disparities(self.metric, left, right, max_disparity)
-            return {"wta": wta, "wta_right": wta_right}
-        # the pipeline's maps need the whole volume: refuse a pair that would not fit, before any work
+        config = self.pipeline_config if with_pipeline else None
         hint = "downscale the pairs, lower max_disparity, or predict them with `ssdm predict --band_rows N`"
         with naming_pair(_pair_names(batch)):
-            check_memory(
-                left.shape[0], left.shape[2], left.shape[3], max_disparity, self.pipeline_config, left.device, hint=hint
+            return evaluation_disparities(
+                self.metric, left, right, max_disparity, config, self.pipeline_workspace, hint=hint
             )
-        volume = self(left, right, max_disparity)
-        out = {"wta": wta_disparity(volume), "wta_right": right_wta_disparity(volume)}
-        # the post-processing's sums and filters run in float32 whatever the precision of the metric
-        with torch.autocast(volume.device.type, enabled=False):
-            out["pipeline"] = run_pipeline(
-                volume.float(), None, left.float(), right.float(), self.pipeline_config, self.pipeline_workspace
-            )
-        return out
 
     def _evaluate(self, batch: dict, stage: str) -> dict:
         with_pipeline = stage == "test" or self.hparams.pipeline_in_validation
@@ -525,10 +513,20 @@ class SSDMModule(L.LightningModule):
                 flush=True,
             )
 
+    def configure_prediction(self, options: PredictOptions, keep_cost_volume: bool | None = None) -> None:
+        """How ``predict_step`` turns a pair into a map: the dense fill, the mask's thresholds, bands and
+        precision (``ssdm predict``'s options, :class:`~ssdm_lightning.inference.PredictOptions`), and whether
+        it also returns the similarity volume (None keeps ``keep_cost_volume`` as constructed)."""
+        if not isinstance(options, PredictOptions):
+            raise TypeError(f"options must be a PredictOptions, got {type(options).__name__}")
+        self.predict_options = options
+        if keep_cost_volume is not None:
+            self.hparams.keep_cost_volume = bool(keep_cost_volume)
+
     def predict_step(self, batch: dict, batch_idx: int) -> dict:
         # one code path with ssdm_lightning.disparity(): the same numbers from Python and from `ssdm predict`
         left, right, max_disparity = pair_images(batch)
-        options = getattr(self, "predict_options", None) or PredictOptions()
+        options = self.predict_options
         with naming_pair(_pair_names(batch)):
             result = predict_pair(
                 self.metric, left, right, max_disparity, self.pipeline_config, options, self.metric.similarity_kind,

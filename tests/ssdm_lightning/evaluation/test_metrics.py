@@ -12,8 +12,8 @@ import torch
 from ssdm_lightning.evaluation.metrics import (
     BadPixelRate,
     D1Error,
+    DisparityErrors,
     EndPointError,
-    StereoMetrics,
     bad_pixel_rate,
     d1_error,
     discontinuity_band,
@@ -119,14 +119,14 @@ def test_size_mismatch_names_both_shapes():
 def test_stereo_metrics_names_and_values():
     pred, gt, mask = _data(4)
     nonocc = mask & (torch.rand(mask.shape, generator=torch.Generator().manual_seed(9)) > 0.2)
-    sm = StereoMetrics("val")
+    sm = DisparityErrors("val")
     sm.update(pred, gt, mask, nonocc)
     out = sm.compute()
     assert list(out) == sm.names()
     assert "val/wta_error" in out and "val/bad3_all" in out and "val/epe_noc" in out and "val/d1_all" in out
     assert float(out["val/wta_error"]) == pytest.approx(_np_rates(pred, gt, nonocc, "bad")[1], rel=1e-6)
     assert float(out["val/bad1_all"]) == pytest.approx(_np_rates(pred, gt, mask, "bad", 1.0)[1], rel=1e-6)
-    pipe = StereoMetrics("test", "pipeline")
+    pipe = DisparityErrors("test", "pipeline")
     pipe.update(pred, gt, mask)  # no noc mask: noc metrics are NaN, never 0
     res = pipe.compute()
     assert "test/pipeline_error" in res and "test/pipeline_epe_all" in res

@@ -577,3 +577,39 @@ def test_band_windows_cover_every_row_once_with_its_margin_and_one_shape(height,
     for r0, r1, lo, hi in windows:
         assert 0 <= lo <= r0 < r1 <= hi <= height and r1 - r0 <= band
         assert r0 - lo >= min(margin, r0) and hi - r1 >= min(margin, height - r1)
+
+
+def test_test_scores_the_map_that_predict_writes_without_fills(synthetic):
+    # one path: validation's and `ssdm test`'s pipeline map is predict's dense=False map, and a pipeline's own
+    # left-right threshold holds in both (predict no longer puts MC-CNN's 1.1 over it)
+    from ssdm_lightning.inference import evaluation_disparities
+
+    _, left, right = synthetic
+    metric = zoo.get_model("ad")
+    config = PipelineConfig.preset("middlebury", similarity="negate")
+    config = type(config)(**{**config.__dict__, "lr_check": True, "lr_threshold": 3.5})
+    scored = evaluation_disparities(metric, left, right, 16, config)
+    written = predict_pair(metric, left, right, 16, config, PredictOptions(dense=False), "negate")
+    volume = metric.cost_volume(left, right, 16)
+    torch.testing.assert_close(scored["pipeline"], written.disparity, rtol=0, atol=0)
+    torch.testing.assert_close(written.disparity, run_pipeline(volume, None, left, right, config), rtol=0, atol=0)
+    strict = predict_pair(metric, left, right, 16, config, PredictOptions(dense=False, lr_threshold=1.1), "negate")
+    assert not torch.equal(strict.disparity, written.disparity)  # the threshold is the config's, not 1.1
+    assert torch.equal(scored["wta"], volume.argmax(1).float())
+
+
+def test_the_module_predicts_with_the_options_it_is_given(synthetic):
+    from ssdm_lightning.training.module import SSDMModule
+
+    pair, left, right = synthetic
+    model = SSDMModule(net="ad", pipeline="middlebury")
+    batch = {"left": left, "right": right, "max_disparity": torch.tensor([16]), "name": ["p"]}
+    with pytest.raises(TypeError, match="PredictOptions"):
+        model.configure_prediction({"dense": False})
+    model.configure_prediction(PredictOptions(dense=False), keep_cost_volume=True)
+    out = model.predict_step(batch, 0)
+    assert out["cost_volume"].shape == (1, 17, *left.shape[2:])
+    torch.testing.assert_close(out["disparity"], model._disparities(batch, with_pipeline=True)["pipeline"])
+    model.configure_prediction(PredictOptions(dense=True))
+    assert model.hparams.keep_cost_volume  # None keeps what was asked before
+    assert not torch.equal(model.predict_step(batch, 0)["disparity"], out["disparity"])
