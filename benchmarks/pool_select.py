@@ -12,7 +12,8 @@ pixels (``noc``) and on every GT pixel (``all``), beside AD 9x9's WTA and OpenCV
 P2 32·25, its invalid pixels filled from the background: the smaller of the nearest valid disparities on the row) on
 the same pixels; the mean and the worst pair. ``--against LABEL`` applies the rule: a candidate replaces LABEL only if
 it is better on the mean in WTA and after the pipeline (every GT pixel) and not worse by more than 0.5 points on any
-pair; within one point on a mean, 3 seeds decide (said, not run). ``--tune LABEL`` searches that candidate's pipeline
+pair; within one point on a mean, 3 seeds decide: ``--seeds NAME=s0,s1,s2`` adds their mean, pair by pair, which the
+rule judges. ``--tune LABEL`` searches that candidate's pipeline
 settings on the pool (a coordinate search, two rounds, from its own settings or the preset's; ``--search scale``: the
 settings that follow the similarity's scale, ``refine``: the steps after them), scores the best and applies the rule
 to it against the settings it started from: a kept result is what ``zoo.PIPELINE_SETTINGS`` stores. ``--settings
@@ -223,12 +224,26 @@ def ratio(a: float, b: float) -> float:
     return a / b if b > 0 else float("nan")  # a perfect baseline (a fake pair) has no ratio
 
 
+def seed_mean(results: dict, labels: list[str]) -> dict:
+    """Per pair and column, the mean of the seeds' rows ``results[label]`` (rule 2 judges it)."""
+    first = results[labels[0]]
+    return {
+        name: {column: float(np.mean([results[label][name][column] for label in labels])) for column in row}
+        for name, row in first.items()
+    }
+
+
 def verdict(
-    candidate: dict, shipped: dict, columns=("wta_all", "pipeline_all"), settings: bool = False
+    candidate: dict,
+    shipped: dict,
+    columns=("wta_all", "pipeline_all"),
+    settings: bool = False,
+    seeds: int = 1,
 ) -> tuple[bool, str]:
     """The rule of docs/selection.md: better on every column's mean, no pair worse by more than TOLERANCE.
     ``settings``: the candidate is pipeline settings of the same weights, which have no seeds to run, so a
-    gain within SEEDS_WITHIN keeps the settings they are compared with."""
+    gain within SEEDS_WITHIN keeps the settings they are compared with. ``seeds``: the candidate is the mean
+    of that many seeds (``seed_mean``); from 3, a gain within SEEDS_WITHIN is decided by them (rule 2)."""
     reasons, close = [], []
     for column in columns:
         a, b = mean(candidate, column), mean(shipped, column)
@@ -251,6 +266,8 @@ def verdict(
             f"gain within {SEEDS_WITHIN} point on {', '.join(close)}: settings of fixed weights have no "
             "seeds, so the settings compared with stay (docs/selection.md)"
         )
+    if close and seeds >= 3:
+        return True, f"passes on the mean of {seeds} seeds (within {SEEDS_WITHIN} point on {', '.join(close)}: rule 2)"
     if close:
         return True, f"passes, but within {SEEDS_WITHIN} point on {', '.join(close)}: 3 seeds decide (rule 2)"
     return True, "passes"
@@ -429,6 +446,13 @@ def main() -> None:
         help="pipeline settings for a candidate instead of its own (e.g. '{\"penalty_scale\": 0.5}')",
     )
     parser.add_argument("--against", default=None, metavar="LABEL", help="apply the rule against this candidate")
+    parser.add_argument(
+        "--seeds",
+        action="append",
+        default=[],
+        metavar="NAME=LABEL,LABEL,LABEL",
+        help="a recipe's seeds (candidates): NAME is their mean pair by pair, which --against judges (rule 2)",
+    )
     parser.add_argument("--tune", action="append", default=[], metavar="LABEL", help="search LABEL's pipeline settings")
     parser.add_argument(
         "--search",
@@ -470,6 +494,14 @@ def main() -> None:
     for label in [args.against, *args.tune]:
         if label is not None and label not in candidates:
             parser.error(f"{label!r} is not a candidate ({', '.join(candidates)})")
+    recipes: dict[str, list[str]] = {}
+    for item in args.seeds:
+        name, _, labels = item.partition("=")
+        members = [label for label in labels.split(",") if label]
+        unknown = [label for label in members if label not in candidates]
+        if not name or len(members) < 2 or unknown:
+            parser.error(f"--seeds takes NAME=LABEL,LABEL,... of two or more candidates, got {item!r}")
+        recipes[f"{name} (mean of {len(members)} seeds)"] = members
     import zoo
 
     facts = machine()  # date, CPU, torch, commit: once for the header, the table and the record
@@ -514,6 +546,8 @@ def main() -> None:
             results[f"{label} (tuned)"] = best_rows
             print(f"{label}: tuned settings {best}: {'kept' if keep else 'not kept'} ({why})", flush=True)
         del volume_list
+    for name, members in recipes.items():
+        results[name] = seed_mean(results, members)
     text = table(f"validation pool {args.pool}: {facts}", pool, results)
     if pool.left_out:
         text += "\nLeft out (GT does not fit its images): " + ", ".join(name for name, _ in pool.left_out) + "\n"
@@ -527,7 +561,8 @@ def main() -> None:
         text += f"\nThe rule (docs/selection.md) against {args.against}:\n\n"
         for label in results:
             if label != args.against:
-                keep, why = verdict(results[label], results[args.against])
+                seeds = len(recipes.get(label, [None]))
+                keep, why = verdict(results[label], results[args.against], seeds=seeds)
                 text += f"- {label}: {'passes rule 1' if keep else 'does not replace it'} ({why})\n"
     presets = sorted({p["preset"] for p in pool.pairs})
     for label, found in tuned.items():
@@ -548,6 +583,7 @@ def main() -> None:
         "tuned": tuned,
         "left_out": pool.left_out,
         "shared": shared,
+        "seeds": recipes,
     }
     (out / "pool.json").write_text(json.dumps(record, indent=2))
     (out / "pool.md").write_text(text)

@@ -105,3 +105,22 @@ def test_a_run_on_a_fake_driving_pool_writes_its_table(fake_root, tmp_path):
     assert sorted(record["results"]) == ["ad", "census"] and len(record["baselines"]) == 5
     text = (folder / "pool.md").read_text()
     assert "| **mean** |" in text and "| **worst** |" in text and "The rule (docs/selection.md) against ad:" in text
+
+
+def test_three_seeds_are_judged_by_their_mean_pair_by_pair(pool_select):
+    shipped = _rows({"a": (10.0, 8.0), "b": (20.0, 12.0)})
+    results = {
+        "s0": _rows({"a": (9.0, 7.0), "b": (19.5, 11.0)}),
+        "s1": _rows({"a": (9.6, 7.6), "b": (19.5, 11.6)}),
+        "s2": _rows({"a": (9.9, 8.8), "b": (19.8, 11.9)}),
+    }
+    mean = pool_select.seed_mean(results, ["s0", "s1", "s2"])
+    assert mean["a"]["pipeline_all"] == pytest.approx(7.8) and mean["b"]["wta_all"] == pytest.approx(19.6)
+    # within a point, so one seed decides nothing; their mean does
+    assert "3 seeds decide" in pool_select.verdict(results["s0"], shipped)[1]
+    keep, why = pool_select.verdict(mean, shipped, seeds=3)
+    assert keep and "mean of 3 seeds" in why
+    # a seed's bad pair counts through the mean: pair a is worse by 0.6 on the mean of the seeds
+    results["s2"] = _rows({"a": (9.9, 11.2), "b": (19.8, 11.0)})
+    keep, why = pool_select.verdict(pool_select.seed_mean(results, ["s0", "s1", "s2"]), shipped, seeds=3)
+    assert not keep and "(most: a, +0.60)" in why
