@@ -42,6 +42,8 @@ class StereoMetric(nn.Module):
     band_metric: str = "dot"
     trainable: bool = True
     similarity_kind: str = "negate"
+    #: both views go through the same tower (False: ``siamese_unshared``, whose ``side`` picks one of two)
+    shared_towers: bool = True
     #: rows embedded and compared at a time when gradients are off (0: whole images). Valid because every
     #: metric of the zoo is row-local: a row's descriptor depends only on rows within receptive_field // 2.
     row_chunk: int = 64
@@ -119,8 +121,17 @@ class StereoMetric(nn.Module):
 
     def volume_from_descriptors(self, left: torch.Tensor, right: torch.Tensor, max_disparity: int) -> torch.Tensor:
         """The similarity volume ``(B, D+1, H, W)`` of both views' descriptors ``(B, F, H, W)`` (from
-        :meth:`embed` or an exported tower), ``-inf`` where ``x < d``: what :meth:`cost_volume` gives."""
-        return self._rows_band(left, right, max_disparity).permute(0, 3, 1, 2)
+        :meth:`embed` or an exported tower), ``-inf`` where ``x < d``: what :meth:`cost_volume` gives.
+        Without gradients the rows go in chunks straight into one volume, as in :meth:`cost_volume`."""
+        batch, _, height, width = left.shape
+        rows = self._rows_per_chunk(height)
+        if rows >= height:
+            return self._rows_band(left, right, max_disparity).permute(0, 3, 1, 2)
+        out = left.new_empty(batch, height, width, max_disparity + 1)
+        for r0 in range(0, height, rows):
+            r1 = min(height, r0 + rows)
+            self.write_band(left[:, :, r0:r1], right[:, :, r0:r1], max_disparity, out[:, r0:r1])
+        return out.permute(0, 3, 1, 2)
 
     def _rows_per_chunk(self, height: int) -> int:
         """Row chunk for whole images: chunks keep activations in cache; with gradients on, no chunking
@@ -265,11 +276,16 @@ class StereoMetric(nn.Module):
             r1 = min(height, r0 + rows)
             fl = self._embed_rows(left, "left", r0, r1)
             fr = self._embed_rows(right, "right", r0, r1)
-            for b in range(batch):  # out[b, r0:r1] is contiguous: the band can be written straight into it
-                lines_l = fl[b].permute(1, 0, 2)  # (h, F, W): a view of channels-last maps
-                lines_r = fr[b].permute(1, 0, 2)
-                self._similarity_into(lines_l, lines_r, max_disparity, out[b, r0:r1])
+            self.write_band(fl, fr, max_disparity, out[:, r0:r1])
         return out.permute(0, 3, 1, 2)
+
+    def write_band(self, fl: torch.Tensor, fr: torch.Tensor, max_disparity: int, out: torch.Tensor) -> None:
+        """Write the similarities of descriptor rows ``(B, F, h, W)`` x2 into ``out`` ``(B, h, W, D+1)`` (the
+        volume's layout before its permute; no autograd): a row chunk of :meth:`cost_volume`."""
+        for b in range(fl.shape[0]):  # out[b] is contiguous: the band can be written straight into it
+            lines_l = fl[b].permute(1, 0, 2)  # (h, F, W): a view of channels-last maps
+            lines_r = fr[b].permute(1, 0, 2)
+            self._similarity_into(lines_l, lines_r, max_disparity, out[b])
 
     def _similarity_into(self, ref: torch.Tensor, pos: torch.Tensor, max_disparity: int, out: torch.Tensor) -> None:
         """Write ``similarity(ref, pos, D)`` into ``out`` ``(N, W, D+1)`` (inference); subclasses may fuse."""

@@ -38,6 +38,7 @@ class SiameseUnshared(HalfCosine, StereoMetric):
 
     band_metric = "dot"
     similarity_kind = "cosine01"
+    shared_towers = False
 
     def __init__(
         self, preset: str = "kitti", features: int = 64, num_layers: int | None = None, in_channels: int = 1

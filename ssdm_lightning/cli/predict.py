@@ -111,6 +111,13 @@ def add_predict_arguments(parser: Any) -> None:
         "where the CPU or GPU computes it natively, else float32, said in one line)",
     )
     parser.add_argument(
+        "--tower_backend",
+        type=str,
+        default=defaults.tower_backend,
+        help="predict: the towers' engine on a CPU: torch, onnxruntime (pip install 'ssdm[export]'; float32) "
+        "or auto (onnxruntime where installed); torch where onnxruntime cannot run, said in one line",
+    )
+    parser.add_argument(
         "--calibration",
         type=str | None,
         default=None,
@@ -212,6 +219,7 @@ def install_predict_writer(cli: Any) -> DisparityWriter:
             confidence_threshold=float(config.get("confidence_threshold", 0.85)),
             band_rows=config.get("band_rows"),
             precision=str(config.get("precision", "32")),
+            tower_backend=str(config.get("tower_backend", "torch")),
         )
         output_dir = config.get("output_dir") or str(Path(cli.trainer.log_dir) / "predictions")
         writer = DisparityWriter(

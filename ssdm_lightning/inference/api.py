@@ -97,6 +97,7 @@ def disparity(
     return_cost_volume: bool = False,
     band_rows: int | None = None,
     precision: str = "32",
+    tower_backend: str = "torch",
 ) -> np.ndarray | tuple[np.ndarray, ...]:
     """Disparity map of one rectified pair, in one call (the numbers of ``ssdm predict``).
 
@@ -120,6 +121,8 @@ def disparity(
             that fits).
         precision: the towers' precision, ``"32"``, ``"bf16"`` or ``"auto"`` (bf16 autocast where the
             hardware computes it natively, else float32: :class:`PredictOptions`).
+        tower_backend: ``"torch"``, ``"onnxruntime"`` or ``"auto"``: the engine of the towers on a CPU
+            (:mod:`~ssdm_lightning.inference.onnx_towers`; torch where onnxruntime cannot run, said in one line).
 
     Returns:
         ``(H, W)`` float32 disparity, or a tuple ``(disparity, mask[, cost_volume])`` / ``(disparity,
@@ -154,7 +157,11 @@ def disparity(
     # shipped weights carry the settings chosen for them on the validation pool (zoo.pipeline_settings)
     config = None if pipeline is None else load_pipeline_config(pipeline, weights=str(weights), similarity=kind)
     options = PredictOptions(
-        dense=dense, confidence_threshold=confidence_threshold, band_rows=band_rows, precision=precision
+        dense=dense,
+        confidence_threshold=confidence_threshold,
+        band_rows=band_rows,
+        precision=precision,
+        tower_backend=tower_backend,
     )
     sample = pair_to_sample(StereoPair("pair", left_gray, right_gray, int(max_disparity)))
     device = torch.device(device if device is not None else ("cuda" if torch.cuda.is_available() else "cpu"))

@@ -87,6 +87,10 @@ class PredictOptions:
         precision: the towers' precision (:func:`~ssdm_lightning.system.hardware.tower_precision`): ``"32"``
             (float32), ``"bf16"`` (bf16 autocast) or ``"auto"`` (bf16 where the CPU or GPU computes it
             natively, else float32, said in one line). The similarities are float32 from the descriptors.
+        tower_backend: ``"torch"``, ``"onnxruntime"`` (the towers exported to ONNX in memory and run there,
+            float32, on a CPU; :mod:`~ssdm_lightning.inference.onnx_towers`) or ``"auto"`` (onnxruntime where
+            it is installed, the towers run float32 on a CPU and its tower measured faster on the first
+            image). Where it cannot run, torch does, said in one line.
     """
 
     dense: bool = True
@@ -94,6 +98,7 @@ class PredictOptions:
     lr_threshold: float | None = None
     band_rows: int | None = None
     precision: str = "32"
+    tower_backend: str = "torch"
 
     def __post_init__(self) -> None:
         if not 0 < self.confidence_threshold <= 1:
@@ -108,6 +113,14 @@ class PredictOptions:
 
         if self.precision not in PRECISIONS:
             raise ValueError(f"precision must be one of {', '.join(PRECISIONS)}, got {self.precision!r}")
+        from ssdm_lightning.inference.onnx_towers import TOWER_BACKENDS
+
+        if self.tower_backend not in TOWER_BACKENDS:
+            raise ValueError(f"tower_backend must be one of {', '.join(TOWER_BACKENDS)}, got {self.tower_backend!r}")
+        if self.tower_backend == "onnxruntime" and self.precision == "bf16":
+            raise ValueError(
+                "tower_backend onnxruntime runs the towers in float32: give precision 32 or auto, not bf16"
+            )
 
     def lr_threshold_for(self, config: PipelineConfig | None) -> float:
         """The left-right threshold that applies with ``config`` (see ``lr_threshold``)."""
@@ -410,10 +423,9 @@ def _predict_bands(
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
     """:func:`predict_pair`'s work: whole images (``band`` None) or bands of ``band`` rows."""
     batch, _, height, width = left.shape
-    towers = _tower_precision(options.precision, left.device)
+    volume_of = _volume_function(metric, options, left, max_disparity)
     if band is None:
-        with torch.no_grad(), towers():
-            volume = metric.cost_volume(left, right, max_disparity)
+        volume = volume_of(left, right)
         disp, mask = predict_volume(volume, left, right, config, options, kind, workspace)
     else:
         disp = torch.empty((batch, height, width), dtype=torch.float32, device=left.device)
@@ -421,8 +433,7 @@ def _predict_bands(
         # the zoo's layout (disparity innermost), so that the bands copy in row blocks
         volume = left.new_empty((batch, height, width, max_disparity + 1)).permute(0, 3, 1, 2) if keep_volume else None
         for r0, r1, lo, hi in band_windows(height, band, margin):
-            with torch.no_grad(), towers():
-                part = metric.cost_volume(left[:, :, lo:hi], right[:, :, lo:hi], max_disparity)
+            part = volume_of(left[:, :, lo:hi], right[:, :, lo:hi])
             d, m = predict_volume(part, left[:, :, lo:hi], right[:, :, lo:hi], config, options, kind, workspace)
             disp[:, r0:r1], mask[:, r0:r1] = d[:, r0 - lo : r1 - lo], m[:, r0 - lo : r1 - lo]
             if volume is not None:
@@ -434,6 +445,31 @@ def _predict_bands(
 @functools.cache
 def _say_once(line: str) -> None:
     print(line, flush=True)
+
+
+def _volume_function(metric: torch.nn.Module, options: PredictOptions, left: torch.Tensor, max_disparity: int):
+    """``(left, right) -> (B, D+1, H, W)``: the metric's volume with the towers' precision and backend of
+    ``options``; where onnxruntime fails on a pair, torch computes it (said once) and the rest of the call."""
+    from ssdm_lightning.inference.onnx_towers import volume_function
+    from ssdm_lightning.system.hardware import tower_precision
+
+    device = left.device
+    towers = _tower_precision(options.precision, device)
+    bf16 = tower_precision(options.precision, device)[0] is not None
+    onnx_volume = [volume_function(metric, options.tower_backend, device, bf16, probe=left)]
+
+    def volume_of(left: torch.Tensor, right: torch.Tensor) -> torch.Tensor:
+        if onnx_volume[0] is not None:
+            try:
+                return onnx_volume[0](left, right, max_disparity)
+            except Exception as error:  # onnxruntime's own failure: torch's result, never a third one
+                onnx_volume[0] = None
+                first = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
+                _say_once(f"[ssdm] onnxruntime failed ({first}); the towers run in torch")
+        with torch.no_grad(), towers():
+            return metric.cost_volume(left, right, max_disparity)
+
+    return volume_of
 
 
 def _tower_precision(precision: str, device: torch.device):
