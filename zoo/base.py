@@ -13,6 +13,8 @@ away from the top and bottom borders.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import torch
 from torch import nn
 
@@ -123,15 +125,12 @@ class StereoMetric(nn.Module):
         """The similarity volume ``(B, D+1, H, W)`` of both views' descriptors ``(B, F, H, W)`` (from
         :meth:`embed` or an exported tower), ``-inf`` where ``x < d``: what :meth:`cost_volume` gives.
         Without gradients the rows go in chunks straight into one volume, as in :meth:`cost_volume`."""
-        batch, _, height, width = left.shape
+        height = left.shape[2]
         rows = self._rows_per_chunk(height)
         if rows >= height:
             return self._rows_band(left, right, max_disparity).permute(0, 3, 1, 2)
-        out = left.new_empty(batch, height, width, max_disparity + 1)
-        for r0 in range(0, height, rows):
-            r1 = min(height, r0 + rows)
-            self.write_band(left[:, :, r0:r1], right[:, :, r0:r1], max_disparity, out[:, r0:r1])
-        return out.permute(0, 3, 1, 2)
+        # the descriptors are given: a chunk's rows are theirs
+        return self.volume_in_chunks(left, right, max_disparity, rows, lambda maps, side, r0, r1: maps[:, :, r0:r1])
 
     def _rows_per_chunk(self, height: int) -> int:
         """Row chunk for whole images: chunks keep activations in cache; with gradients on, no chunking
@@ -269,13 +268,28 @@ class StereoMetric(nn.Module):
             return self.volume_from_descriptors(
                 self.embed_whole(left, "left"), self.embed_whole(right, "right"), max_disparity
             )
-        # chunks of rows: embed, compare and write into one preallocated volume, so only the volume itself
-        # (B * H * W * (D+1) floats) grows with the image
+        return self.volume_in_chunks(left, right, max_disparity, rows)
+
+    def volume_in_chunks(
+        self,
+        left: torch.Tensor,
+        right: torch.Tensor,
+        max_disparity: int,
+        rows: int,
+        embed_rows: Callable[[torch.Tensor, str, int, int], torch.Tensor] | None = None,
+    ) -> torch.Tensor:
+        """:meth:`cost_volume` in chunks of ``rows`` rows (no autograd): each chunk embedded, compared and
+        written into one preallocated volume, so only the volume itself (``B H W (D+1)`` floats) grows with
+        the image and a chunk's descriptors stay in cache. ``embed_rows(image, side, r0, r1)`` gives rows
+        ``r0..r1-1`` of an image's descriptors ``(B, F, r1 - r0, W)``: the metric's own by default, or another
+        engine's tower (``ssdm_lightning.inference.onnx_towers``)."""
+        embed_rows = self._embed_rows if embed_rows is None else embed_rows
+        batch, _, height, width = left.shape
         out = left.new_empty(batch, height, width, max_disparity + 1)
         for r0 in range(0, height, rows):
             r1 = min(height, r0 + rows)
-            fl = self._embed_rows(left, "left", r0, r1)
-            fr = self._embed_rows(right, "right", r0, r1)
+            fl = embed_rows(left, "left", r0, r1)
+            fr = embed_rows(right, "right", r0, r1)
             self.write_band(fl, fr, max_disparity, out[:, r0:r1])
         return out.permute(0, 3, 1, 2)
 

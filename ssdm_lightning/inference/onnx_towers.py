@@ -2,8 +2,8 @@
 
 ``PredictOptions(tower_backend="onnxruntime")`` (``ssdm predict --tower_backend onnxruntime``) embeds both images
 with the metric's tower exported to ONNX in memory (the graph ``ssdm export`` writes) and compares the descriptors
-with the metric's own banded similarity (:meth:`zoo.StereoMetric.write_band`, row chunk by row chunk as
-``cost_volume`` does), so only the towers change engine. onnxruntime rounds differently: the descriptors agree with
+with the metric's own banded similarity (:meth:`zoo.StereoMetric.volume_in_chunks`, row chunk by row
+chunk as ``cost_volume`` does), so only the towers change engine. onnxruntime rounds differently: the descriptors agree with
 torch's to about 1e-6, and a few WTA pixels in a million may change (``tests/ssdm_lightning/inference/
 test_onnx_towers.py``). ``"auto"`` times both engines' tower on a row chunk of the first image and takes
 onnxruntime where it is installed, on a CPU, for float32 towers, and measurably faster; ``"torch"`` (the default)
@@ -113,15 +113,9 @@ class OnnxTowers:
         """``(B, D+1, H, W)``: the metric's banded similarity of onnxruntime's descriptors, row chunk by row
         chunk into one volume (the chunks of ``metric.cost_volume``, so the descriptors stay in cache)."""
         metric = self.metric
-        batch, height, width = metric._check_pair(left, right, max_disparity)
+        _, height, _ = metric._check_pair(left, right, max_disparity)
         rows = metric.row_chunk if metric.row_chunk > 0 else height
-        out = torch.empty(batch, height, width, max_disparity + 1)
-        for r0 in range(0, height, rows):
-            r1 = min(height, r0 + rows)
-            fl = self.embed_rows(left, "left", r0, r1)
-            fr = self.embed_rows(right, "right", r0, r1)
-            metric.write_band(fl, fr, max_disparity, out[:, r0:r1])
-        return out.permute(0, 3, 1, 2)
+        return metric.volume_in_chunks(left, right, max_disparity, rows, self.embed_rows)
 
     def speedup(self, image: torch.Tensor, repeats: int = 2) -> float:
         """Torch's time over onnxruntime's for the tower on one row chunk of ``image`` (best of ``repeats``)."""
