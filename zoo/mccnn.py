@@ -530,7 +530,7 @@ class MCCNNFst(HalfCosine, TowerMetric):
             They see a ``2 j + 1`` patch, so the network can weigh, pixel by pixel, a small patch against the
             whole one (near a depth edge the whole patch also sees the other surface).
         skip_features: maps of that 1x1 conv.
-        pool_radius: 0 (MC-CNN's descriptor), or the half-side of a window over which each normalised
+        pool_radius: deprecated (0.2.0 removes it unless a pool decision keeps it). 0 (MC-CNN's descriptor), or the half-side of a window over which each normalised
             descriptor is averaged with colour-likeness weights in its own image (:func:`bilateral_pool`)
             and normalised again: a wider support that stops at colour edges, inside each tower, so the
             metric stays a cosine of per-image descriptors. The receptive field grows by ``2 pool_radius``.
@@ -568,6 +568,14 @@ class MCCNNFst(HalfCosine, TowerMetric):
             raise ValueError(f"skip_features must be an int >= 1, got {skip_features!r}")
         if isinstance(pool_radius, bool) or not isinstance(pool_radius, int) or pool_radius < 0:
             raise ValueError(f"pool_radius must be an int >= 0 (0: none), got {pool_radius!r}")
+        if pool_radius:
+            # never kept by a pool decision (docs/selection.md): its measured gain was mixed (docs/networks.md)
+            warnings.warn(
+                "pool_radius is deprecated and will be removed in ssdm 0.2.0 unless a validation-pool decision keeps "
+                "it: its gain was mixed (docs/networks.md, pooled descriptors)",
+                FutureWarning,
+                stacklevel=2,
+            )
         for name, value in (("pool_gamma_color", pool_gamma_color), ("pool_gamma_distance", pool_gamma_distance)):
             if not _is_finite_number(value) or value <= 0:
                 raise ValueError(f"{name} must be a finite number > 0, got {value!r}")

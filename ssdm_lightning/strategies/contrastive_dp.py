@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import warnings
+
 import torch
 import torch.nn.functional as F
 
@@ -246,7 +248,7 @@ class ContrastiveDP(Strategy):
         suppression_radius: t_sup >= 0 (dense pixels).
         occlusion_length: t_occ >= 1 (see :func:`occluded_cells`).
         backend: DP backend, see :func:`max_mean_path`.
-        edge_radius: also drop the matches on the foreground side of the path's depth jumps, within this many
+        edge_radius: deprecated (0.2.0 removes it unless a pool decision keeps it). Also drop the matches on the foreground side of the path's depth jumps, within this many
             pixels (:func:`foreground_edge_rows`; 0, the default, is the paper's rule).
         edge_jump: the smallest disparity step counted as a depth jump (>= 1).
     """
@@ -270,6 +272,14 @@ class ContrastiveDP(Strategy):
         self.backend = backend
         self.edge_radius = check_int("edge_radius", edge_radius, 0)
         self.edge_jump = check_int("edge_jump", edge_jump, 1)
+        if self.edge_radius:
+            # never kept by a pool decision (docs/selection.md): trained side by side it changed nothing that shows
+            warnings.warn(
+                "ContrastiveDP's edge_radius is deprecated and will be removed in ssdm 0.2.0 unless a validation-pool "
+                "decision keeps it: it changed nothing measurable (docs/strategies.md)",
+                FutureWarning,
+                stacklevel=2,
+            )
 
     selects = True
 

@@ -597,3 +597,13 @@ def test_guided_tower_trains_under_bf16_autocast() -> None:
     net.embed(strips, pad_height=False).sum().backward()
     for g, p in zip(mixed, net.parameters()):
         assert (g - p.grad).abs().max() <= 0.1 * p.grad.abs().max()
+
+
+def test_pool_radius_is_deprecated_where_it_is_used_and_silent_where_off() -> None:
+    import warnings
+
+    with pytest.warns(FutureWarning, match="pool_radius is deprecated and will be removed in ssdm 0.2.0"):
+        zoo.MCCNNFst(preset="kitti", pool_radius=1)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # a saved config's pool_radius 0 loads without a word
+        zoo.MCCNNFst(preset="kitti", pool_radius=0)

@@ -148,3 +148,15 @@ def test_edge_radius_drops_the_foreground_side_of_a_jump():
 def test_bad_edge_arguments_are_refused(kwargs):
     with pytest.raises(StrategyArgumentError, match=next(iter(kwargs))):
         ContrastiveDP(**kwargs)
+
+
+def test_edge_radius_is_deprecated_where_it_is_used_and_silent_where_off():
+    import warnings
+
+    from ssdm_lightning.strategies import ContrastiveDP
+
+    with pytest.warns(FutureWarning, match="edge_radius is deprecated and will be removed in ssdm 0.2.0"):
+        ContrastiveDP(edge_radius=5)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # a checkpoint's edge_radius 0 loads without a word
+        ContrastiveDP(edge_radius=0, edge_jump=2)
