@@ -44,15 +44,18 @@ class ShippedWeights:
     pipeline: dict[str, dict] = field(default_factory=dict)
 
 
-# the indoor pool's search for the indoor weights (their model cards and docs/results.md "Validation pools" give
-# the tables); the left-right check's occlusion fill does most of the gain
-_INDOOR_SETTINGS = {"alpha1": 1.0, "lr_check": True, "pi1": 1.15, "pi2": 12.15}
+# the indoor pool's searches (the model cards and docs/results.md "Validation pools" give the tables); the left-right
+# check's occlusion fill does most of the gain. mccnn_fst_mb's since 2026-12-24 (SGM penalties twice the preset's);
+# the guided fine-tune's were searched for the mccnn_fst_mb of 2026-12-18 it started from
+_INDOOR_SETTINGS = {"alpha1": 2.5, "lr_check": True, "pi1": 4.6, "pi2": 48.6}
+_GUIDED_SETTINGS = {"alpha1": 1.0, "lr_check": True, "pi1": 1.15, "pi2": 12.15, "tau_so": 0.3}
 
 PRETRAINED: Registry[ShippedWeights] = Registry(
     "pretrained metric",
     {
-        # mccnn_fst_mb fine-tuned on the 53 unlabelled driving pairs: the best metric on unseen KITTI pairs (an
-        # 11x11 fst_skip, the middlebury preset's tower; the name held the plain 9x9 fst until 2026-12-23)
+        # the mccnn_fst_mb of 2026-12-18 fine-tuned on the 53 unlabelled driving pairs: the best metric on unseen
+        # KITTI pairs (an 11x11 fst_skip, the middlebury preset's tower; the name held the plain 9x9 fst until
+        # 2026-12-23)
         "mccnn_fst_kitti": ShippedWeights(
             "mccnn_fst_skip", {"preset": "middlebury"}, "mccnn_fst_kitti.pt", "mccnn_fst_kitti.md"
         ),
@@ -60,6 +63,8 @@ PRETRAINED: Registry[ShippedWeights] = Registry(
         "mccnn_fst_kitti_9x9": ShippedWeights(
             "mccnn_fst", {"preset": "kitti"}, "mccnn_fst_kitti_9x9.pt", "mccnn_fst_kitti_9x9.md"
         ),
+        # the 11x11 fst_skip trained on the 13 MiddEval3 pairs alone (2026-12-24, issue 38: 3 seeds by the rule of
+        # docs/selection.md; the 52-pair mixture's weights of 2026-12-18 were worse on the indoor pool)
         "mccnn_fst_mb": ShippedWeights(
             "mccnn_fst_skip",
             {"preset": "middlebury"},
@@ -67,13 +72,14 @@ PRETRAINED: Registry[ShippedWeights] = Registry(
             "mccnn_fst_mb.md",
             pipeline={"middlebury": _INDOOR_SETTINGS},
         ),
-        # the same network fine-tuned with guided convolutions (a weightless setting: the module builds it so)
+        # the mccnn_fst_mb of 2026-12-18 fine-tuned with guided convolutions (a weightless setting: the module
+        # builds it so); on the indoor pool it is now behind mccnn_fst_mb (7.20 against 6.15 after the pipeline)
         "mccnn_fst_mb_guided": ShippedWeights(
             "mccnn_fst_skip",
             {"preset": "middlebury", "guide_gamma": 1.0},
             "mccnn_fst_mb_guided.pt",
             "mccnn_fst_mb_guided.md",
-            pipeline={"middlebury": {**_INDOOR_SETTINGS, "tau_so": 0.3}},
+            pipeline={"middlebury": _GUIDED_SETTINGS},
         ),
     },
 )

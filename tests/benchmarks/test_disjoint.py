@@ -136,7 +136,8 @@ def test_shipped_weights_own_training_images_are_checked_against_the_test_pairs(
     import numpy as np
 
     images = disjoint.card_training_images("pretrained:mccnn_fst_mb")
-    assert len(images) == 52 and "middlebury/MiddEval3/trainingQ/Teddy/im0.png" in images
+    assert len(images) == 13 and "middlebury/MiddEval3/trainingQ/Teddy/im0.png" in images
+    assert len(disjoint.card_training_images("pretrained:mccnn_fst_mb_guided")) == 52  # the 2026-12-18 mixture
     assert disjoint.card_training_images("runs/x/last.ckpt") is None
     rng = np.random.default_rng(0)
     picture = cv2.GaussianBlur((rng.random((60, 90)) * 255).astype(np.uint8), (5, 5), 2)
