@@ -31,8 +31,6 @@ TOWER_BACKENDS = ("torch", "onnxruntime", "auto")
 
 # a metric -> its exported towers and the parameters' state they were exported from
 _EXPORTED: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
-# a metric -> the parameters' state and onnxruntime's measured speed-up of its tower ("auto")
-_AUTO_SPEEDUP: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 #: "auto" takes onnxruntime where its tower runs at least this many times torch's (below, the timing's noise)
 AUTO_MARGIN = 1.1
 
@@ -55,6 +53,7 @@ class OnnxTowers:
     def __init__(self, metric: torch.nn.Module, sessions: dict[str, object]) -> None:
         self.metric = metric
         self.sessions = sessions  # side -> onnxruntime.InferenceSession
+        self.measured_speedup: float | None = None  # "auto": :meth:`speedup` on the first image, once
 
     @classmethod
     def export(cls, metric: torch.nn.Module, threads: int | None = None) -> OnnxTowers:
@@ -67,7 +66,7 @@ class OnnxTowers:
         """
         import onnxruntime
 
-        from ssdm_lightning.outputs.export import Embedder, check_exportable
+        from ssdm_lightning.outputs.export import Embedder, check_exportable, write_onnx
 
         check_exportable(metric)
         options = onnxruntime.SessionOptions()
@@ -82,13 +81,7 @@ class OnnxTowers:
             # the exporter's warnings (constant folding, shape inference) are about the graph, not the user's run
             with torch.no_grad(), warnings.catch_warnings():
                 warnings.simplefilter("ignore")
-                # the TorchScript-based exporter, as `ssdm export`'s (dynamic sizes by name)
-                torch.onnx.export(
-                    module, (example,), buffer, input_names=["image"], output_names=["descriptors"],
-                    dynamic_axes={"image": {0: "batch", 2: "height", 3: "width"},
-                                  "descriptors": {0: "batch", 2: "height", 3: "width"}},
-                    opset_version=17, dynamo=False,
-                )  # fmt: skip
+                write_onnx(module, example, buffer)  # the graph `ssdm export` writes
             sessions[side] = onnxruntime.InferenceSession(
                 buffer.getvalue(), options, providers=["CPUExecutionProvider"]
             )
@@ -149,63 +142,86 @@ def exported_towers(metric: torch.nn.Module) -> OnnxTowers:
     return towers
 
 
+def first_line(error: BaseException) -> str:
+    """The first line of ``error``'s message (onnxruntime's run a whole graph dump after it), or its class."""
+    text = str(error).strip()
+    return text.splitlines()[0] if text else type(error).__name__
+
+
 def volume_function(
-    metric: torch.nn.Module, backend: str, device: torch.device, bf16: bool, probe: torch.Tensor | None = None
-) -> Callable[[torch.Tensor, torch.Tensor, int], torch.Tensor] | None:
-    """The onnxruntime towers' ``cost_volume`` where ``backend`` asks for them and they can run, else None (the
-    caller runs torch's). ``bf16``: the towers' precision resolved to bf16, which onnxruntime does not run here.
-    ``"auto"`` times both engines' tower on one row chunk of ``probe`` (the first image; once per metric and
-    weights) and takes onnxruntime only where it is at least :data:`AUTO_MARGIN` times faster. Every choice and
-    fall-back is said once per process, in one line."""
+    metric: torch.nn.Module,
+    backend: str,
+    device: torch.device,
+    bf16: bool,
+    torch_volume: Callable[[torch.Tensor, torch.Tensor, int], torch.Tensor],
+    probe: torch.Tensor | None = None,
+) -> Callable[[torch.Tensor, torch.Tensor, int], torch.Tensor]:
+    """``(left, right, max_disparity) -> (B, D+1, H, W)``: the onnxruntime towers' ``cost_volume`` where
+    ``backend`` asks for them and they can run, else ``torch_volume`` (the metric's own, in its precision).
+
+    ``bf16``: the towers' precision resolved to bf16, which onnxruntime does not run here. ``"auto"`` times both
+    engines' tower on one row chunk of ``probe`` (the first image; once per export) and takes onnxruntime only
+    where it is at least :data:`AUTO_MARGIN` times faster. Where onnxruntime fails on a pair, ``torch_volume``
+    computes it and the rest. Every choice and fall-back is said once per process, in one line."""
     if backend not in TOWER_BACKENDS:
         raise ValueError(f"tower_backend must be one of {', '.join(TOWER_BACKENDS)}, got {backend!r}")
     if backend == "torch":
-        return None
+        return torch_volume
     asked = backend == "onnxruntime"
     if device.type != "cpu":
         if asked:
             _say_once(f"[ssdm] tower_backend onnxruntime: the pair is on {device.type}; the towers run in torch")
-        return None
+        return torch_volume
     if bf16:  # "auto" precision chose bf16 (a CPU that computes it natively): torch's bf16 towers are faster
         if asked:
             _say_once("[ssdm] tower_backend onnxruntime: the towers' precision is bf16; they run in torch")
-        return None
+        return torch_volume
     if not onnxruntime_installed():
         if asked:
             _say_once("[ssdm] onnxruntime is not installed (pip install 'ssdm[export]'); the towers run in torch")
-        return None
+        return torch_volume
     if not getattr(metric, "trainable", True):
         if asked:
             _say_once(f"[ssdm] {type(metric).__name__} has no tower for onnxruntime; it runs in torch")
-        return None
+        return torch_volume
     try:
         towers = exported_towers(metric)
     except Exception as error:  # an exporter or runtime that cannot take this tower: torch's result, said
-        first = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
-        _say_once(f"[ssdm] onnxruntime cannot run the tower of {type(metric).__name__} ({first}); it runs in torch")
-        return None
+        _say_once(
+            f"[ssdm] onnxruntime cannot run the tower of {type(metric).__name__} ({first_line(error)}); it runs in torch"
+        )
+        return torch_volume
     if backend == "auto":
-        faster = _measured_choice(metric, towers, probe)
+        faster = _measured_choice(towers, probe)
         if faster is None or faster < AUTO_MARGIN:
-            return None
-    return towers.cost_volume
+            return torch_volume
+    failed = False
+
+    def volume_of(left: torch.Tensor, right: torch.Tensor, max_disparity: int) -> torch.Tensor:
+        nonlocal failed
+        if not failed:
+            try:
+                return towers.cost_volume(left, right, max_disparity)
+            except Exception as error:  # onnxruntime's own failure: torch's result, never a third one
+                failed = True
+                _say_once(f"[ssdm] onnxruntime failed ({first_line(error)}); the towers run in torch")
+        return torch_volume(left, right, max_disparity)
+
+    return volume_of
 
 
-def _measured_choice(metric: torch.nn.Module, towers: OnnxTowers, probe: torch.Tensor | None) -> float | None:
-    """onnxruntime's speed-up of the tower for ``metric`` (measured once per metric and weights, said once)."""
-    state = _parameters_state(metric)
-    cached = _AUTO_SPEEDUP.get(metric)
-    if cached is not None and cached[0] == state:
-        return cached[1]
+def _measured_choice(towers: OnnxTowers, probe: torch.Tensor | None) -> float | None:
+    """onnxruntime's speed-up of the tower of ``towers`` (measured once per export, said once)."""
+    if towers.measured_speedup is not None:
+        return towers.measured_speedup
     if probe is None:
         return None
     try:
         faster = towers.speedup(probe)
     except Exception as error:  # a runtime failure on the probe: torch
-        first = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
-        _say_once(f"[ssdm] onnxruntime failed ({first}); the towers run in torch")
+        _say_once(f"[ssdm] onnxruntime failed ({first_line(error)}); the towers run in torch")
         faster = 0.0
-    _AUTO_SPEEDUP[metric] = (state, faster)
+    towers.measured_speedup = faster
     where = "run in onnxruntime" if faster >= AUTO_MARGIN else "stay in torch"
     _say_once(f"[ssdm] tower_backend auto: onnxruntime's tower ran {faster:.2f}x torch's here: the towers {where}")
     return faster

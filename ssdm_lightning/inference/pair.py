@@ -449,37 +449,27 @@ def _say_once(line: str) -> None:
 
 def _volume_function(metric: torch.nn.Module, options: PredictOptions, left: torch.Tensor, max_disparity: int):
     """``(left, right) -> (B, D+1, H, W)``: the metric's volume with the towers' precision and backend of
-    ``options``; where onnxruntime fails on a pair, torch computes it (said once) and the rest of the call."""
+    ``options`` (:func:`~ssdm_lightning.inference.onnx_towers.volume_function`: torch wherever onnxruntime
+    cannot run); ``left`` is the first image, on which ``"auto"`` times the two engines."""
     from ssdm_lightning.inference.onnx_towers import volume_function
-    from ssdm_lightning.system.hardware import tower_precision
 
-    device = left.device
-    towers = _tower_precision(options.precision, device)
-    bf16 = tower_precision(options.precision, device)[0] is not None
-    onnx_volume = [volume_function(metric, options.tower_backend, device, bf16, probe=left)]
+    dtype = _tower_dtype(options.precision, left.device)
 
-    def volume_of(left: torch.Tensor, right: torch.Tensor) -> torch.Tensor:
-        if onnx_volume[0] is not None:
-            try:
-                return onnx_volume[0](left, right, max_disparity)
-            except Exception as error:  # onnxruntime's own failure: torch's result, never a third one
-                onnx_volume[0] = None
-                first = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
-                _say_once(f"[ssdm] onnxruntime failed ({first}); the towers run in torch")
-        with torch.no_grad(), towers():
+    def torch_volume(left: torch.Tensor, right: torch.Tensor, max_disparity: int) -> torch.Tensor:
+        autocast = contextlib.nullcontext() if dtype is None else torch.autocast(left.device.type, dtype=dtype)
+        with torch.no_grad(), autocast:
             return metric.cost_volume(left, right, max_disparity)
 
-    return volume_of
+    volume_of = volume_function(metric, options.tower_backend, left.device, dtype is not None, torch_volume, left)
+    return lambda left, right: volume_of(left, right, max_disparity)
 
 
-def _tower_precision(precision: str, device: torch.device):
-    """A context factory: bf16 autocast around the metric's volume where ``precision`` picks it
-    (:func:`~ssdm_lightning.system.hardware.tower_precision`; its line printed once per process), else nothing."""
+def _tower_dtype(precision: str, device: torch.device) -> torch.dtype | None:
+    """The towers' autocast dtype where ``precision`` picks bf16, else None (float32)
+    (:func:`~ssdm_lightning.system.hardware.tower_precision`; its line printed once per process)."""
     from ssdm_lightning.system.hardware import tower_precision
 
     dtype, line = tower_precision(precision, device)
     if line is not None:
         _say_once(line)
-    if dtype is None:
-        return contextlib.nullcontext
-    return lambda: torch.autocast(device.type, dtype=dtype)
+    return dtype

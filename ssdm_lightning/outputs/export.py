@@ -117,12 +117,19 @@ def export_metric(
         if format == "torchscript":
             traced = torch.jit.trace(module, example)
             return atomic_write(path, lambda f: torch.jit.save(traced, f))
-        # the TorchScript-based exporter: torch alone, dynamic sizes by name (the dynamo one needs onnxscript)
-        return atomic_write(path, lambda f: torch.onnx.export(
-            module, (example,), f, input_names=["image"], output_names=["descriptors"],
-            dynamic_axes={"image": {0: "batch", 2: "height", 3: "width"}, "descriptors": {0: "batch", 2: "height", 3: "width"}},
-            opset_version=17, dynamo=False,
-        ))  # fmt: skip
+        return atomic_write(path, lambda f: write_onnx(module, example, f))
+
+
+def write_onnx(module: nn.Module, example: torch.Tensor, f) -> None:
+    """``module`` (an :class:`Embedder`) as an ONNX graph into the file object ``f``: input ``image``, output
+    ``descriptors``, dynamic batch, height and width, opset 17 (what :func:`export_metric` writes and
+    ``ssdm_lightning.inference.onnx_towers`` runs)."""
+    # the TorchScript-based exporter: torch alone, dynamic sizes by name (the dynamo one needs onnxscript)
+    torch.onnx.export(
+        module, (example,), f, input_names=["image"], output_names=["descriptors"],
+        dynamic_axes={"image": {0: "batch", 2: "height", 3: "width"}, "descriptors": {0: "batch", 2: "height", 3: "width"}},
+        opset_version=17, dynamo=False,
+    )  # fmt: skip
 
 
 def similarity_from_descriptors(

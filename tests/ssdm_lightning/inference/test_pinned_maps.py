@@ -17,6 +17,8 @@ import numpy as np
 import pytest
 import torch
 
+import zoo
+
 RECORDING = Path(__file__).resolve().parents[2] / "data" / "pinned_maps.npz"
 PRESETS = [None, "kitti2015", "middlebury"]
 MAX_DISPARITY = 12
@@ -32,7 +34,6 @@ def _pair():
 
 
 def _maps() -> dict[str, np.ndarray]:
-    import zoo
     from ssdm_lightning import disparity
 
     torch.manual_seed(0)
@@ -61,7 +62,7 @@ def test_every_shipped_weight_and_preset_is_pinned(recorded, computed):
     assert sorted(computed) == sorted(recorded), "record again: shipped weights or presets changed"
 
 
-@pytest.mark.parametrize("key", sorted(f"{w}/{p}" for w in __import__("zoo").PRETRAINED for p in PRESETS))
+@pytest.mark.parametrize("key", sorted(f"{w}/{p}" for w in zoo.PRETRAINED for p in PRESETS))
 def test_the_maps_are_the_recorded_ones(recorded, computed, key):
     got, want = computed[key], recorded[key]
     assert got.shape == want.shape
