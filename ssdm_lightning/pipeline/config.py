@@ -20,8 +20,6 @@ STEPS = ("cost", "shift", "asw", "cbca1", "sgm", "cbca2", "occlusion", "mismatch
 
 
 # what each field's annotation admits (``from __future__ import annotations``: annotations are strings)
-#: how the pixels the left-right check failed are filled (PipelineConfig.fill_style)
-FILL_STYLES = ("mccnn", "background")
 _FIELD_TYPES = {"int": (numbers.Integral,), "float": (numbers.Real,), "bool": (bool,), "str": (str,)}
 _FIELD_NAMES = {"int": "an integer", "float": "a number", "bool": "true or false", "str": "a name"}
 
@@ -51,9 +49,6 @@ class PipelineConfig:
         lr_threshold: ``|d0 - d1| <`` this is consistent (1.1).
         fill_occlusions: occlusions from the nearest correct pixel to the left.
         fill_mismatches: mismatches by the median over 16 rays.
-        fill_style: ``"mccnn"`` (the two fills above, MC-CNN's) or ``"background"``: every pixel the check
-            failed, occluded or mismatched, takes the smaller of the nearest correct disparities to its left and
-            right on its row (:func:`~ssdm_lightning.pipeline.refine.fill_from_background`, OpenCV SGBM's usual fill).
         subpixel: parabola fit on/off.
         median: median filter on/off; ``median_size`` its window side.
         bilateral: thresholded bilateral on/off; ``blur_sigma``, ``blur_t`` its sigma and threshold.
@@ -86,7 +81,6 @@ class PipelineConfig:
     lr_threshold: float = 1.1
     fill_occlusions: bool = True
     fill_mismatches: bool = True
-    fill_style: str = "mccnn"
     subpixel: bool = True
     median: bool = True
     median_size: int = 5
@@ -130,8 +124,6 @@ class PipelineConfig:
             raise ValueError(f"median_size must be odd and positive, got {self.median_size}")
         if self.blur_sigma <= 0:
             raise ValueError(f"blur_sigma must be > 0, got {self.blur_sigma}")
-        if self.fill_style not in FILL_STYLES:
-            raise ValueError(f"unknown fill_style {self.fill_style!r}; valid: {', '.join(FILL_STYLES)}")
         if self.backend not in BACKENDS:  # numba's presence is checked where it runs (check_backend)
             raise ValueError(f"unknown backend {self.backend!r}; valid: {', '.join(BACKENDS)}")
         if self.disparity_chunk < 1:

@@ -20,7 +20,6 @@ __all__ = [
     "MISMATCH",
     "lr_check",
     "fill_occlusions",
-    "fill_from_background",
     "fill_mismatches",
     "subpixel",
     "median_filter",
@@ -100,23 +99,6 @@ def fill_occlusions(disp: torch.Tensor, labels: torch.Tensor) -> torch.Tensor:
     src = torch.where(left >= 0, left, torch.where(right < width, right, x))
     filled = disp.gather(2, src)
     return torch.where(labels == OCCLUSION, filled, disp)
-
-
-def fill_from_background(disp: torch.Tensor, labels: torch.Tensor) -> torch.Tensor:
-    """Every pixel the left-right check failed (occluded or mismatched) takes the smaller of the nearest correct
-    disparities to its left and to its right on its row: the background's, as OpenCV SGBM's users fill its
-    invalid pixels. A row with no correct pixel keeps its values. ``(B, H, W)`` -> ``(B, H, W)``."""
-    _check_disparity(disp, "disp")
-    width = disp.shape[-1]
-    x = torch.arange(width, device=disp.device).expand_as(labels)
-    good = labels == CORRECT
-    left = torch.where(good, x, torch.full_like(x, -1)).cummax(dim=2).values
-    right = torch.where(good, x, torch.full_like(x, width)).flip(2).cummin(dim=2).values.flip(2)
-    inf = torch.full_like(disp, float("inf"))
-    from_left = torch.where(left >= 0, disp.gather(2, left.clamp(0, width - 1)), inf)
-    from_right = torch.where(right < width, disp.gather(2, right.clamp(0, width - 1)), inf)
-    fill = torch.minimum(from_left, from_right)
-    return torch.where(good | torch.isinf(fill), disp, fill)
 
 
 def _round_half_away(v: torch.Tensor) -> torch.Tensor:

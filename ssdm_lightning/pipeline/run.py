@@ -6,15 +6,7 @@ import torch
 
 from .aggregation import adaptive_support, cbca, cross, shiftable_windows
 from .config import PipelineConfig
-from .refine import (
-    bilateral_filter,
-    fill_from_background,
-    fill_mismatches,
-    fill_occlusions,
-    lr_check,
-    median_filter,
-    subpixel,
-)
+from .refine import bilateral_filter, fill_mismatches, fill_occlusions, lr_check, median_filter, subpixel
 from .sgm import aggregate_similarity, sgm, use_numba, worst_costs
 from .volume import check_image, check_volume, cost_from_similarity, right_volume_from_left
 
@@ -175,10 +167,7 @@ def run_pipeline(
         labels = lr_check(disp, disp_right, ndisp, config.lr_threshold)
         if details is not None:
             details["labels"] = labels
-    if use_lr and config.fill_style == "background":
-        if config.fill_occlusions or config.fill_mismatches:
-            disp = fill_from_background(disp, labels)
-    elif use_lr:
+    if use_lr:
         if config.fill_occlusions:
             disp = fill_occlusions(disp, labels)
         if config.fill_mismatches and config.runs("mismatch"):

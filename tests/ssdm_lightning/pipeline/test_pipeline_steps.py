@@ -19,7 +19,6 @@ from ssdm_lightning.pipeline import (
     cbca,
     cost_from_similarity,
     cross,
-    fill_from_background,
     fill_mismatches,
     fill_occlusions,
     load_pipeline_config,
@@ -213,42 +212,6 @@ def test_lr_check_occluded_strip_and_mismatch():
     assert filled[0, 0, 0].item() == 2.0  # nothing correct on its left: the nearest on its right
     both = fill_mismatches(filled, lr_check(d_left, d_right, 7))
     assert both[0, 0, 10].item() in (2.0, 6.0) and both[0, 0, 11].item() == 6.0
-
-
-def test_fill_from_background_matches_a_brute_force_row_scan():
-    gen = torch.Generator().manual_seed(0)
-    disp = torch.randint(0, 20, (2, 3, 17), generator=gen).float()
-    labels = torch.randint(0, 3, (2, 3, 17), generator=gen).to(torch.uint8)
-    labels[1, 2] = OCCLUSION  # a row with no correct pixel keeps its values
-    out = fill_from_background(disp, labels)
-    for b in range(2):
-        for y in range(3):
-            correct = [x for x in range(17) if labels[b, y, x] == CORRECT]
-            for x in range(17):
-                if labels[b, y, x] == CORRECT or not correct:
-                    expected = disp[b, y, x].item()
-                else:
-                    near = [
-                        max((c for c in correct if c < x), default=None),
-                        min((c for c in correct if c > x), default=None),
-                    ]
-                    expected = min(disp[b, y, c].item() for c in near if c is not None)
-                assert out[b, y, x].item() == expected, (b, y, x)
-
-
-def test_fill_style_background_fills_every_failed_pixel_from_the_background():
-    torch.manual_seed(0)
-    sim = torch.rand(1, 9, 8, 40)
-    image = torch.randn(1, 1, 8, 40)
-    config = PipelineConfig(fill_style="background", subpixel=False, median=False, bilateral=False)
-    details: dict = {}
-    out = run_pipeline(sim, None, image, image, config, details=details)
-    plain = run_pipeline(
-        sim, None, image, image, PipelineConfig(lr_check=False, subpixel=False, median=False, bilateral=False)
-    )
-    assert torch.equal(out, fill_from_background(plain, details["labels"]))
-    with pytest.raises(ValueError, match="unknown fill_style 'nearest'; valid: mccnn, background"):
-        PipelineConfig(fill_style="nearest")
 
 
 def test_fill_mismatches_median_of_rays():
