@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import functools
 from pathlib import Path
 
 import numpy as np
@@ -83,6 +84,14 @@ def load_weights(weights: str | Path) -> tuple[torch.nn.Module, str]:
     raise ValueError(f"unknown weights {text!r}; valid: {', '.join(valid)} or a .ckpt file")
 
 
+@functools.lru_cache(maxsize=4)
+def _shipped_metric(name: str, device: str) -> torch.nn.Module:
+    """Shipped weights on ``device``, loaded once per process for :func:`disparity`: a stream of pairs does not read
+    the file again each frame, and the onnxruntime towers' in-memory export (kept per loaded metric) is reused.
+    Private: :func:`load_weights` returns a fresh copy, which a caller may train or change."""
+    return load_weights(name)[0].to(device)
+
+
 def disparity(
     left: ImageLike,
     right: ImageLike,
@@ -151,7 +160,12 @@ def disparity(
         max_disparity = default_max_disparity(pipeline, width)
     # 16.9 is not 16 and True is not 1: an int or nothing (numpy ints pass), checked against the width
     max_disparity = check_max_disparity(max_disparity, width, "disparity()")
-    metric, _ = load_weights(weights)
+    device = torch.device(device if device is not None else ("cuda" if torch.cuda.is_available() else "cpu"))
+    # a checkpoint file may change between calls; shipped weights cannot
+    if str(weights) in zoo.PRETRAINED:
+        metric = _shipped_metric(str(weights), str(device))
+    else:
+        metric = load_weights(weights)[0].to(device)
     check_image_size(metric, left_gray.shape, "disparity()")
     kind = similarity_kind(metric)
     # shipped weights carry the settings chosen for them on the validation pool (zoo.pipeline_settings)
@@ -164,8 +178,6 @@ def disparity(
         tower_backend=tower_backend,
     )
     sample = pair_to_sample(StereoPair("pair", left_gray, right_gray, int(max_disparity)))
-    device = torch.device(device if device is not None else ("cuda" if torch.cuda.is_available() else "cpu"))
-    metric = metric.to(device)
     result = predict_pair(
         metric, sample["left"][None].to(device), sample["right"][None].to(device), int(max_disparity), config,
         options, kind, keep_volume=return_cost_volume,

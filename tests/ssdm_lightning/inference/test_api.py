@@ -103,6 +103,27 @@ def test_disparity_takes_paths_and_arrays_gray_colour_16_bit(tmp_path, synthetic
     assert volume.shape == (17, 48, 96) and d.shape == (48, 96)
 
 
+def test_shipped_weights_are_read_once_per_process_and_checkpoints_every_call(tmp_path, synthetic, monkeypatch):
+    from ssdm_lightning.inference import api
+
+    api._shipped_metric.cache_clear()
+    reads: list[str] = []
+    real = zoo.pretrained
+    monkeypatch.setattr(zoo, "pretrained", lambda name, **kw: reads.append(name) or real(name, **kw))
+    pair = synthetic[0]
+    first = disparity(pair.left, pair.right, "mccnn_fst_kitti_9x9", None, 16, device="cpu")
+    second = disparity(pair.left, pair.right, "mccnn_fst_kitti_9x9", None, 16, device="cpu")
+    np.testing.assert_array_equal(first, second)
+    assert reads == ["mccnn_fst_kitti_9x9"]
+    # the copy load_weights returns is the caller's own: changing it leaves disparity()'s alone
+    own, _ = api.load_weights("mccnn_fst_kitti_9x9")
+    torch.nn.init.zeros_(own.tower.convs[0].weight)
+    np.testing.assert_array_equal(
+        disparity(pair.left, pair.right, "mccnn_fst_kitti_9x9", None, 16, device="cpu"), first
+    )
+    api._shipped_metric.cache_clear()
+
+
 def test_disparity_rejects_untrained_and_unknown_weights(synthetic):
     pair = synthetic[0]
     with pytest.raises(ValueError, match="untrained network"):
