@@ -14,6 +14,7 @@ at the float32 matmul rate (the similarities are float32 in every precision, :mo
 WTA map's ratio is its time over that floor. The CPU's model, SIMD and bf16 flags head the output.
 
     python benchmarks/bench_predict.py --data-root /work/shared/data [--threads 2] [--precision auto]
+    python benchmarks/bench_predict.py --data-root /work/shared/data --tiers   # full against fast weights, and SGBM
 
 The data root comes from ``--data-root`` or ``SSDM_DATA_ROOT``; a pair whose files are absent is skipped
 with a line saying which file. On a shared machine take the lock first (``flock /tmp/ssdm_cpu.lock ...``).
@@ -237,6 +238,44 @@ def run_case(case: tuple, root: Path, precision: str, repeat: int, mm32: float) 
     return {"wta": t_wta, "floor": floor, "pipeline": t_disp, "sgbm": t_sgbm}
 
 
+# each case's full weights -> their fast tier (issue 42: a quarter of the FLOPs or less, the same recipe)
+FAST_TIER = {"mccnn_fst_kitti": "mccnn_fst_kitti_fast", "mccnn_fst_mb": "mccnn_fst_mb_fast"}
+
+
+def side_by_side(case: tuple, root: Path, repeat: int) -> list[tuple[str, float, float]] | None:
+    """Whole ``disparity()`` calls of the case's full weights and their fast tier, and SGBM, in one run: rows of
+    (what, WTA map s, with the pipeline s); SGBM's two times are the same call."""
+    from datamodules.formats import read_gray
+    from ssdm_lightning.inference import disparity
+
+    name, left_rel, right_rel, weights, pipeline, max_disp, _ = case
+    left_path, right_path = root / left_rel, root / right_rel
+    for path in (left_path, right_path):
+        if not path.is_file():
+            print(f"\n## {name}: skipped, {path} not found")
+            return None
+    rows = []
+    for w in (weights, FAST_TIER[weights]):
+        kwargs = dict(weights=w, max_disparity=max_disp, device="cpu")
+        _, t_wta = best(lambda: disparity(str(left_path), str(right_path), pipeline=None, **kwargs), repeat)
+        _, t_pipe = best(lambda: disparity(str(left_path), str(right_path), pipeline=pipeline, **kwargs), repeat)
+        rows.append((w, t_wta, t_pipe))
+    left8 = np.clip(read_gray(left_path), 0, 255).round().astype(np.uint8)
+    right8 = np.clip(read_gray(right_path), 0, 255).round().astype(np.uint8)
+    _, t_sgbm = best(lambda: sgbm_filled(left8, right8, max_disp), repeat)
+    rows.append(("OpenCV SGBM 3WAY + fill", t_sgbm, t_sgbm))
+    full_wta, full_pipe = rows[0][1], rows[0][2]
+    print(f"\n## {name}: whole disparity() calls side by side (pipeline {pipeline}, D {max_disp}, best of {repeat})")
+    print("| weights | WTA map s | pairs/s | x full | with the pipeline s | pairs/s | x full |")
+    print("|---|---|---|---|---|---|---|")
+    for w, t_wta, t_pipe in rows:
+        print(
+            f"| {w} | {t_wta:.2f} | {1 / t_wta:.2f} | {full_wta / t_wta:.2f} | {t_pipe:.2f} | {1 / t_pipe:.2f} | "
+            f"{full_pipe / t_pipe:.2f} |"
+        )
+    return rows
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument(
@@ -248,6 +287,11 @@ def main() -> None:
     parser.add_argument("--repeat", type=int, default=2, help="runs per stage; the fastest is reported")
     parser.add_argument("--precision", default="32", choices=["32", "bf16", "auto"], help="the towers' precision")
     parser.add_argument("--cases", nargs="*", default=None, help="kitti, oakd (default: both)")
+    parser.add_argument(
+        "--tiers",
+        action="store_true",
+        help="instead of the stages: whole disparity() calls of each case's full weights and their fast tier, and SGBM",
+    )
     args = parser.parse_args()
     if not args.data_root or not Path(args.data_root).is_dir():
         sys.exit("skipped: no data root; give --data-root or set SSDM_DATA_ROOT (e.g. /work/shared/data)")
@@ -268,7 +312,10 @@ def main() -> None:
     for case in CASES:
         if args.cases and not any(case[0].startswith(c) for c in args.cases):
             continue
-        run_case(case, Path(args.data_root), args.precision, args.repeat, mm32)
+        if args.tiers:
+            side_by_side(case, Path(args.data_root), args.repeat)
+        else:
+            run_case(case, Path(args.data_root), args.precision, args.repeat, mm32)
 
 
 if __name__ == "__main__":

@@ -50,6 +50,9 @@ class ShippedWeights:
 _INDOOR_SETTINGS = {"alpha1": 2.5, "lr_check": True, "pi1": 4.6, "pi2": 48.6}
 _GUIDED_SETTINGS = {"alpha1": 1.0, "lr_check": True, "pi1": 1.15, "pi2": 12.15, "tau_so": 0.3}
 
+# the fast tier's network (docs/speed.md "The fast tier"): MC-CNN fst's 5 layers and 11x11 patch at 24 maps, an 8-map skip
+_FAST_ARGUMENTS = {"preset": "middlebury", "features": 24, "skip_features": 8}
+
 PRETRAINED: Registry[ShippedWeights] = Registry(
     "pretrained metric",
     {
@@ -71,6 +74,14 @@ PRETRAINED: Registry[ShippedWeights] = Registry(
             "mccnn_fst_mb.pt",
             "mccnn_fst_mb.md",
             pipeline={"middlebury": _INDOOR_SETTINGS},
+        ),
+        # the fast indoor tier (issue 42): mccnn_fst_mb's recipe with 24 maps and an 8-map skip (0.15x its FLOPs)
+        "mccnn_fst_mb_fast": ShippedWeights(
+            "mccnn_fst_skip",
+            _FAST_ARGUMENTS,
+            "mccnn_fst_mb_fast.pt",
+            "mccnn_fst_mb_fast.md",
+            pipeline={"middlebury": {"lr_check": True}},
         ),
         # the mccnn_fst_mb of 2026-12-18 fine-tuned with guided convolutions (a weightless setting: the module
         # builds it so); on the indoor pool it is now behind mccnn_fst_mb (7.20 against 6.15 after the pipeline)
