@@ -79,3 +79,25 @@ def test_module_builds_the_guided_net_the_guided_weights_expect():
     assert (
         SSDMModule(net="mccnn_fst_skip", preset="middlebury", pretrained="mccnn_fst_mb").metric.tower.guide_gamma == 0
     )
+
+
+def _written(value: object) -> str:
+    return str(value).lower() if isinstance(value, bool) else str(value)
+
+
+def test_the_docs_and_readme_name_every_shipped_weight_and_its_settings():
+    """docs/pipeline.md's table of settings per weight says what zoo.PRETRAINED holds (it once kept a re-shipped
+    weight's old settings), and the README's weights table has a row for every shipped name."""
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[2]
+    table = (root / "docs" / "pipeline.md").read_text()
+    readme = (root / "README.md").read_text()
+    for name, entry in zoo.PRETRAINED.items():
+        assert f"| `{name}` |" in readme, f"README.md's weights table has no row for {name}"
+        for preset, settings in entry.pipeline.items():
+            rows = [line for line in table.splitlines() if line.startswith(f"| `{name}` | `{preset}` |")]
+            assert len(rows) == 1, f"docs/pipeline.md: no row for {name} with {preset}"
+            cells = rows[0].split("|")[3]
+            written = {pair.strip(" `").split(": ")[0]: pair.strip(" `").split(": ")[1] for pair in cells.split(",")}
+            assert written == {k: _written(v) for k, v in settings.items()}, f"docs/pipeline.md, {name}: {cells}"
