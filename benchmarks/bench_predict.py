@@ -50,6 +50,10 @@ CASES = (
 PIPELINE_STEPS = ("sgm", "occlusion", "mismatch", "subpixel", "median", "bilateral")
 
 
+# each case's full weights -> their fast tier (issue 42: a quarter of the FLOPs or less, the same recipe)
+FAST_TIER = {"mccnn_fst_kitti": "mccnn_fst_kitti_fast", "mccnn_fst_mb": "mccnn_fst_mb_fast"}
+
+
 def best(fn: Callable[[], object], repeat: int) -> tuple[object, float]:
     """``fn()``'s last result and its fastest wall time of ``repeat`` runs (the first also warms caches)."""
     times, out = [], None
@@ -86,7 +90,7 @@ def tower_flops(metric, height: int, width: int) -> float:
     return total
 
 
-def run_case(case: tuple, root: Path, precision: str, repeat: int, mm32: float) -> dict | None:
+def run_case(case: tuple, root: Path, precision: str, repeat: int, mm32: float, tier: str = "full") -> dict | None:
     import zoo
     from datamodules.formats import read_gray, write_image, write_kitti_disparity, write_pfm
     from datamodules.lines import pair_to_sample
@@ -104,6 +108,7 @@ def run_case(case: tuple, root: Path, precision: str, repeat: int, mm32: float) 
             return None, None
 
     name, left_rel, right_rel, weights, pipeline, max_disp, writer = case
+    weights = FAST_TIER[weights] if tier == "fast" else weights
     left_path, right_path = root / left_rel, root / right_rel
     for path in (left_path, right_path):
         if not path.is_file():
@@ -238,10 +243,6 @@ def run_case(case: tuple, root: Path, precision: str, repeat: int, mm32: float) 
     return {"wta": t_wta, "floor": floor, "pipeline": t_disp, "sgbm": t_sgbm}
 
 
-# each case's full weights -> their fast tier (issue 42: a quarter of the FLOPs or less, the same recipe)
-FAST_TIER = {"mccnn_fst_kitti": "mccnn_fst_kitti_fast", "mccnn_fst_mb": "mccnn_fst_mb_fast"}
-
-
 def side_by_side(case: tuple, root: Path, repeat: int) -> list[tuple[str, float, float]] | None:
     """Whole ``disparity()`` calls of the case's full weights and their fast tier, and SGBM, in one run: rows of
     (what, WTA map s, with the pipeline s); SGBM's two times are the same call."""
@@ -287,6 +288,7 @@ def main() -> None:
     parser.add_argument("--repeat", type=int, default=2, help="runs per stage; the fastest is reported")
     parser.add_argument("--precision", default="32", choices=["32", "bf16", "auto"], help="the towers' precision")
     parser.add_argument("--cases", nargs="*", default=None, help="kitti, oakd (default: both)")
+    parser.add_argument("--tier", default="full", choices=["full", "fast"], help="the stages of which weights")
     parser.add_argument(
         "--tiers",
         action="store_true",
@@ -315,7 +317,7 @@ def main() -> None:
         if args.tiers:
             side_by_side(case, Path(args.data_root), args.repeat)
         else:
-            run_case(case, Path(args.data_root), args.precision, args.repeat, mm32)
+            run_case(case, Path(args.data_root), args.precision, args.repeat, mm32, args.tier)
 
 
 if __name__ == "__main__":

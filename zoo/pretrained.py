@@ -62,6 +62,10 @@ PRETRAINED: Registry[ShippedWeights] = Registry(
         "mccnn_fst_kitti": ShippedWeights(
             "mccnn_fst_skip", {"preset": "middlebury"}, "mccnn_fst_kitti.pt", "mccnn_fst_kitti.md"
         ),
+        # the fast driving tier (issue 42): mccnn_fst_mb_fast fine-tuned on the same driving pairs as mccnn_fst_kitti
+        "mccnn_fst_kitti_fast": ShippedWeights(
+            "mccnn_fst_skip", _FAST_ARGUMENTS, "mccnn_fst_kitti_fast.pt", "mccnn_fst_kitti_fast.md"
+        ),
         # the plain MC-CNN fst of the kitti preset (4 layers, 9x9), 60 minutes on the same driving pairs
         "mccnn_fst_kitti_9x9": ShippedWeights(
             "mccnn_fst", {"preset": "kitti"}, "mccnn_fst_kitti_9x9.pt", "mccnn_fst_kitti_9x9.md"

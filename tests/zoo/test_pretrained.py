@@ -81,6 +81,20 @@ def test_module_builds_the_guided_net_the_guided_weights_expect():
     )
 
 
+@pytest.mark.parametrize("name", ["mccnn_fst_mb_fast", "mccnn_fst_kitti_fast"])
+def test_the_fast_tier_loads_by_its_name_into_its_narrow_network(name):
+    # --model.pretrained NAME gives the net by the model's name: the module builds the 24-map tower the weights fit
+    from ssdm_lightning.training.module import SSDMModule
+
+    module = SSDMModule(net="mccnn_fst_skip", preset="middlebury", pretrained=name)
+    module.setup("test")
+    assert (module.metric.tower.features, module.metric.skip_features) == (24, 8)
+    assert zoo.build_metric(module.hparams["net"]).tower.features == 24
+    image = torch.randn(1, 1, 24, 40)
+    with torch.no_grad():
+        torch.testing.assert_close(module.metric.embed(image), zoo.pretrained(name).embed(image))
+
+
 def _written(value: object) -> str:
     return str(value).lower() if isinstance(value, bool) else str(value)
 
