@@ -64,6 +64,24 @@ def best(fn: Callable[[], object], repeat: int) -> tuple[object, float]:
     return out, min(times)
 
 
+def case_paths(case: tuple, root: Path) -> tuple[Path, Path] | None:
+    """The case's left and right files under ``root``, or None (said in one line) where one is absent."""
+    name, left_rel, right_rel = case[:3]
+    paths = (root / left_rel, root / right_rel)
+    for path in paths:
+        if not path.is_file():
+            print(f"\n## {name}: skipped, {path} not found")
+            return None
+    return paths
+
+
+def sgbm_seconds(left_gray: np.ndarray, right_gray: np.ndarray, max_disparity: int, repeat: int) -> float:
+    """The fastest of ``repeat`` runs of OpenCV SGBM with its fill (:func:`sgbm_filled`) on the 8-bit pair."""
+    left8 = np.clip(left_gray, 0, 255).round().astype(np.uint8)
+    right8 = np.clip(right_gray, 0, 255).round().astype(np.uint8)
+    return best(lambda: sgbm_filled(left8, right8, max_disparity), repeat)[1]
+
+
 def precision_context(dtype: torch.dtype | None):
     return (lambda: torch.autocast("cpu", dtype=dtype)) if dtype is not None else (lambda: torch.no_grad())
 
@@ -109,11 +127,10 @@ def run_case(case: tuple, root: Path, precision: str, repeat: int, mm32: float, 
 
     name, left_rel, right_rel, weights, pipeline, max_disp, writer = case
     weights = FAST_TIER[weights] if tier == "fast" else weights
-    left_path, right_path = root / left_rel, root / right_rel
-    for path in (left_path, right_path):
-        if not path.is_file():
-            print(f"\n## {name}: skipped, {path} not found")
-            return None
+    paths = case_paths(case, root)
+    if paths is None:
+        return None
+    left_path, right_path = paths
     dtype, line = tower_precision(precision, "cpu")
     if line:
         print(line)
@@ -205,9 +222,7 @@ def run_case(case: tuple, root: Path, precision: str, repeat: int, mm32: float, 
     _, t_disp = best(lambda: disparity(str(left_path), str(right_path), pipeline=pipeline, **kwargs), repeat)
     stages.append(("disparity(pipeline=None): WTA + mask + fills", t_disp_wta, None))
     stages.append((f"disparity(pipeline={pipeline!r})", t_disp, None))
-    left8 = np.clip(left_gray, 0, 255).round().astype(np.uint8)
-    right8 = np.clip(right_gray, 0, 255).round().astype(np.uint8)
-    _, t_sgbm = best(lambda: sgbm_filled(left8, right8, max_disp), repeat)
+    t_sgbm = sgbm_seconds(left_gray, right_gray, max_disp, repeat)
     stages.append(("OpenCV SGBM 3WAY + fill", t_sgbm, None))
 
     # the faster of the towers' row chunk and the whole image, and the matmul again after the stages: on a
@@ -250,20 +265,17 @@ def side_by_side(case: tuple, root: Path, repeat: int) -> list[tuple[str, float,
     from ssdm_lightning.inference import disparity
 
     name, left_rel, right_rel, weights, pipeline, max_disp, _ = case
-    left_path, right_path = root / left_rel, root / right_rel
-    for path in (left_path, right_path):
-        if not path.is_file():
-            print(f"\n## {name}: skipped, {path} not found")
-            return None
+    paths = case_paths(case, root)
+    if paths is None:
+        return None
+    left_path, right_path = paths
     rows = []
     for w in (weights, FAST_TIER[weights]):
         kwargs = dict(weights=w, max_disparity=max_disp, device="cpu")
         _, t_wta = best(lambda: disparity(str(left_path), str(right_path), pipeline=None, **kwargs), repeat)
         _, t_pipe = best(lambda: disparity(str(left_path), str(right_path), pipeline=pipeline, **kwargs), repeat)
         rows.append((w, t_wta, t_pipe))
-    left8 = np.clip(read_gray(left_path), 0, 255).round().astype(np.uint8)
-    right8 = np.clip(read_gray(right_path), 0, 255).round().astype(np.uint8)
-    _, t_sgbm = best(lambda: sgbm_filled(left8, right8, max_disp), repeat)
+    t_sgbm = sgbm_seconds(read_gray(left_path), read_gray(right_path), max_disp, repeat)
     rows.append(("OpenCV SGBM 3WAY + fill", t_sgbm, t_sgbm))
     full_wta, full_pipe = rows[0][1], rows[0][2]
     print(f"\n## {name}: whole disparity() calls side by side (pipeline {pipeline}, D {max_disp}, best of {repeat})")

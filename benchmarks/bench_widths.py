@@ -14,10 +14,12 @@ from __future__ import annotations
 import argparse
 import os
 import sys
-import time
 from pathlib import Path
 
 import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # the other benchmarks
+from bench_predict import best, tower_flops  # noqa: E402
 
 CASES = (
     ("kitti", "kitti2015/training/image_2/000000_10.png", "kitti2015/training/image_3/000000_10.png", 228),
@@ -27,10 +29,10 @@ CASES = (
 WIDTHS = ((64, 5, 32), (32, 5, 16), (32, 4, 16), (28, 5, 16), (32, 5, 8), (28, 5, 8), (24, 5, 16), (24, 5, 8))
 
 
-def multiply_adds(metric, max_disparity: int) -> int:
-    """Per pixel: both towers (the skip's 1x1 conv too) and the band's dot products."""
-    tower = sum(conv.weight.numel() for conv in metric.tower.convs) + metric.skip.weight.numel()
-    return 2 * tower + (metric.tower.features + metric.skip_features) * (max_disparity + 1)
+def flops_per_pixel(metric, max_disparity: int) -> float:
+    """Both towers (the skip's 1x1 conv too) and the band's dot products, per pixel (as bench_predict.py counts)."""
+    descriptor = metric.tower.features + metric.skip_features
+    return 2 * tower_flops(metric, 1, 1) + 2.0 * descriptor * (max_disparity + 1)
 
 
 def main() -> None:
@@ -62,21 +64,17 @@ def main() -> None:
     print(f"# CPU: {cpu_description()}; torch {torch.__version__}, {torch.get_num_threads()} threads")
     print(f"# float32 matmul {matmul_rate(torch.float32):.0f} GFLOP/s (2048^2)")
     times: dict[tuple, dict[str, float]] = {}
-    macs: dict[tuple, dict[str, int]] = {}
+    flops: dict[tuple, dict[str, float]] = {}
     with torch.inference_mode():
         for width in WIDTHS:
             maps, layers, skip = width
             metric = zoo.get_model(
                 "mccnn_fst_skip", preset="middlebury", features=maps, num_layers=layers, skip_features=skip
             ).eval()
-            times[width], macs[width] = {}, {}
+            times[width], flops[width] = {}, {}
             for name, (left, right, max_disp) in pairs.items():
-                best = float("inf")
-                for _ in range(args.repeat):
-                    start = time.perf_counter()
-                    wta_disparity(metric.cost_volume(left, right, max_disp))
-                    best = min(best, time.perf_counter() - start)
-                times[width][name], macs[width][name] = best, multiply_adds(metric, max_disp)
+                _, seconds = best(lambda: wta_disparity(metric.cost_volume(left, right, max_disp)), args.repeat)
+                times[width][name], flops[width][name] = seconds, flops_per_pixel(metric, max_disp)
     full = WIDTHS[0]
     names = list(pairs)
     print(
@@ -85,7 +83,7 @@ def main() -> None:
     print("|---" * (1 + 3 * len(names)) + "|")
     for width in WIDTHS:
         cells = [
-            f"{macs[width][n] / macs[full][n]:.2f} | {times[width][n]:.2f} | {times[full][n] / times[width][n]:.2f}"
+            f"{flops[width][n] / flops[full][n]:.2f} | {times[width][n]:.2f} | {times[full][n] / times[width][n]:.2f}"
             for n in names
         ]
         print(f"| {', '.join(map(str, width))} | " + " | ".join(cells) + " |")
