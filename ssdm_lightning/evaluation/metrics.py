@@ -147,50 +147,65 @@ def d1_error(
     return _per_image(_d1(pred, gt), mask, names, "D1")
 
 
-def wta_disparity(volume: torch.Tensor, rows: int = 32) -> torch.Tensor:
-    """Winner-take-all disparity of a similarity volume (higher = better).
+def wta_disparity(volume: torch.Tensor, rows: int = 32, backend: str = "auto") -> torch.Tensor:
+    """Winner-take-all disparity of a similarity volume (higher = better): the first maximum over d.
 
     Args:
         volume: ``(B, D+1, H, W)`` similarities; ``-inf`` cells (``x < d``) never win, and NaN cells are
             treated as ``-inf`` (``torch.argmax`` would otherwise pick them).
         rows: image rows cleaned of NaN at a time (memory bound only: a copy of the whole volume would
             double the memory of a prediction).
+        backend: ``"torch"``, ``"numba"`` (compiled, :mod:`ssdm_lightning.pipeline.wta`; the same values) or
+            ``"auto"`` (numba for a float32 CPU volume in the zoo's layout where numba is installed).
 
     Returns:
         ``(B, H, W)`` float32 disparities in ``[0, D]``.
     """
     _check_volume(volume)
+    from ssdm_lightning.pipeline.wta import compiled_wta  # (imported here: `metrics` stays light)
+
+    compiled = compiled_wta(volume, with_right=False, backend=backend)
+    if compiled is not None:
+        return compiled[0]
     out = torch.empty((volume.shape[0], *volume.shape[2:]), dtype=torch.float32, device=volume.device)
     for r0 in range(0, volume.shape[2], rows):
         part = volume[:, :, r0 : r0 + rows].float()
         best = part.argmax(dim=1, keepdim=True)
         # argmax takes a NaN for the largest value: only rows where it did are cleaned (a copy of those rows)
         if torch.isnan(part.gather(1, best)).any():
-            best = torch.nan_to_num(part, nan=float("-inf")).argmax(dim=1, keepdim=True)
+            # (not nan_to_num: it also makes -inf the lowest finite float, which beats a NaN made -inf)
+            best = part.masked_fill(torch.isnan(part), float("-inf")).argmax(dim=1, keepdim=True)
         out[:, r0 : r0 + rows] = best[:, 0]
     return out
 
 
-def right_wta_disparity(volume: torch.Tensor, rows: int = 32) -> torch.Tensor:
+def right_wta_disparity(volume: torch.Tensor, rows: int = 32, backend: str = "auto") -> torch.Tensor:
     """Winner-take-all disparity of the right view, from the left view's similarity volume.
 
     The right view's volume (:func:`~ssdm_lightning.pipeline.right_volume_from_left`, no new similarity) is
-    built ``rows`` image rows at a time, so the whole of it never exists.
+    built ``rows`` image rows at a time, so the whole of it never exists; the compiled backend reads the
+    right view's cells in place.
 
     Args:
         volume: ``(B, D+1, H, W)`` similarities of the left view (higher = better).
         rows: image rows at a time (memory bound only).
+        backend: as :func:`wta_disparity`'s.
 
     Returns:
         ``(B, H, W)`` float32 disparities of the right view's pixels, in ``[0, D]``.
     """
     # imported here: the pipeline never imports this module, and `metrics` stays light for its users
     from ssdm_lightning.pipeline import right_volume_from_left
+    from ssdm_lightning.pipeline.wta import compiled_wta
 
     _check_volume(volume)
+    compiled = compiled_wta(volume, with_right=True, backend=backend)
+    if compiled is not None:
+        return compiled[1]
     out = torch.empty((volume.shape[0], *volume.shape[2:]), dtype=torch.float32, device=volume.device)
     for r0 in range(0, volume.shape[2], rows):
-        out[:, r0 : r0 + rows] = wta_disparity(right_volume_from_left(volume[:, :, r0 : r0 + rows].float()), rows)
+        right = right_volume_from_left(volume[:, :, r0 : r0 + rows].float())
+        out[:, r0 : r0 + rows] = wta_disparity(right, rows, backend="torch")
     return out
 
 

@@ -50,11 +50,8 @@ from ssdm_lightning.pipeline import (
     lr_check,
     run_pipeline,
 )
-from ssdm_lightning.pipeline.volume import SIMILARITY_KINDS
-
-# the cost (offset + scale * similarity) of a perfect match, per similarity kind: -1 for -cos; 0 for the
-# negated costs of the zoo's other metrics (distances and counts)
-_PERFECT_COST = {"cosine01": -1.0, "negate": 0.0}
+from ssdm_lightning.pipeline.volume import PERFECT_COST, SIMILARITY_KINDS
+from ssdm_lightning.pipeline.wta import compiled_cost_ratio, compiled_wta
 
 
 def similarity_kind(net: str | zoo.StereoMetric) -> str:
@@ -146,7 +143,11 @@ class Prediction:
 
 @torch.no_grad()
 def cost_ratio(
-    similarity: torch.Tensor, disparity: torch.Tensor, kind: str = "cosine01", rows: int = 16
+    similarity: torch.Tensor,
+    disparity: torch.Tensor,
+    kind: str = "cosine01",
+    rows: int = 16,
+    backend: str = "auto",
 ) -> torch.Tensor:
     """Cost at the chosen disparity over the lowest cost more than one pixel away from it.
 
@@ -155,6 +156,8 @@ def cost_ratio(
         disparity: ``(B, H, W)``; rounded to the nearest integer.
         kind: a key of ``SIMILARITY_KINDS`` (how the similarity becomes a cost).
         rows: rows processed at a time (memory bound only).
+        backend: ``"torch"``, ``"numba"`` (compiled, one pass over the cells, the same floats) or ``"auto"``
+            (numba for a float32 CPU volume in the zoo's layout where numba is installed).
 
     Returns:
         ``(B, H, W)`` float32 ratios >= 0; ``inf`` where the chosen disparity is impossible, no alternative
@@ -172,9 +175,12 @@ def cost_ratio(
             f"{tuple(disparity.shape)}"
         )
     offset, scale = SIMILARITY_KINDS[kind]
-    perfect = _PERFECT_COST[kind]
+    perfect = PERFECT_COST[kind]
     ndisp = similarity.shape[1]
     d_hat = disparity.round().long().clamp(0, ndisp - 1)
+    compiled = compiled_cost_ratio(similarity, d_hat, kind, backend)
+    if compiled is not None:
+        return compiled
     out = torch.empty(disparity.shape, dtype=torch.float32, device=similarity.device)
     inf = float("inf")
     for y0 in range(0, similarity.shape[2], rows):
@@ -213,14 +219,27 @@ def validity_mask(labels: torch.Tensor, ratio: torch.Tensor, threshold: float) -
     return (labels == CORRECT) & (ratio < threshold)
 
 
-def _wta_labels(volume: torch.Tensor, lr_threshold: float) -> tuple[torch.Tensor, torch.Tensor]:
-    """WTA disparity of the left view and its left-right labels against the right view's WTA."""
+def left_right_wta(
+    volume: torch.Tensor, kind: str | None = None
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+    """The left and right views' WTA disparities ``(B, H, W)`` of the left view's similarity ``volume``
+    and, with ``kind``, the cost ratio at the left one where the compiled pass computed it (else None)."""
     from ssdm_lightning.evaluation.metrics import right_wta_disparity, wta_disparity
 
+    compiled = compiled_wta(volume, with_right=True, kind=kind)  # one pass over the cells for all three
+    if compiled is not None:
+        return compiled
     # row by row: neither a NaN-free copy nor the right view's volume is ever whole (1x the volume, not 3x)
-    disp = wta_disparity(volume)
-    disp_right = right_wta_disparity(volume)
-    return disp, lr_check(disp, disp_right, volume.shape[1], lr_threshold)
+    return wta_disparity(volume), right_wta_disparity(volume), None
+
+
+def _wta_labels(
+    volume: torch.Tensor, lr_threshold: float, kind: str | None = None
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+    """WTA disparity of the left view, its left-right labels against the right view's WTA and the ratio
+    of :func:`left_right_wta`."""
+    disp, disp_right, ratio = left_right_wta(volume, kind)
+    return disp, lr_check(disp, disp_right, volume.shape[1], lr_threshold), ratio
 
 
 @torch.no_grad()
@@ -249,13 +268,29 @@ def disparity_and_labels(
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """The disparity of a similarity volume and its left-right labels (``CORRECT``, ``OCCLUSION``,
     ``MISMATCH``), ``(B, H, W)`` float32 and uint8; arguments as :func:`predict_volume`."""
+    disp, labels, _ = _disparity_labels_ratio(volume, left, right, config, options, workspace)
+    return disp, labels
+
+
+def _disparity_labels_ratio(
+    volume: torch.Tensor,
+    left: torch.Tensor,
+    right: torch.Tensor,
+    config: PipelineConfig | None,
+    options: PredictOptions,
+    workspace: PipelineWorkspace | None = None,
+    kind: str | None = None,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+    """:func:`disparity_and_labels`, and without a pipeline the cost ratio of ``kind`` where the compiled
+    WTA pass gave it (else None). It is the ratio at the WTA disparity, not at the filled one: the fills
+    change only pixels the left-right check failed, which the mask rejects whatever their ratio."""
     volume = volume.float()
     lr_threshold = options.lr_threshold_for(config)
     if config is None:
-        disp, labels = _wta_labels(volume, lr_threshold)
+        disp, labels, ratio = _wta_labels(volume, lr_threshold, kind)
         if options.dense:
             disp = fill_mismatches(fill_occlusions(disp, labels), labels)
-        return disp, labels
+        return disp, labels, ratio
     if options.dense:
         config = dataclasses.replace(config, lr_check=True, fill_occlusions=True, fill_mismatches=True)
     config = dataclasses.replace(config, lr_threshold=lr_threshold)
@@ -264,7 +299,7 @@ def disparity_and_labels(
     labels = details.get("labels")
     if labels is None:  # a config stopped before the check: check the raw WTA instead
         labels = _wta_labels(volume, lr_threshold)[1]
-    return disp, labels
+    return disp, labels, None
 
 
 def predict_volume(
@@ -288,9 +323,10 @@ def predict_volume(
     Returns:
         ``(disparity, mask)``, ``(B, H, W)`` float32 and bool.
     """
-    disp, labels = disparity_and_labels(volume, left, right, config, options, workspace)
-    mask = validity_mask(labels, cost_ratio(volume, disp, kind), options.confidence_threshold)
-    return disp, mask
+    disp, labels, ratio = _disparity_labels_ratio(volume, left, right, config, options, workspace, kind)
+    if ratio is None:
+        ratio = cost_ratio(volume, disp, kind)
+    return disp, validity_mask(labels, ratio, options.confidence_threshold)
 
 
 def wta_disparities(
@@ -303,14 +339,12 @@ def wta_disparities(
     bands of rows with the receptive field's half as margin, which give the same maps (the zoo's metrics are
     row-local), so evaluation never refuses a large pair for want of memory.
     """
-    from ssdm_lightning.evaluation.metrics import right_wta_disparity, wta_disparity
 
     batch, _, height, width = left.shape
     row_bytes = _peak_factor(None, left.device) * _volume_row_bytes(batch, width, max_disparity)
     available = available_memory(left.device)
     if available is None or row_bytes * height <= available:
-        volume = metric.cost_volume(left, right, max_disparity)
-        return wta_disparity(volume), right_wta_disparity(volume)
+        return left_right_wta(metric.cost_volume(left, right, max_disparity))[:2]
     margin = int(getattr(metric, "receptive_field", 1)) // 2
     band = _rows_that_fit(available, row_bytes, margin)
     if band < 1:  # refused where one row and its margins exceed what is free, else one row at a time
@@ -320,8 +354,9 @@ def wta_disparities(
     disp_right = torch.empty_like(disp)
     for r0, r1, lo, hi in band_windows(height, band, margin):
         part = metric.cost_volume(left[:, :, lo:hi], right[:, :, lo:hi], max_disparity)
-        disp[:, r0:r1] = wta_disparity(part)[:, r0 - lo : r1 - lo]
-        disp_right[:, r0:r1] = right_wta_disparity(part)[:, r0 - lo : r1 - lo]
+        part_left, part_right, _ = left_right_wta(part)
+        disp[:, r0:r1] = part_left[:, r0 - lo : r1 - lo]
+        disp_right[:, r0:r1] = part_right[:, r0 - lo : r1 - lo]
         del part
     return disp, disp_right
 
@@ -343,14 +378,14 @@ def evaluation_disparities(
     Without a pipeline the volume goes in bands of rows where it would not fit (:func:`wta_disparities`); the
     pipeline needs it whole, so a pair that would not fit is refused first (``hint`` says what to do).
     """
-    from ssdm_lightning.evaluation.metrics import right_wta_disparity, wta_disparity
 
     if config is None:
         wta, wta_right = wta_disparities(metric, left, right, max_disparity)
         return {"wta": wta, "wta_right": wta_right}
     check_memory(left.shape[0], left.shape[2], left.shape[3], max_disparity, config, left.device, hint=hint)
     volume = metric.cost_volume(left, right, max_disparity)
-    out = {"wta": wta_disparity(volume), "wta_right": right_wta_disparity(volume)}
+    wta, wta_right, _ = left_right_wta(volume)
+    out = {"wta": wta, "wta_right": wta_right}
     # the preset as written: predict's dense=False map (disparity_and_labels), without the labels' extra view
     out["pipeline"] = pipeline_disparity(volume, left, right, config, workspace)
     return out

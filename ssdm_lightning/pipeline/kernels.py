@@ -32,14 +32,16 @@ def ready_kernels() -> Any:
 
 @functools.lru_cache(maxsize=1)
 def numba_kernels() -> Any:
-    """The compiled kernels as a namespace (:mod:`.numba_sgm`'s scans, :mod:`.numba_filters`' filters), or
-    None without numba. Those two modules import numba, so they are imported here, on first use."""
+    """The compiled kernels as a namespace (:mod:`.numba_sgm`'s scans, :mod:`.numba_filters`' filters,
+    :mod:`.numba_wta`'s WTA maps), or None without numba. Those modules import numba, so they are
+    imported here, on first use."""
     if numba_module() is None:  # optional accelerator
         return None
-    from ssdm_lightning.pipeline import numba_filters, numba_sgm
+    from ssdm_lightning.pipeline import numba_filters, numba_sgm, numba_wta
 
     return SimpleNamespace(
         sgm_rows=numba_sgm.sgm_rows, sgm_columns=numba_sgm.sgm_columns, worst_costs=numba_sgm.worst_costs,
         fill_mismatches=numba_filters.fill_mismatches, median_filter=numba_filters.median_filter,
-        bilateral_filter=numba_filters.bilateral_filter,
+        bilateral_filter=numba_filters.bilateral_filter, wta_maps=numba_wta.wta_maps,
+        cost_ratios=numba_wta.cost_ratios,
     )  # fmt: skip

@@ -8,7 +8,14 @@ from __future__ import annotations
 
 import torch
 
-__all__ = ["SIMILARITY_KINDS", "cost_from_similarity", "right_volume_from_left", "check_volume", "check_image"]
+__all__ = [
+    "SIMILARITY_KINDS",
+    "PERFECT_COST",
+    "cost_from_similarity",
+    "right_volume_from_left",
+    "check_volume",
+    "check_image",
+]
 
 # How a similarity becomes MC-CNN's cost. "cosine01": the zoo's mccnn_fst similarity s = (cos + 1) / 2 in
 # [0, 1]; MC-CNN's fst cost was -cos = 1 - 2 s, so 1 - 2 s keeps MC-CNN's units and its published pi1 / pi2
@@ -18,6 +25,10 @@ SIMILARITY_KINDS: dict[str, tuple[float, float]] = {
     "cosine01": (1.0, -2.0),  # cost = 1 - 2 s
     "negate": (0.0, -1.0),  # cost = -s
 }
+
+# the cost (offset + scale * similarity) of a perfect match, per similarity kind: -1 for -cos; 0 for the
+# negated costs of the zoo's other metrics (distances and counts)
+PERFECT_COST: dict[str, float] = {"cosine01": -1.0, "negate": 0.0}
 
 
 def check_volume(volume: torch.Tensor, name: str = "volume") -> None:

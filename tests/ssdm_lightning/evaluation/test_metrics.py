@@ -137,13 +137,18 @@ def test_stereo_metrics_names_and_values():
         assert math.isnan(float(pipe.compute()["test/pipeline_bad3_all"]))
 
 
-def test_wta_disparity_ignores_inf_and_nan():
-    vol = torch.full((1, 4, 1, 3), float("-inf"))
+@pytest.mark.parametrize("backend", ["torch", "auto"])
+def test_wta_disparity_ignores_inf_and_nan(backend):
+    vol = torch.full((1, 4, 1, 4), float("-inf"))
     vol[0, 0] = 0.1
     vol[0, 2, 0, 2] = 0.9
     vol[0, 3, 0, 1] = float("nan")
     vol[0, 1, 0, 1] = 0.5
-    assert wta_disparity(vol).tolist() == [[[0.0, 1.0, 2.0]]]
+    vol[0, 0, 0, 3] = float("nan")  # NaN is -inf: every cell -inf, so the first, d = 0 (once d = 1: -inf
+    # became the lowest finite float, above the NaN made -inf)
+    zoo_layout = vol.permute(0, 2, 3, 1).contiguous().permute(0, 3, 1, 2)  # where "auto" compiles
+    for volume in (vol, zoo_layout):
+        assert wta_disparity(volume, backend=backend).tolist() == [[[0.0, 1.0, 2.0, 0.0]]]
 
 
 def test_wta_disparities_row_by_row_equal_a_pixel_loop_in_either_layout():

@@ -164,3 +164,80 @@ def test_kernels_leave_torch_threads_as_they_were():
         assert torch.get_num_threads() == 1
     finally:
         torch.set_num_threads(threads)
+
+
+def _awkward_similarity(seed: int, batch=2, ndisp=9, height=5, width=14) -> torch.Tensor:
+    """Zoo-layout similarities with what a WTA can trip on: ties (values on a coarse grid), NaN, +-inf,
+    -0.0 beside +0.0, and cells whose cost overflows float32."""
+    g = torch.Generator().manual_seed(seed)
+    sim = (torch.rand(batch, height, width, ndisp, generator=g) * 4).round() / 4  # ties everywhere
+    pick = torch.rand(sim.shape, generator=g)
+    sim = torch.where(pick < 0.05, torch.full_like(sim, float("nan")), sim)
+    sim = torch.where((pick >= 0.05) & (pick < 0.08), torch.full_like(sim, float("inf")), sim)
+    sim = torch.where((pick >= 0.08) & (pick < 0.11), torch.full_like(sim, -0.0), sim)
+    sim = torch.where((pick >= 0.11) & (pick < 0.13), torch.full_like(sim, -3e38), sim)  # cost 1 + 6e38: inf
+    sim = sim.permute(0, 3, 1, 2)
+    x = torch.arange(width).view(1, 1, 1, width)
+    d = torch.arange(ndisp).view(1, ndisp, 1, 1)
+    sim = torch.where(x >= d, sim, torch.full_like(sim, float("-inf")))
+    return _zoo_layout(sim)
+
+
+def _zoo_layout(volume: torch.Tensor) -> torch.Tensor:
+    """The same values, disparity innermost in memory (the zoo's volumes)."""
+    return volume.permute(0, 2, 3, 1).contiguous().permute(0, 3, 1, 2)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_wta_maps_numba_give_the_torch_values(seed):
+    from ssdm_lightning.evaluation.metrics import right_wta_disparity, wta_disparity
+    from ssdm_lightning.inference import cost_ratio
+
+    sim = _awkward_similarity(seed)
+    assert sim[0].permute(1, 2, 0).is_contiguous()  # the zoo's layout: "auto" takes the kernels
+    left = wta_disparity(sim, backend="torch")
+    assert torch.equal(wta_disparity(sim, backend="numba"), left)
+    assert torch.equal(wta_disparity(sim), left)
+    assert torch.equal(right_wta_disparity(sim, backend="numba"), right_wta_disparity(sim, backend="torch"))
+    standard = sim.contiguous()  # (B, D+1, H, W) row-major: "numba" copies it, "auto" stays with torch
+    assert torch.equal(right_wta_disparity(standard, backend="numba"), right_wta_disparity(sim, backend="torch"))
+    g = torch.Generator().manual_seed(seed)
+    # chosen disparities of every kind: the WTA, fractions (rounded half to even), out of range (clamped)
+    for chosen in (left, torch.rand(left.shape, generator=g) * 12 - 2, torch.full_like(left, 2.5)):
+        for kind in ("cosine01", "negate"):
+            expected = cost_ratio(sim, chosen, kind, backend="torch")
+            assert torch.equal(cost_ratio(sim, chosen, kind, backend="numba"), expected), kind
+
+
+def test_compiled_wta_pass_gives_the_three_maps_of_the_torch_steps():
+    from ssdm_lightning.evaluation.metrics import right_wta_disparity, wta_disparity
+    from ssdm_lightning.inference import cost_ratio
+    from ssdm_lightning.pipeline.wta import compiled_wta
+
+    sim = _awkward_similarity(7, ndisp=17, width=30)
+    left, right, ratio = compiled_wta(sim, with_right=True, kind="cosine01", backend="numba")
+    assert torch.equal(left, wta_disparity(sim, backend="torch"))
+    assert torch.equal(right, right_wta_disparity(sim, backend="torch"))
+    assert torch.equal(ratio, cost_ratio(sim, left, "cosine01", backend="torch"))
+    assert compiled_wta(sim, backend="torch") is None
+    assert compiled_wta(sim.double()) is None  # "auto" never copies a volume: torch's row blocks instead
+
+
+@pytest.mark.parametrize("dense", [True, False])
+def test_predict_volume_mask_is_the_torch_steps_mask(dense):
+    # without a pipeline the compiled pass gives the ratio at the WTA, not at the filled map: the same mask,
+    # since the fills change only pixels the left-right check failed
+    from ssdm_lightning.evaluation.metrics import right_wta_disparity, wta_disparity
+    from ssdm_lightning.inference import PredictOptions, cost_ratio, predict_volume, validity_mask
+    from ssdm_lightning.pipeline import fill_occlusions, lr_check
+
+    sim, left_image, right_image = _similarity(ndisp=9, height=9, width=24, seed=3)
+    sim = _zoo_layout(sim)
+    options = PredictOptions(dense=dense)
+    disp, mask = predict_volume(sim, left_image, right_image, None, options, "cosine01")
+    wta = wta_disparity(sim, backend="torch")
+    labels = lr_check(wta, right_wta_disparity(sim, backend="torch"), 9, 1.1)
+    expected = fill_mismatches(fill_occlusions(wta, labels), labels, backend="torch") if dense else wta
+    assert torch.equal(disp, expected)
+    ratio = cost_ratio(sim, expected, "cosine01", backend="torch")
+    assert torch.equal(mask, validity_mask(labels, ratio, options.confidence_threshold))
