@@ -12,6 +12,7 @@ import torch
 import zoo
 from ssdm_lightning.inference.pair import PredictOptions, predict_pair, similarity_kind
 from ssdm_lightning.inference.weights import metric_from_checkpoint
+from ssdm_lightning.pipeline import PipelineWorkspace
 
 ImageLike = str | Path | np.ndarray | torch.Tensor
 
@@ -107,6 +108,7 @@ def disparity(
     band_rows: int | None = None,
     precision: str = "32",
     tower_backend: str = "torch",
+    workspace: PipelineWorkspace | None = None,
 ) -> np.ndarray | tuple[np.ndarray, ...]:
     """Disparity map of one rectified pair, in one call (the numbers of ``ssdm predict``).
 
@@ -132,6 +134,10 @@ def disparity(
             hardware computes it natively, else float32: :class:`PredictOptions`).
         tower_backend: ``"torch"``, ``"onnxruntime"`` or ``"auto"``: the engine of the towers on a CPU
             (:mod:`~ssdm_lightning.inference.onnx_towers`; torch where onnxruntime cannot run, said in one line).
+        workspace: for a stream of frames of one size, one :class:`~ssdm_lightning.pipeline.PipelineWorkspace`
+            given to every call: the pipeline's two scratch volumes are kept from one call to the next (twice
+            the similarity volume's memory, held until ``workspace.clear()``) instead of allocated, whose first
+            touch costs (about 0.3 s a KITTI pair on a 2-core CPU). None: each call allocates its own.
 
     Returns:
         ``(H, W)`` float32 disparity, or a tuple ``(disparity, mask[, cost_volume])`` / ``(disparity,
@@ -180,7 +186,7 @@ def disparity(
     sample = pair_to_sample(StereoPair("pair", left_gray, right_gray, int(max_disparity)))
     result = predict_pair(
         metric, sample["left"][None].to(device), sample["right"][None].to(device), int(max_disparity), config,
-        options, kind, keep_volume=return_cost_volume,
+        options, kind, workspace, keep_volume=return_cost_volume,
     )  # fmt: skip
     out: list[np.ndarray] = [result.disparity[0].cpu().numpy()]
     if return_mask:

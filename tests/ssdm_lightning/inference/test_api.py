@@ -124,6 +124,25 @@ def test_shipped_weights_are_read_once_per_process_and_checkpoints_every_call(tm
     api._shipped_metric.cache_clear()
 
 
+def test_disparity_with_a_workspace_keeps_its_buffers_and_gives_the_same_maps(synthetic):
+    from ssdm_lightning.pipeline import PipelineWorkspace
+
+    pair = synthetic[0]
+    workspace = PipelineWorkspace()
+    alone = disparity(pair.left, pair.right, "ad", "kitti2015", 16, device="cpu", return_mask=True)
+    for _ in range(2):  # the second call reuses the first one's buffers
+        streamed = disparity(
+            pair.left, pair.right, "ad", "kitti2015", 16, device="cpu", return_mask=True, workspace=workspace
+        )
+        for a, b in zip(streamed, alone):
+            np.testing.assert_array_equal(a, b)
+    kept = dict(workspace._buffers)
+    assert kept and all(buffer.shape[-1] == 17 for buffer in kept.values())  # (.., H, W, D+1) volumes
+    disparity(pair.left, pair.right, "ad", "kitti2015", 16, device="cpu", workspace=workspace)
+    assert all(workspace._buffers[name] is buffer for name, buffer in kept.items())
+    workspace.clear()
+
+
 def test_disparity_rejects_untrained_and_unknown_weights(synthetic):
     pair = synthetic[0]
     with pytest.raises(ValueError, match="untrained network"):
