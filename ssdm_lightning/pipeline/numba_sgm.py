@@ -28,26 +28,33 @@ def scan_step(
     its matches ``oc`` ``(D+1,)``, from ``prev`` (``(D+3,)``, padded with +inf at both ends) into
     ``cur``, added to (``first``: written into) ``acc``; returns the new minimum. The float operations
     are those of the torch scan, in its order. Two loops (the recursion as compare-selects, then the
-    sum) each vectorise over d; one loop with both does not."""
+    sum) each vectorise over d; one loop with both does not. ``three`` picks one of two loops: a test of it
+    inside the loop was if-converted, both branches computed and blended (15% slower)."""
     ndisp = cost.shape[0]
     low_agree = low + a2
     low_mixed = low + m2
-    for d in range(ndisp):
-        agree = oc[d] == rc
-        best = low_agree if agree else low_mixed
-        p = prev[d + 1]
-        best = p if p < best else best
-        if three:
+    if three:
+        for d in range(ndisp):
+            agree = oc[d] == rc
+            best = low_agree if agree else low_mixed
+            p = prev[d + 1]
+            best = p if p < best else best
             t = prev[d] + (alo if agree else mlo)
             best = t if t < best else best
             t = prev[d + 2] + (ahi if agree else mhi)
             best = t if t < best else best
-        else:
+            cur[d + 1] = (best + cost[d]) - low
+    else:
+        for d in range(ndisp):
+            agree = oc[d] == rc
+            best = low_agree if agree else low_mixed
+            p = prev[d + 1]
+            best = p if p < best else best
             lo = prev[d]
             hi = prev[d + 2]
             t = (lo if lo < hi else hi) + (alo if agree else mlo)
             best = t if t < best else best
-        cur[d + 1] = (best + cost[d]) - low
+            cur[d + 1] = (best + cost[d]) - low
     return accumulate(cur, acc, first, box, box_f)
 
 
