@@ -19,9 +19,6 @@ __all__ = ["PipelineConfig", "STEPS", "PRESETS", "load_pipeline_config"]
 STEPS = ("cost", "shift", "asw", "cbca1", "sgm", "cbca2", "occlusion", "mismatch", "subpixel", "median", "bilateral")
 
 
-# where the left-right check's right-view disparities come from (PipelineConfig.right_view)
-RIGHT_VIEWS = ("sgm", "from_left")
-
 # what each field's annotation admits (``from __future__ import annotations``: annotations are strings)
 _FIELD_TYPES = {"int": (numbers.Integral,), "float": (numbers.Real,), "bool": (bool,), "str": (str,)}
 _FIELD_NAMES = {"int": "an integer", "float": "a number", "bool": "true or false", "str": "a name"}
@@ -50,10 +47,6 @@ class PipelineConfig:
         pi1, pi2, q1, q2, alpha1, tau_so: SGM penalties, edge divisors, vertical P1 divisor, edge threshold.
         lr_check: left-right consistency check on/off (``fill_occlusions``/``fill_mismatches`` choose fills).
         lr_threshold: ``|d0 - d1| <`` this is consistent (1.1).
-        right_view: where the check's right-view disparities come from: ``"sgm"`` (MC-CNN's: the right view's
-            own volume aggregated by SGM, with the right image's penalties) or ``"from_left"`` (read from the
-            left view's aggregated costs, cell ``(y, x + d, d)``, as OpenCV's SGBM does: the right view's SGM,
-            about a third of the pipeline's time, is skipped; a speed setting, docs/selection.md rule 5).
         fill_occlusions: occlusions from the nearest correct pixel to the left.
         fill_mismatches: mismatches by the median over 16 rays.
         subpixel: parabola fit on/off.
@@ -86,7 +79,6 @@ class PipelineConfig:
     tau_so: float = 0.08
     lr_check: bool = True
     lr_threshold: float = 1.1
-    right_view: str = "sgm"
     fill_occlusions: bool = True
     fill_mismatches: bool = True
     subpixel: bool = True
@@ -112,8 +104,6 @@ class PipelineConfig:
                 raise ValueError(
                     f"pipeline setting {field.name} must be {_FIELD_NAMES[str(field.type)]}, got {value!r}"
                 )
-        if self.right_view not in RIGHT_VIEWS:
-            raise ValueError(f"unknown right_view {self.right_view!r}; valid: {', '.join(RIGHT_VIEWS)}")
         if self.stop_after not in STEPS:
             raise ValueError(f"unknown stop_after {self.stop_after!r}; valid: {', '.join(STEPS)}")
         from .volume import SIMILARITY_KINDS  # local: keeps this module free of torch at import time

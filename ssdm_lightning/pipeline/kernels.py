@@ -43,5 +43,5 @@ def numba_kernels() -> Any:
         sgm_rows=numba_sgm.sgm_rows, sgm_columns=numba_sgm.sgm_columns, worst_costs=numba_sgm.worst_costs,
         fill_mismatches=numba_filters.fill_mismatches, median_filter=numba_filters.median_filter,
         bilateral_filter=numba_filters.bilateral_filter, wta_maps=numba_wta.wta_maps,
-        cost_ratios=numba_wta.cost_ratios, right_argmins=numba_wta.right_argmins,
+        cost_ratios=numba_wta.cost_ratios,
     )  # fmt: skip

@@ -16,7 +16,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-__all__ = ["wta_maps", "cost_ratios", "right_argmins"]
+__all__ = ["wta_maps", "cost_ratios"]
 
 
 @numba.njit(inline="always")
@@ -100,25 +100,3 @@ def cost_ratios(cells, bits, chosen, scale, offset, ratio):  # pragma: no cover 
         buf_keys = buf.view(np.int32)
         for x in range(width):
             ratio[y, x] = ratio_of(cells[y, x], bits[y, x], chosen[y, x], scale, offset, buf, buf_keys)
-
-
-@numba.njit(parallel=True, cache=True)
-def right_argmins(costs, right):  # pragma: no cover - compiled
-    """``right[y, x]`` = the first d minimising ``costs[y, x + d, d]`` over ``x + d < W``: the right view's
-    WTA from the left view's ``(H, W, D+1)`` float32 costs (lower = better), read in place as
-    :func:`wta_maps` reads similarities. Rows in parallel."""
-    height, width, ndisp = costs.shape
-    for y in numba.prange(height):
-        low = np.full(width + ndisp, np.float32(np.inf), dtype=np.float32)  # indexed by W - 1 - x_right
-        arg = np.zeros(width + ndisp, dtype=np.int32)
-        for x in range(width):
-            row = costs[y, x]
-            base = width - 1 - x
-            for d in range(ndisp):
-                v = row[d]
-                q = base + d
-                if v < low[q]:
-                    low[q] = v
-                    arg[q] = d
-        for x in range(width):
-            right[y, x] = arg[width - 1 - x]

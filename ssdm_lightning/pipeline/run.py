@@ -9,7 +9,6 @@ from .config import PipelineConfig
 from .refine import bilateral_filter, fill_mismatches, fill_occlusions, lr_check, median_filter, subpixel
 from .sgm import aggregate_similarity, sgm, use_numba, worst_costs
 from .volume import check_image, check_volume, cost_from_similarity, right_volume_from_left
-from .wta import right_wta_of_costs
 
 __all__ = ["run_pipeline", "aggregate_view", "PipelineWorkspace"]
 
@@ -138,7 +137,7 @@ def run_pipeline(
         buffer = torch.empty(shape) if workspace is None else workspace.get("sums", shape)  # both views'
         right_costs = None if workspace is None else workspace.get("right_costs", shape[1:])
         worst = worst_costs(similarity_left, config.similarity)
-        if want_right and config.right_view == "sgm":
+        if want_right:
             right_given = similarity_right is not None
             _, disp_right = aggregate_similarity(
                 similarity_right if right_given else similarity_left, right_image, left_image, params,
@@ -156,7 +155,7 @@ def run_pipeline(
             cost_from_similarity(similarity_left, config.similarity), left_image, right_image, config, -1
         )
         disp = cost_left.argmin(dim=1).float()
-        if want_right and config.right_view == "sgm":
+        if want_right:
             if similarity_right is None:
                 similarity_right = right_volume_from_left(similarity_left)
             cost_right = aggregate_view(
@@ -165,8 +164,6 @@ def run_pipeline(
             disp_right = cost_right.argmin(dim=1).float()
             del cost_right
     if want_right:
-        if config.right_view == "from_left":  # the left view's aggregated costs, read as the right view's
-            disp_right = right_wta_of_costs(cost_left, config.backend)
         labels = lr_check(disp, disp_right, ndisp, config.lr_threshold)
         if details is not None:
             details["labels"] = labels

@@ -13,9 +13,9 @@ import torch
 from ssdm_lightning.system.accelerator import use_numba
 
 from .kernels import ready_kernels
-from .volume import PERFECT_COST, SIMILARITY_KINDS, right_volume_from_left
+from .volume import PERFECT_COST, SIMILARITY_KINDS
 
-__all__ = ["compiled_volume", "compiled_wta", "compiled_cost_ratio", "right_wta_of_costs"]
+__all__ = ["compiled_volume", "compiled_wta", "compiled_cost_ratio"]
 
 
 def compiled_volume(volume: torch.Tensor, backend: str) -> list[np.ndarray] | None:
@@ -83,21 +83,3 @@ def compiled_cost_ratio(
     for b, c in enumerate(cells):
         kernel(c, c.view(np.int32), index[b].numpy(), scale, offset, ratio[b].numpy())
     return ratio.to(volume.device)
-
-
-def right_wta_of_costs(cost: torch.Tensor, backend: str = "auto", rows: int = 32) -> torch.Tensor:
-    """The right view's WTA disparity ``(B, H, W)`` float32 from the left view's cost volume
-    ``(B, D+1, H, W)`` (lower = better): the first ``d`` minimising ``cost[b, d, y, x + d]`` over ``x + d < W``,
-    no right-view volume built (compiled), or one of ``rows`` rows at a time (torch)."""
-    cells = compiled_volume(cost, backend)
-    batch, _, height, width = cost.shape
-    if cells is not None:
-        kernel = ready_kernels().right_argmins
-        out = torch.empty((batch, height, width), dtype=torch.int32)
-        for b, c in enumerate(cells):
-            kernel(c, out[b].numpy())
-        return out.float().to(cost.device)
-    out = torch.empty((batch, height, width), dtype=torch.float32, device=cost.device)
-    for r0 in range(0, height, rows):
-        out[:, r0 : r0 + rows] = right_volume_from_left(cost[:, :, r0 : r0 + rows], fill=float("inf")).argmin(dim=1)
-    return out

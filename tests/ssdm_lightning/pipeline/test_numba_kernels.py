@@ -241,31 +241,3 @@ def test_predict_volume_mask_is_the_torch_steps_mask(dense):
     assert torch.equal(disp, expected)
     ratio = cost_ratio(sim, expected, "cosine01", backend="torch")
     assert torch.equal(mask, validity_mask(labels, ratio, options.confidence_threshold))
-
-
-@pytest.mark.parametrize("backend", ["torch", "numba"])
-def test_right_view_from_left_reads_the_left_views_aggregated_costs(backend):
-    from ssdm_lightning.pipeline import lr_check, sgm
-
-    sim, left, right = _synthetic(h=10, w=26)
-    sim = _zoo_layout(sim + 0.5 * torch.rand(sim.shape, generator=torch.Generator().manual_seed(2)))
-    cfg = PipelineConfig.preset("kitti2015", similarity="negate", pi1=0.05, pi2=0.2, backend=backend)
-    own, borrowed = {}, {}
-    run_pipeline(sim, None, left, right, cfg, details=own)
-    out = run_pipeline(sim, None, left, right, dataclasses.replace(cfg, right_view="from_left"), details=borrowed)
-    # brute force: the left view's SGM costs, each right pixel's first minimum over its cells (y, x + d, d)
-    cost = sgm(cost_from_similarity(sim, "negate"), left, right, *[getattr(cfg, k) for k in
-               ("pi1", "pi2", "q1", "q2", "alpha1", "tau_so")], sign=-1, backend="torch")  # fmt: skip
-    batch, ndisp, height, width = cost.shape
-    right_disp = torch.zeros(batch, height, width)
-    for b in range(batch):
-        for y in range(height):
-            for x in range(width):
-                cells = [float(cost[b, d, y, x + d]) for d in range(ndisp) if x + d < width]
-                right_disp[b, y, x] = cells.index(min(cells))
-    left_disp = cost.argmin(dim=1).float()
-    assert torch.equal(borrowed["labels"], lr_check(left_disp, right_disp, ndisp, cfg.lr_threshold))
-    assert not torch.equal(borrowed["labels"], own["labels"])  # not the right view's own SGM
-    assert out.shape == (batch, height, width)
-    with pytest.raises(ValueError, match="right_view.*valid: sgm, from_left"):
-        PipelineConfig(right_view="left")
