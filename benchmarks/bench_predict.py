@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 import os
 import sys
 import tempfile
@@ -258,23 +259,41 @@ def run_case(case: tuple, root: Path, precision: str, repeat: int, mm32: float, 
     return {"wta": t_wta, "floor": floor, "pipeline": t_disp, "sgbm": t_sgbm}
 
 
-def side_by_side(case: tuple, root: Path, repeat: int) -> list[tuple[str, float, float]] | None:
+def side_by_side(
+    case: tuple, root: Path, repeat: int, fast_settings: dict | None = None
+) -> list[tuple[str, float, float]] | None:
     """Whole ``disparity()`` calls of the case's full weights and their fast tier, and SGBM, in one run: rows of
-    (what, WTA map s, with the pipeline s); SGBM's two times are the same call."""
+    (what, WTA map s, with the pipeline s); SGBM's two times are the same call. ``fast_settings``: pipeline
+    settings over the fast weights' own, timed as one more row (docs/selection.md rule 6)."""
+    import tempfile
+
+    import yaml
+
     from datamodules.formats import read_gray
     from ssdm_lightning.inference import disparity
+    from ssdm_lightning.pipeline import load_pipeline_config
 
     name, left_rel, right_rel, weights, pipeline, max_disp, _ = case
     paths = case_paths(case, root)
     if paths is None:
         return None
     left_path, right_path = paths
+    fast = FAST_TIER[weights]
+    runs = [(weights, weights, pipeline), (fast, fast, pipeline)]
+    tmp = tempfile.TemporaryDirectory()
+    if fast_settings:
+        # the fast weights' own settings for the preset with these on top, as a pipeline YAML (taken as written)
+        config = load_pipeline_config(pipeline, weights=fast, **fast_settings)
+        path = Path(tmp.name) / "settings.yaml"
+        path.write_text(yaml.safe_dump(dataclasses.asdict(config)))
+        runs.append((f"{fast} + {json.dumps(fast_settings)}", fast, str(path)))
     rows = []
-    for w in (weights, FAST_TIER[weights]):
+    for label, w, pipe in runs:
         kwargs = dict(weights=w, max_disparity=max_disp, device="cpu")
         _, t_wta = best(lambda: disparity(str(left_path), str(right_path), pipeline=None, **kwargs), repeat)
-        _, t_pipe = best(lambda: disparity(str(left_path), str(right_path), pipeline=pipeline, **kwargs), repeat)
-        rows.append((w, t_wta, t_pipe))
+        _, t_pipe = best(lambda: disparity(str(left_path), str(right_path), pipeline=pipe, **kwargs), repeat)
+        rows.append((label, t_wta, t_pipe))
+    tmp.cleanup()
     t_sgbm = sgbm_seconds(read_gray(left_path), read_gray(right_path), max_disp, repeat)
     rows.append(("OpenCV SGBM 3WAY + fill", t_sgbm, t_sgbm))
     full_wta, full_pipe = rows[0][1], rows[0][2]
@@ -306,6 +325,12 @@ def main() -> None:
         action="store_true",
         help="instead of the stages: whole disparity() calls of each case's full weights and their fast tier, and SGBM",
     )
+    parser.add_argument(
+        "--fast-settings",
+        type=json.loads,
+        default=None,
+        help='with --tiers: pipeline settings over the fast weights\' own, one more row (e.g. \'{"median": false}\')',
+    )
     args = parser.parse_args()
     if not args.data_root or not Path(args.data_root).is_dir():
         sys.exit("skipped: no data root; give --data-root or set SSDM_DATA_ROOT (e.g. /work/shared/data)")
@@ -327,7 +352,7 @@ def main() -> None:
         if args.cases and not any(case[0].startswith(c) for c in args.cases):
             continue
         if args.tiers:
-            side_by_side(case, Path(args.data_root), args.repeat)
+            side_by_side(case, Path(args.data_root), args.repeat, args.fast_settings)
         else:
             run_case(case, Path(args.data_root), args.precision, args.repeat, mm32, args.tier)
 
