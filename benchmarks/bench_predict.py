@@ -329,7 +329,7 @@ def main() -> None:
         "--fast-settings",
         type=json.loads,
         default=None,
-        help='with --tiers: pipeline settings over the fast weights\' own, one more row (e.g. \'{"median": false}\')',
+        help="with --tiers: pipeline settings over the fast weights' own, one more row (e.g. '{\"median\": false}')",
     )
     args = parser.parse_args()
     if not args.data_root or not Path(args.data_root).is_dir():

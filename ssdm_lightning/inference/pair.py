@@ -339,7 +339,6 @@ def wta_disparities(
     bands of rows with the receptive field's half as margin, which give the same maps (the zoo's metrics are
     row-local), so evaluation never refuses a large pair for want of memory.
     """
-
     batch, _, height, width = left.shape
     row_bytes = _peak_factor(None, left.device) * _volume_row_bytes(batch, width, max_disparity)
     available = available_memory(left.device)
@@ -378,7 +377,6 @@ def evaluation_disparities(
     Without a pipeline the volume goes in bands of rows where it would not fit (:func:`wta_disparities`); the
     pipeline needs it whole, so a pair that would not fit is refused first (``hint`` says what to do).
     """
-
     if config is None:
         wta, wta_right = wta_disparities(metric, left, right, max_disparity)
         return {"wta": wta, "wta_right": wta_right}
