@@ -4,7 +4,7 @@ Two pairs: KITTI 2015 ``000000_10`` (1242x375, D 228, weights ``mccnn_fst_kitti`
 an OAK-D 640x480 pair (``corridor``, D 96, ``mccnn_fst_mb``, ``middlebury``). For each, the best of
 ``--repeat`` runs of every stage: loading the pair, the two towers, the banded similarity (from the towers'
 descriptors), the volume as predict computes it (towers and similarity row chunk by row chunk), the argmax,
-the WTA map (volume + argmax), each pipeline step (``stop_after`` one step more than the last), the mask,
+the WTA map (volume + argmax), each pipeline step alone on its own inputs, the mask,
 writing the map, and the whole ``disparity()`` call without and with the pipeline; then OpenCV SGBM (3WAY,
 blockSize 5) with its invalid pixels filled from the background, the same way.
 
@@ -48,9 +48,6 @@ CASES = (
 
 # the fst presets' steps in the order they run (no shiftable windows, ASW or cbca), each timed as run_pipeline up
 # to it less up to the one before; dense (the fills run for every preset, as predict's default)
-PIPELINE_STEPS = ("sgm", "occlusion", "mismatch", "subpixel", "median", "bilateral")
-
-
 # each case's full weights -> their fast tier (issue 42: a quarter of the FLOPs or less, the same recipe)
 FAST_TIER = {"mccnn_fst_kitti": "mccnn_fst_kitti_fast", "mccnn_fst_mb": "mccnn_fst_mb_fast"}
 
@@ -107,6 +104,50 @@ def tower_flops(metric, height: int, width: int) -> float:
     if skip is not None:
         total += 2.0 * height * width * skip.out_channels * skip.in_channels
     return total
+
+
+def pipeline_stages(vol, left, right, config, workspace, repeat: int) -> list[tuple[str, float]]:
+    """The dense pipeline's steps (the left-right check and both fills on, as ``disparity()`` runs it), each timed
+    alone on its own inputs: SGM on both views with the left-right check (``stop_after="sgm"``; the compiled SGM
+    reads the similarities, so their conversion to costs is part of it), then each refinement step the config
+    runs. (A step timed as the pipeline up to it less the pipeline up to the step before was the difference of two
+    noisy times, negative at times.) The sub-pixel step's costs are the left view's SGM costs, as in the presets
+    timed here (no aggregation or adaptive weights before SGM)."""
+    from ssdm_lightning.pipeline import bilateral_filter, fill_mismatches, fill_occlusions, median_filter, run_pipeline
+    from ssdm_lightning.pipeline.refine import subpixel
+    from ssdm_lightning.pipeline.sgm import aggregate_similarity
+    from ssdm_lightning.pipeline.volume import cost_from_similarity
+
+    cfg = dataclasses.replace(config, lr_check=True, fill_occlusions=True, fill_mismatches=True)
+    details: dict = {}
+    until_sgm = dataclasses.replace(cfg, stop_after="sgm")
+    disp, t = best(lambda: run_pipeline(vol, None, left, right, until_sgm, workspace, details=details), repeat)
+    labels = details["labels"]
+    stages = [("pipeline: SGM, both views, and the left-right check", t)]
+    occluded, t = best(lambda: fill_occlusions(disp, labels), repeat)
+    stages.append(("pipeline: occlusion fill", t))
+    filled, t = best(lambda: fill_mismatches(occluded, labels, backend=cfg.backend), repeat)
+    stages.append(("pipeline: mismatch fill", t))
+    if cfg.subpixel:
+        if cfg.sgm:
+            params = (cfg.pi1, cfg.pi2, cfg.q1, cfg.q2, cfg.alpha1, cfg.tau_so)
+            cost, _ = aggregate_similarity(vol, left, right, params, cfg.similarity, -1, False, cfg.backend)
+        else:
+            cost = cost_from_similarity(vol, cfg.similarity)
+        refined, t = best(lambda: subpixel(filled, cost), repeat)
+        stages.append(("pipeline: subpixel", t))
+        cost = None  # freed (a del would leave the timed closure above unbound)
+    else:
+        refined = filled
+    if cfg.median:
+        smoothed, t = best(lambda: median_filter(refined, cfg.median_size, backend=cfg.backend), repeat)
+        stages.append(("pipeline: median", t))
+    else:
+        smoothed = refined
+    if cfg.bilateral:
+        _, t = best(lambda: bilateral_filter(smoothed, cfg.blur_sigma, cfg.blur_t, backend=cfg.backend), repeat)
+        stages.append(("pipeline: bilateral", t))
+    return stages
 
 
 def run_case(case: tuple, root: Path, precision: str, repeat: int, mm32: float, tier: str = "full") -> dict | None:
@@ -185,18 +226,10 @@ def run_case(case: tuple, root: Path, precision: str, repeat: int, mm32: float, 
 
         options = PredictOptions(**({"precision": precision} if precision != "32" else {}))
         workspace = PipelineWorkspace()
-        previous = 0.0
-        for step in PIPELINE_STEPS:
-            # from SGM on (the compiled SGM reads the similarities: the cost is part of it), each step timed as
-            # the pipeline up to it less the pipeline up to the step before
-            cfg = dataclasses.replace(
-                config, stop_after=step, lr_check=True, fill_occlusions=True, fill_mismatches=True
-            )
-            _, t = best(lambda: run_pipeline(vol, None, left, right, cfg, workspace, details={}), repeat)
-            label = "SGM, both views, and the left-right check" if step == "sgm" else step
-            stages.append((f"pipeline: {label}", max(t - previous, 0.0), None))
-            previous = t
-        stages.append(("pipeline (whole, run_pipeline)", previous, None))
+        stages.extend((label, t, None) for label, t in pipeline_stages(vol, left, right, config, workspace, repeat))
+        dense = dataclasses.replace(config, lr_check=True, fill_occlusions=True, fill_mismatches=True)
+        _, t = best(lambda: run_pipeline(vol, None, left, right, dense, workspace, details={}), repeat)
+        stages.append(("pipeline (whole, run_pipeline)", t, None))
         (disp, mask), t_pred = best(lambda: predict_volume(vol, left, right, config, options, kind, workspace), repeat)
         stages.append(("pipeline + mask (predict_volume)", t_pred, None))
         _, t_tex = best(lambda: textured(left, metric.receptive_field), repeat)
