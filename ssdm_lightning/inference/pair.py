@@ -257,6 +257,19 @@ def pipeline_disparity(
         return run_pipeline(volume.float(), None, left.float(), right.float(), config, workspace, details=details)
 
 
+def _wta_map(
+    volume: torch.Tensor, lr_threshold: float, dense: bool, kind: str | None = None
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+    """Without a pipeline: the WTA disparity (filled where ``dense``), its left-right labels and, with
+    ``kind``, the cost ratio where the compiled pass gave it (else None). It is the ratio at the WTA
+    disparity, not at the filled one: the fills change only pixels the left-right check failed, which the
+    mask rejects whatever their ratio."""
+    disp, labels, ratio = _wta_labels(volume, lr_threshold, kind)
+    if dense:
+        disp = fill_mismatches(fill_occlusions(disp, labels), labels)
+    return disp, labels, ratio
+
+
 @torch.no_grad()
 def disparity_and_labels(
     volume: torch.Tensor,
@@ -268,29 +281,10 @@ def disparity_and_labels(
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """The disparity of a similarity volume and its left-right labels (``CORRECT``, ``OCCLUSION``,
     ``MISMATCH``), ``(B, H, W)`` float32 and uint8; arguments as :func:`predict_volume`."""
-    disp, labels, _ = _disparity_labels_ratio(volume, left, right, config, options, workspace)
-    return disp, labels
-
-
-def _disparity_labels_ratio(
-    volume: torch.Tensor,
-    left: torch.Tensor,
-    right: torch.Tensor,
-    config: PipelineConfig | None,
-    options: PredictOptions,
-    workspace: PipelineWorkspace | None = None,
-    kind: str | None = None,
-) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
-    """:func:`disparity_and_labels`, and without a pipeline the cost ratio of ``kind`` where the compiled
-    WTA pass gave it (else None). It is the ratio at the WTA disparity, not at the filled one: the fills
-    change only pixels the left-right check failed, which the mask rejects whatever their ratio."""
     volume = volume.float()
     lr_threshold = options.lr_threshold_for(config)
     if config is None:
-        disp, labels, ratio = _wta_labels(volume, lr_threshold, kind)
-        if options.dense:
-            disp = fill_mismatches(fill_occlusions(disp, labels), labels)
-        return disp, labels, ratio
+        return _wta_map(volume, lr_threshold, options.dense)[:2]
     if options.dense:
         config = dataclasses.replace(config, lr_check=True, fill_occlusions=True, fill_mismatches=True)
     config = dataclasses.replace(config, lr_threshold=lr_threshold)
@@ -299,7 +293,7 @@ def _disparity_labels_ratio(
     labels = details.get("labels")
     if labels is None:  # a config stopped before the check: check the raw WTA instead
         labels = _wta_labels(volume, lr_threshold)[1]
-    return disp, labels, None
+    return disp, labels
 
 
 def predict_volume(
@@ -323,7 +317,10 @@ def predict_volume(
     Returns:
         ``(disparity, mask)``, ``(B, H, W)`` float32 and bool.
     """
-    disp, labels, ratio = _disparity_labels_ratio(volume, left, right, config, options, workspace, kind)
+    if config is None:  # the compiled WTA pass gives the mask's ratio with the maps
+        disp, labels, ratio = _wta_map(volume.float(), options.lr_threshold_for(None), options.dense, kind)
+    else:
+        (disp, labels), ratio = disparity_and_labels(volume, left, right, config, options, workspace), None
     if ratio is None:
         ratio = cost_ratio(volume, disp, kind)
     return disp, validity_mask(labels, ratio, options.confidence_threshold)
