@@ -46,8 +46,6 @@ CASES = (
     ("oakd corridor", "oakd/corridor_left.png", "oakd/corridor_right.png", "mccnn_fst_mb", "middlebury", 96, "pfm"),
 )  # fmt: skip
 
-# the fst presets' steps in the order they run (no shiftable windows, ASW or cbca), each timed as run_pipeline up
-# to it less up to the one before; dense (the fills run for every preset, as predict's default)
 # each case's full weights -> their fast tier (issue 42: a quarter of the FLOPs or less, the same recipe)
 FAST_TIER = {"mccnn_fst_kitti": "mccnn_fst_kitti_fast", "mccnn_fst_mb": "mccnn_fst_mb_fast"}
 
@@ -110,8 +108,8 @@ def pipeline_stages(vol, left, right, config, workspace, repeat: int) -> list[tu
     """The dense pipeline's steps (the left-right check and both fills on, as ``disparity()`` runs it), each timed
     alone on its own inputs: SGM on both views with the left-right check (``stop_after="sgm"``; the compiled SGM
     reads the similarities, so their conversion to costs is part of it), then each refinement step the config
-    runs. (A step timed as the pipeline up to it less the pipeline up to the step before was the difference of two
-    noisy times, negative at times.) The sub-pixel step's costs are the left view's SGM costs, as in the presets
+    runs, and last the whole pipeline. (A step timed as the pipeline up to it less the pipeline up to the step
+    before was the difference of two noisy times, negative at times.) The sub-pixel step's costs are the left view's SGM costs, as in the presets
     timed here (no aggregation or adaptive weights before SGM)."""
     from ssdm_lightning.pipeline import bilateral_filter, fill_mismatches, fill_occlusions, median_filter, run_pipeline
     from ssdm_lightning.pipeline.refine import subpixel
@@ -147,6 +145,8 @@ def pipeline_stages(vol, left, right, config, workspace, repeat: int) -> list[tu
     if cfg.bilateral:
         _, t = best(lambda: bilateral_filter(smoothed, cfg.blur_sigma, cfg.blur_t, backend=cfg.backend), repeat)
         stages.append(("pipeline: bilateral", t))
+    _, t = best(lambda: run_pipeline(vol, None, left, right, cfg, workspace, details={}), repeat)
+    stages.append(("pipeline (whole, run_pipeline)", t))
     return stages
 
 
@@ -157,7 +157,7 @@ def run_case(case: tuple, root: Path, precision: str, repeat: int, mm32: float, 
     from datamodules.pairs import StereoPair
     from ssdm_lightning.evaluation.metrics import wta_disparity
     from ssdm_lightning.inference import PredictOptions, disparity, predict_volume, textured
-    from ssdm_lightning.pipeline import PipelineWorkspace, load_pipeline_config, run_pipeline
+    from ssdm_lightning.pipeline import PipelineWorkspace, load_pipeline_config
     from ssdm_lightning.system.hardware import matmul_rate
 
     try:
@@ -227,9 +227,6 @@ def run_case(case: tuple, root: Path, precision: str, repeat: int, mm32: float, 
         options = PredictOptions(**({"precision": precision} if precision != "32" else {}))
         workspace = PipelineWorkspace()
         stages.extend((label, t, None) for label, t in pipeline_stages(vol, left, right, config, workspace, repeat))
-        dense = dataclasses.replace(config, lr_check=True, fill_occlusions=True, fill_mismatches=True)
-        _, t = best(lambda: run_pipeline(vol, None, left, right, dense, workspace, details={}), repeat)
-        stages.append(("pipeline (whole, run_pipeline)", t, None))
         (disp, mask), t_pred = best(lambda: predict_volume(vol, left, right, config, options, kind, workspace), repeat)
         stages.append(("pipeline + mask (predict_volume)", t_pred, None))
         _, t_tex = best(lambda: textured(left, metric.receptive_field), repeat)
@@ -298,8 +295,6 @@ def side_by_side(
     """Whole ``disparity()`` calls of the case's full weights and their fast tier, and SGBM, in one run: rows of
     (what, WTA map s, with the pipeline s); SGBM's two times are the same call. ``fast_settings``: pipeline
     settings over the fast weights' own, timed as one more row (docs/selection.md rule 6)."""
-    import tempfile
-
     import yaml
 
     from datamodules.formats import read_gray
@@ -313,20 +308,19 @@ def side_by_side(
     left_path, right_path = paths
     fast = FAST_TIER[weights]
     runs = [(weights, weights, pipeline), (fast, fast, pipeline)]
-    tmp = tempfile.TemporaryDirectory()
-    if fast_settings:
-        # the fast weights' own settings for the preset with these on top, as a pipeline YAML (taken as written)
-        config = load_pipeline_config(pipeline, weights=fast, **fast_settings)
-        path = Path(tmp.name) / "settings.yaml"
-        path.write_text(yaml.safe_dump(dataclasses.asdict(config)))
-        runs.append((f"{fast} + {json.dumps(fast_settings)}", fast, str(path)))
     rows = []
-    for label, w, pipe in runs:
-        kwargs = dict(weights=w, max_disparity=max_disp, device="cpu")
-        _, t_wta = best(lambda: disparity(str(left_path), str(right_path), pipeline=None, **kwargs), repeat)
-        _, t_pipe = best(lambda: disparity(str(left_path), str(right_path), pipeline=pipe, **kwargs), repeat)
-        rows.append((label, t_wta, t_pipe))
-    tmp.cleanup()
+    with tempfile.TemporaryDirectory() as tmp:
+        if fast_settings:
+            # the fast weights' own settings for the preset with these on top, as a pipeline YAML (taken as written)
+            config = load_pipeline_config(pipeline, weights=fast, **fast_settings)
+            path = Path(tmp) / "settings.yaml"
+            path.write_text(yaml.safe_dump(dataclasses.asdict(config)))
+            runs.append((f"{fast} + {json.dumps(fast_settings)}", fast, str(path)))
+        for label, w, pipe in runs:
+            kwargs = dict(weights=w, max_disparity=max_disp, device="cpu")
+            _, t_wta = best(lambda: disparity(str(left_path), str(right_path), pipeline=None, **kwargs), repeat)
+            _, t_pipe = best(lambda: disparity(str(left_path), str(right_path), pipeline=pipe, **kwargs), repeat)
+            rows.append((label, t_wta, t_pipe))
     t_sgbm = sgbm_seconds(read_gray(left_path), read_gray(right_path), max_disp, repeat)
     rows.append(("OpenCV SGBM 3WAY + fill", t_sgbm, t_sgbm))
     full_wta, full_pipe = rows[0][1], rows[0][2]

@@ -53,9 +53,10 @@ def ratio_of(cells, bits, d_hat, scale, offset, buf, buf_keys):  # pragma: no co
 
 @numba.njit(parallel=True, cache=True)
 def wta_maps(cells, bits, with_right, with_ratio, scale, offset, left, right, ratio):  # pragma: no cover - compiled
-    """``cells`` ``(H, W, D+1)`` float32 similarities of the left view (``bits``: their int32 view); writes ``left`` ``(H, W)`` its
-    argmax over d, ``right`` (``with_right``) the right view's, whose cell d at ``x`` is ``cells[y, x + d,
-    d]``, and ``ratio`` (``with_ratio``) :func:`ratio_of` at the left argmax. Rows in parallel."""
+    """``cells`` ``(H, W, D+1)`` float32 similarities of the left view (``bits``: their int32 view); writes
+    ``left`` ``(H, W)`` its argmax over d, ``right`` (``with_right``) the right view's, whose cell d at ``x``
+    is ``cells[y, x + d, d]``, and ``ratio`` (``with_ratio``) :func:`ratio_of` at the left argmax. Rows in
+    parallel."""
     height, width, ndisp = cells.shape
     neg = np.float32(-np.inf)
     for y in numba.prange(height):

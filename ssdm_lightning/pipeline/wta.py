@@ -13,6 +13,7 @@ import torch
 from ssdm_lightning.system.accelerator import use_numba
 
 from .kernels import ready_kernels
+from .sgm import _numpy_cells  # the compiled SGM's cells, as these kernels read them
 from .volume import PERFECT_COST, SIMILARITY_KINDS
 
 __all__ = ["compiled_volume", "compiled_wta", "compiled_cost_ratio"]
@@ -30,7 +31,7 @@ def compiled_volume(volume: torch.Tensor, backend: str) -> list[np.ndarray] | No
     view = volume.detach().permute(0, 2, 3, 1)
     if backend == "auto" and not (volume.dtype == torch.float32 and view.is_contiguous()):
         return None
-    return [np.ascontiguousarray(view[b].cpu().float().numpy()) for b in range(volume.shape[0])]
+    return [_numpy_cells(view[b]) for b in range(volume.shape[0])]
 
 
 def _cost_map(kind: str) -> tuple[np.float32, np.float32]:
