@@ -7,7 +7,7 @@ import torch
 from .aggregation import adaptive_support, cbca, cross, shiftable_windows
 from .config import PipelineConfig
 from .refine import bilateral_filter, fill_mismatches, fill_occlusions, lr_check, median_filter, subpixel
-from .sgm import aggregate_similarity, sgm, use_numba, worst_costs
+from .sgm import aggregate_similarity, disparity_innermost, sgm, use_numba, worst_costs
 from .volume import check_image, check_volume, cost_from_similarity, right_volume_from_left
 
 __all__ = ["run_pipeline", "aggregate_view", "PipelineWorkspace"]
@@ -132,6 +132,9 @@ def run_pipeline(
         # The compiled SGM reads the similarities directly and gives the argmin with the costs; the right
         # view goes first, so that only its disparity is kept while the left view is aggregated.
         params = (config.pi1, config.pi2, config.q1, config.q2, config.alpha1, config.tau_so)
+        similarity_left = disparity_innermost(similarity_left)  # one copy for the three passes, where one is needed
+        if similarity_right is not None:
+            similarity_right = disparity_innermost(similarity_right)
         batch, _, height, width = similarity_left.shape
         shape = (batch, height, width, ndisp)
         buffer = torch.empty(shape) if workspace is None else workspace.get("sums", shape)  # both views'

@@ -24,7 +24,7 @@ from ssdm_lightning.system.accelerator import BACKENDS, check_backend, use_numba
 from .kernels import ready_kernels
 from .volume import SIMILARITY_KINDS, check_image, check_volume, cost_from_similarity, right_volume_from_left
 
-__all__ = ["sgm", "use_numba", "DIRECTIONS", "BACKENDS"]
+__all__ = ["sgm", "use_numba", "disparity_innermost", "DIRECTIONS", "BACKENDS"]
 
 # (dx, dy): right, left, down, up (MC-CNN's sgm_direction 0..3)
 DIRECTIONS = ((1, 0), (-1, 0), (0, 1), (0, -1))
@@ -204,6 +204,17 @@ def aggregate_similarity(
     ]  # fmt: skip
     cost, disp = _sgm_numba(sources, ref_image, other_image, params, signs, DIRECTIONS, out, with_costs, costs_buffer)
     return (cost.to(similarity.device) if cost is not None else None), disp.to(similarity.device)
+
+
+def disparity_innermost(volume: torch.Tensor) -> torch.Tensor:
+    """``volume`` ``(B, D+1, H, W)`` as the compiled kernels read it without a copy: float32 on the CPU, stored
+    as a contiguous ``(B, H, W, D+1)`` (the layout of the zoo's ``cost_volume``). The input itself where it
+    already is; else one copy, so that a volume of another layout (a user's own, read from a file) is copied
+    once for :func:`worst_costs` and both views instead of once for each."""
+    cells = volume.detach().permute(0, 2, 3, 1)
+    if cells.dtype == torch.float32 and cells.device.type == "cpu" and cells.is_contiguous():
+        return volume
+    return torch.empty(cells.shape, dtype=torch.float32).copy_(cells).permute(0, 3, 1, 2)
 
 
 def _numpy_cells(volume: torch.Tensor) -> np.ndarray:

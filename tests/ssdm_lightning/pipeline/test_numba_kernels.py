@@ -132,6 +132,33 @@ def test_run_pipeline_backends_agree(preset, given_right):
     assert (full[1][:, :, 8:] - 3).abs().max() < 0.5
 
 
+def test_a_volume_of_another_layout_is_copied_once_and_gives_the_same_disparities(monkeypatch):
+    from ssdm_lightning.pipeline.sgm import disparity_innermost
+
+    sim, left, right = _similarity(batch=2, ndisp=9, height=14, width=30)
+    sim = _zoo_layout(sim)
+    assert disparity_innermost(sim) is sim  # nothing to copy
+    copies = []
+    real = np.ascontiguousarray
+
+    def counting(array, *args, **kwargs):
+        out = real(array, *args, **kwargs)
+        copies.append(not np.shares_memory(out, array))
+        return out
+
+    monkeypatch.setattr(np, "ascontiguousarray", counting)  # what _numpy_cells copies with
+    cfg = PipelineConfig.preset("middlebury", lr_check=True, backend="numba")
+    expected = run_pipeline(sim, None, left, right, cfg)
+    assert not any(copies)
+    for other in (sim.contiguous(), sim.double(), sim.contiguous().double()):  # a user's volume, read from a file
+        copies.clear()
+        ready = disparity_innermost(other)
+        assert ready.dtype == torch.float32 and ready[0].permute(1, 2, 0).is_contiguous() and torch.equal(ready, sim)
+        copies.clear()
+        assert torch.equal(run_pipeline(other, None, left, right, cfg), expected)
+        assert not any(copies)  # the one copy is disparity_innermost's, shared by worst_costs and both views
+
+
 def test_backend_is_checked():
     with pytest.raises(ValueError, match="auto, torch, numba"):
         PipelineConfig(backend="cuda")
