@@ -1,3 +1,6 @@
+# DEPRECATED (2026-12-25): the preset `middlebury_asw` fails on the indoor validation pool with the shipped weights' own
+# settings (docs/results.md, "Adaptive support weights and shiftable windows on the indoor pool"); this file stays a
+# user's YAML like any other and loads without a warning.
 # middlebury with adaptive support weights first (ssdm_lightning.pipeline.adaptive_support; not MC-CNN's):
 # radius 8 (17x17), colour 0.2 in the normalised images' units, distance 17.5 px. docs/pipeline.md, "Adaptive support weights".
 # MC-CNN fst post-processing for Middlebury (jzbontar/mc-cnn main.lua; aggregation off for fst;

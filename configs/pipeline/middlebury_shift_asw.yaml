@@ -1,3 +1,6 @@
+# DEPRECATED (2026-12-25): the preset `middlebury_shift_asw` fails on the indoor validation pool with the shipped weights' own
+# settings (docs/results.md, "Adaptive support weights and shiftable windows on the indoor pool"); this file stays a
+# user's YAML like any other and loads without a warning.
 # middlebury_asw with shiftable windows first (ssdm_lightning.pipeline.shiftable_windows; not MC-CNN's): each
 # similarity the best of its neighbours' within 5 px (the 11x11 patch's half-side) at the same disparity; then
 # adaptive support weights, radius 8 (17x17), colour 0.2 in the normalised images' units, distance 17.5 px.

@@ -117,8 +117,8 @@ def disparity(
             is normalised to zero mean, unit std, so the scale does not matter).
         weights: shipped weights (:func:`zoo.list_pretrained`: ``"mccnn_fst_kitti"`` for driving scenes,
             ``"mccnn_fst_mb"`` indoors, ...), ``"ad"`` / ``"census"``, or an ``ssdm fit`` checkpoint (``.ckpt``).
-        pipeline: MC-CNN post-processing preset (``kitti2012``, ``kitti2015``, ``middlebury``; ``middlebury_asw``
-            with adaptive support weights first, ``middlebury_shift_asw`` with shiftable windows before those) or
+        pipeline: MC-CNN post-processing preset (``kitti2012``, ``kitti2015``, ``middlebury``; the deprecated
+            ``middlebury_asw`` and ``middlebury_shift_asw`` add adaptive support weights and shiftable windows) or
             YAML file; with shipped ``weights`` a preset takes the settings chosen for them on the validation
             pool (``zoo.pipeline_settings``); None: winner-take-all.
         max_disparity: largest disparity searched; None: :func:`default_max_disparity`.

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import numbers
+import warnings
 from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any
@@ -160,10 +161,19 @@ class PipelineConfig:
     def preset(cls, name: str, **overrides: Any) -> PipelineConfig:
         """MC-CNN fst's published settings for ``kitti2012``, ``kitti2015`` or ``middlebury`` (``_ext`` sets
         map to their base set); ``middlebury_asw`` adds adaptive support weights before Middlebury's, and
-        ``middlebury_shift_asw`` shiftable windows (radius 5) before those."""
+        ``middlebury_shift_asw`` shiftable windows (radius 5) before those: both deprecated (a ``FutureWarning``,
+        :data:`DEPRECATED_PRESETS` says why)."""
         base = name[: -len("_ext")] if name.endswith("_ext") else name
         if base not in PRESETS:
             raise ValueError(f"unknown pipeline preset {name!r}; valid: {', '.join(sorted(PRESETS))}")
+        if base in DEPRECATED_PRESETS:
+            warnings.warn(
+                f"pipeline preset {name!r} is deprecated and will be removed in ssdm 0.2.0 unless a validation-pool "
+                f"decision keeps it: {DEPRECATED_PRESETS[base]} (docs/results.md). Its steps stay settings of a "
+                "pipeline YAML (asw: true, shift_radius: 5)",
+                FutureWarning,
+                stacklevel=2,
+            )
         return cls.from_dict({**PRESETS[base], **overrides})
 
 
@@ -189,6 +199,16 @@ PRESETS["middlebury_asw"] = dict(PRESETS["middlebury"], asw=True)
 # and shiftable windows before them, radius 5 (the 11x11 patch's half-side): better again on the three unseen
 # Middlebury pairs; before KITTI's preset they made three of four KITTI pairs worse (docs/results.md)
 PRESETS["middlebury_shift_asw"] = dict(PRESETS["middlebury_asw"], shift_radius=5)
+# Both were chosen on three pairs (twelfth session). Judged on the indoor pool on 2026-12-25 by a rule written before
+# the runs (an option stays offered only if, added to the shipped mccnn_fst_mb's own settings, it lowers the pool's
+# mean after the pipeline and costs no pair more than 0.5 points), neither holds (docs/results.md, "Adaptive support
+# weights and shiftable windows on the indoor pool").
+DEPRECATED_PRESETS: dict[str, str] = {
+    "middlebury_asw": "on the indoor pool it leaves the error after the pipeline at 6.15% (venus 1.13 -> 0.55, "
+    "Monopoly 10.11 -> 11.95)",
+    "middlebury_shift_asw": "on the indoor pool it raises the error after the pipeline from 6.15% to 7.08%, 7 of 11 "
+    "pairs worse by more than 0.5 points",
+}
 
 
 def load_pipeline_config(name_or_path: str | Path, weights: str | None = None, **overrides: Any) -> PipelineConfig:

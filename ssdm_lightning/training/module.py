@@ -114,8 +114,8 @@ class SSDMModule(L.LightningModule):
         lr: Adam learning rate (1e-4 in the paper).
         wta_threshold: a pixel is wrong when off by more than this (3 px).
         pipeline: MC-CNN post-processing after the metric: a preset (``kitti2012``, ``kitti2015``,
-            ``middlebury``; ``middlebury_asw`` with adaptive support weights first, ``middlebury_shift_asw``
-            with shiftable windows before those) or a YAML file
+            ``middlebury``; ``middlebury_asw`` and ``middlebury_shift_asw``, deprecated, add adaptive support
+            weights and shiftable windows) or a YAML file
             (``configs/pipeline/*.yaml``); None evaluates WTA only. Its error is
             logged as ``test/pipeline_error`` and its disparities are what ``ssdm predict`` writes. With
             ``pretrained`` weights, a preset takes the settings chosen for those weights on the validation

@@ -406,7 +406,7 @@ def test_bands_of_rows_give_the_whole_images_winner_take_all(synthetic):
 def test_bands_of_rows_with_a_pipeline_stay_close_to_the_whole_image(synthetic):
     pair, left, right = synthetic
     metric = zoo.pretrained("mccnn_fst_mb")
-    config = PipelineConfig.preset("middlebury_shift_asw")
+    config = PipelineConfig.preset("middlebury", asw=True, shift_radius=5)
     whole = predict_pair(metric, left, right, 16, config, PredictOptions(), "cosine01")
     bands = predict_pair(metric, left, right, 16, config, PredictOptions(band_rows=10), "cosine01")
     assert bands.disparity.shape == whole.disparity.shape and torch.isfinite(bands.disparity).all()
@@ -447,7 +447,7 @@ def test_memory_check_refuses_and_names_a_band_that_fits(monkeypatch):
     assert (
         peak_volume_factor(None)
         < peak_volume_factor(config)
-        < peak_volume_factor(PipelineConfig.preset("middlebury_shift_asw"))
+        < peak_volume_factor(PipelineConfig.preset("middlebury", asw=True, shift_radius=5))
     )
 
 

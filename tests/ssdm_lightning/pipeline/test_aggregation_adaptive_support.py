@@ -148,7 +148,7 @@ def test_pipeline_asw_with_a_right_volume_recovers_a_constant_disparity():
     sim = torch.full((1, 6, 12, 24), NEG)
     for d in range(6):
         sim[0, d, :, d:] = -(left[0, 0, :, d:] - right[0, 0, :, : 24 - d]).abs()
-    config = PipelineConfig.preset("middlebury_asw", similarity="negate", lr_check=True, pi1=0.05, pi2=0.2)
+    config = PipelineConfig.preset("middlebury", asw=True, similarity="negate", lr_check=True, pi1=0.05, pi2=0.2)
     assert config.asw
     disp = run_pipeline(sim, right_volume_from_left(sim), left, right, config)
     assert (disp[:, :, 8:] - 3).abs().max() < 0.5

@@ -71,7 +71,22 @@ def test_pipeline_shift_step():
         run_pipeline(vol, None, img, img, raw),
         run_pipeline(vol, None, img, img, PipelineConfig(similarity="negate", stop_after="cost")),
     )
-    assert PipelineConfig.preset("middlebury_shift_asw").shift_radius == 5
+    with pytest.warns(FutureWarning, match="removed in ssdm 0.2.0"):
+        assert PipelineConfig.preset("middlebury_shift_asw").shift_radius == 5
+
+
+def test_the_presets_chosen_on_three_pairs_warn_and_the_others_do_not():
+    import warnings
+
+    for name, reason in (("middlebury_asw", "venus 1.13 -> 0.55"), ("middlebury_shift_asw", "from 6.15% to 7.08%")):
+        with pytest.warns(FutureWarning, match=f"pipeline preset '{name}' is deprecated.*{reason}.*asw: true"):
+            config = PipelineConfig.preset(name)
+        assert config.asw  # still what it was
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        for name in ("kitti2012", "kitti2015", "kitti2015_ext", "middlebury"):
+            PipelineConfig.preset(name)
+        PipelineConfig.preset("middlebury", asw=True, shift_radius=5)  # the steps themselves stay settings
 
 
 def test_a_fixed_window_fattens_the_foreground_a_shifted_one_does_not():

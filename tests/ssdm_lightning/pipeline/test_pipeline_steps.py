@@ -316,6 +316,7 @@ def test_config_errors_and_presets():
     assert PipelineConfig.preset("kitti2015_ext").pi2 == 18.38
 
 
+@pytest.mark.filterwarnings("ignore:pipeline preset:FutureWarning")  # the two deprecated presets still match
 @pytest.mark.parametrize("name", sorted(PRESETS))
 def test_yaml_presets_parse_and_match(name):
     path = ROOT / "configs" / "pipeline" / f"{name}.yaml"
