@@ -5,6 +5,8 @@
 # against OpenCV SGBM are at depth edges, and a census cost of a 3x3 or 5x5 window added to the network's sharpens them
 # (docs/results.md, "Depth edges on tsukuba and venus"); does a smaller patch inside the descriptor do the same, and
 # keep the other pool pairs? Judged by docs/selection.md rules 1-3 against mccnn_fst_mb.
+# Outcome (2026-12-25, seed 0): not kept; WTA 14.09 against 13.98, after the pipeline 6.22 against 6.15 (its tuned
+# settings), tsukuba and venus no nearer SGBM (docs/results.md, "A 3x3 skip for the depth edges").
 # Run alone: ssdm fit --config configs/experiments/middlebury_only_skip3x3_contrastive_dp.yaml --data.root DIR
 # Run alone: ssdm fit --config configs/experiments/middlebury_only_9x9_contrastive_dp.yaml --data.root DIR
 seed_everything: 0
