@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import inspect
 import json
 import math
 from pathlib import Path
@@ -16,7 +17,7 @@ from ssdm_lightning.strategies import strategy_name
 from ssdm_lightning.training.module import pair_images
 from ssdm_lightning.training.progress import say
 
-__all__ = ["WTAComparison", "evaluate_pairs", "evaluate_wta", "starting_point"]
+__all__ = ["WTAComparison", "baseline_metric", "evaluate_pairs", "evaluate_wta", "starting_point"]
 
 
 def starting_point(hparams, ckpt_path: str | None) -> str:
@@ -83,6 +84,17 @@ def evaluate_wta(metric: zoo.StereoMetric, loader, threshold: float = 3.0, devic
     return evaluate_pairs(metric, loader, threshold, device, error_only=True)["wta_error"]
 
 
+def baseline_metric(name: str, preset: str, receptive_field: int) -> zoo.StereoMetric:
+    """The parameter-free baseline ``name`` (``"ad"``, ``"census"``) whose window is the network's patch
+    (``receptive_field``), so a 9x9 network trained with the ``middlebury`` preset is compared with AD 9x9, not
+    the preset's 11x11; the preset's window where the patch is no odd side of at least 3 (census's smallest) or
+    the baseline has no window."""
+    takes_window = "window" in inspect.signature(zoo.MODELS.lookup(name)).parameters
+    if takes_window and receptive_field >= 3 and receptive_field % 2 == 1:
+        return zoo.get_model(name, preset=preset, window=receptive_field)
+    return zoo.get_model(name, preset=preset)
+
+
 class WTAComparison(L.Callback):
     """Measures the WTA error of the untrained network and of parameter-free baselines when ``fit`` starts,
     and of the trained network when it ends, on the same validation pixels; prints a table and writes
@@ -127,7 +139,7 @@ class WTAComparison(L.Callback):
         self.results, self.consistent = {}, {}
         self._measure(starting_point(hp, trainer.ckpt_path), pl_module.metric, pl_module, trainer)
         for name in self.baselines:
-            baseline = zoo.get_model(name, preset=hp.preset).to(pl_module.device)
+            baseline = baseline_metric(name, hp.preset, pl_module.metric.receptive_field).to(pl_module.device)
             self._measure(f"{name} {baseline.receptive_field}x{baseline.receptive_field}", baseline, pl_module, trainer)
 
     def on_fit_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:

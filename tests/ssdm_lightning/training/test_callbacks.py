@@ -92,3 +92,19 @@ def test_image_colours():
 def test_every_n_steps_below_1_is_refused():
     with pytest.raises(ValueError, match="every_n_steps"):
         SimilarityMatrixLogger(every_n_steps=0)
+
+
+def test_fit_compares_a_network_with_baselines_of_its_own_patch():
+    import zoo
+    from ssdm_lightning.training.comparison import baseline_metric
+
+    nine = zoo.get_model("mccnn_fst_skip", preset="middlebury", num_layers=4)  # a 9x9 network, Middlebury preset
+    assert nine.receptive_field == 9
+    for name in ("ad", "census"):
+        assert baseline_metric(name, "middlebury", nine.receptive_field).receptive_field == 9
+        assert baseline_metric(name, "middlebury", 11).receptive_field == 11  # the shipped networks: as before
+        assert baseline_metric(name, "kitti", 9).receptive_field == 9
+        assert baseline_metric(name, "kitti", 1).receptive_field == 9  # no usable patch: the preset's window
+    # what fit's closing table calls it (WTAComparison labels each baseline by its window)
+    ad = baseline_metric("ad", "middlebury", 9)
+    assert f"ad {ad.receptive_field}x{ad.receptive_field}" == "ad 9x9"
