@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import inspect
 import json
 import math
 from pathlib import Path
@@ -16,6 +15,7 @@ from ssdm_lightning.inference import wta_disparities
 from ssdm_lightning.strategies import strategy_name
 from ssdm_lightning.training.module import pair_images
 from ssdm_lightning.training.progress import say
+from zoo.registry import init_arguments
 
 __all__ = ["WTAComparison", "baseline_metric", "evaluate_pairs", "evaluate_wta", "starting_point"]
 
@@ -89,7 +89,7 @@ def baseline_metric(name: str, preset: str, receptive_field: int) -> zoo.StereoM
     (``receptive_field``), so a 9x9 network trained with the ``middlebury`` preset is compared with AD 9x9, not
     the preset's 11x11; the preset's window where the patch is no odd side of at least 3 (census's smallest) or
     the baseline has no window."""
-    takes_window = "window" in inspect.signature(zoo.MODELS.lookup(name)).parameters
+    takes_window = "window" in init_arguments(zoo.MODELS.lookup(name))
     if takes_window and receptive_field >= 3 and receptive_field % 2 == 1:
         return zoo.get_model(name, preset=preset, window=receptive_field)
     return zoo.get_model(name, preset=preset)
