@@ -211,10 +211,16 @@ def disparity_innermost(volume: torch.Tensor) -> torch.Tensor:
     as a contiguous ``(B, H, W, D+1)`` (the layout of the zoo's ``cost_volume``). The input itself where it
     already is; else one copy, so that a volume of another layout (a user's own, read from a file) is copied
     once for :func:`worst_costs` and both views instead of once for each."""
-    cells = volume.detach().permute(0, 2, 3, 1)
-    if cells.dtype == torch.float32 and cells.device.type == "cpu" and cells.is_contiguous():
+    if in_kernel_layout(volume):
         return volume
+    cells = volume.detach().permute(0, 2, 3, 1)
     return torch.empty(cells.shape, dtype=torch.float32).copy_(cells).permute(0, 3, 1, 2)
+
+
+def in_kernel_layout(volume: torch.Tensor) -> bool:
+    """Whether the compiled kernels read ``volume`` ``(B, D+1, H, W)`` without a copy: float32 on the CPU,
+    stored as a contiguous ``(B, H, W, D+1)``."""
+    return volume.dtype == torch.float32 and volume.device.type == "cpu" and volume.permute(0, 2, 3, 1).is_contiguous()
 
 
 def _numpy_cells(volume: torch.Tensor) -> np.ndarray:

@@ -13,7 +13,7 @@ import torch
 from ssdm_lightning.system.accelerator import use_numba
 
 from .kernels import ready_kernels
-from .sgm import _numpy_cells  # the compiled SGM's cells, as these kernels read them
+from .sgm import _numpy_cells, in_kernel_layout  # the compiled SGM's cells, as these kernels read them
 from .volume import PERFECT_COST, SIMILARITY_KINDS
 
 __all__ = ["compiled_volume", "compiled_wta", "compiled_cost_ratio"]
@@ -28,9 +28,9 @@ def compiled_volume(volume: torch.Tensor, backend: str) -> list[np.ndarray] | No
     ``"numba"`` copies where it must (CUDA volumes come back to the CPU)."""
     if not use_numba(volume.device, backend):
         return None
-    view = volume.detach().permute(0, 2, 3, 1)
-    if backend == "auto" and not (volume.dtype == torch.float32 and view.is_contiguous()):
+    if backend == "auto" and not in_kernel_layout(volume):
         return None
+    view = volume.detach().permute(0, 2, 3, 1)
     return [_numpy_cells(view[b]) for b in range(volume.shape[0])]
 
 
