@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import sys
 import warnings
 from typing import Any
 
@@ -385,6 +386,25 @@ def tower_memory_format(weight: torch.Tensor) -> torch.memory_format:
     return torch.channels_last
 
 
+def in_layout(image: torch.Tensor, layout: torch.memory_format) -> torch.Tensor:
+    """``image`` ``(B, C, H, W)`` in ``layout``, a gray image with the strides that say channels-last.
+
+    A 1-channel image is contiguous in both layouts, and ``.contiguous(memory_format=channels_last)`` keeps its
+    NCHW strides, so conv2d answers NCHW and every layer after it pays a copy into channels-last. Strided
+    ``(H W, 1, W, 1)`` (the same memory) the first convolution answers channels-last, itself faster too: one
+    64-row chunk of a KITTI image on 2 cores took 2 ms against 12 ms plus the 8 ms copy (2026-12-25, AMD EPYC
+    with AVX2); the values agree to float32 rounding. Not while an exporter traces the tower (ONNX has no
+    strides, and the trace would record the sizes as numbers).
+    """
+    x = image.contiguous(memory_format=layout)
+    # (an export has imported torch.onnx; asking it otherwise would import it for nothing)
+    tracing = torch.jit.is_tracing() or ("torch.onnx" in sys.modules and torch.onnx.is_in_onnx_export())
+    if layout == torch.channels_last and x.shape[1] == 1 and not tracing:
+        height, width = x.shape[2], x.shape[3]
+        x = x.as_strided(x.shape, (height * width, 1, width, 1))
+    return x
+
+
 class ConvTower(nn.Module):
     """3x3 convolutions with ReLU between them (and after the last one only if ``final_relu``).
 
@@ -449,7 +469,7 @@ class ConvTower(nn.Module):
         # conv2d's own zero padding is the same as F.pad with zeros, without the extra copy per layer
         padding = (half, half) if pad_height else (0, half)
         layout = tower_memory_format(self.convs[0].weight)
-        x = image.contiguous(memory_format=layout)
+        x = in_layout(image, layout)
         last = len(self.convs) - 1
         tapped = None
         guide = guide_weights(image, self.guide_gamma, self.kernel_size, pad_height) if self.guide_gamma else None

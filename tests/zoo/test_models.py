@@ -363,6 +363,21 @@ def test_tower_layout_follows_autograd_and_keeps_the_values(device: torch.device
         assert zoo.mccnn.tower_memory_format(tower.convs[0].weight) == torch.channels_last
 
 
+def test_gray_image_enters_the_tower_channels_last_so_no_layer_copies(device: torch.device) -> None:
+    """A 1-channel image is given the strides that say channels-last: the first convolution answers in that
+    layout (no copy after it) with the values of the NCHW convolution; a colour image keeps its own layout."""
+    gray = torch.randn(2, 1, 9, 13, device=device)
+    x = zoo.mccnn.in_layout(gray, torch.channels_last)
+    assert x.stride() == (9 * 13, 1, 13, 1) and torch.equal(x, gray)
+    weight, bias = torch.randn(4, 1, 3, 3, device=device), torch.randn(4, device=device)
+    out = torch.nn.functional.conv2d(x, weight, bias, padding=1)
+    assert out.is_contiguous(memory_format=torch.channels_last) and not out.is_contiguous()
+    torch.testing.assert_close(out, torch.nn.functional.conv2d(gray, weight, bias, padding=1), rtol=1e-5, atol=1e-5)
+    assert zoo.mccnn.in_layout(gray, torch.contiguous_format).is_contiguous()
+    colour = torch.randn(2, 3, 9, 13, device=device)
+    assert zoo.mccnn.in_layout(colour, torch.channels_last).is_contiguous(memory_format=torch.channels_last)
+
+
 def test_skip_descriptor_appends_the_small_patch_and_keeps_strips_and_whole_images_equal(device: torch.device) -> None:
     torch.manual_seed(0)
     model = zoo.MCCNNFst(preset="kitti", features=8, skip_layer=2, skip_features=3).to(device, torch.float64)
