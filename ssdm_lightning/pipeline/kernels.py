@@ -42,6 +42,7 @@ def numba_kernels() -> Any:
     return SimpleNamespace(
         sgm_rows=numba_sgm.sgm_rows, sgm_columns=numba_sgm.sgm_columns, worst_costs=numba_sgm.worst_costs,
         fill_mismatches=numba_filters.fill_mismatches, median_filter=numba_filters.median_filter,
+        median_at=numba_filters.median_at,
         bilateral_filter=numba_filters.bilateral_filter, wta_maps=numba_wta.wta_maps,
         cost_ratios=numba_wta.cost_ratios,
     )  # fmt: skip

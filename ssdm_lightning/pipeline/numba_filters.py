@@ -10,7 +10,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-__all__ = ["fill_mismatches", "median_filter", "bilateral_filter"]
+__all__ = ["fill_mismatches", "median_filter", "median_at", "bilateral_filter"]
 
 
 @numba.njit(parallel=True, cache=True)
@@ -43,27 +43,44 @@ def fill_mismatches(disp, labels, ys, xs, dirs, mismatch, out):  # pragma: no co
             out[y0, x0] = values[n // 2]
 
 
+@numba.njit(inline="always")
+def window_median(disp, y, x, radius, window):  # pragma: no cover - compiled
+    """The upper median ``sorted[n // 2]`` of the ``n`` finite in-image values of the ``(2 radius + 1)^2``
+    window at ``(y, x)`` (+inf where there is none); ``window`` a scratch buffer of that many values."""
+    height, width = disp.shape
+    n = 0
+    for ky in range(y - radius, y + radius + 1):
+        for kx in range(x - radius, x + radius + 1):
+            if 0 <= ky < height and 0 <= kx < width and np.isfinite(disp[ky, kx]):
+                v = disp[ky, kx]
+                j = n  # insertion into the sorted prefix
+                while j > 0 and window[j - 1] > v:
+                    window[j] = window[j - 1]
+                    j -= 1
+                window[j] = v
+                n += 1
+    return window[n // 2] if n > 0 else np.inf
+
+
 @numba.njit(parallel=True, cache=True)
 def median_filter(disp, radius, out):  # pragma: no cover - compiled
-    """The upper median of the finite values of each ``(2 radius + 1)^2`` window (outside = +inf), the
-    value ``median_filter`` picks: ``sorted[n // 2]`` of the ``n`` finite values."""
+    """:func:`window_median` of every pixel (outside the image and non-finite values do not count), the
+    value ``median_filter`` picks."""
     height, width = disp.shape
     size = 2 * radius + 1
     for y in numba.prange(height):
         window = np.empty(size * size, dtype=disp.dtype)
         for x in range(width):
-            n = 0
-            for ky in range(y - radius, y + radius + 1):
-                for kx in range(x - radius, x + radius + 1):
-                    if 0 <= ky < height and 0 <= kx < width and np.isfinite(disp[ky, kx]):
-                        v = disp[ky, kx]
-                        j = n  # insertion into the sorted prefix
-                        while j > 0 and window[j - 1] > v:
-                            window[j] = window[j - 1]
-                            j -= 1
-                        window[j] = v
-                        n += 1
-            out[y, x] = window[n // 2] if n > 0 else np.inf
+            out[y, x] = window_median(disp, y, x, radius, window)
+
+
+@numba.njit(parallel=True, cache=True)
+def median_at(disp, radius, ys, xs, out):  # pragma: no cover - compiled
+    """:func:`window_median` of the pixels ``(ys[i], xs[i])`` only, into ``out``."""
+    size = 2 * radius + 1
+    for i in numba.prange(ys.shape[0]):
+        window = np.empty(size * size, dtype=disp.dtype)
+        out[ys[i], xs[i]] = window_median(disp, ys[i], xs[i], radius, window)
 
 
 @numba.njit(parallel=True, cache=True)

@@ -204,6 +204,33 @@ def subpixel(disp: torch.Tensor, cost: torch.Tensor) -> torch.Tensor:
     )
 
 
+def _median_plane(src: np.ndarray, radius: int, out: np.ndarray, kernels) -> None:
+    """:func:`median_filter` of one ``(H, W)`` float32 map into ``out``, compiled.
+
+    For windows of 3x3 and 5x5, OpenCV's ``medianBlur`` (a sorting network) takes every pixel whose window lies
+    inside the image and holds only finite values: there it is the upper median of ``(2r+1)^2`` values, the
+    value the kernel picks. The other pixels (the border's ``r`` rows and columns, the neighbours of a non-finite
+    value) are computed by the kernel, from the in-image finite values alone. A KITTI-size map: 4 ms against
+    110 ms for the kernel on every pixel (2 cores, AMD EPYC with AVX2, 2026-12-25).
+    """
+    height, width = src.shape
+    if radius > 2 or height <= 2 * radius or width <= 2 * radius:  # medianBlur takes float32 up to 5x5
+        kernels.median_filter(src, radius, out)
+        return
+    import cv2  # a dependency of ssdm; imported here so that the pipeline's import stays light
+
+    out[...] = cv2.medianBlur(src, 2 * radius + 1)
+    redo = np.zeros((height, width), dtype=np.uint8)
+    redo[:radius] = redo[height - radius :] = 1
+    redo[:, :radius] = redo[:, width - radius :] = 1
+    bad = ~np.isfinite(src)
+    if bad.any():
+        side = 2 * radius + 1
+        redo |= cv2.dilate(bad.astype(np.uint8), np.ones((side, side), np.uint8))
+    ys, xs = np.nonzero(redo)
+    kernels.median_at(src, radius, ys.astype(np.int64), xs.astype(np.int64), out)
+
+
 def median_filter(disp: torch.Tensor, size: int = 5, backend: str = "auto") -> torch.Tensor:
     """Median over a ``size x size`` window of in-image pixels (upper median ``sorted[n // 2]``, as MC-CNN's).
 
@@ -221,15 +248,17 @@ def median_filter(disp: torch.Tensor, size: int = 5, backend: str = "auto") -> t
     if size == 1:
         return disp.clone()
     if use_numba(disp.device, backend):
-        kernel = ready_kernels().median_filter
+        kernels = ready_kernels()
         source = disp.detach().float().cpu().contiguous()
         out = torch.empty_like(source)
         for b in range(source.shape[0]):
-            kernel(source[b].numpy(), size // 2, out[b].numpy())
+            _median_plane(source[b].numpy(), size // 2, out[b].numpy(), kernels)
         return out.to(device=disp.device, dtype=disp.dtype)
     batch, height, width = disp.shape
     r = size // 2
     padded = F.pad(disp[:, None].float(), (r, r, r, r), value=float("inf"))
+    # every non-finite value sorts after the finite ones (a -inf sorted first would shift the median)
+    padded = torch.where(torch.isfinite(padded), padded, torch.full_like(padded, float("inf")))
     windows = F.unfold(padded, size)  # (B, size*size, H*W)
     ordered = windows.sort(dim=1).values
     n = torch.isfinite(ordered).sum(1, keepdim=True)

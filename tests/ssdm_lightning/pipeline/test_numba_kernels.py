@@ -105,6 +105,27 @@ def test_median_numba_gives_the_torch_values(size):
     assert torch.equal(median_filter(disp, size, backend="numba"), median_filter(disp, size, backend="torch"))
 
 
+@pytest.mark.parametrize("size", [3, 5, 7])
+def test_median_of_the_finite_in_image_values_with_ties_and_non_finite_pixels(size):
+    """OpenCV's sorting network takes the inner pixels of a 3x3 or 5x5 median, the kernel the border and the
+    neighbours of NaN and +-inf (left out, a -inf too): both backends give the brute-force upper median."""
+    g = torch.Generator().manual_seed(7)
+    disp = torch.randint(0, 6, (2, 15, 19), generator=g).float()  # many ties
+    disp[0, 7, 9], disp[0, 0, 3], disp[1, 5, 5], disp[1, 14, 18] = float("inf"), float("-inf"), float("nan"), 2.5
+    disp[1, 9:12, 2:6] = float("nan")  # a window without one finite value: +inf
+    numba_out = median_filter(disp, size, backend="numba")
+    torch_out = median_filter(disp, size, backend="torch")
+    r = size // 2
+    for b in range(2):
+        a = disp[b].numpy()
+        for y in range(15):
+            for x in range(19):
+                win = a[max(0, y - r) : y + r + 1, max(0, x - r) : x + r + 1].ravel()
+                win = np.sort(win[np.isfinite(win)])
+                expected = win[len(win) // 2] if len(win) else np.inf
+                assert numba_out[b, y, x].item() == expected and torch_out[b, y, x].item() == expected, (b, y, x)
+
+
 @pytest.mark.parametrize("sigma, threshold", [(1.0, 2.0), (4.64, 5.0), (7.74, 5.0)])
 def test_bilateral_numba_close_to_torch(sigma, threshold):
     g = torch.Generator().manual_seed(3)
