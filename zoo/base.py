@@ -25,6 +25,32 @@ __all__ = ["StereoMetric"]
 SIDES = ("left", "right")
 
 
+def check_volume_out(out: torch.Tensor | None, left: torch.Tensor, max_disparity: int) -> None:
+    """That ``out`` (None, or the buffer a :meth:`StereoMetric.cost_volume` writes into) is a contiguous
+    ``(B, H, W, D+1)`` tensor of ``left``'s ``(B, C, H, W)`` dtype and device; a ``ValueError`` saying what is
+    wrong."""
+    if out is None:
+        return
+    batch, _, height, width = left.shape
+    shape = (batch, height, width, max_disparity + 1)
+    if not isinstance(out, torch.Tensor):
+        raise ValueError(f"out must be a {shape} tensor or None, got {type(out).__name__}")
+    wrong = []
+    if tuple(out.shape) != shape:
+        wrong.append(f"shape {tuple(out.shape)}")
+    if out.dtype != left.dtype:
+        wrong.append(f"dtype {out.dtype}")
+    if out.device != left.device:
+        wrong.append(f"device {out.device}")
+    if not out.is_contiguous():
+        wrong.append("not contiguous")
+    if wrong:
+        raise ValueError(
+            f"out must be a contiguous {shape} tensor (B, H, W, D+1) of {left.dtype} on {left.device}, "
+            f"got {', '.join(wrong)}"
+        )
+
+
 class StereoMetric(nn.Module):
     """Base class: subclasses set ``in_channels``, ``receptive_field`` and implement ``_embed``.
 
@@ -252,23 +278,34 @@ class StereoMetric(nn.Module):
         # (G, F, k, W) -> (G, k, F, W) -> (G k, F, W): a view of channels-last maps, a copy of NCHW ones
         return feats.permute(0, 2, 1, 3).reshape(blocks * block_height, channels, width)
 
-    def cost_volume(self, left: torch.Tensor, right: torch.Tensor, max_disparity: int) -> torch.Tensor:
+    def cost_volume(
+        self, left: torch.Tensor, right: torch.Tensor, max_disparity: int, out: torch.Tensor | None = None
+    ) -> torch.Tensor:
         """Similarity volume of whole images, each image embedded once.
 
         Args:
             left, right: ``(B, C, H, W)``.
             max_disparity: D, ``0 <= D < W``.
+            out: None, or a contiguous ``(B, H, W, D+1)`` tensor of ``left``'s dtype and device that receives
+                the volume (no autograd): a stream of frames of one size then writes every frame's volume
+                into the same memory instead of fresh pages, whose first touch costs.
 
         Returns:
-            ``(B, D+1, H, W)`` with ``[b, d, y, x] = S(left(y, x), right(y, x - d))``, ``-inf`` where ``x < d``.
+            ``(B, D+1, H, W)`` with ``[b, d, y, x] = S(left(y, x), right(y, x - d))``, ``-inf`` where ``x < d``
+            (with ``out``: ``out.permute(0, 3, 1, 2)``).
         """
         batch, height, width = self._check_pair(left, right, max_disparity)
+        check_volume_out(out, left, max_disparity)
         rows = self._rows_per_chunk(height)
         if rows >= height:
-            return self.volume_from_descriptors(
+            volume = self.volume_from_descriptors(
                 self.embed_whole(left, "left"), self.embed_whole(right, "right"), max_disparity
             )
-        return self.volume_in_chunks(left, right, max_disparity, rows)
+            if out is None:
+                return volume
+            out.copy_(volume.permute(0, 2, 3, 1))
+            return out.permute(0, 3, 1, 2)
+        return self.volume_in_chunks(left, right, max_disparity, rows, out=out)
 
     def volume_in_chunks(
         self,
@@ -277,15 +314,18 @@ class StereoMetric(nn.Module):
         max_disparity: int,
         rows: int,
         embed_rows: Callable[[torch.Tensor, str, int, int], torch.Tensor] | None = None,
+        out: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """:meth:`cost_volume` in chunks of ``rows`` rows (no autograd): each chunk embedded, compared and
-        written into one preallocated volume, so only the volume itself (``B H W (D+1)`` floats) grows with
-        the image and a chunk's descriptors stay in cache. ``embed_rows(image, side, r0, r1)`` gives rows
-        ``r0..r1-1`` of an image's descriptors ``(B, F, r1 - r0, W)``: the metric's own by default, or another
-        engine's tower (``ssdm_lightning.inference.onnx_towers``)."""
+        written into one preallocated volume (``out`` where given, see :meth:`cost_volume`), so only the volume
+        itself (``B H W (D+1)`` floats) grows with the image and a chunk's descriptors stay in cache.
+        ``embed_rows(image, side, r0, r1)`` gives rows ``r0..r1-1`` of an image's descriptors
+        ``(B, F, r1 - r0, W)``: the metric's own by default, or another engine's tower
+        (``ssdm_lightning.inference.onnx_towers``)."""
         embed_rows = self._embed_rows if embed_rows is None else embed_rows
         batch, _, height, width = left.shape
-        out = left.new_empty(batch, height, width, max_disparity + 1)
+        check_volume_out(out, left, max_disparity)
+        out = left.new_empty(batch, height, width, max_disparity + 1) if out is None else out
         for r0 in range(0, height, rows):
             r1 = min(height, r0 + rows)
             fl = embed_rows(left, "left", r0, r1)

@@ -10,7 +10,7 @@ from __future__ import annotations
 import torch
 import torch.nn.functional as F
 
-from .base import StereoMetric
+from .base import StereoMetric, check_volume_out
 from .similarity import band_dot_into, band_similarity
 
 __all__ = ["AbsoluteDifference", "Census", "WINDOWS", "window_values"]
@@ -77,20 +77,23 @@ class AbsoluteDifference(WindowCost):
     def _embed(self, image: torch.Tensor, side: str, pad_height: bool) -> torch.Tensor:
         return window_values(image, self.window, pad_height)
 
-    def cost_volume(self, left: torch.Tensor, right: torch.Tensor, max_disparity: int) -> torch.Tensor:
-        """As :meth:`StereoMetric.cost_volume`, by box-filtering per-disparity absolute differences.
+    def cost_volume(
+        self, left: torch.Tensor, right: torch.Tensor, max_disparity: int, out: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        """As :meth:`StereoMetric.cost_volume` (``out`` too), by box-filtering per-disparity absolute differences.
 
         ``sum_o |L(p + o) - R(p + o - d)|`` is the window sum of ``|L(y, x) - R(y, x - d)|`` over the
         zero-padded images, so each disparity costs one difference image and one box filter instead of
         ``k * k`` channels per pixel; equal to the band ``"l1"`` of :meth:`embed` up to float rounding.
         """
         batch, height, width = self._check_pair(left, right, max_disparity)
+        check_volume_out(out, left, max_disparity)
         half = self.window // 2
         lp = F.pad(left, (half, half, half, half))  # L(y, x) for x in [-h, W + h)
         rp = F.pad(right, (half + max_disparity, half, half, half))  # R(y, x - d) at column D - d + x + h
         padded_width = width + 2 * half
         # (B, H, W, D+1) in memory like the base class's volume, so a WTA argmax over d reads contiguously
-        out = left.new_empty(batch, height, width, max_disparity + 1).permute(0, 3, 1, 2)
+        out = (left.new_empty(batch, height, width, max_disparity + 1) if out is None else out).permute(0, 3, 1, 2)
         step = 16  # disparities per box filter call: bounds the (B, step, H + 2h, W + 2h) difference stack
         for d0 in range(0, max_disparity + 1, step):
             ds = range(d0, min(max_disparity + 1, d0 + step))

@@ -135,9 +135,10 @@ def disparity(
         tower_backend: ``"torch"``, ``"onnxruntime"`` or ``"auto"``: the engine of the towers on a CPU
             (:mod:`~ssdm_lightning.inference.onnx_towers`; torch where onnxruntime cannot run, said in one line).
         workspace: for a stream of frames of one size, one :class:`~ssdm_lightning.pipeline.PipelineWorkspace`
-            given to every call: the pipeline's two scratch volumes are kept from one call to the next (twice
-            the similarity volume's memory, held until ``workspace.clear()``) instead of allocated, whose first
-            touch costs (about 0.3 s a KITTI pair on a 2-core CPU). None: each call allocates its own.
+            given to every call: the similarity volume and the pipeline's two scratch volumes are kept from one
+            call to the next (three times the similarity volume's memory, held until ``workspace.clear()``;
+            the volume's buffer only where it is not returned) instead of allocated, whose first touch costs
+            (about 0.1-0.3 s a volume of a KITTI pair on a 2-core CPU). None: each call allocates its own.
 
     Returns:
         ``(H, W)`` float32 disparity, or a tuple ``(disparity, mask[, cost_volume])`` / ``(disparity,

@@ -102,13 +102,16 @@ class OnnxTowers:
         return self.embed(image[:, :, lo:hi], side)[:, :, r0 - lo : r1 - lo]
 
     @torch.no_grad()
-    def cost_volume(self, left: torch.Tensor, right: torch.Tensor, max_disparity: int) -> torch.Tensor:
+    def cost_volume(
+        self, left: torch.Tensor, right: torch.Tensor, max_disparity: int, out: torch.Tensor | None = None
+    ) -> torch.Tensor:
         """``(B, D+1, H, W)``: the metric's banded similarity of onnxruntime's descriptors, row chunk by row
-        chunk into one volume (the chunks of ``metric.cost_volume``, so the descriptors stay in cache)."""
+        chunk into one volume (the chunks of ``metric.cost_volume``, so the descriptors stay in cache; ``out``
+        as there)."""
         metric = self.metric
         _, height, _ = metric._check_pair(left, right, max_disparity)
         rows = metric.row_chunk if metric.row_chunk > 0 else height
-        return metric.volume_in_chunks(left, right, max_disparity, rows, self.embed_rows)
+        return metric.volume_in_chunks(left, right, max_disparity, rows, self.embed_rows, out=out)
 
     def speedup(self, image: torch.Tensor, repeats: int = 2) -> float:
         """Torch's time over onnxruntime's for the tower on one row chunk of ``image`` (best of ``repeats``)."""
@@ -153,10 +156,10 @@ def volume_function(
     backend: str,
     device: torch.device,
     bf16: bool,
-    torch_volume: Callable[[torch.Tensor, torch.Tensor, int], torch.Tensor],
+    torch_volume: Callable[..., torch.Tensor],
     probe: torch.Tensor | None = None,
-) -> Callable[[torch.Tensor, torch.Tensor, int], torch.Tensor]:
-    """``(left, right, max_disparity) -> (B, D+1, H, W)``: the onnxruntime towers' ``cost_volume`` where
+) -> Callable[..., torch.Tensor]:
+    """``(left, right, max_disparity, out=None) -> (B, D+1, H, W)``: the onnxruntime towers' ``cost_volume`` where
     ``backend`` asks for them and they can run, else ``torch_volume`` (the metric's own, in its precision).
 
     ``bf16``: the towers' precision resolved to bf16, which onnxruntime does not run here. ``"auto"`` times both
@@ -197,15 +200,19 @@ def volume_function(
             return torch_volume
     failed = False
 
-    def volume_of(left: torch.Tensor, right: torch.Tensor, max_disparity: int) -> torch.Tensor:
+    def volume_of(
+        left: torch.Tensor, right: torch.Tensor, max_disparity: int, out: torch.Tensor | None = None
+    ) -> torch.Tensor:
         nonlocal failed
         if not failed:
             try:
-                return towers.cost_volume(left, right, max_disparity)
+                if out is None:
+                    return towers.cost_volume(left, right, max_disparity)
+                return towers.cost_volume(left, right, max_disparity, out=out)
             except Exception as error:  # onnxruntime's own failure: torch's result, never a third one
                 failed = True
                 _say_once(f"[ssdm] onnxruntime failed ({first_line(error)}); the towers run in torch")
-        return torch_volume(left, right, max_disparity)
+        return torch_volume(left, right, max_disparity, out=out)  # (all of out written again)
 
     return volume_of
 

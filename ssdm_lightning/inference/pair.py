@@ -25,6 +25,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import functools
+import inspect
 import time
 from dataclasses import dataclass
 from typing import Any
@@ -455,7 +456,7 @@ def _predict_bands(
     batch, _, height, width = left.shape
     volume_of = _volume_function(metric, options, left, max_disparity)
     if band is None:
-        volume = volume_of(left, right)
+        volume = volume_of(left, right, _kept_volume(workspace, left, max_disparity, keep_volume))
         disp, mask = predict_volume(volume, left, right, config, options, kind, workspace)
     else:
         disp = torch.empty((batch, height, width), dtype=torch.float32, device=left.device)
@@ -485,13 +486,32 @@ def _volume_function(metric: torch.nn.Module, options: PredictOptions, left: tor
 
     dtype = _tower_dtype(options.precision, left.device)
 
-    def torch_volume(left: torch.Tensor, right: torch.Tensor, max_disparity: int) -> torch.Tensor:
+    takes_out = "out" in inspect.signature(metric.cost_volume).parameters  # (a user's metric may not)
+
+    def torch_volume(
+        left: torch.Tensor, right: torch.Tensor, max_disparity: int, out: torch.Tensor | None = None
+    ) -> torch.Tensor:
         autocast = contextlib.nullcontext() if dtype is None else torch.autocast(left.device.type, dtype=dtype)
         with torch.no_grad(), autocast:
+            if out is not None and takes_out:
+                return metric.cost_volume(left, right, max_disparity, out=out)
             return metric.cost_volume(left, right, max_disparity)
 
     volume_of = volume_function(metric, options.tower_backend, left.device, dtype is not None, torch_volume, left)
-    return lambda left, right: volume_of(left, right, max_disparity)
+    return lambda left, right, out=None: volume_of(left, right, max_disparity, out=out)
+
+
+def _kept_volume(
+    workspace: PipelineWorkspace | None, left: torch.Tensor, max_disparity: int, keep_volume: bool
+) -> torch.Tensor | None:
+    """The similarity volume's buffer ``(B, H, W, D+1)`` kept in ``workspace`` from one pair to the next (a
+    stream of one size then writes each volume into the same memory: no first touch of fresh pages), or None
+    where there is no workspace, the volume goes back to the caller (it would be overwritten by the next
+    pair) or the pair is not a float32 CPU pair (the workspace holds float32 CPU buffers)."""
+    if workspace is None or keep_volume or left.device.type != "cpu" or left.dtype != torch.float32:
+        return None
+    batch, _, height, width = left.shape
+    return workspace.get("similarity", (batch, height, width, max_disparity + 1))
 
 
 def _tower_dtype(precision: str, device: torch.device) -> torch.dtype | None:

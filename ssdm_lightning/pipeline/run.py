@@ -18,7 +18,8 @@ class PipelineWorkspace:
     compiled SGM works in two float32 ``(B, H, W, D+1)`` volumes, and fresh memory costs its first touch
     (about 0.1 s per 400 MB on a typical machine, up to 1 s on a VM that hands pages back to its host).
     ``ssdm test`` / ``predict`` keep one for a loop over images and :meth:`clear` it at the end; without
-    one each call allocates its own."""
+    one each call allocates its own. ``ssdm_lightning.disparity`` and ``ssdm predict`` also keep the similarity
+    volume's buffer in it (``"similarity"``)."""
 
     def __init__(self) -> None:
         self._buffers: dict[str, torch.Tensor] = {}

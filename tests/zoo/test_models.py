@@ -622,3 +622,28 @@ def test_pool_radius_is_deprecated_where_it_is_used_and_silent_where_off() -> No
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # a saved config's pool_radius 0 loads without a word
         zoo.MCCNNFst(preset="kitti", pool_radius=0)
+
+
+@pytest.mark.parametrize("row_chunk", [4, 0])
+@pytest.mark.parametrize("name", ["mccnn_fst_skip", "ad", "census"])
+def test_cost_volume_into_a_given_buffer_is_the_same_volume(name: str, row_chunk: int, device: torch.device) -> None:
+    """``out`` receives the volume (chunked or not, AD's own path too) and is what comes back, permuted; a
+    buffer of another shape, dtype or layout is refused by name."""
+    torch.manual_seed(0)
+    model = zoo.get_model(name, preset="kitti").to(device, torch.float64).eval()
+    model.row_chunk = row_chunk  # 4: several chunks of the 13 rows; 0: the whole image at once
+    left, right = images(device, batch=2)
+    with torch.no_grad():
+        expected = model.cost_volume(left, right, DISP)
+        buffer = torch.full((2, HEIGHT, WIDTH, DISP + 1), 7.0, dtype=torch.float64, device=device)
+        got = model.cost_volume(left, right, DISP, out=buffer)
+    assert got.data_ptr() == buffer.data_ptr() and got.shape == expected.shape
+    torch.testing.assert_close(got, expected, rtol=0, atol=0)
+    with torch.no_grad():
+        for bad, says in (
+            (torch.empty(2, HEIGHT, WIDTH, DISP, dtype=torch.float64, device=device), "shape"),
+            (torch.empty(2, HEIGHT, WIDTH, DISP + 1, device=device), "dtype"),
+            (torch.empty(2, HEIGHT, DISP + 1, WIDTH, dtype=torch.float64, device=device).transpose(2, 3), "contiguous"),
+        ):
+            with pytest.raises(ValueError, match=f"out must be a contiguous .*{says}"):
+                model.cost_volume(left, right, DISP, out=bad)

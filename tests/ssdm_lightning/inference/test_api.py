@@ -138,8 +138,23 @@ def test_disparity_with_a_workspace_keeps_its_buffers_and_gives_the_same_maps(sy
             np.testing.assert_array_equal(a, b)
     kept = dict(workspace._buffers)
     assert kept and all(buffer.shape[-1] == 17 for buffer in kept.values())  # (.., H, W, D+1) volumes
+    assert "similarity" in kept  # the metric's volume too, not only the pipeline's scratch
     disparity(pair.left, pair.right, "ad", "kitti2015", 16, device="cpu", workspace=workspace)
     assert all(workspace._buffers[name] is buffer for name, buffer in kept.items())
+    workspace.clear()
+
+
+def test_a_returned_volume_is_never_the_workspaces_buffer(synthetic):
+    """With ``return_cost_volume`` the volume goes to the caller: the next call must not write into it."""
+    from ssdm_lightning.pipeline import PipelineWorkspace
+
+    pair = synthetic[0]
+    workspace = PipelineWorkspace()
+    _, volume = disparity(pair.left, pair.right, "ad", None, 16, device="cpu", return_cost_volume=True,
+                          workspace=workspace)  # fmt: skip
+    before = np.array(volume, copy=True)
+    disparity(pair.right, pair.left, "ad", None, 16, device="cpu", workspace=workspace)  # another volume
+    np.testing.assert_array_equal(volume, before)
     workspace.clear()
 
 
