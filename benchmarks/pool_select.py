@@ -42,7 +42,8 @@ SEEDS_WITHIN = 1.0  # points: means closer than this need 3 seeds (rule 2)
 # each of its values with the others at the best found so far; two rounds. The SGM penalties move together (their
 # ratio is MC-CNN's), as a factor of the preset's. Adaptive support weights were in the first list and are left out:
 # on the indoor pool they cost about 30 times the rest of the pipeline (6 minutes for 11 pairs on 2 cores), for 0.34
-# points on today's mccnn_fst_mb; they stay the user's choice (`middlebury_asw`). (Measured again on 2026-12-25: the
+# points on that day's mccnn_fst_mb; they stay a setting a user turns on (`asw: true`; the preset `middlebury_asw` is
+# deprecated). (Measured again on 2026-12-25: the
 # ASW step alone 22 s for the pool's 11 volumes, on Motorcycle-quarter 4.5 s against 0.5 s for the rest.)
 SEARCH: dict[str, tuple] = {
     "penalty_scale": (0.25, 0.5, 1.0, 2.0),
