@@ -43,8 +43,8 @@ SEEDS_WITHIN = 1.0  # points: means closer than this need 3 seeds (rule 2)
 # ratio is MC-CNN's), as a factor of the preset's. Adaptive support weights were in the first list and are left out:
 # on the indoor pool they cost about 30 times the rest of the pipeline (6 minutes for 11 pairs on 2 cores), for 0.34
 # points on that day's mccnn_fst_mb; they stay a setting a user turns on (`asw: true`; the preset `middlebury_asw` is
-# deprecated). (Measured again on 2026-12-25: the
-# ASW step alone 22 s for the pool's 11 volumes, on Motorcycle-quarter 4.5 s against 0.5 s for the rest.)
+# deprecated). (Measured again on 2026-12-25: the ASW step alone 22 s for the pool's 11 volumes, on
+# Motorcycle-quarter 4.5 s against 0.5 s for the rest.)
 SEARCH: dict[str, tuple] = {
     "penalty_scale": (0.25, 0.5, 1.0, 2.0),
     "sgm": (True, False),
