@@ -379,7 +379,7 @@ def evaluation_disparities(
         wta, wta_right = wta_disparities(metric, left, right, max_disparity)
         return {"wta": wta, "wta_right": wta_right}
     check_memory(left.shape[0], left.shape[2], left.shape[3], max_disparity, config, left.device, hint=hint)
-    volume = metric.cost_volume(left, right, max_disparity)
+    volume = _metric_volume(metric, left, right, max_disparity, _kept_volume(workspace, left, max_disparity, False))
     wta, wta_right, _ = left_right_wta(volume)
     out = {"wta": wta, "wta_right": wta_right}
     # the preset as written: predict's dense=False map (disparity_and_labels), without the labels' extra view
@@ -486,19 +486,25 @@ def _volume_function(metric: torch.nn.Module, options: PredictOptions, left: tor
 
     dtype = _tower_dtype(options.precision, left.device)
 
-    takes_out = "out" in inspect.signature(metric.cost_volume).parameters  # (a user's metric may not)
-
     def torch_volume(
         left: torch.Tensor, right: torch.Tensor, max_disparity: int, out: torch.Tensor | None = None
     ) -> torch.Tensor:
         autocast = contextlib.nullcontext() if dtype is None else torch.autocast(left.device.type, dtype=dtype)
         with torch.no_grad(), autocast:
-            if out is not None and takes_out:
-                return metric.cost_volume(left, right, max_disparity, out=out)
-            return metric.cost_volume(left, right, max_disparity)
+            return _metric_volume(metric, left, right, max_disparity, out)
 
     volume_of = volume_function(metric, options.tower_backend, left.device, dtype is not None, torch_volume, left)
     return lambda left, right, out=None: volume_of(left, right, max_disparity, out=out)
+
+
+def _metric_volume(
+    metric: torch.nn.Module, left: torch.Tensor, right: torch.Tensor, max_disparity: int, out: torch.Tensor | None
+) -> torch.Tensor:
+    """``metric.cost_volume(left, right, max_disparity)``, written into ``out`` where one is given and the
+    metric's ``cost_volume`` takes it (every zoo metric does; a user's own metric may not)."""
+    if out is not None and "out" in inspect.signature(metric.cost_volume).parameters:
+        return metric.cost_volume(left, right, max_disparity, out=out)
+    return metric.cost_volume(left, right, max_disparity)
 
 
 def _kept_volume(

@@ -653,6 +653,24 @@ def test_test_scores_the_map_that_predict_writes_without_fills(synthetic):
     assert torch.equal(scored["wta"], volume.argmax(1).float())
 
 
+def test_test_keeps_its_volume_in_the_workspace_and_scores_the_same(synthetic):
+    """``ssdm test``'s loop gives one workspace to every pair: the volume goes into its buffer, the same maps."""
+    from ssdm_lightning.inference import evaluation_disparities
+    from ssdm_lightning.pipeline import PipelineWorkspace
+
+    _, left, right = synthetic
+    metric = zoo.get_model("mccnn_fst").eval()
+    config = PipelineConfig.preset("middlebury")
+    alone = evaluation_disparities(metric, left, right, 16, config)
+    workspace = PipelineWorkspace()
+    for _ in range(2):
+        kept = evaluation_disparities(metric, left, right, 16, config, workspace)
+        for name, value in alone.items():
+            assert torch.equal(kept[name], value), name
+    assert "similarity" in workspace._buffers
+    workspace.clear()
+
+
 def test_the_module_predicts_with_the_options_it_is_given(synthetic):
     from ssdm_lightning.training.module import SSDMModule
 
