@@ -19,7 +19,7 @@ class PipelineWorkspace:
     (about 0.1 s per 400 MB on a typical machine, up to 1 s on a VM that hands pages back to its host).
     ``ssdm test`` / ``predict`` keep one for a loop over images and :meth:`clear` it at the end; without
     one each call allocates its own. ``ssdm_lightning.disparity`` and ``ssdm predict`` also keep the similarity
-    volume's buffer in it (``"similarity"``)."""
+    volume's buffer in it (``"similarity"``), as do ``ssdm test`` and fit's evaluation with the pipeline."""
 
     def __init__(self) -> None:
         self._buffers: dict[str, torch.Tensor] = {}
