@@ -295,9 +295,9 @@ class StereoMetric(nn.Module):
             (with ``out``: ``out.permute(0, 3, 1, 2)``).
         """
         batch, height, width = self._check_pair(left, right, max_disparity)
-        check_volume_out(out, left, max_disparity)
         rows = self._rows_per_chunk(height)
         if rows >= height:
+            check_volume_out(out, left, max_disparity)  # (volume_in_chunks checks its own)
             volume = self.volume_from_descriptors(
                 self.embed_whole(left, "left"), self.embed_whole(right, "right"), max_disparity
             )

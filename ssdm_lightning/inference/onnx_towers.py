@@ -206,8 +206,6 @@ def volume_function(
         nonlocal failed
         if not failed:
             try:
-                if out is None:
-                    return towers.cost_volume(left, right, max_disparity)
                 return towers.cost_volume(left, right, max_disparity, out=out)
             except Exception as error:  # onnxruntime's own failure: torch's result, never a third one
                 failed = True

@@ -90,7 +90,7 @@ def test_a_failing_onnxruntime_gives_torchs_result_with_one_line(images, monkeyp
     metric = _metric()
 
     class Broken:
-        def cost_volume(self, *args):
+        def cost_volume(self, *args, **kwargs):
             raise RuntimeError("Non-zero status code returned while running Conv node\nsecond line")
 
     monkeypatch.setattr(onnx_towers, "onnxruntime_installed", lambda: True)
