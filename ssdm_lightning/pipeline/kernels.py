@@ -2,9 +2,9 @@
 
 The torch steps are vectorised along a scan line or over pixels, and on CPU they pay for every
 elementwise pass over a volume of ``H * W * (D+1)`` cells: SGM makes about twenty per scan step. These
-kernels make one pass per direction, the lanes of a scan in parallel over numba's threads, and read the
-similarity volume directly: the conversion to a cost and the fill of impossible cells happen as a pixel's
-cells are read, and only the right view's costs are written once (by its row scans, for its column scans).
+kernels make one pass per direction, the lanes of a scan in parallel over numba's threads; each view's costs
+are converted from the similarity volume once (with the fill of impossible cells, and the right view read off
+the left view's cells), into a buffer padded for the scans' vectors, which all four scans read.
 The pipeline then costs less than the network's cost volume (KITTI, D = 228: 0.8x on 2 cores).
 
 SGM, mismatch filling and the median give the same floats as the torch steps: the same float32 operations in
@@ -40,7 +40,8 @@ def numba_kernels() -> Any:
     from ssdm_lightning.pipeline import numba_filters, numba_sgm, numba_wta
 
     return SimpleNamespace(
-        sgm_rows=numba_sgm.sgm_rows, sgm_columns=numba_sgm.sgm_columns, worst_costs=numba_sgm.worst_costs,
+        sgm_rows=numba_sgm.sgm_rows, sgm_columns=numba_sgm.sgm_columns, view_costs=numba_sgm.view_costs,
+        fill_worst=numba_sgm.fill_worst, direction_setup=numba_sgm.direction_setup,
         fill_mismatches=numba_filters.fill_mismatches, median_filter=numba_filters.median_filter,
         median_at=numba_filters.median_at,
         bilateral_filter=numba_filters.bilateral_filter, wta_maps=numba_wta.wta_maps,

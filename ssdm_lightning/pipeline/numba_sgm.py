@@ -1,5 +1,7 @@
-"""The compiled SGM scans of the pipeline: one pass per direction over the similarity volume, the lanes of a
-scan in parallel over numba's threads (see :mod:`ssdm_lightning.pipeline.kernels` for why and how exact).
+"""The compiled SGM of the pipeline: a view's costs converted once from the similarity volume into a padded
+buffer (:func:`view_costs`, :func:`fill_worst`), the edge classes and penalties of the four directions
+(:func:`direction_setup`), then one pass per direction over the costs, the lanes of a scan in parallel over numba's
+threads (see :mod:`ssdm_lightning.pipeline.kernels` for why and how exact).
 
 Imports numba: only :func:`~ssdm_lightning.pipeline.kernels.numba_kernels` imports this module, once numba
 is known to be importable.
@@ -10,7 +12,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-__all__ = ["worst_costs", "sgm_rows", "sgm_columns"]
+__all__ = ["view_costs", "fill_worst", "direction_setup", "sgm_rows", "sgm_columns"]
 
 # The scans assume no NaN (the costs are filled first), which lets LLVM vectorise the minimum over d;
 # no other fast-math flag: no reassociation, so the floats stay those of the torch scan.
@@ -93,13 +95,6 @@ def accumulate(cur, acc, first, box, box_f):  # pragma: no cover - compiled
     return key_float(low_key, box, box_f)
 
 
-@numba.njit(inline="always", fastmath=_SCAN_MATH)
-def copy_costs(source, target):  # pragma: no cover - compiled
-    """``target[:D+1] = source`` (a slice assignment is several times slower than this loop)."""
-    for d in range(source.shape[0]):
-        target[d] = source[d]
-
-
 @numba.njit(inline="always")
 def padded_length(ndisp):  # pragma: no cover - compiled
     """D+1 rounded up to a multiple of 16: the scans run over whole vectors, the padding +inf (no
@@ -114,140 +109,157 @@ def scan_start(cost, prev, acc, first, box, box_f):  # pragma: no cover - compil
     return accumulate(prev, acc, first, box, box_f)
 
 
-@numba.njit(inline="always", fastmath=_SCAN_MATH)
-def read_costs(src, bits, scale, offset, worst, out):  # pragma: no cover - compiled
-    """``out[d]`` = the cost ``src[d] * scale + offset`` of one pixel's cells, ``worst`` where that is not
-    finite. Finiteness is read from the float32 bits (``nnan`` would fold a float test away)."""
-    for d in range(out.shape[0]):
-        c = src[d] * scale + offset
-        finite = (bits[d] & 0x7F800000) != 0x7F800000
-        out[d] = c if finite and np.abs(c) < np.inf else worst  # (the map can overflow a huge cell)
+# the order key below every float's (:func:`order_key` of -NaN's bits is -2**31, of -inf's -2139095041)
+_NO_KEY = -0x7FFFFFFF
+_INF_KEY = 0x7F800000  # +inf's bits, its own key
 
 
 @numba.njit(inline="always", fastmath=_SCAN_MATH)
-def read_shifted_costs(src_row, bits_row, x, scale, offset, worst, out):  # pragma: no cover - compiled
-    """:func:`read_costs` of the right view's pixel ``x`` from the left view's row of cells ``src_row``
-    ``(W, D+1)``: cell d is ``src_row[x + d, d]``, ``worst`` where ``x + d`` leaves the image."""
-    inside = min(out.shape[0], src_row.shape[0] - x)
-    for d in range(inside):
-        c = src_row[x + d, d] * scale + offset
-        finite = (bits_row[x + d, d] & 0x7F800000) != 0x7F800000
-        out[d] = c if finite and np.abs(c) < np.inf else worst
-    for d in range(max(inside, 0), out.shape[0]):
-        out[d] = worst
-
-
-@numba.njit(inline="always", fastmath=_SCAN_MATH)
-def halving_max(tmp):  # pragma: no cover - compiled
-    """The maximum of ``tmp`` (a power of two >= 16 long), which it overwrites."""
-    m = tmp.shape[0]
-    while m > 16:
-        h = m // 2
-        for d in range(h):
-            p = tmp[d]
-            q = tmp[d + h]
-            tmp[d] = p if p > q else q
-        m = h
-    high = np.float32(-np.inf)
-    for d in range(m):
-        p = tmp[d]
-        high = p if p > high else high
-    return high
+def convert_pixel(cells, cell_bits, scale, offset, out):  # pragma: no cover - compiled
+    """``out[d]`` = the cost ``cells[d] * scale + offset`` of one pixel's ``(D+1,)`` cells, +inf where that is
+    not finite (the caller puts the worst cost there); returns the :func:`order_key` of the largest finite cost
+    (``_NO_KEY`` if none) and whether a cell was not finite. Finiteness is read from the float32 bits (``nnan``
+    would fold a float test away); the maximum runs on integer keys, which LLVM vectorises."""
+    inf = np.float32(np.inf)
+    bad = 0
+    for d in range(cells.shape[0]):
+        c = cells[d] * scale + offset
+        ok = (cell_bits[d] & 0x7F800000) != 0x7F800000 and np.abs(c) < inf  # (the map can overflow a huge cell)
+        out[d] = c if ok else inf
+        bad += 0 if ok else 1
+    keys = out.view(np.int32)
+    high = np.int32(_NO_KEY)
+    for d in range(cells.shape[0]):
+        k = order_key(keys[d])
+        k = k if k != _INF_KEY else np.int32(_NO_KEY)  # +inf: not finite, never the largest
+        high = k if k > high else high
+    return high, bad > 0
 
 
 @numba.njit(parallel=True, cache=True, fastmath=_SCAN_MATH)
-def worst_costs(src, bits, scale, offset):  # pragma: no cover - compiled
-    """The largest finite ``src * scale + offset`` of ``(H, W, D+1)`` float32 cells, and of those with
-    ``x >= d`` (the cells of the right view's volume); -inf where there is none. A pixel's costs go
-    through a buffer (-inf where not finite) whose maximum is found by halving, which vectorises."""
+def view_costs(src, bits, scale, offset, shift, out, flagged):  # pragma: no cover - compiled
+    """One view's costs, once, for all its scans: ``out[y, x, :D+1]`` = ``src * scale + offset`` (+inf where not
+    finite), ``out[y, x, D+1:]`` = +inf (the scans' padding, :func:`padded_length`); ``flagged[y, x]`` where a
+    cell was not finite. With ``shift`` the left view's cells ``src`` are read as the right view's: cell d of
+    pixel x is ``src[y, x + d, d]`` (not finite where ``x + d`` leaves the image). Rows in parallel.
+
+    src, bits ``(H, W, D+1)`` float32 cells and their bits; out ``(H, W, P)`` float32; flagged ``(H, W)`` bool.
+    Returns ``(H,)`` int32: per row the :func:`order_key` of the largest finite cost (``_NO_KEY`` if none):
+    for the left view the largest of all cells, for the right view of those with ``x >= d``, MC-CNN's value
+    for impossible cells (:func:`fill_worst`)."""
     height, width, ndisp = src.shape
-    row_all = np.full(height, -np.inf, dtype=np.float32)
-    row_shift = np.full(height, -np.inf, dtype=np.float32)
+    padded = out.shape[2]
+    inf = np.float32(np.inf)
+    row_high = np.empty(height, dtype=np.int32)
     for y in numba.prange(height):
-        tmp = np.empty(ndisp, dtype=np.float32)
-        size = 16  # a power of two >= D+1: the halvings write below size / 2 < D+1, the tail stays -inf
-        while size < ndisp:
-            size *= 2
-        buf = np.full(size, -np.inf, dtype=np.float32)
-        m_all = np.float32(-np.inf)
-        m_shift = np.float32(-np.inf)
+        gathered = np.empty(ndisp, dtype=np.float32)
+        gathered_bits = gathered.view(np.uint32)
+        high = np.int32(_NO_KEY)
         for x in range(width):
-            cells = src[y, x]
-            cell_bits = bits[y, x]
-            for d in range(ndisp):
-                c = cells[d] * scale + offset
-                finite = (cell_bits[d] & 0x7F800000) != 0x7F800000
-                tmp[d] = c if finite and np.abs(c) < np.inf else np.float32(-np.inf)
-            for d in range(ndisp):
-                buf[d] = tmp[d]
-            high = halving_max(buf)
-            m_all = high if high > m_all else m_all
-            if x < ndisp - 1:  # the right view has only d <= x here
-                for d in range(ndisp):
-                    buf[d] = tmp[d] if d <= x else np.float32(-np.inf)
-                high = halving_max(buf)
-            m_shift = high if high > m_shift else m_shift
-        row_all[y] = m_all
-        row_shift[y] = m_shift
-    return row_all.max(), row_shift.max()
+            cost = out[y, x]
+            if shift:
+                inside = min(ndisp, width - x)
+                for d in range(inside):
+                    gathered[d] = src[y, x + d, d]
+                for d in range(inside, ndisp):
+                    gathered_bits[d] = _INF_KEY  # outside the image
+                h, bad = convert_pixel(gathered, gathered_bits, scale, offset, cost[:ndisp])
+            else:
+                h, bad = convert_pixel(src[y, x], bits[y, x], scale, offset, cost[:ndisp])
+            flagged[y, x] = bad
+            high = h if h > high else high
+            for d in range(ndisp, padded):
+                cost[d] = inf
+        row_high[y] = high
+    return row_high
 
 
 @numba.njit(parallel=True, cache=True, fastmath=_SCAN_MATH)
-def sgm_rows(
-    src,
-    bits,
-    scale,
-    offset,
-    worst,
-    shift,
-    ref_codes,
-    oth_codes,
-    sign,
-    agree,
-    mixed,
-    three,
-    run,
-    acc,
-    n_chunks,
-    costs_out,
-):  # pragma: no cover - compiled
+def fill_worst(costs, flagged, worst, ndisp):  # pragma: no cover - compiled
+    """The +inf cells of the ``flagged`` pixels (those :func:`view_costs` found not finite) set to ``worst``,
+    among the first ``ndisp`` cells (the padding stays +inf); rows in parallel."""
+    height, width = flagged.shape
+    inf = np.float32(np.inf)
+    for y in numba.prange(height):
+        for x in range(width):
+            if flagged[y, x]:
+                cost = costs[y, x]
+                for d in range(ndisp):
+                    cost[d] = worst if cost[d] == inf else cost[d]
+
+
+@numba.njit(inline="always")
+def edge_class(edge, tau, neither):  # pragma: no cover - compiled
+    """0 below ``tau``, 1 above, ``neither`` otherwise (at ``tau``, or NaN)."""
+    return np.float32(0.0) if edge < tau else (np.float32(1.0) if edge > tau else neither)
+
+
+@numba.njit(parallel=True, cache=True)
+def direction_setup(ref, oth, sign, run, pens, tau, ndisp, ref_codes, oth_codes, agree):  # pragma: no cover
+    """What the scans of the ``run`` directions need (``sgm._Direction``'s values, in its float32 operations):
+    the edge classes of the reference image ``ref_codes`` ``(4, H, W)`` (0 small, 1 big, 3 neither), of the other
+    image ``oth_codes`` ``(4, H, W + P)`` (0, 1, 2; mirrored in x for ``sign < 0``, then ``ndisp`` columns of the
+    outside edge's class and zeros to P), and ``agree`` ``(4, 3, H, W)``, each term's penalty where the edges
+    agree: ``pens[r, j, 0]`` at small-small, ``pens[r, j, 1]`` at big-big, 0 where the reference edge is neither.
+    ref, oth ``(H, W)`` float32. The edge of pixel p along direction r is ``|I(p) - I(p - r)|``, 10 where
+    ``p - r`` is outside. Lines (direction, row) in parallel."""
+    height, width = ref.shape
+    outside = np.float32(10.0)
+    outside_class = edge_class(outside, tau, np.float32(2.0))
+    total = oth_codes.shape[2]
+    for task in numba.prange(4 * height):
+        r = task // height
+        y = task % height
+        if not run[r]:
+            continue
+        dx = 1 if r == 0 else (-1 if r == 1 else 0)
+        dy = 1 if r == 2 else (-1 if r == 3 else 0)
+        yp = y - dy
+        for x in range(width):
+            xp = x - dx
+            inside = 0 <= yp < height and 0 <= xp < width
+            code = edge_class(np.abs(ref[y, x] - ref[yp, xp]) if inside else outside, tau, np.float32(3.0))
+            ref_codes[r, y, x] = code
+            small = np.float32(1.0) if code == 0.0 else np.float32(0.0)
+            big = np.float32(1.0) if code == 1.0 else np.float32(0.0)
+            for j in range(3):
+                agree[r, j, y, x] = small * pens[r, j, 0] + big * pens[r, j, 1]  # exact: one term is 0
+            u = x if sign > 0 else width - 1 - x
+            oth_codes[r, y, u] = edge_class(np.abs(oth[y, x] - oth[yp, xp]) if inside else outside, tau,
+                                            np.float32(2.0))  # fmt: skip
+        for u in range(width, width + ndisp):
+            oth_codes[r, y, u] = outside_class
+        for u in range(width + ndisp, total):
+            oth_codes[r, y, u] = np.float32(0.0)
+
+
+@numba.njit(parallel=True, cache=True, fastmath=_SCAN_MATH)
+def sgm_rows(costs, ref_codes, oth_codes, sign, agree, mixed, three, run, acc, n_chunks):  # pragma: no cover - compiled
     """The horizontal scans (directions 0: left-to-right, 1: right-to-left, where ``run``) of every row:
     ``acc[y, x, :] = L_0 + L_1``; chunks of rows in parallel.
 
-    src, bits ``(H, W, D+1)`` float32 cells and their bits (with ``shift`` the left view's, read as the
-    right view's: :func:`read_shifted_costs`; ``costs_out`` ``(H, W, D+1)`` then receives the right view's
-    costs, which the vertical scans read: their reads of a diagonal of the left view's cells would fetch
-    each row from memory once per block of columns); ref_codes ``(4, H, W)``; oth_codes
-    ``(4, H, W + D+1)``; agree ``(4, 3, H, W)`` (P2, P1 low, P1 high where the edges agree); mixed
-    ``(4, 3)``; three, run ``(4,)``; acc ``(H, W, D+1)``.
+    costs ``(H, W, P)`` float32, the view's padded costs (:func:`view_costs`); ref_codes ``(4, H, W)``; oth_codes
+    ``(4, H, W + P)``; agree ``(4, 3, H, W)`` (P2, P1 low, P1 high where the edges agree); mixed ``(4, 3)``;
+    three, run ``(4,)``; acc ``(H, W, D+1)``.
     """
     height, width, ndisp = acc.shape
     inf = np.float32(np.inf)
-    padded = padded_length(ndisp)
+    padded = costs.shape[2]
     for chunk in numba.prange(n_chunks):
-        cost = np.full(padded, inf, dtype=np.float32)  # one pixel's costs, +inf padding
         box = np.empty(1, dtype=np.int32)
         box_f = box.view(np.float32)
         prev = np.full(padded + 2, inf, dtype=np.float32)
         cur = np.full(padded + 2, inf, dtype=np.float32)
         for y in range(chunk * height // n_chunks, (chunk + 1) * height // n_chunks):
-            if shift:  # the right view's costs of the row, straight into their volume
-                for x in range(width):
-                    read_shifted_costs(src[y], bits[y], x, scale, offset, worst, costs_out[y, x])
             first = True
             for r in range(2):
                 if not run[r]:
                     continue
                 forward = r == 0
                 oc_row = oth_codes[r, y]
-                # a pixel's costs are converted again in each scan: a buffer of the whole row's (with
-                # the row's sums, 2.3 MB) would not stay in a 2 MB L2 cache
                 for k in range(width):
                     x = k if forward else width - 1 - k
-                    if shift:
-                        copy_costs(costs_out[y, x], cost)
-                    else:
-                        read_costs(src[y, x], bits[y, x], scale, offset, worst, cost[:ndisp])
+                    cost = costs[y, x]
                     if k == 0:
                         low = scan_start(cost, prev, acc[y, x], first, box, box_f)
                         continue
@@ -261,38 +273,20 @@ def sgm_rows(
 
 @numba.njit(parallel=True, cache=True, fastmath=_SCAN_MATH)
 def sgm_columns(
-    src,
-    bits,
-    scale,
-    offset,
-    worst,
-    shift,
-    ref_codes,
-    oth_codes,
-    sign,
-    agree,
-    mixed,
-    three,
-    run,
-    acc,
-    has_rows,
-    n_dirs,
-    block,
-    disp,
-    store_mean,
+    costs, ref_codes, oth_codes, sign, agree, mixed, three, run, acc, has_rows, n_dirs, block, disp, store_mean
 ):  # pragma: no cover - compiled
     """The vertical scans (directions 2: top-down, 3: bottom-up, where ``run``) of blocks of ``block``
     columns in parallel, then the mean: ``acc = (acc + (L_2 + L_3)) / n_dirs`` (``acc`` holds the
     horizontal sum where ``has_rows``), the grouping of the torch scans; ``disp[y, x]`` = its argmin
     (the first minimum); without ``store_mean`` only the argmin is written (the right view's). The
-    vertical sums of a block wait in a buffer that stays in cache."""
+    vertical sums of a block wait in a buffer that stays in cache. ``costs``: as :func:`sgm_rows` reads them."""
     height, width, ndisp = acc.shape
     inf = np.float32(np.inf)
     n_blocks = (width + block - 1) // block
     divisor = np.float32(n_dirs)
     # x / n == x * (1 / n) exactly where 1 / n is a power of two (both the rounded x / n); else divide
     scale_by = np.float32(1.0 / n_dirs) if n_dirs in (1, 2, 4) else np.float32(0.0)
-    padded = padded_length(ndisp)
+    padded = costs.shape[2]
     for blk in numba.prange(n_blocks):
         x0 = blk * block
         x1 = min(width, x0 + block)
@@ -301,7 +295,6 @@ def sgm_columns(
         prev = np.full((lanes, padded + 2), inf, dtype=np.float32)
         cur = np.full((lanes, padded + 2), inf, dtype=np.float32)
         lows = np.empty(lanes, dtype=np.float32)
-        cost = np.full(padded, inf, dtype=np.float32)
         total = np.full(padded, inf, dtype=np.float32)
         box = np.empty(1, dtype=np.int32)
         box_f = box.view(np.float32)
@@ -315,10 +308,7 @@ def sgm_columns(
                 oc_row = oth_codes[r, y]
                 for i in range(lanes):
                     x = x0 + i
-                    if shift:
-                        read_shifted_costs(src[y], bits[y], x, scale, offset, worst, cost[:ndisp])
-                    else:
-                        read_costs(src[y, x], bits[y, x], scale, offset, worst, cost[:ndisp])
+                    cost = costs[y, x]
                     if k == 0:
                         lows[i] = scan_start(cost, prev[i], down[y * lanes + i], not scanned, box, box_f)
                     else:

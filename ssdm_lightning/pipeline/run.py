@@ -7,7 +7,7 @@ import torch
 from .aggregation import adaptive_support, cbca, cross, shiftable_windows
 from .config import PipelineConfig
 from .refine import bilateral_filter, fill_mismatches, fill_occlusions, lr_check, median_filter, subpixel
-from .sgm import aggregate_similarity, disparity_innermost, sgm, use_numba, worst_costs
+from .sgm import aggregate_similarity, disparity_innermost, padded_disparities, sgm, use_numba
 from .volume import check_image, check_volume, cost_from_similarity, right_volume_from_left
 
 __all__ = ["run_pipeline", "aggregate_view", "PipelineWorkspace"]
@@ -139,19 +139,18 @@ def run_pipeline(
         batch, _, height, width = similarity_left.shape
         shape = (batch, height, width, ndisp)
         buffer = torch.empty(shape) if workspace is None else workspace.get("sums", shape)  # both views'
-        right_costs = None if workspace is None else workspace.get("right_costs", shape[1:])
-        worst = worst_costs(similarity_left, config.similarity)
+        costs_shape = (height, width, padded_disparities(ndisp))  # each view's costs in turn, padded for the scans
+        costs = None if workspace is None else workspace.get("costs", costs_shape)
         if want_right:
             right_given = similarity_right is not None
             _, disp_right = aggregate_similarity(
                 similarity_right if right_given else similarity_left, right_image, left_image, params,
-                config.similarity, 1, not right_given, config.backend, buffer, with_costs=False,
-                worst=None if right_given else worst, costs_buffer=right_costs,
+                config.similarity, 1, not right_given, config.backend, buffer, with_costs=False, costs_buffer=costs,
             )  # fmt: skip
             disp_right = disp_right.float()
         cost_left, disp = aggregate_similarity(
             similarity_left, left_image, right_image, params, config.similarity, -1, False, config.backend, buffer,
-            worst=worst,
+            costs_buffer=costs,
         )  # fmt: skip
         disp = disp.float()
     else:

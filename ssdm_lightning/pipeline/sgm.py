@@ -64,20 +64,25 @@ def _edge_codes(
     return code(ref_edges, 3.0), code(torch.cat([mirrored, outside], dim=-1), 2.0)
 
 
+def _penalties(pi1, pi2, q1, q2, alpha1, dy, dtype=torch.float32, device=None) -> list[torch.Tensor]:
+    """The penalties of a scan direction, the exact float products MC-CNN's per-cell code forms: per term (P2,
+    P1 on the d-1 side, P1 on the d+1 side, the last only where the two P1 differ) a ``(3,)`` tensor of the value
+    where the edges agree small-small (pen * 1), big-big (pen / (q1 q2)), and where they are mixed (pen / q1)."""
+    if dy == 0:
+        lo_scale, hi_scale = pi1, pi1
+    else:  # MC-CNN: P1 / alpha1 on the d-1 term going down, on the d+1 term going up
+        lo_scale, hi_scale = (pi1 / alpha1, pi1) if dy > 0 else (pi1, pi1 / alpha1)
+    inv = torch.tensor([1.0, 1.0 / (q1 * q2), 1.0 / q1], dtype=dtype, device=device)  # small, big, mixed
+    return [pi2 * inv, lo_scale * inv, hi_scale * inv] if lo_scale != hi_scale else [pi2 * inv, lo_scale * inv]
+
+
 class _Direction:
     """What one scan direction needs: edge classes and the penalties (see :func:`_edge_codes`)."""
 
     def __init__(self, ref, oth, dx, dy, pi1, pi2, q1, q2, alpha1, tau_so, ndisp, signs):
         self.horizontal = dy == 0
-        if self.horizontal:
-            lo_scale, hi_scale = pi1, pi1
-        else:  # MC-CNN: P1 / alpha1 on the d-1 term going down, on the d+1 term going up
-            lo_scale, hi_scale = (pi1 / alpha1, pi1) if dy > 0 else (pi1, pi1 / alpha1)
-        dtype, device = ref.dtype, ref.device
-        inv = torch.tensor([1.0, 1.0 / (q1 * q2), 1.0 / q1], dtype=dtype, device=device)  # small, big, mixed
-        # Penalties, the exact float products MC-CNN's per-cell code forms: per reference pixel the value
-        # where the edges agree (small-small: pen * 1, big-big: pen / (q1 q2)), and the mixed value.
-        pens = [pi2 * inv, lo_scale * inv, hi_scale * inv] if lo_scale != hi_scale else [pi2 * inv, lo_scale * inv]
+        dtype = ref.dtype
+        pens = _penalties(pi1, pi2, q1, q2, alpha1, dy, dtype, ref.device)
         self.three = len(pens) == 3
         self.ref_code, self.oth_code = _edge_codes(_edges(ref, dx, dy), _edges(oth, dx, dy), tau_so, ndisp, signs)
         small, big = (self.ref_code == 0).to(dtype), (self.ref_code == 1).to(dtype)
@@ -144,20 +149,6 @@ def sgm(
     return _sgm_torch(cost, ref_image, other_image, (pi1, pi2, q1, q2, alpha1, tau_so), signs, directions)
 
 
-def worst_costs(similarity: torch.Tensor, kind: str = "cosine01") -> list[tuple[float, float]]:
-    """Per batch item, the largest finite cost of the left view's volume and of the right view's (the
-    value ``cost_from_similarity`` gives impossible cells; 0.0 for an image without a finite cell), in one
-    compiled pass over ``similarity`` ``(B, D+1, H, W)``. Needs numba."""
-    offset, scale = SIMILARITY_KINDS[kind]
-    kernels = ready_kernels()
-    out = []
-    for b in range(similarity.shape[0]):
-        cells = _numpy_cells(similarity[b].permute(1, 2, 0))
-        pair = kernels.worst_costs(cells, cells.view(np.uint32), np.float32(scale), np.float32(offset))
-        out.append(tuple(float(w) if np.isfinite(w) else 0.0 for w in pair))
-    return out
-
-
 def aggregate_similarity(
     similarity: torch.Tensor,
     ref_image: torch.Tensor,
@@ -169,7 +160,6 @@ def aggregate_similarity(
     backend: str = "auto",
     out: torch.Tensor | None = None,
     with_costs: bool = True,
-    worst: list[tuple[float, float]] | None = None,
     costs_buffer: torch.Tensor | None = None,
 ) -> tuple[torch.Tensor | None, torch.Tensor]:
     """SGM of one view's cost and its WTA disparity, as :func:`run_pipeline` needs them.
@@ -182,8 +172,8 @@ def aggregate_similarity(
         out: a ``(B, H, W, D+1)`` float32 CPU buffer the compiled backend works in (one buffer for both
             views: the first touch of fresh memory is not free).
         with_costs: False: the disparity alone (the costs come back as None).
-        worst: :func:`worst_costs` of ``similarity`` if already known (compiled backend).
-        costs_buffer: a float32 CPU ``(H, W, D+1)`` tensor for the right view's costs (with ``shift``).
+        costs_buffer: a float32 CPU ``(H, W, P)`` tensor (P: :func:`padded_disparities`) the compiled backend
+            converts the view's costs into.
 
     Returns:
         ``(B, D+1, H, W)`` aggregated costs (or None) and ``(B, H, W)`` int64 argmin over d (the first
@@ -197,11 +187,8 @@ def aggregate_similarity(
         cost = _sgm_torch(cost_from_similarity(volume, kind), ref_image, other_image, params, signs, DIRECTIONS)
         return (cost if with_costs else None), cost.argmin(dim=1)
     offset, scale = SIMILARITY_KINDS[kind]
-    worst = worst_costs(similarity, kind) if worst is None else worst
-    sources = [
-        (_numpy_cells(similarity[b].permute(1, 2, 0)), scale, offset, worst[b][1 if shift else 0], shift)
-        for b in range(similarity.shape[0])
-    ]  # fmt: skip
+    # impossible cells take the view's largest finite cost (MC-CNN's fill), found as its costs are converted
+    sources = [(_numpy_cells(similarity[b].permute(1, 2, 0)), scale, offset, None, shift) for b in range(len(signs))]
     cost, disp = _sgm_numba(sources, ref_image, other_image, params, signs, DIRECTIONS, out, with_costs, costs_buffer)
     return (cost.to(similarity.device) if cost is not None else None), disp.to(similarity.device)
 
@@ -210,7 +197,7 @@ def disparity_innermost(volume: torch.Tensor) -> torch.Tensor:
     """``volume`` ``(B, D+1, H, W)`` as the compiled kernels read it without a copy: float32 on the CPU, stored
     as a contiguous ``(B, H, W, D+1)`` (the layout of the zoo's ``cost_volume``). The input itself where it
     already is; else one copy, so that a volume of another layout (a user's own, read from a file) is copied
-    once for :func:`worst_costs` and both views instead of once for each."""
+    once for both views instead of once for each."""
     if in_kernel_layout(volume):
         return volume
     cells = volume.detach().permute(0, 2, 3, 1)
@@ -231,63 +218,81 @@ def _numpy_cells(volume: torch.Tensor) -> np.ndarray:
 COLUMN_BLOCK = 16  # columns per vertical-scan task; its vertical sums, (H, block, D+1), wait in a local buffer
 
 
-def _sgm_numba(
-    sources, ref_image, other_image, params, signs, directions, out=None, store_mean=True, costs_buffer=None
-) -> tuple[torch.Tensor | None, torch.Tensor]:
-    """The compiled scans. ``sources``: per batch item ``(cells, scale, offset, worst, shift)``: C-contiguous
-    float32 ``(H, W, D+1)`` cells whose costs are ``cells * scale + offset``, ``worst`` where not finite
-    (with ``shift``, the left view's cells read as the right view's). ``out``: an optional buffer;
-    without ``store_mean`` only the argmin is computed (the costs come back as None); ``costs_buffer``: an
-    optional float32 ``(H, W, D+1)`` tensor for the right view's costs.
+def padded_disparities(ndisp: int) -> int:
+    """``ndisp`` (D+1) rounded up to a multiple of 16: the compiled scans' padded disparity range (their costs
+    are ``(H, W, P)``, +inf beyond D)."""
+    return (ndisp + 15) // 16 * 16
 
-    Returns the mean aggregated costs ``(B, D+1, H, W)`` (disparity-innermost) and their argmin
-    ``(B, H, W)`` int64, on the CPU."""
-    pi1, pi2, q1, q2, alpha1, tau_so = params
-    kernels = ready_kernels()
-    threads = torch.get_num_threads()
-    batch, _, height, width = ref_image.shape
-    ndisp = sources[0][0].shape[-1]
-    ref = ref_image[:, 0].detach().float().cpu()
-    oth = other_image[:, 0].detach().float().cpu()
-    padded = (ndisp + 15) // 16 * 16  # the kernels' padded disparity range: their windows read this far
-    ref_codes = torch.zeros(batch, 4, height, width)
-    oth_codes = torch.zeros(batch, 4, height, width + padded)
-    agree = torch.zeros(batch, 4, 3, height, width)
-    mixed = torch.zeros(4, 3)
+
+def _compiled_penalties(params, directions) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`_penalties` of each direction as the compiled scans take them: ``pens`` ``(4, 3, 2)`` (term j's
+    small-small and big-big values; j = P2, P1 low, P1 high, the last = P1 low where the two are equal), ``mixed``
+    ``(4, 3)``, and ``three``, ``run`` ``(4,)`` bool."""
+    pi1, pi2, q1, q2, alpha1, _ = params
+    pens = np.zeros((4, 3, 2), dtype=np.float32)
+    mixed = np.zeros((4, 3), dtype=np.float32)
     three = np.zeros(4, dtype=np.bool_)
     run = np.zeros(4, dtype=np.bool_)
     for dx, dy in directions:
         r = DIRECTIONS.index((dx, dy))
-        setup = _Direction(ref, oth, dx, dy, pi1, pi2, q1, q2, alpha1, tau_so, ndisp, signs)
-        run[r], three[r] = True, setup.three
-        ref_codes[:, r] = setup.ref_code
-        oth_codes[:, r, :, : width + ndisp] = setup.oth_code
-        for j, k in enumerate((0, 1, 2 if setup.three else 1)):
-            agree[:, r, j] = setup.agree_pen[k]
-            mixed[r, j] = setup.mixed_pen[k]
+        terms = [t.numpy() for t in _penalties(pi1, pi2, q1, q2, alpha1, dy)]
+        run[r], three[r] = True, len(terms) == 3
+        for j, k in enumerate((0, 1, 2 if three[r] else 1)):
+            pens[r, j], mixed[r, j] = terms[k][:2], terms[k][2]
+    return pens, mixed, three, run
+
+
+def _worst_cost(row_keys: np.ndarray) -> np.float32:
+    """The float whose order key is the largest of ``row_keys`` (:func:`~.numba_sgm.view_costs`), 0.0 where no
+    cell was finite."""
+    key = np.int32(row_keys.max())
+    if key == -0x7FFFFFFF:  # numba_sgm._NO_KEY
+        return np.float32(0.0)
+    bits = np.array([key ^ ((key >> 31) & 0x7FFFFFFF)], dtype=np.int32)
+    return bits.view(np.float32)[0]
+
+
+def _sgm_numba(
+    sources, ref_image, other_image, params, signs, directions, out=None, store_mean=True, costs_buffer=None
+) -> tuple[torch.Tensor | None, torch.Tensor]:
+    """The compiled scans. ``sources``: per batch item ``(cells, scale, offset, worst, shift)``: C-contiguous
+    float32 ``(H, W, D+1)`` cells whose costs are ``cells * scale + offset``, ``worst`` where not finite (None:
+    the view's largest finite cost, 0.0 if none; with ``shift``, the left view's cells read as the right
+    view's). ``out``: an optional buffer; without ``store_mean`` only the argmin is computed (the costs come
+    back as None); ``costs_buffer``: an optional float32 ``(H, W, P)`` tensor for the view's converted costs.
+
+    Returns the mean aggregated costs ``(B, D+1, H, W)`` (disparity-innermost) and their argmin
+    ``(B, H, W)`` int64, on the CPU."""
+    kernels = ready_kernels()
+    threads = torch.get_num_threads()
+    batch, _, height, width = ref_image.shape
+    ndisp = sources[0][0].shape[-1]
+    padded = padded_disparities(ndisp)
+    ref = ref_image[:, 0].detach().float().cpu()
+    oth = other_image[:, 0].detach().float().cpu()
+    pens, mixed, three, run = _compiled_penalties(params, directions)
+    tau_so = np.float32(params[5])
+    ref_codes = np.empty((4, height, width), dtype=np.float32)  # the runs' directions are written, read
+    oth_codes = np.empty((4, height, width + padded), dtype=np.float32)  # (the scans' windows read this far)
+    agree = np.empty((4, 3, height, width), dtype=np.float32)
     shape = (batch, height, width, ndisp)
     acc = out if out is not None and tuple(out.shape) == shape and out.dtype == torch.float32 else torch.empty(shape)
     disp = torch.empty(batch, height, width, dtype=torch.int32)
+    fits = costs_buffer is not None and tuple(costs_buffer.shape) == (height, width, padded)
+    costs = costs_buffer.numpy() if fits else np.empty((height, width, padded), dtype=np.float32)
+    flagged = np.empty((height, width), dtype=np.bool_)
     has_rows = bool(run[0] or run[1])
     for b, (cells, scale, offset, worst, shift) in enumerate(sources):
-        args = (
-            cells, cells.view(np.uint32), np.float32(scale), np.float32(offset), np.float32(worst), shift,
-            ref_codes[b].numpy(), oth_codes[b].numpy(), signs[b], agree[b].numpy(), mixed.numpy(), three, run,
-            acc[b].numpy(),
-        )  # fmt: skip
-        if shift and has_rows:  # the row scans write the right view's costs for the column scans
-            if costs_buffer is not None and tuple(costs_buffer.shape) == (height, width, ndisp):
-                costs = costs_buffer.numpy()
-            else:
-                costs = np.empty((height, width, ndisp), dtype=np.float32)
-            kernels.sgm_rows(*args, min(height, 4 * threads), costs)
-            args = (costs, costs.view(np.uint32), np.float32(1.0), np.float32(0.0), np.float32(np.inf), False) + args[
-                6:
-            ]
-        elif has_rows:
-            kernels.sgm_rows(*args, min(height, 4 * threads), np.empty((1, 1, 1), dtype=np.float32))
-        elif shift:
-            raise ValueError("the right view from the left volume needs the horizontal scans")  # internal use only
+        kernels.direction_setup(ref[b].numpy(), oth[b].numpy(), signs[b], run, pens, tau_so, ndisp, ref_codes,
+                                oth_codes, agree)  # fmt: skip
+        keys = kernels.view_costs(cells, cells.view(np.uint32), np.float32(scale), np.float32(offset), shift, costs,
+                                  flagged)  # fmt: skip
+        fill = _worst_cost(keys) if worst is None else np.float32(worst)
+        if fill != np.inf:  # (+inf: what the conversion left there)
+            kernels.fill_worst(costs, flagged, fill, ndisp)
+        args = (costs, ref_codes, oth_codes, signs[b], agree, mixed, three, run, acc[b].numpy())
+        if has_rows:
+            kernels.sgm_rows(*args, min(height, 4 * threads))
         kernels.sgm_columns(*args, has_rows, len(directions), COLUMN_BLOCK, disp[b].numpy(), store_mean)
     return (acc.permute(0, 3, 1, 2) if store_mean else None), disp.long()
 

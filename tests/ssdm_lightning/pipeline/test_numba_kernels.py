@@ -20,7 +20,7 @@ from ssdm_lightning.pipeline import (
     run_pipeline,
     sgm,
 )
-from ssdm_lightning.pipeline.sgm import DIRECTIONS, aggregate_similarity
+from ssdm_lightning.pipeline.sgm import DIRECTIONS, aggregate_similarity, padded_disparities
 from ssdm_lightning.system.accelerator import numba_available
 
 pytestmark = pytest.mark.skipif(not numba_available(), reason="numba not installed (pip install 'ssdm[fast]')")
@@ -52,6 +52,20 @@ def test_sgm_numba_gives_the_torch_floats(params, sign):
         expected = sgm(cost, ref, oth, *params, sign=sign, directions=directions, backend="torch")
         ours = sgm(cost, ref, oth, *params, sign=sign, directions=directions, backend="numba")
         assert torch.equal(ours, expected), directions
+
+
+def test_sgm_numba_edge_classes_of_a_nan_pixel_and_an_edge_at_tau_are_torch_s():
+    """The compiled set-up classes an edge as the torch one does where it is neither below nor above ``tau_so``: a
+    NaN pixel's edges, and an edge of exactly ``tau_so``."""
+    sim, ref, oth = _similarity()
+    ref, oth = ref.clone(), oth.clone()
+    ref[0, 0, 3, 4] = float("nan")
+    oth[1, 0, 2, 7] = float("nan")
+    ref[1, 0, 5, 5], ref[1, 0, 5, 6] = 0.25, 0.75  # |I(p) - I(p - r)| = tau_so (0.5), exactly
+    cost = cost_from_similarity(sim)
+    for sign in (-1, 1):
+        expected = sgm(cost, ref, oth, *PARAMS[1], sign=sign, backend="torch")
+        assert torch.equal(sgm(cost, ref, oth, *PARAMS[1], sign=sign, backend="numba"), expected)
 
 
 @pytest.mark.parametrize("direction", DIRECTIONS)
@@ -177,7 +191,7 @@ def test_a_volume_of_another_layout_is_copied_once_and_gives_the_same_disparitie
         assert ready.dtype == torch.float32 and ready[0].permute(1, 2, 0).is_contiguous() and torch.equal(ready, sim)
         copies.clear()
         assert torch.equal(run_pipeline(other, None, left, right, cfg), expected)
-        assert not any(copies)  # the one copy is disparity_innermost's, shared by worst_costs and both views
+        assert not any(copies)  # the one copy is disparity_innermost's, shared by both views
 
 
 def test_backend_is_checked():
@@ -197,9 +211,11 @@ def test_workspace_reuses_its_buffers_and_changes_nothing():
     plain = run_pipeline(sim, None, left, right, cfg)
     first = run_pipeline(sim, None, left, right, cfg, workspace)
     held = workspace.get("sums", (1, 14, 30, sim.shape[1]))
+    costs = workspace.get("costs", (14, 30, padded_disparities(sim.shape[1])))  # each view's converted costs
     again = run_pipeline(sim, None, left, right, cfg, workspace)
     assert torch.equal(first, plain) and torch.equal(again, plain)
     assert workspace.get("sums", (1, 14, 30, sim.shape[1])) is held  # the same memory, call after call
+    assert workspace.get("costs", (14, 30, padded_disparities(sim.shape[1]))) is costs
     assert workspace.get("sums", (1, 7, 30, sim.shape[1])) is not held  # another size: a new buffer
     workspace.clear()
 
