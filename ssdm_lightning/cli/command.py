@@ -61,6 +61,7 @@ __all__ = [
 ]
 
 SUBCOMMANDS = ("fit", "validate", "test", "predict")
+DEFAULT_RUNS = "runs"  # where the runs go unless --trainer.default_root_dir or a logger's save_dir says otherwise
 
 
 def _plain(value):
@@ -222,7 +223,20 @@ class SSDMCLI(CLIInternals, LightningCLI):
     def parse_arguments(self, parser: LightningArgumentParser, args) -> None:
         # main() passes sys.argv, translated, as args: Lightning's warning about both being given is moot
         self.config = parser.parse_args(args)
+        self.follow_default_root_dir()
         self.resolve_ckpt_path()
+
+    def follow_default_root_dir(self) -> None:
+        """``--trainer.default_root_dir DIR`` puts the runs under DIR: the logger's default folder (``runs``) follows
+        it. (Lightning's own default_root_dir only applies where no logger names a folder, and ssdm's logger names
+        ``runs``, so DIR was silently ignored.) A logger's ``save_dir`` the user gave stays theirs."""
+        config = self.config[self.config.subcommand] if self.config.get("subcommand") else self.config
+        trainer = config.get("trainer")
+        root = trainer.get("default_root_dir") if hasattr(trainer, "get") else None
+        logger = trainer.get("logger") if hasattr(trainer, "get") else None
+        init_args = logger.get("init_args") if hasattr(logger, "get") else None
+        if root and str(root) != DEFAULT_RUNS and init_args is not None and init_args.get("save_dir") == DEFAULT_RUNS:
+            init_args["save_dir"] = str(root)
 
     def _runs_root(self, config) -> Path:
         """Where this configuration's runs live (the logger's save_dir/name, else default_root_dir)."""
@@ -378,10 +392,10 @@ def build_cli(argv: Sequence[str], run: bool = True) -> SSDMCLI:
         seed_everything_default=0,
         save_config_callback=RunConfigSaver,
         trainer_defaults={
-            "default_root_dir": "runs",
+            "default_root_dir": DEFAULT_RUNS,
             "logger": {
                 "class_path": "lightning.pytorch.loggers.TensorBoardLogger",
-                "init_args": {"save_dir": "runs", "name": "ssdm"},
+                "init_args": {"save_dir": DEFAULT_RUNS, "name": "ssdm"},
             },
             "callbacks": [RunInfo(), LinesPerSecond(), WTAComparison(), PrecisionCheck(), LineProgress()],
             # piped to a file or CI: one line per 50 steps (LineProgress) instead of carriage-return bars

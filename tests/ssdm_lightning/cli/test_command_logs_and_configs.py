@@ -153,3 +153,16 @@ def test_experiment_grid_is_what_its_templates_generate(load_script, tmp_path):
         experiments.grid()["kitti2012_mil.yaml"].replace("lr: 0.001", "lr: 0.01")
     )
     assert experiments.stale(tmp_path) == ["kitti2012_mil.yaml"]
+
+
+def test_default_root_dir_moves_the_runs_and_a_given_save_dir_stays(tmp_path, monkeypatch, quick_args):
+    from ssdm_lightning.cli.command import expand_short_forms
+
+    monkeypatch.chdir(tmp_path)
+    elsewhere, given = tmp_path / "elsewhere", tmp_path / "given"
+    root = ["--trainer.default_root_dir", str(elsewhere)]
+    cli = build_cli(expand_short_forms([*quick_args(), *root]), run=False)
+    assert Path(cli.trainer.logger.save_dir) == elsewhere  # not ./runs: the folder the user named
+    cli = build_cli(expand_short_forms([*quick_args(), *root, "--trainer.logger.save_dir", str(given)]), run=False)
+    assert Path(cli.trainer.logger.save_dir) == given  # a logger's own folder stays the user's
+    assert build_cli(expand_short_forms(quick_args()), run=False).trainer.logger.save_dir == "runs"
