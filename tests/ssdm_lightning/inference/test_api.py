@@ -126,6 +126,7 @@ def test_shipped_weights_are_read_once_per_process_and_checkpoints_every_call(tm
 
 def test_disparity_with_a_workspace_keeps_its_buffers_and_gives_the_same_maps(synthetic):
     from ssdm_lightning.pipeline import PipelineWorkspace
+    from ssdm_lightning.pipeline.sgm import padded_disparities
 
     pair = synthetic[0]
     workspace = PipelineWorkspace()
@@ -137,7 +138,8 @@ def test_disparity_with_a_workspace_keeps_its_buffers_and_gives_the_same_maps(sy
         for a, b in zip(streamed, alone):
             np.testing.assert_array_equal(a, b)
     kept = dict(workspace._buffers)
-    assert kept and all(buffer.shape[-1] == 17 for buffer in kept.values())  # (.., H, W, D+1) volumes
+    padded = {"costs": padded_disparities(17)}  # the compiled SGM's costs: D+1 rounded up to whole vectors
+    assert kept and all(buffer.shape[-1] == padded.get(name, 17) for name, buffer in kept.items())  # (.., H, W, D+1)
     assert "similarity" in kept  # the metric's volume too, not only the pipeline's scratch
     disparity(pair.left, pair.right, "ad", "kitti2015", 16, device="cpu", workspace=workspace)
     assert all(workspace._buffers[name] is buffer for name, buffer in kept.items())
