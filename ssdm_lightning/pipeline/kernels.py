@@ -41,7 +41,7 @@ def numba_kernels() -> Any:
 
     return SimpleNamespace(
         sgm_rows=numba_sgm.sgm_rows, sgm_columns=numba_sgm.sgm_columns, view_costs=numba_sgm.view_costs,
-        fill_worst=numba_sgm.fill_worst, direction_setup=numba_sgm.direction_setup,
+        largest_cost=numba_sgm.largest_cost, fill_worst=numba_sgm.fill_worst, direction_setup=numba_sgm.direction_setup,
         fill_mismatches=numba_filters.fill_mismatches, median_filter=numba_filters.median_filter,
         median_at=numba_filters.median_at,
         bilateral_filter=numba_filters.bilateral_filter, wta_maps=numba_wta.wta_maps,

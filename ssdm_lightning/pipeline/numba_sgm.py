@@ -12,7 +12,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-__all__ = ["view_costs", "fill_worst", "direction_setup", "sgm_rows", "sgm_columns"]
+__all__ = ["view_costs", "largest_cost", "fill_worst", "direction_setup", "sgm_rows", "sgm_columns"]
 
 # The scans assume no NaN (the costs are filled first), which lets LLVM vectorise the minimum over d;
 # no other fast-math flag: no reassociation, so the floats stay those of the torch scan.
@@ -95,13 +95,6 @@ def accumulate(cur, acc, first, box, box_f):  # pragma: no cover - compiled
     return key_float(low_key, box, box_f)
 
 
-@numba.njit(inline="always")
-def padded_length(ndisp):  # pragma: no cover - compiled
-    """D+1 rounded up to a multiple of 16: the scans run over whole vectors, the padding +inf (no
-    scalar remainder loop, which cost a third of the time at D+1 = 229)."""
-    return (ndisp + 15) // 16 * 16
-
-
 @numba.njit(inline="always", fastmath=_SCAN_MATH)
 def scan_start(cost, prev, acc, first, box, box_f):  # pragma: no cover - compiled
     for d in range(cost.shape[0]):
@@ -139,14 +132,14 @@ def convert_pixel(cells, cell_bits, scale, offset, out):  # pragma: no cover - c
 @numba.njit(parallel=True, cache=True, fastmath=_SCAN_MATH)
 def view_costs(src, bits, scale, offset, shift, out, flagged):  # pragma: no cover - compiled
     """One view's costs, once, for all its scans: ``out[y, x, :D+1]`` = ``src * scale + offset`` (+inf where not
-    finite), ``out[y, x, D+1:]`` = +inf (the scans' padding, :func:`padded_length`); ``flagged[y, x]`` where a
+    finite), ``out[y, x, D+1:]`` = +inf (the scans' padding, ``sgm.padded_disparities``); ``flagged[y, x]`` where a
     cell was not finite. With ``shift`` the left view's cells ``src`` are read as the right view's: cell d of
     pixel x is ``src[y, x + d, d]`` (not finite where ``x + d`` leaves the image). Rows in parallel.
 
     src, bits ``(H, W, D+1)`` float32 cells and their bits; out ``(H, W, P)`` float32; flagged ``(H, W)`` bool.
-    Returns ``(H,)`` int32: per row the :func:`order_key` of the largest finite cost (``_NO_KEY`` if none):
-    for the left view the largest of all cells, for the right view of those with ``x >= d``, MC-CNN's value
-    for impossible cells (:func:`fill_worst`)."""
+    Returns ``(H,)`` int32: per row the :func:`order_key` of the largest finite cost (``_NO_KEY`` if none), which
+    :func:`largest_cost` reads: for the left view the largest of all cells, for the right view of those with
+    ``x >= d``, MC-CNN's value for impossible cells (:func:`fill_worst`)."""
     height, width, ndisp = src.shape
     padded = out.shape[2]
     inf = np.float32(np.inf)
@@ -172,6 +165,15 @@ def view_costs(src, bits, scale, offset, shift, out, flagged):  # pragma: no cov
                 cost[d] = inf
         row_high[y] = high
     return row_high
+
+
+@numba.njit(cache=True)
+def largest_cost(row_keys):  # pragma: no cover - compiled
+    """The float32 of :func:`view_costs`' largest row key and whether there was one (a finite cell). (Not inside
+    ``view_costs``: numba's parfor pass fails on a reduction after its parallel loop.)"""
+    largest = row_keys.max()
+    box = np.empty(1, dtype=np.int32)
+    return key_float(largest, box, box.view(np.float32)), largest != _NO_KEY
 
 
 @numba.njit(parallel=True, cache=True, fastmath=_SCAN_MATH)

@@ -220,7 +220,8 @@ COLUMN_BLOCK = 16  # columns per vertical-scan task; its vertical sums, (H, bloc
 
 def padded_disparities(ndisp: int) -> int:
     """``ndisp`` (D+1) rounded up to a multiple of 16: the compiled scans' padded disparity range (their costs
-    are ``(H, W, P)``, +inf beyond D)."""
+    are ``(H, W, P)``, +inf beyond D): they run over whole vectors, with no scalar remainder loop (which cost a
+    third of the time at D+1 = 229)."""
     return (ndisp + 15) // 16 * 16
 
 
@@ -240,16 +241,6 @@ def _compiled_penalties(params, directions) -> tuple[np.ndarray, np.ndarray, np.
         for j, k in enumerate((0, 1, 2 if three[r] else 1)):
             pens[r, j], mixed[r, j] = terms[k][:2], terms[k][2]
     return pens, mixed, three, run
-
-
-def _worst_cost(row_keys: np.ndarray) -> np.float32:
-    """The float whose order key is the largest of ``row_keys`` (:func:`~.numba_sgm.view_costs`), 0.0 where no
-    cell was finite."""
-    key = np.int32(row_keys.max())
-    if key == -0x7FFFFFFF:  # numba_sgm._NO_KEY
-        return np.float32(0.0)
-    bits = np.array([key ^ ((key >> 31) & 0x7FFFFFFF)], dtype=np.int32)
-    return bits.view(np.float32)[0]
 
 
 def _sgm_numba(
@@ -287,7 +278,8 @@ def _sgm_numba(
                                 oth_codes, agree)  # fmt: skip
         keys = kernels.view_costs(cells, cells.view(np.uint32), np.float32(scale), np.float32(offset), shift, costs,
                                   flagged)  # fmt: skip
-        fill = _worst_cost(keys) if worst is None else np.float32(worst)
+        largest, found = kernels.largest_cost(keys)
+        fill = (largest if found else np.float32(0.0)) if worst is None else np.float32(worst)
         if fill != np.inf:  # (+inf: what the conversion left there)
             kernels.fill_worst(costs, flagged, fill, ndisp)
         args = (costs, ref_codes, oth_codes, signs[b], agree, mixed, three, run, acc[b].numpy())
