@@ -213,6 +213,12 @@ class RunConfigSaver(SaveConfigCallback):
         super().setup(trainer, pl_module, stage)
 
 
+def _logger_init_args(trainer):
+    """The ``init_args`` of the trainer config's logger (a namespace), or None where the logger is off or a flag."""
+    logger = trainer.get("logger")
+    return logger.get("init_args") if hasattr(logger, "get") else None
+
+
 class SSDMCLI(CLIInternals, LightningCLI):
     """LightningCLI with ssdm's run folders, checkpoints and short forms.
 
@@ -231,18 +237,16 @@ class SSDMCLI(CLIInternals, LightningCLI):
         it. (Lightning's own default_root_dir only applies where no logger names a folder, and ssdm's logger names
         ``runs``, so DIR was silently ignored.) A logger's ``save_dir`` the user gave stays theirs."""
         config = self.config[self.config.subcommand] if self.config.get("subcommand") else self.config
-        trainer = config.get("trainer")
-        root = trainer.get("default_root_dir") if hasattr(trainer, "get") else None
-        logger = trainer.get("logger") if hasattr(trainer, "get") else None
-        init_args = logger.get("init_args") if hasattr(logger, "get") else None
-        if root and str(root) != DEFAULT_RUNS and init_args is not None and init_args.get("save_dir") == DEFAULT_RUNS:
+        trainer = config.get("trainer") or {}
+        root = trainer.get("default_root_dir")
+        init_args = _logger_init_args(trainer)
+        if root and init_args is not None and init_args.get("save_dir") == DEFAULT_RUNS:
             init_args["save_dir"] = str(root)
 
     def _runs_root(self, config) -> Path:
         """Where this configuration's runs live (the logger's save_dir/name, else default_root_dir)."""
         trainer = config.get("trainer") or {}
-        logger = trainer.get("logger") if hasattr(trainer, "get") else None
-        init_args = logger.get("init_args") if hasattr(logger, "get") else None
+        init_args = _logger_init_args(trainer)
         if init_args is not None and init_args.get("save_dir"):
             return Path(init_args.get("save_dir")) / (init_args.get("name") or "lightning_logs")
         return Path(trainer.get("default_root_dir") or "runs")
