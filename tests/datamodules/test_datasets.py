@@ -78,7 +78,11 @@ def test_missing_root_raises_in_setup_not_init(tmp_path, name):
 
 @pytest.mark.integration
 def test_import_does_not_load_ssdm_lightning():
-    code = "import sys, datamodules; print('ssdm_lightning' in sys.modules or any(m.startswith('ssdm_lightning.') for m in sys.modules))"
+    # every public name loaded (the package imports its submodules on first use)
+    code = (
+        "import sys, datamodules; from datamodules import *; datamodules.DATAMODULES; "
+        "print('ssdm_lightning' in sys.modules or any(m.startswith('ssdm_lightning.') for m in sys.modules))"
+    )
     out = subprocess.run(
         [sys.executable, "-c", code],
         capture_output=True,
@@ -87,6 +91,18 @@ def test_import_does_not_load_ssdm_lightning():
         cwd=Path(__file__).resolve().parents[2],
     )
     assert out.stdout.strip() == "False"
+
+
+def test_the_package_loads_each_name_from_its_module_on_first_use():
+    import datamodules
+    from datamodules import folder, formats
+
+    assert datamodules.StereoFolderDataModule is folder.StereoFolderDataModule
+    assert datamodules.read_gray is formats.read_gray and "read_gray" in dir(datamodules)
+    assert datamodules.DATAMODULES.lookup("stereo_folder") is folder.StereoFolderDataModule
+    assert set(datamodules.__all__) <= set(dir(datamodules))
+    with pytest.raises(AttributeError, match="has no attribute 'StereoFolder'"):
+        datamodules.StereoFolder  # noqa: B018
 
 
 # -- KITTI ------------------------------------------------------------------------------------------

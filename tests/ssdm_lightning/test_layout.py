@@ -179,3 +179,19 @@ def test_reading_a_checkpoint_for_inference_does_not_import_the_training_stack(t
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=300)
     assert done.returncode == 0, done.stderr[-2000:]
     assert done.stdout.strip() == "(24, 40) []", done.stdout
+
+
+@pytest.mark.integration
+def test_a_disparity_call_imports_no_lightning():
+    """``disparity()`` reads and normalises its pair through ``datamodules`` (whose package loads its names on
+    first use) without importing Lightning or torchmetrics: 2-3 s of a first call on a 2-core CPU (numba itself imports scipy)."""
+    code = (
+        "import sys, numpy as np\n"
+        "from ssdm_lightning.inference import disparity\n"
+        "im = np.random.default_rng(0).uniform(0, 255, (24, 40)).astype(np.float32)\n"
+        "d = disparity(im, np.roll(im, -2, axis=1), weights='ad', pipeline='kitti2015', max_disparity=4, device='cpu')\n"
+        "print(d.shape, sorted(m for m in ('lightning', 'torchmetrics') if m in sys.modules))\n"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert done.stdout.strip() == "(24, 40) []", done.stdout
