@@ -290,11 +290,12 @@ def run_case(case: tuple, root: Path, precision: str, repeat: int, mm32: float, 
 
 
 def side_by_side(
-    case: tuple, root: Path, repeat: int, fast_settings: dict | None = None
+    case: tuple, root: Path, repeat: int, fast_settings: dict | None = None, precision: str = "32"
 ) -> list[tuple[str, float, float]] | None:
     """Whole ``disparity()`` calls of the case's full weights and their fast tier, and SGBM, in one run: rows of
     (what, WTA map s, with the pipeline s); SGBM's two times are the same call. ``fast_settings``: pipeline
-    settings over the fast weights' own, timed as one more row (docs/selection.md rule 6)."""
+    settings over the fast weights' own, timed as one more row (docs/selection.md rule 6); ``precision``: the
+    towers' (``disparity()``'s argument)."""
     import yaml
 
     from datamodules.formats import read_gray
@@ -317,14 +318,17 @@ def side_by_side(
             path.write_text(yaml.safe_dump(dataclasses.asdict(config)))
             runs.append((f"{fast} + {json.dumps(fast_settings)}", fast, str(path)))
         for label, w, pipe in runs:
-            kwargs = dict(weights=w, max_disparity=max_disp, device="cpu")
+            kwargs = dict(weights=w, max_disparity=max_disp, device="cpu", precision=precision)
             _, t_wta = best(lambda: disparity(str(left_path), str(right_path), pipeline=None, **kwargs), repeat)
             _, t_pipe = best(lambda: disparity(str(left_path), str(right_path), pipeline=pipe, **kwargs), repeat)
             rows.append((label, t_wta, t_pipe))
     t_sgbm = sgbm_seconds(read_gray(left_path), read_gray(right_path), max_disp, repeat)
     rows.append(("OpenCV SGBM 3WAY + fill", t_sgbm, t_sgbm))
     full_wta, full_pipe = rows[0][1], rows[0][2]
-    print(f"\n## {name}: whole disparity() calls side by side (pipeline {pipeline}, D {max_disp}, best of {repeat})")
+    print(
+        f"\n## {name}: whole disparity() calls side by side (pipeline {pipeline}, D {max_disp}, towers "
+        f"precision {precision}, best of {repeat})"
+    )
     print("| weights | WTA map s | pairs/s | x full | with the pipeline s | pairs/s | x full |")
     print("|---|---|---|---|---|---|---|")
     for w, t_wta, t_pipe in rows:
@@ -379,7 +383,7 @@ def main() -> None:
         if args.cases and not any(case[0].startswith(c) for c in args.cases):
             continue
         if args.tiers:
-            side_by_side(case, Path(args.data_root), args.repeat, args.fast_settings)
+            side_by_side(case, Path(args.data_root), args.repeat, args.fast_settings, args.precision)
         else:
             run_case(case, Path(args.data_root), args.precision, args.repeat, mm32, args.tier)
 

@@ -192,9 +192,20 @@ def stored_settings(settings: dict, presets: list[str]) -> dict[str, dict]:
     return out
 
 
-def volumes(metric, pool: Pool) -> list[torch.Tensor]:
-    with torch.inference_mode():
-        return [metric.cost_volume(p["left"], p["right"], p["d"]) for p in pool.pairs]
+def volumes(metric, pool: Pool, precision: str = "32") -> list[torch.Tensor]:
+    """Each pool pair's similarity volume, the towers in ``precision`` as ``disparity()`` runs them (``"bf16"``:
+    under bf16 autocast, the similarities accumulated in float32; ``"auto"``: bf16 where the CPU computes it
+    natively, said in one line where it does not)."""
+    import contextlib
+
+    from ssdm_lightning.system.hardware import tower_precision
+
+    dtype, line = tower_precision(precision, "cpu")
+    if line:
+        print(line, flush=True)
+    towers = contextlib.nullcontext() if dtype is None else torch.autocast("cpu", dtype=dtype)
+    with torch.inference_mode(), towers:
+        return [metric.cost_volume(p["left"], p["right"], p["d"]).float() for p in pool.pairs]
 
 
 def score(pool: Pool, volume_list: list[torch.Tensor], settings: dict | None, wta: bool = True) -> dict:
@@ -447,6 +458,14 @@ def main() -> None:
         metavar="LABEL=JSON",
         help="pipeline settings for a candidate instead of its own (e.g. '{\"penalty_scale\": 0.5}')",
     )
+    parser.add_argument(
+        "--precision",
+        action="append",
+        default=[],
+        metavar="LABEL=PRECISION",
+        help="the towers' precision for a candidate (32, bf16 or auto, as disparity()'s; default 32): the same "
+        "weights twice, one in bf16, measure what bf16 inference changes",
+    )
     parser.add_argument("--against", default=None, metavar="LABEL", help="apply the rule against this candidate")
     parser.add_argument(
         "--seeds",
@@ -493,6 +512,14 @@ def main() -> None:
         if label not in candidates:
             parser.error(f"--settings names {label!r}, not a candidate ({', '.join(candidates)})")
         given[label] = json.loads(text)
+    precisions = {}
+    for item in args.precision:
+        label, _, value = item.partition("=")
+        if label not in candidates:
+            parser.error(f"--precision names {label!r}, not a candidate ({', '.join(candidates)})")
+        if value not in ("32", "bf16", "auto"):
+            parser.error(f"--precision takes LABEL=32, LABEL=bf16 or LABEL=auto, got {item!r}")
+        precisions[label] = value
     for label in [args.against, *args.tune]:
         if label is not None and label not in candidates:
             parser.error(f"{label!r} is not a candidate ({', '.join(candidates)})")
@@ -531,8 +558,9 @@ def main() -> None:
                     + (f" ({len(unchecked)} not under the data root)" if unchecked else ""),
                     flush=True,
                 )
-        print(f"{label} ({spec}), pipeline settings {settings_used[label] or 'of the preset'}:", flush=True)
-        volume_list = volumes(metric, pool)
+        towers = f", towers {precisions[label]}" if label in precisions else ""
+        print(f"{label} ({spec}{towers}), pipeline settings {settings_used[label] or 'of the preset'}:", flush=True)
+        volume_list = volumes(metric, pool, precisions.get(label, "32"))
         results[label] = score(pool, volume_list, settings_used[label])
         for name, row in results[label].items():
             print(f"  {name}: " + ", ".join(f"{k} {v:.2f}" for k, v in row.items()), flush=True)
@@ -580,6 +608,7 @@ def main() -> None:
         "machine": facts,
         "candidates": candidates,
         "settings": settings_used,
+        "precision": precisions,
         "baselines": {p["name"]: p["baselines"] for p in pool.pairs},
         "results": results,
         "tuned": tuned,

@@ -124,3 +124,35 @@ def test_three_seeds_are_judged_by_their_mean_pair_by_pair(pool_select):
     results["s2"] = _rows({"a": (9.9, 11.2), "b": (19.8, 11.0)})
     keep, why = pool_select.verdict(pool_select.seed_mean(results, ["s0", "s1", "s2"]), shipped, seeds=3)
     assert not keep and "(most: a, +0.60)" in why
+
+
+def test_a_candidates_towers_in_bf16_give_float32_volumes_near_the_float32_ones(pool_select):
+    # what --precision LABEL=bf16 scores: the same weights, the towers under bf16 autocast as disparity() runs them
+    import types
+
+    import torch
+
+    import zoo
+
+    torch.manual_seed(0)
+    metric = zoo.get_model("mccnn_fst", preset="middlebury").eval()
+    left, right = torch.randn(1, 1, 24, 40), torch.randn(1, 1, 24, 40)
+    pool = types.SimpleNamespace(pairs=[{"left": left, "right": right, "d": 6}])
+    (full,) = pool_select.volumes(metric, pool, "32")
+    (reduced,) = pool_select.volumes(metric, pool, "bf16")
+    assert full.dtype == reduced.dtype == torch.float32 and full.shape == reduced.shape == (1, 7, 24, 40)
+    finite = torch.isfinite(full)
+    assert torch.equal(finite, torch.isfinite(reduced))
+    difference = (full[finite] - reduced[finite]).abs().max().item()
+    assert 0 < difference < 0.05  # bf16 towers round the descriptors (8 bits of mantissa), not the similarities
+    with pytest.raises(ValueError, match="unknown precision 'half'"):
+        pool_select.volumes(metric, pool, "half")
+
+
+def test_a_precision_for_no_candidate_is_refused_in_one_line(tmp_path):
+    run = subprocess.run(
+        [sys.executable, str(SCRIPT), "--pool", "indoor", "--candidate", "ad=ad", "--precision", "mine=bf16",
+         "--data-root", str(tmp_path)],
+        capture_output=True, text=True, cwd=REPO, timeout=120,
+    )  # fmt: skip
+    assert run.returncode == 2 and "--precision names 'mine', not a candidate (ad)" in run.stderr
