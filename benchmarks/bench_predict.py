@@ -54,6 +54,9 @@ def best(fn: Callable[[], object], repeat: int) -> tuple[object, float]:
     """``fn()``'s last result and its fastest wall time of ``repeat`` runs (the first also warms caches)."""
     times, out = [], None
     for _ in range(repeat):
+        # the last result freed first: a volume kept alive while the next is made would add a fresh volume's
+        # first touch to every run (the "volume as predict" row read 2x the WTA map's time that way)
+        out = None
         start = time.perf_counter()
         out = fn()
         times.append(time.perf_counter() - start)
