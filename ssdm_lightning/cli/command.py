@@ -249,7 +249,7 @@ class SSDMCLI(CLIInternals, LightningCLI):
         init_args = _logger_init_args(trainer)
         if init_args is not None and init_args.get("save_dir"):
             return Path(init_args.get("save_dir")) / (init_args.get("name") or "lightning_logs")
-        return Path(trainer.get("default_root_dir") or "runs")
+        return Path(trainer.get("default_root_dir") or DEFAULT_RUNS)
 
     def resolve_ckpt_path(self) -> None:
         """``--ckpt_path last`` becomes the newest run's ``last.ckpt``; from a checkpoint only the architecture

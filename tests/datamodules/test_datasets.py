@@ -101,6 +101,7 @@ def test_the_package_loads_each_name_from_its_module_on_first_use():
     assert datamodules.read_gray is formats.read_gray and "read_gray" in dir(datamodules)
     assert datamodules.DATAMODULES.lookup("stereo_folder") is folder.StereoFolderDataModule
     assert set(datamodules.__all__) <= set(dir(datamodules))
+    assert all(getattr(datamodules, name) is not None for name in datamodules.__all__)  # each resolves
     with pytest.raises(AttributeError, match="has no attribute 'StereoFolder'"):
         datamodules.StereoFolder  # noqa: B018
 
